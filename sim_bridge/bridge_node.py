@@ -1,0 +1,5 @@
+"""Placeholder until the sim bridge node lands."""
+
+
+def main() -> None:
+    raise SystemExit("sim_bridge node not implemented yet")
