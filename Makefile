@@ -8,7 +8,9 @@ STAMP := $(VENV)/.requirements-installed
 # Sources whose change needs a colcon rebuild (entry points, data files); code is symlink-installed.
 BUILD_INPUTS := setup.py setup.cfg package.xml $(shell find config launch models -type f 2>/dev/null)
 BUILD_STAMP := install/wm_monitor/share/wm_monitor/package.xml
-RUN := source install/setup.bash &&
+# The venv is the underlay (what /opt/ros/jazzy is on a stock install): message packages' share/ and
+# ament index live there, so it goes on AMENT_PREFIX_PATH before our install/ overlay is sourced.
+RUN := export AMENT_PREFIX_PATH="$(CURDIR)/$(VENV)$${AMENT_PREFIX_PATH:+:$$AMENT_PREFIX_PATH}" && source install/setup.bash &&
 
 .PHONY: venv build demo test bench clean
 

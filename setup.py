@@ -46,6 +46,7 @@ setup(
             "evaluate_detectors = wm_monitor.detection_benchmark:main",
             "demo = wm_monitor.demo:main",
             "plot_flight = wm_monitor.plot_flight:main",
+            "record = wm_monitor.recorder_node:main",
         ],
     },
 )
