@@ -1,0 +1,16 @@
+# The square course task (wm_monitor/course.py, flight_env.py, scripted_controller.py).
+# Defaults of the dataclasses mirror these values; test/test_course.py checks that they agree.
+course:
+  side: 1.0                  # m, edge of the square (paper: 1 m x 1 m)
+  altitude: 1.0              # m, flight altitude of every corner
+  origin: [0.0, 0.0]         # m, (x, y) of the square's centre, world ENU
+  reach_radius: 0.2          # m, a corner is reached within this distance
+  approach_weight: 10.0      # reward per metre of decrease in distance to the current corner
+  reach_bonus: 10.0          # reward for reaching the current corner
+  termination_penalty: 10.0  # subtracted on the step that crashes / leaves bounds / over-tilts
+  bound_horizontal: 2.0      # m, out of bounds beyond this |x|, |y| offset from the origin
+  max_altitude: 3.0          # m, out of bounds above
+  min_altitude: 0.15         # m, a crash below
+  max_tilt: 1.0              # rad (57 deg), excessive tilt beyond
+env:
+  episode_seconds: 60.0      # 1800 control steps at 30 Hz

@@ -1,0 +1,132 @@
+"""Observation layout sizes / slices / names / round trip / bad dicts; action scaling round trip."""
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from wm_monitor.course import SquareCourse
+from wm_monitor.observation import ActionScaling, LayoutError, ObservationLayout, SCHEMA_VERSION
+
+
+def _state(**over):
+    fields = dict(
+        position=np.array([0.1, 0.2, 1.0]),
+        linear_velocity=np.array([0.3, -0.4, 0.05]),
+        linear_acceleration=np.array([1.0, 2.0, -3.0]),
+        angular_velocity=np.array([0.01, 0.02, 0.03]),
+        orientation=np.array([0.0, 0.0, 0.0, 1.0]),
+    )
+    fields.update(over)
+    return SimpleNamespace(**fields)
+
+
+def test_default_layout_sizes_and_slices():
+    layout = ObservationLayout()
+    assert layout.size == 26
+    expected = {
+        "position": slice(0, 3),
+        "velocity": slice(3, 6),
+        "acceleration": slice(6, 9),
+        "angular_velocity": slice(9, 12),
+        "attitude": slice(12, 16),
+        "last_action": slice(16, 20),
+        "waypoint_1": slice(20, 23),
+        "waypoint_2": slice(23, 26),
+    }
+    assert layout.slices == expected
+    assert len(layout.names) == 26 and len(set(layout.names)) == 26
+    assert layout.names[0] == "position.x" and layout.names[15] == "attitude.w"
+    assert layout.names[19] == "last_action.thrust"
+    np.testing.assert_array_equal(layout.monitored_indices, np.arange(12))
+    assert layout.monitored_names[-1] == "angular_velocity.z"
+    assert layout.index("velocity.z") == 5
+
+
+def test_build_places_every_group():
+    layout = ObservationLayout()
+    course = SquareCourse()
+    course.reset([0.0, 0.0, 1.0])
+    state = _state()
+    action = np.array([0.1, -0.2, 0.3, -0.4])
+    obs = layout.build(state, action, course)
+    assert obs.dtype == np.float32 and obs.shape == (26,)
+    parts = layout.split(obs)
+    np.testing.assert_allclose(parts["position"], state.position, rtol=1e-6)
+    np.testing.assert_allclose(parts["velocity"], state.linear_velocity, rtol=1e-6)
+    np.testing.assert_allclose(parts["acceleration"], state.linear_acceleration, rtol=1e-6)
+    np.testing.assert_allclose(parts["angular_velocity"], state.angular_velocity, rtol=1e-6)
+    np.testing.assert_allclose(parts["attitude"], state.orientation)
+    np.testing.assert_allclose(parts["last_action"], action, rtol=1e-6)
+    np.testing.assert_allclose(parts["waypoint_1"], course.corners[0])
+    np.testing.assert_allclose(parts["waypoint_2"], course.corners[1])
+
+
+def test_build_rejects_non_finite_naming_the_group():
+    layout = ObservationLayout()
+    course = SquareCourse()
+    course.reset([0.0, 0.0, 1.0])
+    with pytest.raises(ValueError, match="velocity"):
+        layout.build(_state(linear_velocity=np.array([0.0, np.inf, 0.0])), np.zeros(4), course)
+    with pytest.raises(ValueError, match="last_action"):
+        layout.build(_state(), np.array([0.0, np.nan, 0.0, 0.0]), course)
+    with pytest.raises(ValueError, match="last_action"):
+        layout.build(_state(), np.zeros(3), course)
+
+
+def test_round_trip_and_custom_layout():
+    layout = ObservationLayout()
+    assert ObservationLayout.from_dict(layout.to_dict()) == layout
+    small = ObservationLayout(groups=("velocity", "position"), monitored=("position",))
+    back = ObservationLayout.from_dict(small.to_dict())
+    assert back == small and back.size == 6
+    np.testing.assert_array_equal(back.monitored_indices, [3, 4, 5])
+
+
+@pytest.mark.parametrize(
+    "mutate, message",
+    [
+        (lambda d: d.pop("monitored"), "missing key"),
+        (lambda d: d.update(extra=1), "unknown key"),
+        (lambda d: d.update(schema_version=SCHEMA_VERSION + 1), "schema_version"),
+        (lambda d: d["groups"].__setitem__(0, {"name": "positon", "size": 3}), "positon"),
+        (lambda d: d["groups"].__setitem__(1, {"name": "velocity", "size": 4}), "velocity"),
+        (lambda d: d["groups"].__setitem__(1, {"name": "position", "size": 3}), "duplicate"),
+        (lambda d: d.update(monitored=["wind"]), "wind"),
+        (lambda d: d["names"].reverse(), "names"),
+        (lambda d: d.update(groups="position"), "groups"),
+    ],
+)
+def test_from_dict_names_what_is_wrong(mutate, message):
+    data = ObservationLayout().to_dict()
+    mutate(data)
+    with pytest.raises(LayoutError, match=message):
+        ObservationLayout.from_dict(data)
+
+
+def test_action_scaling_round_trip_and_mapping():
+    scaling = ActionScaling(max_body_rate=(2.0, 2.0, 1.0))
+    rng = np.random.default_rng(0)
+    for action in rng.uniform(-1.0, 1.0, size=(50, 4)):
+        np.testing.assert_allclose(scaling.to_action(scaling.to_command(action)), action, atol=1e-12)
+    np.testing.assert_allclose(scaling.to_command([1.0, -1.0, 0.5, -1.0]), [2.0, -2.0, 0.5, 0.0])
+    np.testing.assert_allclose(scaling.to_command([0.0, 0.0, 0.0, 0.0])[3], 0.5)
+    np.testing.assert_allclose(scaling.to_command([0.0, 0.0, 0.0, 1.0])[3], 1.0)
+    assert ActionScaling.from_dict(scaling.to_dict()) == scaling
+
+
+def test_action_scaling_rejects_bad_input():
+    scaling = ActionScaling()
+    with pytest.raises(ValueError, match="action"):
+        scaling.to_command([0.0, 0.0, np.nan, 0.0])
+    with pytest.raises(ValueError, match=r"\[1\]"):
+        scaling.to_command([0.0, 1.5, 0.0, 0.0])
+    with pytest.raises(ValueError, match="command"):
+        scaling.to_action([0.0, 0.0, 0.0, 2.0])
+    with pytest.raises(ValueError, match="max_body_rate"):
+        ActionScaling(max_body_rate=0.0)
+    with pytest.raises(ValueError, match="thrust"):
+        ActionScaling(thrust_min=0.8, thrust_max=0.2)
+    with pytest.raises(ValueError, match="unknown"):
+        ActionScaling.from_dict({"max_rate": 1.0})
+    # Tiny rounding beyond the range is clipped, not rejected.
+    assert ActionScaling().to_command([0.0, 0.0, 0.0, 1.0 + 1e-9])[3] == pytest.approx(1.0)
