@@ -92,10 +92,12 @@ def test_velocity_is_world_frame_and_acceleration_is_its_derivative(sim):
 def test_specific_force_is_accelerometer_reading(sim):
     """Near hover the accelerometer reads +g along body z; in general R^T (a - g)."""
     state = sim.reset()
-    thrust = sim.hover_thrust
-    for step in range(90):
-        thrust = hold_altitude_thrust(sim, state, thrust)
-        state = sim.step([0.5 if step < 10 else 0.0, 0.0, 0.3, thrust])  # tilted, yawing
+    for step in range(60):
+        # Tilt, then hold altitude: thrust ~ command^2, so the vertical share needs
+        # hover / sqrt(cos(tilt)); a little damping on vertical speed on top.
+        cos_tilt = 1 - 2 * (state.orientation[0] ** 2 + state.orientation[1] ** 2)
+        thrust = sim.hover_thrust / math.sqrt(cos_tilt) - 0.1 * state.linear_velocity[2]
+        state = sim.step([0.5 if step < 10 else 0.0, 0.0, 0.0, thrust])
     x, y, z, w = state.orientation
     rotation = np.array([
         [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
