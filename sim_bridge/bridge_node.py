@@ -1,5 +1,359 @@
-"""Placeholder until the sim bridge node lands."""
+"""ROS node ``sim_bridge``: the simulated quadcopter on ROS topics (glue only).
+
+Publishes every step, in this order: ``/clock`` (the bridge owns sim time), ``imu``,
+``sim/fault_state``, ``odom`` (last: it is the step's trigger). Takes commands on ``command``
+(geometry_msgs/TwistStamped, mapping in ``wm_monitor.ros_common``), the emergency stop on
+``emergency_stop`` (std_msgs/Bool, latched) and reports ``sim/landed`` (std_msgs/Bool, latched) and
+its command counters on ``/diagnostics``. Stepping rules (lock-step / real time, timeouts,
+fallback): ``sim_bridge.stepping``. Topics, QoS and parameters: docs/ARCHITECTURE.md, "ROS interface".
+"""
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Dict, Optional
+
+import numpy as np
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Bool
+
+from sim_bridge.faults import FaultConfigError, FaultSchedule
+from sim_bridge.quadcopter import QuadcopterSim, SimConfig, VehicleState
+from sim_bridge.stepping import BridgeConfig, CommandArbiter, Verdict
+from wm_monitor import ros_common as rc
+
+NODE_NAME = "sim_bridge"
+COVARIANCE_PREFIX = "covariance."
+WARN_THROTTLE_S = 1.0
+"""At most one log line per second per kind of command problem (a broken sender floods)."""
+
+DESCRIPTIONS: Dict[str, str] = {
+    # SimConfig
+    "physics_hz": "pybullet steps per sim second",
+    "control_hz": "control steps (odom/imu/command) per sim second",
+    "inner_control_hz": "PyFlyt onboard rate-controller frequency",
+    "seed": "sim RNG seed (motor noise, sensor-fault noise)",
+    "start_position": "start position x, y, z in odom (m)",
+    "start_rpy": "start roll, pitch, yaw (rad)",
+    "drone_model": "PyFlyt drone model",
+    "max_body_rate": "limit on each commanded body rate (rad/s); larger commands are rejected",
+    "landing_hold_s": "emergency landing: hold position this long before descending (s)",
+    "landing_descent_rate": "emergency landing: descent speed (m/s)",
+    "landing_max_touchdown_speed": "touchdown faster than this counts as a crash (m/s)",
+    # BridgeConfig
+    "lock_step": "true: one step per answered state, publishing /clock; false: real time",
+    "real_time_factor": "sim s per wall s when stepping on a timer (real time, or after an e-stop)",
+    "command_timeout_s": "wall s without a command before the fallback is flown (counted); <= 0: wait forever",
+    "timeout_fallback": "hover (zero rates, hover thrust) or hold_last",
+    "max_steps": "stop stepping after this many steps; 0: no limit",
+    "fault_schedule_file": "YAML fault schedule (top-level key 'faults'); empty: no faults",
+    "diagnostics_period_s": "wall s between the bridge's /diagnostics messages",
+    # StateCovariance
+    "covariance.pose": "Odometry pose covariance diagonal (x, y, z, roll, pitch, yaw)",
+    "covariance.twist": "Odometry twist covariance diagonal (vx, vy, vz, wx, wy, wz), base_link",
+    "covariance.imu_orientation": "Imu orientation covariance diagonal",
+    "covariance.imu_angular_velocity": "Imu angular velocity covariance diagonal",
+    "covariance.imu_linear_acceleration": "Imu linear acceleration covariance diagonal",
+    # frames
+    "odom_frame_id": "world frame of the odometry pose",
+    "base_frame_id": "body frame: odometry child frame, imu and command frame",
+}
 
 
-def main() -> None:
-    raise SystemExit("sim_bridge node not implemented yet")
+def _ros_value(value: Any) -> Any:
+    """A dataclass default in the form rclpy declares (tuples -> lists of floats)."""
+    if isinstance(value, tuple):
+        return [float(v) for v in value]
+    return value
+
+
+def _from_ros(value: Any, default: Any) -> Any:
+    """A parameter value back in the type of the dataclass field."""
+    if isinstance(default, tuple):
+        return tuple(float(v) for v in value)
+    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+class SimBridgeNode(Node):
+    """Glue between ``QuadcopterSim`` + ``CommandArbiter`` and ROS topics."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        if self.get_parameter("use_sim_time").value:
+            raise ValueError("use_sim_time: must be false for sim_bridge, which publishes /clock itself")
+        sim_cfg = self._declare_dataclass(SimConfig, "")
+        self._cfg = self._declare_dataclass(BridgeConfig, "")
+        self._covariance = self._declare_dataclass(rc.StateCovariance, COVARIANCE_PREFIX)
+        self._odom_frame = self._declare("odom_frame_id", rc.ODOM_FRAME)
+        self._base_frame = self._declare("base_frame_id", rc.BASE_FRAME)
+
+        faults = FaultSchedule()
+        if self._cfg.fault_schedule_file:
+            faults = FaultSchedule.from_yaml(self._cfg.fault_schedule_file)
+        self._sim = QuadcopterSim(sim_cfg, faults)
+        self._control_period = sim_cfg.control_period
+        hover = np.array([0.0, 0.0, 0.0, self._sim.hover_thrust])
+        self._arbiter = CommandArbiter(self._sim.validate_command, hover, self._cfg)
+        self._wall = Clock(clock_type=ClockType.STEADY_TIME)  # timeouts are wall time, not sim time
+        self._stopped = False
+        self._finished = False
+        self._landed_reported = False
+        self._collisions = 0
+
+        self._clock_pub = self.create_publisher(ClockMsg, rc.CLOCK_TOPIC, rc.CLOCK_QOS)
+        self._odom_pub = self.create_publisher(Odometry, rc.ODOM_TOPIC, rc.STATE_QOS)
+        self._imu_pub = self.create_publisher(Imu, rc.IMU_TOPIC, rc.STATE_QOS)
+        self._fault_pub = self.create_publisher(DiagnosticArray, rc.FAULT_STATE_TOPIC, rc.STREAM_QOS)
+        self._landed_pub = self.create_publisher(Bool, rc.LANDED_TOPIC, rc.LATCHED_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, rc.DIAGNOSTICS_QOS)
+        self.create_subscription(TwistStamped, rc.COMMAND_TOPIC, self._on_command, rc.STREAM_QOS)
+        self.create_subscription(Bool, rc.EMERGENCY_STOP_TOPIC, self._on_emergency_stop, rc.EMERGENCY_STOP_QOS)
+
+        self._step_timer = None
+        self._timeout_timer = None
+        if self._cfg.lock_step:
+            if self._cfg.timeout_enabled:
+                self._timeout_timer = self.create_timer(self._cfg.command_timeout_s, self._on_timeout)
+                self._timeout_timer.cancel()  # runs once a first command was accepted
+        else:
+            self._start_stepping_on_timer()
+        self.create_timer(self._cfg.diagnostics_period_s, self._publish_diagnostics)
+
+        self._landed_pub.publish(Bool(data=False))
+        self._publish_state(self._sim.state)
+        if self._cfg.lock_step:
+            self._arbiter.expect(rc.stamp_to_nanoseconds(rc.stamp_from_seconds(self._sim.state.time)))
+        self.get_logger().info(
+            f"{'lock-step' if self._cfg.lock_step else 'real-time'} sim at {sim_cfg.control_hz} Hz, "
+            f"seed {sim_cfg.seed}, faults {faults.names or 'none'}, hover thrust {self._sim.hover_thrust:.4f}"
+        )
+
+    # ------------------------------------------------------------------ parameters
+    def _declare(self, name: str, default: Any) -> Any:
+        # dynamic_typing: "10" for a float parameter is fine; the dataclass checks types and names
+        # the field. read_only: the sim is built once, a change at run time would not apply.
+        descriptor = ParameterDescriptor(
+            description=DESCRIPTIONS.get(name, name), read_only=True, dynamic_typing=True
+        )
+        return self.declare_parameter(name, default, descriptor).value
+
+    def _declare_dataclass(self, cls: type, prefix: str) -> Any:
+        """Declare one parameter per field (default = the dataclass default); build ``cls``.
+        Errors from ``cls`` validation name the field, which is the parameter name."""
+        values = {}
+        for f in dataclasses.fields(cls):
+            default = f.default
+            value = self._declare(prefix + f.name, _ros_value(default))
+            values[f.name] = _from_ros(value, default)
+        try:
+            return cls(**values)
+        except ValueError as exc:
+            raise ValueError(f"parameter {prefix}{exc}") from None
+
+    # ------------------------------------------------------------------ commands
+    def _on_command(self, msg: TwistStamped) -> None:
+        stamp = rc.stamp_to_nanoseconds(msg.header.stamp)
+        try:
+            command, error = rc.twist_to_command(msg), ""
+        except rc.CommandError as exc:
+            command, error = None, str(exc)
+        verdict = self._arbiter.submit(stamp, command, self._wall_s(), error)
+        counters = self._arbiter.counters
+        if verdict is Verdict.REJECTED:
+            self.get_logger().warning(
+                f"rejected command #{counters.rejected} (stamp {stamp / 1e9:.3f} s): {self._arbiter.last_error}",
+                throttle_duration_sec=WARN_THROTTLE_S,
+            )
+        elif verdict is Verdict.STALE:
+            expected = self._arbiter.expected_stamp
+            self.get_logger().warning(
+                f"dropped stale command #{counters.stale}: stamp {stamp / 1e9:.3f} s, waiting for "
+                f"{'none' if expected is None else f'{expected / 1e9:.3f} s'}",
+                throttle_duration_sec=WARN_THROTTLE_S,
+            )
+        elif verdict is Verdict.IGNORED:
+            self.get_logger().info(
+                f"ignoring commands after the emergency stop ({counters.ignored_after_stop} so far)",
+                throttle_duration_sec=WARN_THROTTLE_S,
+            )
+        elif verdict is Verdict.ACCEPTED and self._cfg.lock_step and not self._stopped:
+            self._advance(self._arbiter.consume())
+
+    def _on_timeout(self) -> None:
+        # Lock-step only: no acceptable command within command_timeout_s of the last state.
+        if self._stopped or self._finished:
+            return
+        command = self._arbiter.fallback()
+        self.get_logger().warning(
+            f"no command for {self._cfg.command_timeout_s} s (timeout #{self._arbiter.counters.timeouts}); "
+            f"stepping with {self._cfg.timeout_fallback}",
+            throttle_duration_sec=WARN_THROTTLE_S,
+        )
+        self._advance(command)
+
+    def _on_emergency_stop(self, msg: Bool) -> None:
+        if not msg.data:
+            if self._stopped:
+                self.get_logger().warning("emergency stop released on the topic: ignored, the stop is final")
+            return
+        if self._stopped:
+            return
+        self._stopped = True
+        self._arbiter.emergency_stop()
+        self._sim.begin_emergency_landing()
+        self.get_logger().warning(
+            f"EMERGENCY STOP received at sim time {self._sim.state.time:.3f} s: ignoring commands, "
+            f"holding position for {self._sim.config.landing_hold_s} s, then landing"
+        )
+        if self._timeout_timer is not None:
+            self._timeout_timer.cancel()
+        if self._step_timer is None:
+            self._start_stepping_on_timer()  # lock-step: nobody answers for the landing
+
+    # ------------------------------------------------------------------ stepping
+    def _start_stepping_on_timer(self) -> None:
+        period = self._control_period / self._cfg.real_time_factor
+        self._step_timer = self.create_timer(period, self._on_step_timer)
+
+    def _on_step_timer(self) -> None:
+        if self._finished:
+            return
+        self._advance(self._arbiter.command_at(self._wall_s()))
+
+    def _advance(self, command: np.ndarray) -> None:
+        if self._finished:
+            return
+        state = self._sim.step(command)
+        if state.collided:
+            self._collisions += 1
+            self.get_logger().error(
+                f"collision at sim time {state.time:.3f} s, z = {state.position[2]:.3f} m",
+                throttle_duration_sec=WARN_THROTTLE_S,
+            )
+        if self._sim.landed and not self._landed_reported:
+            self._landed_reported = True
+            self._landed_pub.publish(Bool(data=True))
+            how = "after a crash" if self._collisions else "safely"
+            self.get_logger().warning(f"landed {how} at sim time {state.time:.3f} s, z = {state.position[2]:.3f} m")
+        self._publish_state(state)
+        if self._stopped and self._sim.landed:
+            self._finish("vehicle landed after the emergency stop")
+        elif self._cfg.max_steps and state.step >= self._cfg.max_steps:
+            self._finish(f"max_steps {self._cfg.max_steps} reached")
+        elif self._cfg.lock_step and not self._stopped:
+            self._arbiter.expect(rc.stamp_to_nanoseconds(rc.stamp_from_seconds(state.time)))
+            if self._timeout_timer is not None and self._arbiter.has_command:
+                self._timeout_timer.reset()
+
+    def _finish(self, why: str) -> None:
+        self._finished = True
+        for timer in (self._step_timer, self._timeout_timer):
+            if timer is not None:
+                timer.cancel()
+        self.get_logger().info(f"stopped stepping at step {self._sim.state.step}: {why}")
+        self._publish_diagnostics()
+
+    def _wall_s(self) -> float:
+        return self._wall.now().nanoseconds / 1e9
+
+    # ------------------------------------------------------------------ publishing
+    def _publish_state(self, state: VehicleState) -> None:
+        stamp = rc.stamp_from_seconds(state.time)
+        self._clock_pub.publish(ClockMsg(clock=stamp))
+        self._imu_pub.publish(rc.state_to_imu(state, stamp, self._covariance, self._base_frame))
+        self._fault_pub.publish(self._fault_state(state, stamp))
+        self._odom_pub.publish(
+            rc.state_to_odometry(state, stamp, self._covariance, self._odom_frame, self._base_frame)
+        )
+
+    def _fault_state(self, state: VehicleState, stamp: Any) -> DiagnosticArray:
+        """Ground truth: a summary status, then one status per scheduled fault."""
+        active = self._sim.active_faults
+        summary = DiagnosticStatus(
+            level=DiagnosticStatus.WARN if active else DiagnosticStatus.OK,
+            name="sim/faults",
+            message=", ".join(active) if active else "none",
+            hardware_id=NODE_NAME,
+            values=[
+                KeyValue(key="active", value=",".join(active)),
+                KeyValue(key="step", value=str(state.step)),
+                KeyValue(key="collided", value=str(bool(state.collided)).lower()),
+                KeyValue(key="landing_phase", value=self._sim.landing_phase.value),
+            ],
+        )
+        statuses = [summary]
+        for fault in self._sim.faults.faults:
+            on = fault.name in active
+            statuses.append(DiagnosticStatus(
+                level=DiagnosticStatus.WARN if on else DiagnosticStatus.OK,
+                name=f"sim/fault/{fault.name}",
+                message="active" if on else "inactive",
+                hardware_id=NODE_NAME,
+                values=[
+                    KeyValue(key="type", value=fault.type_name),
+                    KeyValue(key="start", value=repr(float(fault.start))),
+                    KeyValue(key="end", value=repr(float(fault.end))),
+                ],
+            ))
+        msg = DiagnosticArray(status=statuses)
+        msg.header.stamp = stamp
+        return msg
+
+    def _publish_diagnostics(self) -> None:
+        c = self._arbiter.counters
+        problems = c.rejected + c.stale + c.timeouts
+        level = DiagnosticStatus.WARN if problems or self._stopped or self._collisions else DiagnosticStatus.OK
+        values = {f.name: getattr(c, f.name) for f in dataclasses.fields(c)}
+        values.update(step=self._sim.state.step, emergency_stop=self._stopped, landed=self._sim.landed,
+                      collisions=self._collisions, finished=self._finished,
+                      mode="lock_step" if self._cfg.lock_step else "real_time")
+        status = DiagnosticStatus(
+            level=level,
+            name=f"{NODE_NAME}: commands",
+            message="emergency stop" if self._stopped else ("command problems" if problems else "ok"),
+            hardware_id=NODE_NAME,
+            values=[KeyValue(key=k, value=str(v).lower() if isinstance(v, bool) else str(v))
+                    for k, v in values.items()],
+        )
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = self.get_clock().now().to_msg()
+        self._diag_pub.publish(msg)
+
+    def destroy_node(self) -> None:
+        self._sim.close()
+        super().destroy_node()
+
+
+def main(args: Optional[list] = None) -> None:
+    """Entry point ``sim_bridge``."""
+    rclpy.init(args=args)
+    node: Optional[SimBridgeNode] = None
+    try:
+        try:
+            node = SimBridgeNode()
+        except (ValueError, FaultConfigError, OSError) as exc:
+            # Bad configuration: say which parameter, exit non-zero (no traceback for a typo).
+            get_logger(NODE_NAME).fatal(f"cannot start: {exc}")
+            raise SystemExit(2) from None
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

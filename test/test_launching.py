@@ -1,0 +1,71 @@
+"""launching: executables found as `ros2 run` finds them; node processes started and stopped."""
+import sys
+from pathlib import Path
+
+import pytest
+import yaml
+from ament_index_python.packages import get_package_prefix
+
+from wm_monitor.launching import LaunchError, NodeProcess, find_executable, list_executables, start_node
+
+PRINT_ARGV = "import sys, os; print(sys.argv[1:]); print('DOMAIN', os.environ['ROS_DOMAIN_ID'])"
+IGNORE_SIGINT = "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); print('ready', flush=True); time.sleep(60)"
+
+
+def test_finds_executables_like_ros2_run(built_workspace):
+    path = find_executable("sim_bridge")
+    assert path == Path(get_package_prefix("wm_monitor")) / "lib" / "wm_monitor" / "sim_bridge"
+    assert path.resolve().is_relative_to(built_workspace.resolve())
+    assert "sim_bridge" in list_executables()
+
+
+def test_unknown_executable_lists_what_exists(built_workspace):
+    with pytest.raises(LaunchError, match=r"no executable 'no_such_node'.*sim_bridge"):
+        find_executable("no_such_node")
+
+
+def test_unbuilt_package_says_how_to_fix(monkeypatch, tmp_path):
+    monkeypatch.setenv("AMENT_PREFIX_PATH", str(tmp_path))
+    with pytest.raises(LaunchError, match=r"'wm_monitor' is not in the ament index.*make build"):
+        find_executable("sim_bridge")
+
+
+def test_command_line_carries_params_files_overrides_and_remaps(tmp_path):
+    params = tmp_path / "p.yaml"
+    params.write_text("sim_bridge:\n  ros__parameters:\n    seed: 1\n")
+    proc = NodeProcess([sys.executable, "-c", PRINT_ARGV], params_files=[params],
+                       parameters={"seed": 3, "lock_step": False}, remappings={"odom": "/x/odom"},
+                       env={"ROS_DOMAIN_ID": "42"})
+    argv = proc.argv[3:]
+    assert argv[:3] == ["--ros-args", "--params-file", str(params)]
+    assert argv[3] == "--params-file" and argv[5:] == ["-r", "odom:=/x/odom"]
+    assert yaml.safe_load(Path(argv[4]).read_text()) == {"/**": {"ros__parameters": {"seed": 3, "lock_step": False}}}
+    with proc:
+        proc.wait_for_log("DOMAIN 42", timeout_s=10)
+    assert proc.returncode == 0
+
+
+def test_missing_params_file_is_an_error(tmp_path):
+    with pytest.raises(LaunchError, match="does not exist"):
+        NodeProcess([sys.executable], params_files=[tmp_path / "nope.yaml"])
+
+
+def test_stop_kills_a_process_that_ignores_sigint():
+    proc = NodeProcess([sys.executable, "-c", IGNORE_SIGINT]).start()
+    proc.wait_for_log("ready", timeout_s=10)
+    assert proc.stop(sigint_timeout_s=0.5) == -9
+
+
+def test_node_stops_cleanly_on_sigint(ros_env):
+    with start_node("sim_bridge", env=ros_env) as proc:
+        proc.wait_for_log("lock-step sim at 30 Hz", timeout_s=20)
+    assert proc.returncode == 0, proc.read_log()
+
+
+def test_bad_parameter_exits_naming_it(ros_env):
+    proc = start_node("sim_bridge", env=ros_env, parameters={"timeout_fallback": "land"})
+    try:
+        assert proc.wait(timeout_s=20) == 2
+    finally:
+        proc.stop()
+    assert "cannot start: parameter timeout_fallback: must be one of hover, hold_last" in proc.read_log()

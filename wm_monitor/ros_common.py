@@ -1,0 +1,341 @@
+"""ROS glue shared by every node: QoS profiles and default topic names (defined once), and the
+conversions between messages and the arrays of the pure code.
+
+Topic names are relative (``"odom"``), so a node in the root namespace uses ``/odom`` and a
+namespaced or remapped node follows its namespace; only ``/clock`` is absolute, as ROS requires.
+
+QoS, and why:
+
+    profile        reliability  durability       depth  topics
+    STATE_QOS      RELIABLE     TRANSIENT_LOCAL  10     odom, imu
+    STREAM_QOS     RELIABLE     VOLATILE         10     command, sim/fault_state, the node-suite streams
+    LATCHED_QOS    RELIABLE     TRANSIENT_LOCAL  1      emergency_stop, sim/landed
+    CLOCK_QOS      RELIABLE     VOLATILE         1      /clock (rclpy's TimeSource reads BEST_EFFORT, compatible)
+
+The vehicle state is TRANSIENT_LOCAL because the lock-step bridge publishes the first state once
+and then waits for the command that answers it: a policy that subscribes late still receives it
+(from the writer's history) instead of deadlocking. A subscriber may use VOLATILE (no history);
+it may not ask for TRANSIENT_LOCAL from a VOLATILE publisher (incompatible, nothing arrives), so
+publishers of these topics use these profiles too.
+
+Command mapping (geometry_msgs/TwistStamped on ``command``, as the Crazyflie ROS stack sends
+attitude-rate setpoints): ``twist.angular.{x,y,z}`` = roll, pitch, yaw rate in rad/s, body FLU;
+``twist.linear.z`` = normalised collective thrust in [0, 1] (PyFlyt QuadX mode 0);
+``twist.linear.x`` and ``twist.linear.y`` are unused and must be 0 (a sender using another
+convention, e.g. roll/pitch angles in linear.y/x, is rejected rather than misread);
+``header.stamp`` = the stamp of the state the command answers; ``header.frame_id`` = base_link.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence, Tuple
+
+import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import Imu
+
+# ---------------------------------------------------------------------------------------- topics
+ODOM_TOPIC = "odom"
+IMU_TOPIC = "imu"
+COMMAND_TOPIC = "command"
+CLOCK_TOPIC = "/clock"
+EMERGENCY_STOP_TOPIC = "emergency_stop"
+FAULT_STATE_TOPIC = "sim/fault_state"
+LANDED_TOPIC = "sim/landed"
+DIAGNOSTICS_TOPIC = "/diagnostics"  # absolute, as diagnostic_aggregator expects
+TASK_STATE_TOPIC = "policy/task_state"
+PREDICTION_TOPIC = "world_model/prediction"
+PREDICTED_PATH_TOPIC = "world_model/predicted_path"
+ANOMALY_SCORE_TOPIC = "anomaly_score"
+MONITOR_ERRORS_TOPIC = "monitor/errors"
+MONITOR_RESET_SERVICE = "monitor/reset"
+
+ODOM_FRAME = "odom"
+BASE_FRAME = "base_link"
+
+# ------------------------------------------------------------------------------------------- QoS
+STREAM_DEPTH = 10
+"""History per stream: room for a subscriber that is a few steps behind in real-time mode."""
+
+STATE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=STREAM_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=STREAM_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+EMERGENCY_STOP_QOS = LATCHED_QOS
+"""Both ends of ``emergency_stop`` must use this: a stop sent before the handler started still
+reaches it (a VOLATILE end on either side silently loses it)."""
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+DIAGNOSTICS_QOS = STREAM_QOS
+
+COMMAND_SIZE = 4
+NANOSECONDS_PER_SECOND = 1_000_000_000
+
+
+class CommandError(ValueError):
+    """A command message that must not reach the physics; the message names the field."""
+
+
+# ----------------------------------------------------------------------------------------- stamps
+def stamp_from_seconds(seconds: float) -> TimeMsg:
+    """Time since reset (s) -> ``builtin_interfaces/Time``, rounded to the nanosecond."""
+    if not math.isfinite(seconds) or seconds < 0.0:
+        raise ValueError(f"stamp seconds must be finite and >= 0, got {seconds}")
+    return stamp_from_nanoseconds(int(round(seconds * NANOSECONDS_PER_SECOND)))
+
+
+def stamp_from_nanoseconds(nanoseconds: int) -> TimeMsg:
+    """Integer nanoseconds -> ``builtin_interfaces/Time``."""
+    sec, nanosec = divmod(int(nanoseconds), NANOSECONDS_PER_SECOND)
+    return TimeMsg(sec=sec, nanosec=nanosec)
+
+
+def stamp_to_nanoseconds(stamp: TimeMsg) -> int:
+    """``builtin_interfaces/Time`` -> integer nanoseconds (exact, for stamp matching)."""
+    return int(stamp.sec) * NANOSECONDS_PER_SECOND + int(stamp.nanosec)
+
+
+def stamp_to_seconds(stamp: TimeMsg) -> float:
+    """``builtin_interfaces/Time`` -> float seconds."""
+    return stamp_to_nanoseconds(stamp) / NANOSECONDS_PER_SECOND
+
+
+# ------------------------------------------------------------------------------------- rotations
+def rotation_matrix(quaternion_xyzw: Sequence[float]) -> np.ndarray:
+    """3x3 matrix of a unit quaternion (x, y, z, w) that rotates body vectors into the world."""
+    x, y, z, w = np.asarray(quaternion_xyzw, dtype=np.float64) / np.linalg.norm(quaternion_xyzw)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+# ------------------------------------------------------------------------------------ covariance
+@dataclass(frozen=True)
+class StateCovariance:
+    """Diagonal covariances published with the state (the sim reports ground truth, so they are
+    small but not zero: zero reads as "unknown" to some consumers, e.g. robot_localization).
+
+    Attributes:
+        pose: x, y, z (m^2), roll, pitch, yaw (rad^2) of the Odometry pose.
+        twist: vx, vy, vz ((m/s)^2), wx, wy, wz ((rad/s)^2) of the Odometry twist.
+        imu_orientation, imu_angular_velocity, imu_linear_acceleration: 3 diagonal entries each.
+    """
+
+    pose: Tuple[float, ...] = (1e-6,) * 6
+    twist: Tuple[float, ...] = (1e-6,) * 6
+    imu_orientation: Tuple[float, ...] = (1e-6,) * 3
+    imu_angular_velocity: Tuple[float, ...] = (1e-6,) * 3
+    imu_linear_acceleration: Tuple[float, ...] = (1e-4,) * 3
+
+    def __post_init__(self) -> None:
+        sizes = {"pose": 6, "twist": 6, "imu_orientation": 3, "imu_angular_velocity": 3,
+                 "imu_linear_acceleration": 3}
+        for name, size in sizes.items():
+            values = tuple(float(v) for v in getattr(self, name))
+            if len(values) != size:
+                raise ValueError(f"StateCovariance.{name} needs {size} values, got {len(values)}")
+            if not all(math.isfinite(v) and v >= 0.0 for v in values):
+                raise ValueError(f"StateCovariance.{name} must be finite and >= 0, got {values}")
+            object.__setattr__(self, name, values)
+
+
+def _diagonal(values: Sequence[float]) -> list:
+    n = len(values)
+    out = [0.0] * (n * n)
+    for i, v in enumerate(values):
+        out[i * n + i] = float(v)
+    return out
+
+
+# ------------------------------------------------------------------------- state <-> messages
+def state_to_odometry(
+    state: Any,
+    stamp: TimeMsg,
+    covariance: StateCovariance = StateCovariance(),
+    frame_id: str = ODOM_FRAME,
+    child_frame_id: str = BASE_FRAME,
+) -> Odometry:
+    """``VehicleState`` -> Odometry: pose in ``frame_id`` (world), twist in ``child_frame_id``
+    (body), as REP-105 has it for nav_msgs/Odometry."""
+    msg = Odometry()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    p = np.asarray(state.position, dtype=np.float64)
+    q = np.asarray(state.orientation, dtype=np.float64)
+    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = (float(v) for v in p)
+    o = msg.pose.pose.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in q)
+    v_body = rotation_matrix(q).T @ np.asarray(state.linear_velocity, dtype=np.float64)
+    lin = msg.twist.twist.linear
+    lin.x, lin.y, lin.z = (float(v) for v in v_body)
+    ang = msg.twist.twist.angular
+    ang.x, ang.y, ang.z = (float(v) for v in np.asarray(state.angular_velocity, dtype=np.float64))
+    msg.pose.covariance = _diagonal(covariance.pose)
+    msg.twist.covariance = _diagonal(covariance.twist)
+    return msg
+
+
+def state_to_imu(
+    state: Any,
+    stamp: TimeMsg,
+    covariance: StateCovariance = StateCovariance(),
+    frame_id: str = BASE_FRAME,
+) -> Imu:
+    """``VehicleState`` -> Imu in the body frame; ``linear_acceleration`` is the specific force
+    (what an accelerometer reads, +g up at rest, REP-145)."""
+    msg = Imu()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    o = msg.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in np.asarray(state.orientation, dtype=np.float64))
+    w = msg.angular_velocity
+    w.x, w.y, w.z = (float(v) for v in np.asarray(state.angular_velocity, dtype=np.float64))
+    f = msg.linear_acceleration
+    f.x, f.y, f.z = (float(v) for v in np.asarray(state.specific_force, dtype=np.float64))
+    msg.orientation_covariance = _diagonal(covariance.imu_orientation)
+    msg.angular_velocity_covariance = _diagonal(covariance.imu_angular_velocity)
+    msg.linear_acceleration_covariance = _diagonal(covariance.imu_linear_acceleration)
+    return msg
+
+
+@dataclass(frozen=True)
+class MessageState:
+    """The vehicle state as received over ROS (odometry + IMU), in the units and frames of
+    ``VehicleState``; duck-types it for ``ObservationLayout.build``.
+
+    Attributes:
+        time: header stamp of the odometry, s.
+        position, linear_velocity (world), linear_acceleration (world, kinematic: a = R f + g),
+        angular_velocity (body), specific_force (body): (3,) float64; orientation: (4,) xyzw.
+    """
+
+    time: float
+    position: np.ndarray
+    orientation: np.ndarray
+    linear_velocity: np.ndarray
+    linear_acceleration: np.ndarray
+    angular_velocity: np.ndarray
+    specific_force: np.ndarray
+
+
+def state_from_messages(odom: Odometry, imu: Imu, gravity: Sequence[float]) -> MessageState:
+    """Odometry + Imu of the same step -> ``MessageState``.
+
+    Args:
+        gravity: world gravity vector (m/s^2, e.g. ``(0, 0, -9.81)``; take it from ``SimConfig``)
+            used to turn the IMU's specific force back into kinematic acceleration.
+
+    Raises:
+        ValueError if the two stamps differ (they must describe the same step).
+    """
+    if stamp_to_nanoseconds(odom.header.stamp) != stamp_to_nanoseconds(imu.header.stamp):
+        raise ValueError(
+            f"odometry stamp {stamp_to_seconds(odom.header.stamp)} and imu stamp "
+            f"{stamp_to_seconds(imu.header.stamp)} differ; pair messages of the same step"
+        )
+    p = odom.pose.pose.position
+    o = odom.pose.pose.orientation
+    q = np.array([o.x, o.y, o.z, o.w], dtype=np.float64)
+    r = rotation_matrix(q)
+    lin = odom.twist.twist.linear
+    ang = odom.twist.twist.angular
+    f_msg = imu.linear_acceleration
+    specific_force = np.array([f_msg.x, f_msg.y, f_msg.z], dtype=np.float64)
+    return MessageState(
+        time=stamp_to_seconds(odom.header.stamp),
+        position=np.array([p.x, p.y, p.z], dtype=np.float64),
+        orientation=q,
+        linear_velocity=r @ np.array([lin.x, lin.y, lin.z], dtype=np.float64),
+        linear_acceleration=r @ specific_force + np.asarray(gravity, dtype=np.float64),
+        angular_velocity=np.array([ang.x, ang.y, ang.z], dtype=np.float64),
+        specific_force=specific_force,
+    )
+
+
+def observation_from_messages(
+    layout: Any, odom: Odometry, imu: Imu, last_action: Sequence[float], course: Any,
+    gravity: Sequence[float],
+) -> np.ndarray:
+    """THE observation vector from messages (one function for policy, world model, monitor):
+    ``layout.build`` of ``state_from_messages(odom, imu, gravity)``, ``last_action`` ((4,) in
+    [-1, 1]) and ``course`` (``current_waypoint``, ``next_waypoint``)."""
+    return layout.build(state_from_messages(odom, imu, gravity), last_action, course)
+
+
+# -------------------------------------------------------------------- command <-> messages
+def command_to_twist(command: Sequence[float], stamp: TimeMsg, frame_id: str = BASE_FRAME) -> TwistStamped:
+    """Command (roll rate, pitch rate, yaw rate rad/s, thrust [0, 1]) -> TwistStamped."""
+    c = np.asarray(command, dtype=np.float64)
+    if c.shape != (COMMAND_SIZE,):
+        raise ValueError(f"command must have shape ({COMMAND_SIZE},), got {c.shape}")
+    msg = TwistStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.twist.angular.x, msg.twist.angular.y, msg.twist.angular.z = (float(v) for v in c[:3])
+    msg.twist.linear.z = float(c[3])
+    return msg
+
+
+def twist_to_command(msg: TwistStamped) -> np.ndarray:
+    """TwistStamped -> command (4,) float64 in the order of ``command_to_twist``.
+
+    Raises:
+        CommandError naming the field if any used field is non-finite or linear.x/.y is not 0.
+        (Range limits are the sim's: ``SimConfig``.)
+    """
+    t = msg.twist
+    fields = (
+        ("twist.angular.x", t.angular.x),
+        ("twist.angular.y", t.angular.y),
+        ("twist.angular.z", t.angular.z),
+        ("twist.linear.z", t.linear.z),
+    )
+    for name, value in fields + (("twist.linear.x", t.linear.x), ("twist.linear.y", t.linear.y)):
+        if not math.isfinite(value):
+            raise CommandError(f"command {name} is not finite: {value}")
+    for name, value in (("twist.linear.x", t.linear.x), ("twist.linear.y", t.linear.y)):
+        if value != 0.0:
+            raise CommandError(
+                f"command {name} = {value} but is unused and must be 0 "
+                "(rates go in twist.angular, normalised thrust in twist.linear.z)"
+            )
+    return np.array([v for _, v in fields], dtype=np.float64)
+
+
+__all__ = [
+    "ANOMALY_SCORE_TOPIC", "BASE_FRAME", "CLOCK_QOS", "CLOCK_TOPIC", "COMMAND_SIZE", "COMMAND_TOPIC",
+    "CommandError", "DIAGNOSTICS_QOS", "DIAGNOSTICS_TOPIC", "EMERGENCY_STOP_QOS", "EMERGENCY_STOP_TOPIC",
+    "FAULT_STATE_TOPIC", "IMU_TOPIC", "LANDED_TOPIC", "LATCHED_QOS", "MONITOR_ERRORS_TOPIC",
+    "MONITOR_RESET_SERVICE", "MessageState", "ODOM_FRAME", "ODOM_TOPIC", "PREDICTED_PATH_TOPIC",
+    "PREDICTION_TOPIC", "STATE_QOS", "STREAM_QOS", "StateCovariance", "TASK_STATE_TOPIC",
+    "command_to_twist", "observation_from_messages", "rotation_matrix", "stamp_from_nanoseconds",
+    "stamp_from_seconds", "stamp_to_nanoseconds", "stamp_to_seconds", "state_from_messages",
+    "state_to_imu", "state_to_odometry", "twist_to_command",
+]
