@@ -1,0 +1,39 @@
+# Default training run: the shipped models/square_default.pt. Sized for a 2-core CPU (one torch
+# thread, ~0.6 s per update of world model + actor + critic) to finish in about an hour.
+train:
+  seed: 0
+  preset: default             # deter 256, hidden 256, 16 x 16 categoricals, 2-layer MLPs
+  model: {}
+  threads: 1
+  run_dir: runs/default
+  output: models/square_default.pt
+  episode_seconds: 60.0
+  # demonstrations (scripted controller + correlated exploration noise, DART-style labels)
+  demo_episodes: 16
+  demo_noise_rate_std: 0.06
+  demo_noise_thrust_std: 0.02
+  noise_correlation: 0.8
+  # updates
+  pretrain_updates: 1500      # world model + behaviour cloning only
+  total_updates: 4500
+  batch_size: 16
+  seq_len: 64
+  imag_starts: 256
+  lr_model: 3.0e-4
+  lr_actor: 1.0e-4
+  lr_critic: 1.0e-4
+  adam_eps: 1.0e-6
+  rl_weight: 1.0
+  bc_weight: 1.0              # BC on scripted labels stays in the actor loss (see MODEL_CARD.md)
+  # online collection: the learned actor flies between update batches
+  updates_per_collect: 50
+  collect_steps: 300
+  actor_noise_std: 0.03
+  online_demo_fraction: 0.25
+  replay_capacity: 300000
+  # bookkeeping
+  log_every: 25
+  checkpoint_every: 250
+  eval_every: 500
+  eval_episodes: 3
+  max_wall_minutes: 85.0

@@ -1,0 +1,225 @@
+"""The agent: world model + actor + critic, and the inference API the ROS nodes use.
+
+    agent = load_agent(path)                  # validates; raises CheckpointError naming the problem
+    filt = agent.new_filter()                 # owns the recurrent state (like SheepRL's PlayerDV3)
+    latent = filt.update(obs, prev_action)    # obs (obs_dim,) raw; prev_action (4,) in [-1, 1]
+    action = agent.act(latent)                # (4,) in [-1, 1], actor mean (deterministic)
+    imag = agent.imagine(latent, n=16, first_action=None)
+    imag.obs (n, obs_dim) raw units, imag.reward (n,), imag.action (n, 4)
+
+Timeline at control step t (x_t has just arrived):
+
+    t-1            t                                   t+1 ... t+n
+    a_{t-1} ──►  latent_t = filt.update(x_t, a_{t-1})
+                 a_t = act(latent_t)  (or first_action = the command actually sent)
+                 imagine: h_{t+1} = GRU(h_t, [z_t, a_t]), z_{t+1} ~ prior (argmax) ...
+                 imag.obs[i-1] ≈ x_{t+i}, imag.reward[i-1] ≈ r_{t+i},
+                 imag.action[i-1] = a_{t+i-1} (action[0] = a_t)
+
+After ``filt.reset()`` the next update starts from the zero state and ignores ``prev_action``
+(the training data has zero previous action at an episode's first step).
+"""
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Mapping, Optional
+
+import numpy as np
+import torch
+
+from wm_monitor.agent.actor_critic import ActorCritic, imagine as imagine_rollout
+from wm_monitor.agent.checkpoint import (FORMAT, SCHEMA_VERSION, CheckpointError,
+                                         check_state_dict, read_checkpoint, save_checkpoint)
+from wm_monitor.agent.dreamer_math import symexp
+from wm_monitor.agent.presets import ModelConfig
+from wm_monitor.agent.rssm import WorldModel
+from wm_monitor.observation import ACTION_SIZE, ActionScaling, LayoutError, ObservationLayout
+
+DEFAULT_HORIZON = 16
+
+
+@dataclass(frozen=True)
+class Latent:
+    """Model state s_t = (h_t, z_t), each (1, dim) float32 tensors (batch of one)."""
+
+    h: torch.Tensor
+    z: torch.Tensor
+
+
+@dataclass(frozen=True)
+class Imagination:
+    """Open-loop prediction for steps t+1..t+n (raw units, float32 arrays)."""
+
+    obs: np.ndarray  # (n, obs_dim)
+    reward: np.ndarray  # (n,)
+    action: np.ndarray  # (n, act_dim); action[0] is the action at the base step t
+
+
+def _vector(value: Any, size: int, name: str) -> torch.Tensor:
+    """A finite float vector of ``size`` as a (1, size) float32 tensor; ValueError otherwise."""
+    arr = np.asarray(value, dtype=np.float32)
+    if arr.shape != (size,):
+        raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
+    bad = np.flatnonzero(~np.isfinite(arr))
+    if bad.size:
+        raise ValueError(f"{name} has non-finite element(s) at index {bad.tolist()}")
+    return torch.from_numpy(arr.copy()).unsqueeze(0)
+
+
+class Agent:
+    """World model, actor and critic with their observation layout and action scaling."""
+
+    def __init__(self, cfg: ModelConfig, layout: ObservationLayout,
+                 action_scaling: ActionScaling, act_dim: int = ACTION_SIZE) -> None:
+        self.cfg = cfg
+        self.layout = layout
+        self.action_scaling = action_scaling
+        self.obs_dim = layout.size
+        self.act_dim = act_dim
+        self.wm = WorldModel(cfg, self.obs_dim, act_dim)
+        self.ac = ActorCritic(cfg, act_dim)
+        self.provenance: dict = {}
+
+    # ------------------------------------------------------------------ inference
+    def new_filter(self) -> "LatentFilter":
+        """A fresh stateful filter (zero state)."""
+        return LatentFilter(self)
+
+    def act(self, latent: Latent) -> np.ndarray:
+        """Deterministic action (actor mean) (act_dim,) in [-1, 1] for ``latent``."""
+        with torch.inference_mode():
+            feat = self.wm.features(latent.h, latent.z)
+            return self.ac.actor.mode(feat)[0].numpy().astype(np.float32)
+
+    def imagine(self, latent: Latent, n: int = DEFAULT_HORIZON,
+                first_action: Optional[np.ndarray] = None) -> Imagination:
+        """Predict n observations, rewards and the actor's actions after ``latent`` (see module doc)."""
+        first = None if first_action is None else _vector(first_action, self.act_dim,
+                                                          "first_action").clamp(-1.0, 1.0)
+        obs, reward, action = self.imagine_batch(latent.h, latent.z, n, first)
+        return Imagination(obs=obs[:, 0].numpy(), reward=reward[:, 0].numpy(),
+                           action=action[:, 0].numpy())
+
+    def imagine_batch(self, h: torch.Tensor, z: torch.Tensor, n: int,
+                      first_action: Optional[torch.Tensor] = None) -> tuple:
+        """Batched open-loop prediction: h (K, deter), z (K, Z) -> obs (n, K, O) raw,
+        reward (n, K), action (n, K, A). Deterministic (actor mean, prior argmax)."""
+        if n < 1:
+            raise ValueError(f"imagination horizon n must be >= 1, got {n}")
+        with torch.inference_mode():
+            traj = imagine_rollout(self.wm, self.ac.actor, h, z, n, mode=True,
+                                   first_action=first_action)
+            feat = traj["feat"][1:]  # (n, K, F): all predicted states decoded in one call
+            obs = symexp(self.wm.decoder(feat))
+            reward = self.wm.reward.mean(feat)
+        return obs, reward, traj["action"]
+
+    # ------------------------------------------------------------------ checkpoints
+    def modules(self) -> dict:
+        """The weight groups saved in a checkpoint."""
+        return {"world_model": self.wm, "actor": self.ac.actor, "critic": self.ac.critic}
+
+    def checkpoint_payload(self, provenance: Mapping[str, Any]) -> dict:
+        """The checkpoint dict (see :mod:`wm_monitor.agent.checkpoint`)."""
+        return {
+            "format": FORMAT,
+            "schema_version": SCHEMA_VERSION,
+            "model_config": self.cfg.to_dict(),
+            "obs_dim": self.obs_dim,
+            "act_dim": self.act_dim,
+            "layout": self.layout.to_dict(),
+            "action_scaling": self.action_scaling.to_dict(),
+            "normalisation": {"observation": "symlog", "reward": "symlog_twohot",
+                              "return": self.ac.returns.state_dict()},
+            "weights": {name: {k: v.detach().clone() for k, v in module.state_dict().items()}
+                        for name, module in self.modules().items()},
+            "provenance": dict(provenance),
+        }
+
+    def save(self, path: str | os.PathLike, provenance: Mapping[str, Any]) -> Path:
+        """Write a checkpoint atomically."""
+        return save_checkpoint(self.checkpoint_payload(provenance), path)
+
+
+class LatentFilter:
+    """Stateful posterior filter: one observation and the previous action in, latent out."""
+
+    def __init__(self, agent: Agent) -> None:
+        self.agent = agent
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the zero state; the next update is treated as an episode's first step."""
+        self._h, self._z = self.agent.wm.rssm.initial(1)
+        self._first = True
+        self.latent: Optional[Latent] = None
+
+    def update(self, obs: np.ndarray, prev_action: np.ndarray) -> Latent:
+        """Fold in x_t with a_{t-1}; returns latent_t (posterior argmax, deterministic)."""
+        agent = self.agent
+        x = _vector(obs, agent.obs_dim, "obs")
+        a = _vector(prev_action, agent.act_dim, "prev_action")
+        if self._first:
+            a = torch.zeros_like(a)
+        with torch.inference_mode():
+            rssm = agent.wm.rssm
+            h = rssm.sequence(self._h, self._z, a)
+            z, _ = rssm.posterior(h, agent.wm.embed(x), mode=True)
+        self._h, self._z, self._first = h, z, False
+        self.latent = Latent(h=h, z=z)
+        return self.latent
+
+
+def load_agent(path: str | os.PathLike, expected_layout: Optional[ObservationLayout] = None,
+               threads: Optional[int] = 1) -> Agent:
+    """Load and validate a checkpoint; raises :class:`CheckpointError` naming what is wrong.
+
+    ``expected_layout``: the layout the caller will feed (default: this code's default layout);
+    a checkpoint trained on another layout is refused. ``threads``: torch intra-op threads
+    (1 by default: the nodes share a small CPU); None leaves the setting alone.
+    """
+    from wm_monitor.observation import default_layout
+
+    if threads is not None:
+        torch.set_num_threads(threads)
+    path = Path(path)
+    data = read_checkpoint(path)
+    try:
+        cfg = ModelConfig.from_dict(data["model_config"])
+    except (ValueError, TypeError) as exc:
+        raise CheckpointError(f"{path}: bad model_config: {exc}") from None
+    try:
+        layout = ObservationLayout.from_dict(data["layout"])
+    except (LayoutError, ValueError, TypeError) as exc:
+        raise CheckpointError(f"{path}: bad layout: {exc}") from None
+    expected = expected_layout if expected_layout is not None else default_layout()
+    if layout != expected:
+        raise CheckpointError(
+            f"{path}: layout mismatch: checkpoint groups {list(layout.groups)} monitored "
+            f"{list(layout.monitored)}, expected groups {list(expected.groups)} monitored "
+            f"{list(expected.monitored)}")
+    if data["obs_dim"] != layout.size:
+        raise CheckpointError(f"{path}: obs_dim {data['obs_dim']!r} does not match the layout "
+                              f"size {layout.size}")
+    if data["act_dim"] != ACTION_SIZE:
+        raise CheckpointError(f"{path}: act_dim {data['act_dim']!r}, expected {ACTION_SIZE}")
+    try:
+        scaling = ActionScaling.from_dict(data["action_scaling"])
+    except (ValueError, TypeError) as exc:
+        raise CheckpointError(f"{path}: bad action_scaling: {exc}") from None
+    agent = Agent(cfg, layout, scaling, int(data["act_dim"]))
+    for name, module in agent.modules().items():
+        check_state_dict(path, name, module.state_dict(), data["weights"][name])
+        module.load_state_dict(data["weights"][name])
+    norm = data["normalisation"]
+    if not isinstance(norm, dict) or norm.get("observation") != "symlog" or "return" not in norm:
+        raise CheckpointError(f"{path}: normalisation must name observation 'symlog' and carry "
+                              f"'return', got {norm!r}")
+    agent.ac.returns.load_state_dict(norm["return"])
+    agent.ac.slow_critic.load_state_dict(agent.ac.critic.state_dict())
+    agent.provenance = dict(data["provenance"])
+    for module in agent.modules().values():
+        module.eval()
+    return agent

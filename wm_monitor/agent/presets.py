@@ -1,0 +1,102 @@
+"""Model hyper-parameters in one place, with named size presets.
+
+``default`` is sized like DreamerV3's smallest presets so that training fits a 2-core CPU;
+``gpu`` is a larger preset; ``tiny`` exists for CI smoke tests.
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """World model, actor and critic hyper-parameters (DreamerV3 defaults unless noted)."""
+
+    deter: int = 256  # GRU state size
+    hidden: int = 256  # MLP width
+    stoch: int = 16  # number of categorical latents
+    classes: int = 16  # classes per categorical latent
+    mlp_layers: int = 2
+    unimix: float = 0.01  # mix of the uniform distribution into every categorical
+    free_bits: float = 1.0  # nats below which the KL terms are not minimised
+    kl_dyn_scale: float = 0.5
+    kl_rep_scale: float = 0.1
+    reward_bins: int = 255
+    bin_low: float = -20.0  # bin range in symlog space
+    bin_high: float = 20.0
+    actor_min_std: float = 0.1
+    actor_max_std: float = 1.0
+    imag_horizon: int = 15
+    gamma: float = 0.985  # discount; 1 - 1/horizon of the task's interesting time scale
+    lam: float = 0.95
+    entropy_scale: float = 3e-4
+    slow_critic_fraction: float = 0.02  # EMA step of the slow critic per update
+    slow_critic_scale: float = 1.0  # weight of the slow-critic regulariser
+    return_decay: float = 0.99
+    return_low_percentile: float = 5.0
+    return_high_percentile: float = 95.0
+    return_limit: float = 1.0
+
+    @property
+    def stoch_flat(self) -> int:
+        """Size of the flattened one-hot stochastic state."""
+        return self.stoch * self.classes
+
+    @property
+    def feat_dim(self) -> int:
+        """Size of the model state fed to heads, actor and critic: [h, z]."""
+        return self.deter + self.stoch_flat
+
+    def to_dict(self) -> dict:
+        """Primitive-typed dict (checkpoint-safe)."""
+        return dataclasses.asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> "ModelConfig":
+        """Strict constructor: unknown keys raise ValueError naming them."""
+        return strict_dataclass(cls, data, "model")
+
+
+PRESETS: dict = {
+    "tiny": dict(deter=32, hidden=32, stoch=4, classes=4, mlp_layers=1, reward_bins=41),
+    "default": dict(),
+    "gpu": dict(deter=512, hidden=512, stoch=32, classes=16, mlp_layers=3),
+}
+
+
+def preset(name: str, **overrides: Any) -> ModelConfig:
+    """The named preset with ``overrides`` applied (unknown preset or key raises ValueError)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown model preset {name!r}; choose one of {sorted(PRESETS)}")
+    merged = dict(PRESETS[name])
+    merged.update(overrides)
+    return ModelConfig.from_dict(merged)
+
+
+def strict_dataclass(cls: type, data: Mapping[str, Any], section: str) -> Any:
+    """Build dataclass ``cls`` from ``data``, rejecting unknown keys and wrong basic types."""
+    if not isinstance(data, Mapping):
+        raise ValueError(f"config section {section!r} must be a mapping, got {type(data).__name__}")
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - set(fields))
+    if unknown:
+        raise ValueError(f"unknown key(s) in config section {section!r}: {unknown}; "
+                         f"known keys: {sorted(fields)}")
+    kwargs = {}
+    for key, value in data.items():
+        default = getattr(cls, key, None) if fields[key].default is not dataclasses.MISSING else None
+        if isinstance(default, bool) and not isinstance(value, bool):
+            raise ValueError(f"{section}.{key} must be a bool, got {value!r}")
+        if isinstance(default, (int, float)) and not isinstance(default, bool):
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{section}.{key} must be a number, got {value!r}")
+            value = type(default)(value) if isinstance(default, float) else value
+            if isinstance(default, int) and not isinstance(value, int):
+                raise ValueError(f"{section}.{key} must be an integer, got {value!r}")
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+__all__ = ["ModelConfig", "PRESETS", "preset", "strict_dataclass"]
