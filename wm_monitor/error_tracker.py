@@ -98,7 +98,7 @@ class TrackerConfig:
         return mask
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Normaliser:
     """Nominal statistics of the absolute early error, per (horizon row, variable) or per variable.
 
@@ -131,6 +131,14 @@ class Normaliser:
         object.__setattr__(self, "variables", names)
         object.__setattr__(self, "center", center)
         object.__setattr__(self, "scale", scale)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Normaliser):
+            return NotImplemented
+        return (self.variables == other.variables and np.array_equal(self.center, other.center)
+                and np.array_equal(self.scale, other.scale))
+
+    __hash__ = None  # type: ignore[assignment]  # equality by value of mutable-typed arrays
 
     @property
     def horizon(self) -> Optional[int]:

@@ -1,0 +1,175 @@
+"""Calibration: normaliser fit, thresholds for a false-alarm target, YAML round trip and validation."""
+import math
+import os
+import shutil
+
+import numpy as np
+import pytest
+import yaml
+
+from wm_monitor.calibration import (Calibration, CalibrationConfig, CalibrationError, calibrate_from_traces,
+                                    calibrate_thresholds, false_trip_stats, fit_normaliser, load_monitor_params,
+                                    persistent_peak, poisson_upper_bound)
+from wm_monitor.error_tracker import Decision, TrackerConfig
+
+HZ = 30.0
+NAMES = ("a", "b")
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+def nominal_errors(rng, steps=600, n=4, scales=(0.1, 5.0)):
+    """|N(0, s)| errors growing with horizon i, per variable in very different units."""
+    i = np.arange(1, n + 1)[None, :, None]
+    return np.abs(rng.normal(0.0, 1.0, (steps, n, 2))) * np.asarray(scales) * i
+
+
+def test_fit_normaliser_recovers_scales_per_horizon_and_variable():
+    rng = np.random.default_rng(1)
+    traces = [nominal_errors(rng) for _ in range(5)]
+    traces[0][:10, 0, 0] = np.nan  # missing entries are ignored
+    nz = fit_normaliser(traces, NAMES)
+    # |N(0, s)| has median 0.674 s.
+    expected = 0.6745 * np.array([0.1, 5.0])[None, :] * np.arange(1, 5)[:, None]
+    np.testing.assert_allclose(nz.center, expected, rtol=0.05)
+    assert nz.scale.shape == (4, 2) and np.all(nz.scale > 0)
+    flat = fit_normaliser(traces, NAMES, CalibrationConfig(normaliser_method="mean_std", per_horizon=False))
+    assert flat.center.shape == (2,)
+
+
+def test_fit_normaliser_names_the_variable_without_data():
+    t = np.full((50, 4, 2), np.nan)
+    t[:, :, 0] = 1.0
+    with pytest.raises(CalibrationError, match="'b'.*i=1"):
+        fit_normaliser([t], NAMES)
+    const = np.ones((50, 4, 2))  # an error that never varies: MAD 0 is floored, no division by 0
+    assert np.all(fit_normaliser([const], NAMES).scale == CalibrationConfig().min_scale)
+
+
+def test_persistent_peak_and_first_trip_with_unjudged_steps():
+    s = np.array([0.0, 5.0, 4.0, np.nan, 6.0, 1.0, 9.0])
+    assert persistent_peak(s, 1) == 9.0
+    assert persistent_peak(s, 3) == 4.0      # 5, 4, (skip), 6 -> run min 4
+    assert persistent_peak(s, 8) == -math.inf
+    st = false_trip_stats([s], threshold=3.9, persistence_steps=3, control_hz=1.0)
+    assert st.tripped_flights == 1 and st.trip_steps == (4,)
+    assert st.exposure_hours == pytest.approx(5 / 3600)  # counted up to and including the trip step
+    # Same rule as the online Decision.
+    from wm_monitor.error_tracker import DecisionConfig
+    d = Decision(DecisionConfig(3.9, 3.9, persistence_steps=3))
+    trips = [d.update(None if np.isnan(v) else float(v), now=float(k), step=k).tripped for k, v in enumerate(s)]
+    assert trips.index(True) == 4
+
+
+def test_poisson_upper_bound_known_values():
+    assert poisson_upper_bound(0, 0.95) == pytest.approx(-math.log(0.05), rel=1e-6)  # "rule of three"
+    assert poisson_upper_bound(1, 0.95) == pytest.approx(4.7439, rel=1e-4)
+
+
+def test_thresholds_meet_the_target_on_calibration_flights():
+    rng = np.random.default_rng(2)
+    flights = [rng.normal(0.0, 1.0, 900) for _ in range(20)]   # 20 x 30 s = 1/6 flight-hour
+    flights[3][400:460] = np.linspace(4.0, 8.0, 60)             # one flight with a long nominal excursion
+    cfg = CalibrationConfig(false_alarm_target_per_hour=0.0, warn_exceedance=0.01, error_exceedance=0.001)
+    th = calibrate_thresholds(flights, persistence_steps=3, control_hz=HZ, config=cfg)
+    assert th.stats.tripped_flights == 0
+    # Just at the excursion's persistent peak: the 3rd-highest of the ramp.
+    assert th.error_threshold == pytest.approx(persistent_peak(flights[3], 3))
+    assert th.error_threshold == pytest.approx(4.0 + 4.0 * 57 / 59)
+    assert th.warn_threshold == pytest.approx(np.quantile(np.concatenate(flights), 0.99))
+    assert th.stats.flight_hours == pytest.approx(20 * 900 / HZ / 3600)
+    assert th.stats.rate_upper_per_hour == pytest.approx(-math.log(0.05) / th.stats.exposure_hours, rel=1e-6)
+    assert not th.target_verified                               # 0 trips in 1/6 h cannot prove a 0 rate
+    # A lenient target keeps the quantile threshold and accepts the excursion's trip.
+    loose = calibrate_thresholds(flights, 3, HZ, CalibrationConfig(false_alarm_target_per_hour=100.0))
+    assert loose.error_threshold == pytest.approx(np.quantile(np.concatenate(flights), 0.999))
+    assert loose.stats.tripped_flights >= 1
+    assert loose.stats.rate_per_hour <= 100.0
+
+
+def test_calibrate_from_traces_end_to_end_and_yaml_round_trip(tmp_path):
+    rng = np.random.default_rng(3)
+    traces = [nominal_errors(rng, steps=300) for _ in range(6)]
+    tcfg = TrackerConfig(horizon=4, ema_alpha=0.3)
+    cal = calibrate_from_traces(traces, NAMES, seeds=list(range(10, 16)), control_hz=HZ, tracker_config=tcfg,
+                                persistence_steps=3, config=CalibrationConfig(false_alarm_target_per_hour=0.0))
+    assert cal.n_flights == 6 and cal.false_trips == 0 and cal.seeds == tuple(range(10, 16))
+    assert cal.warn_threshold <= cal.error_threshold
+    assert cal.normaliser is not None and cal.normaliser.scale.shape == (4, 2)
+    # Save into a copy of the shipped monitor.yaml: other keys survive, the node's loader reads it back.
+    path = str(tmp_path / "monitor.yaml")
+    shutil.copy(os.path.join(REPO, "config", "monitor.yaml"), path)
+    cal.save(path)
+    back = Calibration.load(path)
+    assert back.seeds == cal.seeds and back.error_threshold == cal.error_threshold
+    np.testing.assert_array_equal(back.normaliser.scale, cal.normaliser.scale)
+    params = load_monitor_params(path)
+    assert params.calibration is not None and params.normaliser is not None
+    assert params.decision.error_threshold == cal.error_threshold
+    assert params.decision.state_timeout_s == 0.2                 # untouched key kept
+    assert params.tracker.horizon == 4
+    assert params.monitored_groups == ("position", "velocity", "acceleration", "angular_velocity")
+
+
+def test_shipped_monitor_yaml_is_valid_and_uncalibrated():
+    params = load_monitor_params(os.path.join(REPO, "config", "monitor.yaml"))
+    assert params.calibration is None and params.normaliser is None
+    assert params.tracker.horizon == 16
+
+
+def _write(tmp_path, params):
+    path = str(tmp_path / "m.yaml")
+    with open(path, "w") as fh:
+        yaml.safe_dump({"monitor": {"ros__parameters": params}}, fh)
+    return path
+
+
+def _valid_params():
+    rng = np.random.default_rng(4)
+    cal = calibrate_from_traces([nominal_errors(rng, steps=100)], NAMES, seeds=[0], control_hz=HZ,
+                                tracker_config=TrackerConfig(horizon=4))
+    p = cal.to_params()
+    p["monitored_groups"] = ["position"]
+    p["decision"]["state_timeout_s"] = 0.2
+    return p
+
+
+@pytest.mark.parametrize("mutate, message", [
+    (lambda p: p["decision"].pop("error_threshold"), "decision.error_threshold"),
+    (lambda p: p["decision"].update(warn_threshold="high"), "decision.warn_threshold must be a number"),
+    (lambda p: p["calibration"].update(seeds=[1, 2]), "one seed per flight"),
+    (lambda p: p["calibration"].update(schema_version=99), "schema_version"),
+    (lambda p: p["calibration"].update(colour="red"), "unknown key.*colour"),
+    (lambda p: p["normaliser"].update(scale=[1.0, 2.0]), "normaliser.scale has 2 values"),
+    (lambda p: p["normaliser"].update(rows=3), "normaliser.center has 8 values; rows=3"),
+    (lambda p: p["score"].update(combine="median"), "combine"),
+    (lambda p: p.update(horizon=0), "horizon"),
+    (lambda p: p.update(thresholds=1), "unknown monitor parameter"),
+])
+def test_invalid_files_give_clear_errors(tmp_path, mutate, message):
+    p = _valid_params()
+    mutate(p)
+    with pytest.raises(CalibrationError, match=message):
+        load_monitor_params(_write(tmp_path, p))
+
+
+def test_dotted_parameter_names_as_rclpy_gives_them():
+    p = _valid_params()
+    flat = {}
+    for sec, val in p.items():
+        if isinstance(val, dict):
+            flat.update({f"{sec}.{k}": v for k, v in val.items()})
+        else:
+            flat[sec] = val
+    assert Calibration.from_params(flat) == Calibration.from_params(p)
+
+
+def test_missing_section_and_bad_yaml(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("monitor: [1, 2")
+    with pytest.raises(CalibrationError, match="not valid YAML"):
+        Calibration.load(str(path))
+    path.write_text("other_node: {ros__parameters: {}}\n")
+    with pytest.raises(CalibrationError, match="no 'monitor: ros__parameters:' section"):
+        Calibration.load(str(path))
+    with pytest.raises(CalibrationError, match="calibrated is false"):
+        Calibration.load(os.path.join(REPO, "config", "monitor.yaml"))
