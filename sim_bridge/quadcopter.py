@@ -76,6 +76,8 @@ class SimConfig:
     start_rpy: Tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Start attitude as roll, pitch, yaw [rad]."""
     drone_model: str = "cf2x"
+    gravity: float = 9.81
+    """Nominal gravitational acceleration [m/s^2] (PyFlyt's value; a gravity fault scales it)."""
     max_body_rate: float = math.pi
     """Limit on each commanded body rate [rad/s] (PyFlyt's QuadX envs use pi)."""
     landing_hold_s: float = 1.0
@@ -103,6 +105,7 @@ class SimConfig:
                 raise ValueError(f"SimConfig.{name}: must be 3 finite numbers, got {value!r}")
         for name in (
             "max_body_rate",
+            "gravity",
             "landing_hold_s",
             "landing_descent_rate",
             "landing_max_touchdown_speed",
@@ -215,10 +218,11 @@ class QuadcopterSim:
         # Fault state must be known before aviary.reset() builds the drone (the hook may run).
         self._applied = PhysicsEffects()
         aviary.reset()  # resetSimulation: also undoes any mass/gravity change of a fault
+        aviary.setGravity(0.0, 0.0, -self.config.gravity)  # Aviary.reset hard-codes 9.81
         aviary.set_mode(int(FlightMode.BODY_RATES_THRUST))
         self._drone: _HookedQuadX = aviary.drones[0]
         drone = self._drone
-        self._nominal_gravity = -float(aviary.getPhysicsEngineParameters()["gravityAccelerationZ"])
+        self._nominal_gravity = float(self.config.gravity)
         link_ids = range(-1, aviary.getNumJoints(drone.Id))
         self._link_mass = {i: float(aviary.getDynamicsInfo(drone.Id, i)[0]) for i in link_ids}
         self._base_inertia = np.array(aviary.getDynamicsInfo(drone.Id, -1)[2], dtype=np.float64)
