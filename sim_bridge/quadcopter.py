@@ -22,9 +22,11 @@ before ``stepSimulation``) first applies the active faults, then runs PyFlyt's m
 
 from __future__ import annotations
 
+import contextlib
 import enum
+import io
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -185,8 +187,18 @@ class QuadcopterSim:
         self.faults = faults if faults is not None else FaultSchedule()
         cfg = self.config
         # Passing our own generator (never Aviary's `seed=`) because Aviary treats seed 0 as
-        # "no seed"; reset() replaces it anyway.
-        self._aviary = Aviary(
+        # "no seed"; reset() replaces it anyway. Aviary prints a terminal escape sequence on
+        # construction; keep it out of our stdout (node logs, benchmark output).
+        with contextlib.redirect_stdout(io.StringIO()):
+            self._aviary = self._make_aviary()
+        self._aviary_steps_per_step = cfg.inner_control_hz // cfg.control_hz
+        self._state: Optional[VehicleState] = None
+        self._active: List[str] = []
+        self.reset()
+
+    def _make_aviary(self) -> Aviary:
+        cfg = self.config
+        return Aviary(
             start_pos=np.array([cfg.start_position], dtype=np.float64),
             start_orn=np.array([cfg.start_rpy], dtype=np.float64),
             drone_type=_DRONE_TYPE,
@@ -200,10 +212,6 @@ class QuadcopterSim:
             physics_hz=cfg.physics_hz,
             np_random=np.random.default_rng(cfg.seed),
         )
-        self._aviary_steps_per_step = cfg.inner_control_hz // cfg.control_hz
-        self._state: Optional[VehicleState] = None
-        self._active: List[str] = []
-        self.reset()
 
     # ------------------------------------------------------------------ lifecycle
 
