@@ -62,7 +62,7 @@ def test_actions_bounded_and_smooth_in_the_error():
 
 
 def test_noise_is_reproducible_and_bounded():
-    params = ControllerParams(noise_std=0.2)
+    params = ControllerParams(noise_std=0.2, thrust_noise_std=0.05)
     runs = []
     for _ in range(2):
         ctrl = ScriptedController(SCALING, params, seed=3)

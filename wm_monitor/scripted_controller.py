@@ -50,11 +50,15 @@ class ControllerParams:
         k_att: attitude error (rad) -> roll/pitch rate gain.
         k_yaw: yaw error (rad) -> yaw rate gain.
         rate_limit_fraction: commanded rates saturate smoothly at this fraction of max_body_rate.
-        hover_thrust: normalised thrust command that holds altitude (measured on the cf2x sim).
+        hover_thrust: normalised thrust command that holds altitude (the cf2x sim's nominal value;
+            ``make_controller`` takes it from the sim).
         gravity: m/s^2.
         control_hz: control rate (for the integral).
-        noise_std: std of the exploration noise added to the normalised action (0: deterministic).
-        noise_correlation: AR(1) coefficient of that noise per step (0: white, towards 1: smooth).
+        noise_std: std of the exploration noise added to the normalised rate actions (0: none).
+        thrust_noise_std: std of the noise on the normalised thrust action (0: none). Separate and
+            much smaller: thrust goes with throttle^2 and hover is ~0.3 of full throttle, so 0.2 on
+            the action (0.1 on throttle) would be +-70 % of the weight.
+        noise_correlation: AR(1) coefficient of the noise per step (0: white, towards 1: smooth).
     """
 
     kp_pos_xy: float = 1.6
@@ -75,6 +79,7 @@ class ControllerParams:
     gravity: float = 9.81
     control_hz: float = 30.0
     noise_std: float = 0.0
+    thrust_noise_std: float = 0.0
     noise_correlation: float = 0.8
 
     def __post_init__(self) -> None:
@@ -212,22 +217,32 @@ class ScriptedController:
         return np.array([rates[0], rates[1], rates[2], thrust])
 
     def act(self, obs: Sequence[float]) -> np.ndarray:
-        """Normalised action in [-1, 1]^4 for ``obs`` (with exploration noise if ``noise_std`` > 0)."""
+        """Normalised action in [-1, 1]^4 for ``obs`` (plus exploration noise if its std is > 0)."""
         action = self.scaling.to_action(self.command(obs))
         p = self.params
-        if p.noise_std > 0.0:
-            # AR(1) noise with stationary std noise_std: smooth, diverse demonstrations.
-            innovation = self._rng.normal(0.0, p.noise_std, ACTION_SIZE)
+        if p.noise_std > 0.0 or p.thrust_noise_std > 0.0:
+            # AR(1) noise with stationary std noise_std (rates) / thrust_noise_std (thrust): smooth,
+            # diverse demonstrations.
+            std = np.array([p.noise_std, p.noise_std, p.noise_std, p.thrust_noise_std])
+            innovation = self._rng.normal(0.0, 1.0, ACTION_SIZE) * std
             self._noise = (p.noise_correlation * self._noise
                            + math.sqrt(1.0 - p.noise_correlation ** 2) * innovation)
             action = np.clip(action + self._noise, -1.0, 1.0)
         return action
 
 
-def make_controller(env: Any, params: Optional[ControllerParams] = None, seed: Optional[int] = None) -> ScriptedController:
-    """A controller matched to a ``FlightEnv`` (its scaling, layout and control rate)."""
+def make_controller(
+    env: Any,
+    params: Optional[ControllerParams] = None,
+    seed: Optional[int] = None,
+    hover_from_sim: bool = True,
+) -> ScriptedController:
+    """A controller matched to a ``FlightEnv``: its scaling, layout and control rate, and (when
+    ``hover_from_sim``) the sim's nominal ``hover_thrust`` instead of ``params.hover_thrust``."""
     base = params if params is not None else ControllerParams()
     base = dataclasses.replace(base, control_hz=float(env.sim_config.control_hz))
+    if hover_from_sim:
+        base = dataclasses.replace(base, hover_thrust=float(env.sim.hover_thrust))
     return ScriptedController(env.scaling, params=base, layout=env.layout, seed=seed)
 
 
@@ -282,15 +297,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser = argparse.ArgumentParser(description=main.__doc__)
     parser.add_argument("--seeds", type=int, default=20, help="number of seeds (0..N-1)")
     parser.add_argument("--episode-seconds", type=float, default=60.0)
-    parser.add_argument("--noise-std", type=float, default=0.0, help="exploration noise std")
+    parser.add_argument("--noise-std", type=float, default=0.0, help="exploration noise std, rates")
+    parser.add_argument("--thrust-noise-std", type=float, default=0.0, help="exploration noise std, thrust")
     args = parser.parse_args(argv)
-    params = ControllerParams(noise_std=args.noise_std)
+    params = ControllerParams(noise_std=args.noise_std, thrust_noise_std=args.thrust_noise_std)
     report = evaluate_completion(range(args.seeds), args.episode_seconds, params)
     for seed, done, corners, reason in zip(report.seeds, report.completed, report.corners_reached,
                                            report.termination_reasons):
         print(f"seed {seed:3d}: completed={done} corners={corners} termination={reason}")
     print(f"completion rate: {report.completion_rate:.3f} over {len(report.seeds)} episodes of "
-          f"{report.episode_seconds:g} s (noise_std={args.noise_std:g})")
+          f"{report.episode_seconds:g} s (noise_std={args.noise_std:g}, "
+          f"thrust_noise_std={args.thrust_noise_std:g})")
     return 0
 
 
