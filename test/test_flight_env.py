@@ -69,3 +69,19 @@ def test_same_seed_same_episode(env):
     ctrl.reset()
     b = rollout(env, ctrl, seed=4, max_steps=10)
     np.testing.assert_array_equal(a.obs, b.obs)
+
+
+def test_fault_active_flags_follow_the_schedule():
+    from sim_bridge.faults import FaultSchedule
+
+    # Active in [0.5, 0.6) s: control steps ending at 16/30 .. 18/30 s overlap it (half-open window).
+    faults = FaultSchedule.from_config([{"type": "push", "start": 0.5, "duration": 0.1, "delta_v": [0.5, 0.0, 0.0]}])
+    env = FlightEnv(faults=faults, episode_seconds=1.0)
+    try:
+        ctrl = make_controller(env)
+        result = rollout(env, ctrl, seed=0)
+        active = np.flatnonzero(result.fault_active)
+        assert active.size >= 3 and active[0] >= 14 and active[-1] <= 18, active
+        assert result.termination_reason is None
+    finally:
+        env.close()
