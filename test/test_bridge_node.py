@@ -1,0 +1,185 @@
+"""sim_bridge through DDS: the node runs as its own process (found via the ament index after the
+colcon build) and a separate rclpy node in this test process drives it."""
+import time
+from typing import Callable, List, Optional
+
+import numpy as np
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Bool
+
+from sim_bridge.quadcopter import QuadcopterSim, SimConfig
+from wm_monitor import ros_common as rc
+from wm_monitor.launching import start_node
+
+STARTUP_S = 20.0  # node start (python imports, pybullet) on a loaded 2-core machine
+STEPS = 30
+GRAVITY = (0.0, 0.0, -9.81)
+
+
+class Driver:
+    """Test-side node: records what the bridge publishes and answers odometry with commands."""
+
+    def __init__(self, context) -> None:
+        self.node = Node("bridge_test_driver", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.odom: List[Odometry] = []
+        self.imu: List[Imu] = []
+        self.faults: List[DiagnosticArray] = []
+        self.landed: List[bool] = []
+        self.bridge_diag: List[dict] = []
+        self.policy: Optional[Callable[[Odometry], Optional[np.ndarray]]] = None
+        n = self.node
+        self.command_pub = n.create_publisher(rc.TwistStamped, rc.COMMAND_TOPIC, rc.STREAM_QOS)
+        self.stop_pub = n.create_publisher(Bool, rc.EMERGENCY_STOP_TOPIC, rc.EMERGENCY_STOP_QOS)
+        n.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_QOS)
+        n.create_subscription(Imu, rc.IMU_TOPIC, self.imu.append, rc.STATE_QOS)
+        n.create_subscription(DiagnosticArray, rc.FAULT_STATE_TOPIC, self.faults.append, rc.STREAM_QOS)
+        n.create_subscription(Bool, rc.LANDED_TOPIC, lambda m: self.landed.append(m.data), rc.LATCHED_QOS)
+        n.create_subscription(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, self._on_diag, rc.DIAGNOSTICS_QOS)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        self.odom.append(msg)
+        if self.policy is not None:
+            command = self.policy(msg)
+            if command is not None:
+                self.send(command, msg.header.stamp)
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name == "sim_bridge: commands":
+                self.bridge_diag.append({kv.key: kv.value for kv in status.values})
+
+    def send(self, command, stamp) -> None:
+        self.command_pub.publish(rc.command_to_twist(command, stamp))
+
+    def send_raw(self, msg) -> None:
+        self.command_pub.publish(msg)
+
+    def spin_until(self, condition: Callable[[], bool], timeout_s: float, what: str) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"timed out after {timeout_s} s waiting for {what}")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def spin_for(self, seconds: float) -> None:
+        deadline = time.monotonic() + seconds
+        while time.monotonic() < deadline:
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def counter(self, key: str) -> int:
+        return int(self.bridge_diag[-1][key]) if self.bridge_diag else 0
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def driver(rclpy_context):
+    d = Driver(rclpy_context)
+    yield d
+    d.close()
+
+
+def bridge(ros_env, **parameters):
+    params = {"diagnostics_period_s": 0.2, **parameters}
+    return start_node("sim_bridge", env=ros_env, parameters=params)
+
+
+def local_trajectory(commands) -> List:
+    """The same flight in the pure sim, for a bit-exact comparison through DDS."""
+    with QuadcopterSim(SimConfig(seed=0)) as sim:
+        return [sim.state] + [sim.step(c) for c in commands]
+
+
+def test_lock_step_flight_matches_the_pure_sim_and_bad_commands_are_rejected(ros_env, driver):
+    with QuadcopterSim(SimConfig(seed=0)) as sim:
+        hover = sim.hover_thrust
+    rng = np.random.default_rng(1)
+    commands = [np.array([*rng.uniform(-0.3, 0.3, 3), hover + rng.uniform(-0.02, 0.02)]) for _ in range(STEPS)]
+    driver.policy = lambda msg: commands[len(driver.odom) - 1] if len(driver.odom) <= STEPS else None
+
+    proc = bridge(ros_env, seed=0, command_timeout_s=0.0)  # pure lock-step: no timeouts
+    try:
+        driver.spin_until(lambda: len(driver.odom) > STEPS and len(driver.imu) > STEPS,
+                          STARTUP_S, f"{STEPS + 1} states")
+
+        # Deterministic through DDS: the node's trajectory is the pure sim's, step for step.
+        expected = local_trajectory(commands)
+        for k, (odom, imu, state) in enumerate(zip(driver.odom, driver.imu, expected)):
+            assert rc.stamp_to_nanoseconds(odom.header.stamp) == round(k * 1e9 / 30)
+            assert (odom.header.frame_id, odom.child_frame_id, imu.header.frame_id) == ("odom", "base_link", "base_link")
+            got = rc.state_from_messages(odom, imu, GRAVITY)
+            for name in ("position", "orientation", "linear_velocity", "angular_velocity", "specific_force"):
+                np.testing.assert_allclose(getattr(got, name), getattr(state, name), atol=1e-9, err_msg=f"{name} step {k}")
+            np.testing.assert_allclose(got.linear_acceleration, state.linear_acceleration, atol=1e-6)
+        assert not driver.odom[-1].pose.pose.position.z < 0.5, "hover-ish commands should keep it up"
+        assert driver.faults[-1].status[0].message == "none"
+        assert driver.landed == [False]
+
+        # A non-finite and an out-of-range command for the awaited step: rejected, counted, no step.
+        last = driver.odom[-1].header.stamp
+        bad = rc.command_to_twist([0.0, 0.0, 0.0, hover], last)
+        bad.twist.angular.x = float("nan")
+        driver.send_raw(bad)
+        driver.send([0.0, 0.0, 0.0, 1.5], last)
+        driver.spin_until(lambda: driver.counter("rejected") == 2, 5.0, "2 rejected commands in diagnostics")
+        assert len(driver.odom) == STEPS + 1, "a rejected command must not step the sim"
+        log = proc.read_log()
+        assert "rejected command #1" in log and "twist.angular.x is not finite" in log
+
+        # A valid answer still steps; then silence: the timeout is off, so the sim waits.
+        driver.send([0.0, 0.0, 0.0, hover], last)
+        driver.spin_until(lambda: len(driver.odom) == STEPS + 2, 5.0, "the step after the rejections")
+        driver.spin_for(0.5)
+        assert len(driver.odom) == STEPS + 2
+        assert driver.counter("accepted") == STEPS + 1 and driver.counter("timeouts") == 0
+    finally:
+        proc.stop()
+    assert proc.returncode == 0, proc.read_log()[-3000:]
+
+
+def test_dead_policy_times_out_to_hover(ros_env, driver):
+    driver.policy = lambda msg: [0.0, 0.0, 0.0, 0.3] if len(driver.odom) == 1 else None  # answers once
+    proc = bridge(ros_env, command_timeout_s=0.05)
+    try:
+        driver.spin_until(lambda: driver.counter("timeouts") >= 5, STARTUP_S, "5 timeouts")
+        assert len(driver.odom) >= 6
+        assert "no command for 0.05 s" in proc.read_log()
+    finally:
+        proc.stop()
+
+
+def test_emergency_stop_published_before_the_bridge_starts_lands_it(ros_env, driver):
+    # Latched stop first; nobody is listening yet.
+    driver.stop_pub.publish(Bool(data=True))
+    driver.spin_for(0.2)
+    # A hostile policy: full thrust. It stays silent on the first state, so in lock-step the sim
+    # only moves on if the stop arrived; every later state it answers comes after the stop, and the
+    # vehicle would climb if those commands were not ignored.
+    driver.policy = lambda msg: [0.0, 0.0, 0.0, 1.0] if rc.stamp_to_nanoseconds(msg.header.stamp) > 0 else None
+    proc = bridge(ros_env, real_time_factor=20.0)
+    try:
+        driver.spin_until(lambda: True in driver.landed, STARTUP_S + 10, "/sim/landed true")
+        driver.spin_for(0.3)
+        z = [o.pose.pose.position.z for o in driver.odom]
+        assert max(z) < 1.05 and z[-1] < 0.1, f"start 1.0 m, max {max(z):.3f}, final {z[-1]:.3f}"
+        summary = {kv.key: kv.value for kv in driver.faults[-1].status[0].values}
+        assert summary["landing_phase"] == "landed"
+        assert not any(kv.value == "true" for f in driver.faults for kv in f.status[0].values
+                       if kv.key == "collided")
+        log = proc.read_log()
+        assert "EMERGENCY STOP received at sim time 0.000 s" in log
+        assert "landed safely" in log
+        driver.spin_until(lambda: driver.counter("ignored_after_stop") > 0, 3.0, "ignored commands counted")
+        assert driver.counter("accepted") == 0
+    finally:
+        proc.stop()
+    assert proc.returncode == 0, proc.read_log()[-3000:]
