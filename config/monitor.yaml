@@ -12,6 +12,7 @@ monitor:
       ema_alpha: 0.3
       combine: mean
       min_predictions: 1
+      warmup_steps: 16
     decision:
       warn_threshold: 0.3
       error_threshold: 0.5

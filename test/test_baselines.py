@@ -38,9 +38,9 @@ def test_paper_horizon_detector_is_known_n_steps_late():
 
 def test_one_step_detector_sees_only_the_first_prediction():
     err = np.array([0.0, 3.0, 3.0, 3.0])          # i = 1 perfect, later horizons wrong
-    one = run_detector(one_step_detector([0, 1], config=TrackerConfig(horizon=N, ema_alpha=1.0)),
+    one = run_detector(one_step_detector([0, 1], config=TrackerConfig(horizon=N, ema_alpha=1.0, warmup_steps=0)),
                        ramp_flight(10, err))
-    ours = run_detector(EarlyScoreDetector([0, 1], config=TrackerConfig(horizon=N, ema_alpha=1.0)),
+    ours = run_detector(EarlyScoreDetector([0, 1], config=TrackerConfig(horizon=N, ema_alpha=1.0, warmup_steps=0)),
                         ramp_flight(10, err))
     np.testing.assert_allclose(one[1:], 0.0)
     assert np.all(ours[N:] == pytest.approx(2.25 / 2))  # mean(0, 3, 3, 3) on one of 2 variables

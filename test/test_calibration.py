@@ -173,3 +173,30 @@ def test_missing_section_and_bad_yaml(tmp_path):
         Calibration.load(str(path))
     with pytest.raises(CalibrationError, match="calibrated is false"):
         Calibration.load(os.path.join(REPO, "config", "monitor.yaml"))
+
+
+def test_calibration_gives_the_configs_it_was_made_for():
+    rng = np.random.default_rng(5)
+    tcfg = TrackerConfig(horizon=4, ema_alpha=0.2, combine="max")
+    cal = calibrate_from_traces([nominal_errors(rng, steps=200)], NAMES, seeds=[7], control_hz=HZ,
+                                tracker_config=tcfg, persistence_steps=4)
+    dc = cal.decision_config(state_timeout_s=0.5)
+    assert (dc.error_threshold, dc.persistence_steps, dc.state_timeout_s) == (cal.error_threshold, 4, 0.5)
+    assert cal.tracker_config() == TrackerConfig(horizon=4, ema_alpha=0.2, combine="max")
+    with pytest.raises(CalibrationError, match="seeds has 2 entries for 1 flights"):
+        calibrate_from_traces([nominal_errors(rng, steps=50)], NAMES, seeds=[1, 2], control_hz=HZ,
+                              tracker_config=tcfg)
+
+
+def test_warmup_steps_are_left_out_of_the_normaliser_and_thresholds():
+    rng = np.random.default_rng(6)
+    traces = [nominal_errors(rng, steps=300) for _ in range(3)]
+    for t in traces:
+        t[:5] = 1000.0  # take-off transient inside the warm-up
+    tcfg = TrackerConfig(horizon=4, warmup_steps=5)
+    cal = calibrate_from_traces(traces, NAMES, seeds=[0, 1, 2], control_hz=HZ, tracker_config=tcfg)
+    clean = calibrate_from_traces([t[5:] for t in traces], NAMES, seeds=[0, 1, 2], control_hz=HZ,
+                                  tracker_config=TrackerConfig(horizon=4, warmup_steps=0))
+    assert cal.normaliser == clean.normaliser
+    assert cal.error_threshold == pytest.approx(clean.error_threshold)
+    assert Calibration.from_params(cal.to_params() | {"monitored_groups": ["x"]}).warmup_steps == 5

@@ -24,6 +24,7 @@ def perfect_prediction(t: int, offset: np.ndarray = np.zeros(D)) -> np.ndarray:
 
 
 def make(**kw) -> ErrorTracker:
+    kw.setdefault("warmup_steps", 0)
     return ErrorTracker(IDX, NAMES, TrackerConfig(horizon=N, ema_alpha=kw.pop("alpha", 1.0), **kw))
 
 
@@ -194,7 +195,8 @@ CFG = DecisionConfig(warn_threshold=1.0, error_threshold=2.0, persistence_steps=
 def test_decision_persistence_and_latch():
     d = Decision(CFG)
     assert d.poll(0.0).state is MonitorState.STALE  # before any state: cannot judge
-    states = [d.update(s, now=0.033 * k, step=k).state for k, s in enumerate([0.5, 1.5, 2.5, 2.5, 0.1, 2.5, 2.5, 2.5, 0.0])]
+    scores = [0.5, 1.5, 2.5, 2.5, 0.1, 2.5, 2.5, 2.5, 0.0]
+    states = [d.update(s, now=0.033 * k, step=k).state for k, s in enumerate(scores)]
     assert states == [MonitorState.OK, MonitorState.WARN, MonitorState.WARN, MonitorState.WARN, MonitorState.OK,
                       MonitorState.WARN, MonitorState.WARN, MonitorState.ERROR, MonitorState.ERROR]
     v = d.poll(100.0)
@@ -254,3 +256,35 @@ def test_fault_fires_within_a_few_steps_while_paper_score_waits_n_steps():
         tr.add_prediction(t, perfect_prediction(t))  # the model never learns of the fault
     assert first_early == F
     assert first_horizon_arrival == F - 1 + N
+
+
+def test_per_horizon_normaliser_online():
+    """Cell (i, var) statistics: an error equal to each cell's center + scale scores 1 everywhere."""
+    center = np.arange(N * 3, dtype=float).reshape(N, 3) * 0.1
+    scale = np.full((N, 3), 0.5)
+    tr = ErrorTracker(IDX, NAMES, TrackerConfig(horizon=N, ema_alpha=1.0, warmup_steps=0),
+                      Normaliser(tuple(NAMES), center, scale))
+    for t in range(10):
+        upd = tr.add_observation(t, truth(t))
+        if t >= N:
+            assert upd.score == pytest.approx(1.0)
+            np.testing.assert_allclose(upd.per_variable_score, 1.0)
+        pred = np.stack([truth(t + i) for i in range(1, N + 1)])
+        pred[:, IDX] += center + scale   # error at horizon i on variable j is center[i-1, j] + scale
+        tr.add_prediction(t, pred)
+    assert tr.counters.as_dict()["observations"] == 10
+
+
+def test_warmup_steps_are_not_judged_online_or_offline():
+    tr = make(warmup_steps=3, alpha=0.5)
+    ups = []
+    for t in range(5, 12):  # a flight whose steps start at 5
+        ups.append(tr.add_observation(t, truth(t) + 1.0))
+        tr.add_prediction(t, perfect_prediction(t))
+    assert [u.score is None for u in ups] == [True, True, True, False, False, False, False]
+    assert np.isfinite(ups[1].abs_errors[0]).all()   # errors still computed during warm-up
+    assert tr.counters.warmup_steps == 3
+    raw, smoothed = score_error_trace(np.stack([u.abs_errors for u in ups]), Normaliser.identity(NAMES),
+                                      tr.config, steps=np.arange(5, 12))
+    np.testing.assert_allclose(smoothed[3:], [u.smoothed for u in ups[3:]])
+    assert np.isnan(raw[:3]).all()

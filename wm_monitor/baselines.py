@@ -17,9 +17,10 @@ the score (NaN when the detector cannot judge that step).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass, fields
-from typing import Any, Dict, Iterable, List, Mapping, Optional, Sequence, Tuple
+from typing import Any, Iterable, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 import yaml
@@ -28,7 +29,7 @@ from wm_monitor.error_tracker import (DecisionConfig, ErrorTracker, ExponentialS
                                       StepUpdate, TrackerConfig)
 
 QUATERNION_SIZE = 4
-# One trip needs the condition to hold over trigger_time: k samples span (k - 1) intervals.
+# Rounding guard: 0.3 s * 30 Hz is 9.000000000000002 in floating point, and must give 9 intervals.
 _TIME_EPS = 1e-9
 
 
@@ -80,8 +81,7 @@ def one_step_detector(monitored_indices: Sequence[int], names: Optional[Sequence
                       config: TrackerConfig = TrackerConfig(),
                       normaliser: Optional[Normaliser] = None) -> EarlyScoreDetector:
     """Baseline (b): only the prediction made one step before enters the score."""
-    cfg = TrackerConfig(horizon=config.horizon, ema_alpha=config.ema_alpha, combine=config.combine,
-                        min_predictions=1, early_horizons=(1,))
+    cfg = dataclasses.replace(config, min_predictions=1, early_horizons=(1,))
     det = EarlyScoreDetector(monitored_indices, names, cfg, normaliser)
     det.name = "one_step"
     return det
@@ -135,20 +135,23 @@ class LinearDynamicsModel:
     @classmethod
     def fit(cls, episodes: Iterable[Tuple[np.ndarray, np.ndarray]], rcond: Optional[float] = None
             ) -> "LinearDynamicsModel":
-        """Fit on episodes of (obs (T, D), actions (T, A)); action t is taken after obs t.
+        """Fit on episodes of (obs, actions); action t is taken after obs t.
 
-        Transitions with any non-finite value are dropped. Raises ValueError when fewer
-        transitions than unknowns per output remain.
+        obs is (T + 1, D) with actions (T, A) (flight_env.Rollout) or both T long (the last action
+        is then unused). Transitions with any non-finite value are dropped. Raises ValueError when
+        fewer transitions than unknowns per output remain.
         """
         feats: List[np.ndarray] = []
         targets: List[np.ndarray] = []
         for k, (obs, act) in enumerate(episodes):
             obs, act = np.asarray(obs, float), np.asarray(act, float)
-            if obs.ndim != 2 or act.ndim != 2 or obs.shape[0] != act.shape[0]:
-                raise ValueError(f"episode {k}: obs {obs.shape} and actions {act.shape} must be (T, D), (T, A)")
+            if obs.ndim != 2 or act.ndim != 2 or obs.shape[0] - act.shape[0] not in (0, 1):
+                raise ValueError(
+                    f"episode {k}: obs {obs.shape} and actions {act.shape} must be (T + 1 or T, D), (T, A)")
             if obs.shape[0] < 2:
                 continue
-            phi = np.hstack([obs[:-1], act[:-1], np.ones((obs.shape[0] - 1, 1))])
+            steps = obs.shape[0] - 1
+            phi = np.hstack([obs[:-1], act[:steps], np.ones((steps, 1))])
             feats.append(phi)
             targets.append(obs[1:])
         if not feats:

@@ -288,6 +288,7 @@ class Calibration:
     target_verified: bool
     score: str = "early"
     normaliser: Optional[Normaliser] = None
+    warmup_steps: int = 0
     schema_version: int = SCHEMA_VERSION
 
     def __post_init__(self) -> None:
@@ -318,7 +319,8 @@ class Calibration:
 
     def tracker_config(self, **overrides: Any) -> TrackerConfig:
         """The TrackerConfig (horizon, smoothing, combine) the scores were computed with."""
-        kwargs = dict(horizon=self.horizon, ema_alpha=self.ema_alpha, combine=self.combine)
+        kwargs = dict(horizon=self.horizon, ema_alpha=self.ema_alpha, combine=self.combine,
+                      warmup_steps=self.warmup_steps)
         kwargs.update(overrides)
         return TrackerConfig(**kwargs)
 
@@ -327,7 +329,8 @@ class Calibration:
         """Nested dict of the parameters it sets under ``monitor.ros__parameters``."""
         params: Dict[str, Any] = {
             "horizon": self.horizon,
-            "score": {"ema_alpha": float(self.ema_alpha), "combine": self.combine},
+            "score": {"ema_alpha": float(self.ema_alpha), "combine": self.combine,
+                      "warmup_steps": int(self.warmup_steps)},
             "decision": {"warn_threshold": float(self.warn_threshold),
                          "error_threshold": float(self.error_threshold),
                          "persistence_steps": int(self.persistence_steps)},
@@ -379,6 +382,7 @@ class Calibration:
             persistence_steps=_get(dec, "decision", "persistence_steps", int),
             ema_alpha=_get(sc, "score", "ema_alpha", float),
             combine=_get(sc, "score", "combine", str),
+            warmup_steps=_get(sc, "score", "warmup_steps", int),
             horizon=_get(p, "", "horizon", int),
             control_hz=_get(cal, "calibration", "control_hz", float),
             false_alarm_target_per_hour=_get(cal, "calibration", "false_alarm_target_per_hour", float),
@@ -440,17 +444,28 @@ class Calibration:
 def calibrate_from_traces(error_traces: Sequence[np.ndarray], variables: Sequence[str], seeds: Sequence[int],
                           control_hz: float, tracker_config: TrackerConfig = TrackerConfig(),
                           persistence_steps: int = 3,
-                          config: CalibrationConfig = CalibrationConfig()) -> Calibration:
+                          config: CalibrationConfig = CalibrationConfig(),
+                          step_traces: Optional[Sequence[np.ndarray]] = None) -> Calibration:
     """Calibrate the early score from nominal flights.
 
     error_traces: per flight, (T, n, m) StepUpdate.abs_errors recorded with any normaliser (the
-    raw errors do not depend on it). seeds: one per flight. Fits the normaliser, re-scores every
-    flight with it exactly as online (score_error_trace), and chooses the thresholds.
+    raw errors do not depend on it). seeds: one per flight. step_traces: per flight, the states'
+    step numbers (StepUpdate.step; default 0..T-1). Fits the normaliser on the judged steps (after
+    the warm-up), re-scores every flight with it exactly as online (score_error_trace), and
+    chooses the thresholds.
     """
     if len(seeds) != len(error_traces):
         raise CalibrationError(f"seeds has {len(seeds)} entries for {len(error_traces)} flights")
-    normaliser = fit_normaliser(error_traces, variables, config)
-    scores = [score_error_trace(t, normaliser, tracker_config)[1] for t in error_traces]
+    steps = list(step_traces) if step_traces is not None else [None] * len(error_traces)
+    if len(steps) != len(error_traces):
+        raise CalibrationError(f"step_traces has {len(steps)} entries for {len(error_traces)} flights")
+    judged = []
+    for t, st in zip(error_traces, steps):
+        t = np.asarray(t, dtype=np.float64)
+        st_arr = np.arange(t.shape[0]) if st is None else np.asarray(st)
+        judged.append(t[st_arr - st_arr[0] >= tracker_config.warmup_steps] if t.shape[0] else t)
+    normaliser = fit_normaliser(judged, variables, config)
+    scores = [score_error_trace(t, normaliser, tracker_config, st)[1] for t, st in zip(error_traces, steps)]
     th = calibrate_thresholds(scores, persistence_steps, control_hz, config)
     return calibration_record(th, config, tracker_config, control_hz, seeds, "early", normaliser)
 
@@ -464,6 +479,7 @@ def calibration_record(th: ThresholdResult, config: CalibrationConfig, tracker_c
         warn_threshold=th.warn_threshold, error_threshold=th.error_threshold,
         persistence_steps=th.persistence_steps, ema_alpha=tracker_config.ema_alpha,
         combine=tracker_config.combine, horizon=tracker_config.horizon, control_hz=float(control_hz),
+        warmup_steps=tracker_config.warmup_steps,
         false_alarm_target_per_hour=config.false_alarm_target_per_hour,
         warn_exceedance=config.warn_exceedance, error_exceedance=config.error_exceedance,
         n_flights=st.flights, flight_hours=st.flight_hours, seeds=tuple(int(s) for s in seeds),
@@ -474,7 +490,7 @@ def calibration_record(th: ThresholdResult, config: CalibrationConfig, tracker_c
 
 # ====================================================================== monitor.yaml
 MONITOR_KEYS = {"horizon", "monitored_groups", "score", "decision", "calibration", "normaliser"}
-SCORE_KEYS = {"ema_alpha", "combine", "min_predictions"}
+SCORE_KEYS = {"ema_alpha", "combine", "min_predictions", "warmup_steps"}
 DECISION_KEYS = {"warn_threshold", "error_threshold", "persistence_steps", "state_timeout_s", "latch"}
 
 
@@ -508,7 +524,8 @@ def monitor_params_from_dict(params: Mapping[str, Any], strict: bool = True) -> 
         tracker = TrackerConfig(
             horizon=_get(p, "", "horizon", int), ema_alpha=_get(sc, "score", "ema_alpha", float),
             combine=_get(sc, "score", "combine", str),
-            min_predictions=_get(sc, "score", "min_predictions", int, default=1))
+            min_predictions=_get(sc, "score", "min_predictions", int, default=1),
+            warmup_steps=_get(sc, "score", "warmup_steps", int, default=TrackerConfig().warmup_steps))
         decision = DecisionConfig(
             warn_threshold=_get(dec, "decision", "warn_threshold", float),
             error_threshold=_get(dec, "decision", "error_threshold", float),

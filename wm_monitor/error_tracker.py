@@ -61,6 +61,9 @@ class TrackerConfig:
     min_predictions: fewest predictions that must cover a state for it to be judged (else STALE).
     early_horizons: which i (1-based) enter the early score; None = all 1..n. (1,) is the one-step
         baseline.
+    warmup_steps: states after the first one (of a flight, or after reset) that are not judged: the
+        start of a flight (take-off, a filter's recurrent state settling) is not what nominal
+        statistics describe, and judging it gave false trips at step 1 on sim flights.
     """
 
     horizon: int = 16
@@ -68,6 +71,7 @@ class TrackerConfig:
     combine: str = "mean"
     min_predictions: int = 1
     early_horizons: Optional[Tuple[int, ...]] = None
+    warmup_steps: int = 16
 
     def __post_init__(self) -> None:
         if not isinstance(self.horizon, int) or self.horizon < 1:
@@ -79,6 +83,8 @@ class TrackerConfig:
         if not isinstance(self.min_predictions, int) or not (1 <= self.min_predictions <= self.horizon):
             raise ValueError(
                 f"min_predictions must be an int in [1, horizon={self.horizon}], got {self.min_predictions!r}")
+        if isinstance(self.warmup_steps, bool) or not isinstance(self.warmup_steps, int) or self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be an int >= 0, got {self.warmup_steps!r}")
         if self.early_horizons is not None:
             hs = tuple(int(h) for h in self.early_horizons)
             if not hs or any(h < 1 or h > self.horizon for h in hs) or len(set(hs)) != len(hs):
@@ -275,6 +281,7 @@ class TrackerCounters:
     nonfinite_prediction_values: int = 0
     nonfinite_reward_values: int = 0
     empty_horizon_errors: int = 0
+    warmup_steps: int = 0
 
     def as_dict(self) -> Dict[str, int]:
         return dict(self.__dict__)
@@ -346,6 +353,7 @@ class ErrorTracker:
         self._pending: Dict[int, _Pending] = {}
         self._obs_ring: Dict[int, Tuple[np.ndarray, Optional[float]]] = {}
         self._last_obs_step: Optional[int] = None
+        self._first_obs_step: Optional[int] = None
         self._obs_dim: Optional[int] = None
         self._emitted_on_evict: List[HorizonError] = []  # finalised by eviction, reported with the next state
         self._smoother.reset()
@@ -457,6 +465,8 @@ class ErrorTracker:
         if last is not None and step > last + 1:
             self.counters.missed_steps += step - last - 1
         self._last_obs_step = step
+        if self._first_obs_step is None:
+            self._first_obs_step = step
         self._store_obs(step, x, r)
 
         abs_err = nan_nm.copy()
@@ -469,11 +479,12 @@ class ErrorTracker:
                     rew_errs.append(abs(float(entry.reward[i - 1]) - r))
                 self._accumulate(b, entry, step, x, r)
         score, per_var_score, used = early_score(abs_err, self.normaliser, self.config)
-        if score is None:
+        if step - self._first_obs_step < self.config.warmup_steps:
+            score = None  # warming up: errors are computed and returned, but not judged
+            self.counters.warmup_steps += 1
+        elif score is None:
             self.counters.uncovered_steps += 1
-            smoothed = None
-        else:
-            smoothed = self._smoother.update(score)
+        smoothed = None if score is None else self._smoother.update(score)
         horizon: List[HorizonError] = list(self._emitted_on_evict)
         self._emitted_on_evict = []
         for b in sorted(b for b in self._pending if b + n <= step):
@@ -633,19 +644,25 @@ class Decision:
         return v
 
 
-def score_error_trace(abs_errors: np.ndarray, normaliser: Normaliser, config: TrackerConfig) -> Tuple[
-        np.ndarray, np.ndarray]:
+def score_error_trace(abs_errors: np.ndarray, normaliser: Normaliser, config: TrackerConfig,
+                      steps: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
     """Offline re-scoring of recorded early errors, identical to the online tracker.
 
-    abs_errors: (T, n, m) = StepUpdate.abs_errors of T accepted states. Returns (raw (T,),
-    smoothed (T,)) with NaN where a state was not judged. Used by calibration (fit the normaliser on
-    raw errors, then score with it) and by the detection benchmark.
+    abs_errors: (T, n, m) = StepUpdate.abs_errors of T accepted states. steps: their step numbers
+    (StepUpdate.step), which place the warm-up when steps were lost; default 0..T-1. Returns
+    (raw (T,), smoothed (T,)) with NaN where a state was not judged. Used by calibration (fit the
+    normaliser on raw errors, then score with it) and by the detection benchmark.
     """
     errs = np.asarray(abs_errors, dtype=np.float64)
     if errs.ndim != 3 or errs.shape[1] != config.horizon:
         raise ValueError(f"abs_errors must have shape (T, {config.horizon}, m), got {errs.shape}")
+    steps_arr = np.arange(errs.shape[0]) if steps is None else np.asarray(steps, dtype=np.int64)
+    if steps_arr.shape != (errs.shape[0],):
+        raise ValueError(f"steps must have shape ({errs.shape[0]},), got {steps_arr.shape}")
     raw = np.full(errs.shape[0], np.nan)
     for k in range(errs.shape[0]):
+        if steps_arr[k] - steps_arr[0] < config.warmup_steps:
+            continue
         score, _, _ = early_score(errs[k], normaliser, config)
         if score is not None:
             raw[k] = score
