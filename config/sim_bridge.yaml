@@ -10,6 +10,7 @@ sim_bridge:
     start_position: [0.0, 0.0, 1.0]
     start_rpy: [0.0, 0.0, 0.0]
     drone_model: cf2x
+    gravity: 9.81
     max_body_rate: 3.141592653589793
     landing_hold_s: 1.0
     landing_descent_rate: 0.3

@@ -53,6 +53,7 @@ DESCRIPTIONS: Dict[str, str] = {
     "start_position": "start position x, y, z in odom (m)",
     "start_rpy": "start roll, pitch, yaw (rad)",
     "drone_model": "PyFlyt drone model",
+    "gravity": "nominal gravitational acceleration (m/s^2); a gravity fault scales it",
     "max_body_rate": "limit on each commanded body rate (rad/s); larger commands are rejected",
     "landing_hold_s": "emergency landing: hold position this long before descending (s)",
     "landing_descent_rate": "emergency landing: descent speed (m/s)",

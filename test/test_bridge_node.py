@@ -9,16 +9,17 @@ from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool
 
 from sim_bridge.quadcopter import QuadcopterSim, SimConfig
 from wm_monitor import ros_common as rc
-from wm_monitor.launching import start_node
+from wm_monitor.launching import find_executable, start_node
 
 STARTUP_S = 20.0  # node start (python imports, pybullet) on a loaded 2-core machine
 STEPS = 30
-GRAVITY = (0.0, 0.0, -9.81)
+GRAVITY = SimConfig().gravity
 
 
 class Driver:
@@ -28,6 +29,11 @@ class Driver:
         self.node = Node("bridge_test_driver", context=context)
         self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
+        # A second node on sim time, as the policy / world model / monitor run.
+        self.sim_time_node = Node("bridge_test_sim_time", context=context,
+                                  parameter_overrides=[Parameter("use_sim_time", value=True)])
+        self.executor.add_node(self.sim_time_node)
+        self.sim_clock = self.sim_time_node.get_clock()
         self.odom: List[Odometry] = []
         self.imu: List[Imu] = []
         self.faults: List[DiagnosticArray] = []
@@ -79,6 +85,7 @@ class Driver:
     def close(self) -> None:
         self.executor.shutdown()
         self.node.destroy_node()
+        self.sim_time_node.destroy_node()
 
 
 @pytest.fixture
@@ -141,6 +148,8 @@ def test_lock_step_flight_matches_the_pure_sim_and_bad_commands_are_rejected(ros
         driver.spin_for(0.5)
         assert len(driver.odom) == STEPS + 2
         assert driver.counter("accepted") == STEPS + 1 and driver.counter("timeouts") == 0
+        # /clock drives use_sim_time nodes: their clock is the last state's stamp, to the ns.
+        assert driver.sim_clock.now().nanoseconds == rc.stamp_to_nanoseconds(driver.odom[-1].header.stamp)
     finally:
         proc.stop()
     assert proc.returncode == 0, proc.read_log()[-3000:]
@@ -180,6 +189,24 @@ def test_emergency_stop_published_before_the_bridge_starts_lands_it(ros_env, dri
         assert "landed safely" in log
         driver.spin_until(lambda: driver.counter("ignored_after_stop") > 0, 3.0, "ignored commands counted")
         assert driver.counter("accepted") == 0
+    finally:
+        proc.stop()
+    assert proc.returncode == 0, proc.read_log()[-3000:]
+
+
+def test_real_time_mode_with_the_shipped_params_file(ros_env, driver):
+    params = find_executable("sim_bridge").parents[2] / "share" / "wm_monitor" / "config" / "sim_bridge.yaml"
+    proc = start_node("sim_bridge", env=ros_env, params_files=[params],
+                      parameters={"lock_step": False, "diagnostics_period_s": 0.2})
+    try:
+        # Nobody commands: the sim still runs on the wall clock, flying the counted fallback.
+        driver.spin_until(lambda: len(driver.odom) >= 1, STARTUP_S, "first state")
+        t0 = time.monotonic()
+        driver.spin_for(1.0)
+        rate = (len(driver.odom) - 1) / (time.monotonic() - t0)
+        assert 20 < rate < 40, f"real time at 30 Hz, got {rate:.1f} Hz"
+        driver.spin_until(lambda: driver.counter("timeouts") > 10, 3.0, "fallback steps counted")
+        assert "real-time sim at 30 Hz" in proc.read_log()
     finally:
         proc.stop()
     assert proc.returncode == 0, proc.read_log()[-3000:]

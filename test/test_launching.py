@@ -69,3 +69,29 @@ def test_bad_parameter_exits_naming_it(ros_env):
     finally:
         proc.stop()
     assert "cannot start: parameter timeout_fallback: must be one of hover, hold_last" in proc.read_log()
+
+
+def test_shipped_params_file_matches_the_declared_defaults(built_workspace):
+    """config/sim_bridge.yaml lists every bridge parameter once, with the code's defaults."""
+    import dataclasses
+
+    from sim_bridge.quadcopter import SimConfig
+    from sim_bridge.stepping import BridgeConfig
+    from wm_monitor.ros_common import StateCovariance
+
+    def flat(d, prefix=""):
+        out = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {prefix + k: v})
+        return out
+
+    path = find_executable("sim_bridge").parents[2] / "share" / "wm_monitor" / "config" / "sim_bridge.yaml"
+    shipped = flat(yaml.safe_load(path.read_text())["sim_bridge"]["ros__parameters"])
+    expected = {"odom_frame_id": "odom", "base_frame_id": "base_link"}
+    for cls, prefix in ((SimConfig, ""), (BridgeConfig, ""), (StateCovariance, "covariance.")):
+        for f in dataclasses.fields(cls):
+            default = f.default
+            expected[prefix + f.name] = list(default) if isinstance(default, tuple) else default
+    assert sorted(shipped) == sorted(expected)
+    for name, value in expected.items():
+        assert shipped[name] == (pytest.approx(value) if isinstance(value, (float, list)) else value), name

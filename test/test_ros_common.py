@@ -61,7 +61,7 @@ def test_odometry_twist_is_in_the_body_frame():
 def test_messages_round_trip_to_the_state():
     state = FakeState()
     stamp = rc.stamp_from_seconds(state.time)
-    back = rc.state_from_messages(rc.state_to_odometry(state, stamp), rc.state_to_imu(state, stamp), (0, 0, -G))
+    back = rc.state_from_messages(rc.state_to_odometry(state, stamp), rc.state_to_imu(state, stamp), G)
     for name in ("position", "orientation", "linear_velocity", "angular_velocity", "linear_acceleration",
                  "specific_force"):
         np.testing.assert_allclose(getattr(back, name), getattr(state, name), atol=1e-12, err_msg=name)
@@ -81,7 +81,7 @@ def test_mismatched_stamps_are_refused():
     odom = rc.state_to_odometry(state, rc.stamp_from_seconds(1.0))
     imu = rc.state_to_imu(state, rc.stamp_from_seconds(2.0))
     with pytest.raises(ValueError, match="same step"):
-        rc.state_from_messages(odom, imu, (0, 0, -G))
+        rc.state_from_messages(odom, imu, G)
 
 
 def test_observation_from_messages_matches_layout_build():
@@ -94,7 +94,7 @@ def test_observation_from_messages_matches_layout_build():
     layout = default_layout()
     action = np.array([0.1, -0.2, 0.0, 0.3])
     obs = rc.observation_from_messages(layout, rc.state_to_odometry(state, stamp), rc.state_to_imu(state, stamp),
-                                       action, Course(), (0, 0, -G))
+                                       action, Course(), G)
     np.testing.assert_allclose(obs, layout.build(state, action, Course()), atol=1e-6)
 
 

@@ -245,12 +245,14 @@ class MessageState:
     specific_force: np.ndarray
 
 
-def state_from_messages(odom: Odometry, imu: Imu, gravity: Sequence[float]) -> MessageState:
+def state_from_messages(odom: Odometry, imu: Imu, gravity: float) -> MessageState:
     """Odometry + Imu of the same step -> ``MessageState``.
 
     Args:
-        gravity: world gravity vector (m/s^2, e.g. ``(0, 0, -9.81)``; take it from ``SimConfig``)
-            used to turn the IMU's specific force back into kinematic acceleration.
+        gravity: nominal gravitational acceleration magnitude (m/s^2, ``SimConfig.gravity``), to
+            turn the IMU's specific force back into kinematic acceleration: a = R f + (0, 0, -g).
+            (Under a gravity fault the true g differs, and so does the reconstructed acceleration,
+            as it would on a real vehicle.)
 
     Raises:
         ValueError if the two stamps differ (they must describe the same step).
@@ -273,7 +275,7 @@ def state_from_messages(odom: Odometry, imu: Imu, gravity: Sequence[float]) -> M
         position=np.array([p.x, p.y, p.z], dtype=np.float64),
         orientation=q,
         linear_velocity=r @ np.array([lin.x, lin.y, lin.z], dtype=np.float64),
-        linear_acceleration=r @ specific_force + np.asarray(gravity, dtype=np.float64),
+        linear_acceleration=r @ specific_force + np.array([0.0, 0.0, -float(gravity)]),
         angular_velocity=np.array([ang.x, ang.y, ang.z], dtype=np.float64),
         specific_force=specific_force,
     )
@@ -281,7 +283,7 @@ def state_from_messages(odom: Odometry, imu: Imu, gravity: Sequence[float]) -> M
 
 def observation_from_messages(
     layout: Any, odom: Odometry, imu: Imu, last_action: Sequence[float], course: Any,
-    gravity: Sequence[float],
+    gravity: float,
 ) -> np.ndarray:
     """THE observation vector from messages (one function for policy, world model, monitor):
     ``layout.build`` of ``state_from_messages(odom, imu, gravity)``, ``last_action`` ((4,) in
