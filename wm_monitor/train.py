@@ -325,6 +325,7 @@ class Trainer:
         self.wall_before = 0.0  # wall time of earlier sessions (resume)
         self.best_completion = -1.0
         self.last_metrics: dict = {}
+        self.commit = git_commit()  # the code this run started with, not HEAD at save time
 
     # -------------------------------------------------------------- one gradient step
     def update(self) -> dict:
@@ -371,7 +372,7 @@ class Trainer:
     def provenance(self, wall: float, metrics: Mapping[str, Any]) -> dict:
         """Checkpoint provenance: commit, steps, seed, wall time, machine, metrics, config."""
         return {
-            "git_commit": git_commit(), "env_steps": int(self.collector.env_steps),
+            "git_commit": self.commit, "env_steps": int(self.collector.env_steps),
             "updates": int(self.updates), "seed": int(self.cfg.seed), "wall_time_s": float(wall),
             "machine": machine_info(), "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                     time.gmtime()),

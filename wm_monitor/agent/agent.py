@@ -33,6 +33,7 @@ from wm_monitor.agent.actor_critic import ActorCritic, imagine as imagine_rollou
 from wm_monitor.agent.checkpoint import (FORMAT, SCHEMA_VERSION, CheckpointError,
                                          check_state_dict, read_checkpoint, save_checkpoint)
 from wm_monitor.agent.dreamer_math import symexp
+from wm_monitor.agent.fast_rollout import build_fast_rollout
 from wm_monitor.agent.presets import ModelConfig
 from wm_monitor.agent.rssm import WorldModel
 from wm_monitor.observation import ACTION_SIZE, ActionScaling, LayoutError, ObservationLayout
@@ -81,6 +82,7 @@ class Agent:
         self.wm = WorldModel(cfg, self.obs_dim, act_dim)
         self.ac = ActorCritic(cfg, act_dim)
         self.provenance: dict = {}
+        self._fast: Optional[torch.nn.Module] = None
 
     # ------------------------------------------------------------------ inference
     def new_filter(self) -> "LatentFilter":
@@ -108,6 +110,15 @@ class Agent:
         reward (n, K), action (n, K, A). Deterministic (actor mean, prior argmax)."""
         if n < 1:
             raise ValueError(f"imagination horizon n must be >= 1, got {n}")
+        if self._fast is None:
+            # shares the weights (no copy); same numbers as actor_critic.imagine(mode=True)
+            self._fast = build_fast_rollout(self.wm, self.ac.actor)
+        with torch.inference_mode():
+            return self._fast(h, z, first_action, n)
+
+    def imagine_reference(self, h: torch.Tensor, z: torch.Tensor, n: int,
+                          first_action: Optional[torch.Tensor] = None) -> tuple:
+        """:meth:`imagine_batch` through the training code path (slower; for tests)."""
         with torch.inference_mode():
             traj = imagine_rollout(self.wm, self.ac.actor, h, z, n, mode=True,
                                    first_action=first_action)
@@ -115,6 +126,15 @@ class Agent:
             obs = symexp(self.wm.decoder(feat))
             reward = self.wm.reward.mean(feat)
         return obs, reward, traj["action"]
+
+    def warm_up(self, n: int = DEFAULT_HORIZON) -> None:
+        """Run the inference path a few times so the first real step is not the slow one
+        (TorchScript optimises a function on its first calls)."""
+        filt = self.new_filter()
+        for _ in range(3):
+            latent = filt.update(np.zeros(self.obs_dim, np.float32), np.zeros(self.act_dim))
+            self.imagine(latent, n)
+            self.imagine(latent, n, first_action=np.zeros(self.act_dim))
 
     # ------------------------------------------------------------------ checkpoints
     def modules(self) -> dict:
@@ -173,12 +193,13 @@ class LatentFilter:
 
 
 def load_agent(path: str | os.PathLike, expected_layout: Optional[ObservationLayout] = None,
-               threads: Optional[int] = 1) -> Agent:
+               threads: Optional[int] = 1, warm_up: bool = True) -> Agent:
     """Load and validate a checkpoint; raises :class:`CheckpointError` naming what is wrong.
 
     ``expected_layout``: the layout the caller will feed (default: this code's default layout);
     a checkpoint trained on another layout is refused. ``threads``: torch intra-op threads
-    (1 by default: the nodes share a small CPU); None leaves the setting alone.
+    (1 by default: the nodes share a small CPU); None leaves the setting alone. ``warm_up``
+    runs the inference path a few times so that the first control step is not slow.
     """
     from wm_monitor.observation import default_layout
 
@@ -222,4 +243,6 @@ def load_agent(path: str | os.PathLike, expected_layout: Optional[ObservationLay
     agent.provenance = dict(data["provenance"])
     for module in agent.modules().values():
         module.eval()
+    if warm_up:
+        agent.warm_up()
     return agent

@@ -1,0 +1,88 @@
+"""The ``train`` command end to end on the tiny config (real FlightEnv), resume, determinism."""
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from wm_monitor.agent import load_agent
+from wm_monitor.evaluate_agent import evaluate
+from wm_monitor.flight_env import FlightEnv
+from wm_monitor.train import REPO_ROOT, TrainConfig, load_config, main, train
+
+TINY = REPO_ROOT / "config" / "train_tiny.yaml"
+
+
+def tiny(tmp_path: Path, name: str = "run", **overrides) -> TrainConfig:
+    cfg = load_config(TINY)
+    return dataclasses.replace(cfg, run_dir=str(tmp_path / name),
+                               output=str(tmp_path / name / "model.pt"), **overrides)
+
+
+def weights(path: Path) -> torch.Tensor:
+    data = torch.load(path, map_location="cpu", weights_only=True)
+    return torch.cat([t.flatten().float() for group in data["weights"].values()
+                      for t in group.values()])
+
+
+def test_tiny_train_checkpoint_load_and_evaluate(tmp_path):
+    cfg = tiny(tmp_path)
+    out = train(cfg, progress=False)
+    agent = load_agent(out)
+    prov = agent.provenance
+    assert prov["updates"] == cfg.total_updates and prov["seed"] == cfg.seed
+    assert prov["env_steps"] > 0 and prov["wall_time_s"] > 0 and "val_completion" in prov["metrics"]
+    assert json.loads(prov["train_config"])["preset"] == "tiny"
+    run = Path(cfg.run_dir)
+    assert (run / "log.csv").is_file() and (run / "curves.png").is_file()
+    assert (run / "train_state.pt").is_file()
+    header = (run / "log.csv").read_text().splitlines()[0].split(",")
+    for column in ("loss_model", "loss_bc", "loss_critic", "updates_per_s", "env_steps"):
+        assert column in header
+    result = evaluate(agent, lambda: FlightEnv(episode_seconds=2.0), episodes=1, seed_base=7,
+                      horizons=(1, 4), n=4)
+    assert set(result["mae"]) == {"1", "4"} and len(result["mae"]["1"]) == agent.obs_dim
+    assert len(result["eq1"]) == agent.obs_dim and result["eq1_mean"] >= 0.0
+
+
+def test_resume_continues_counters(tmp_path):
+    cfg = tiny(tmp_path)
+    train(cfg, progress=False)
+    more = dataclasses.replace(cfg, total_updates=cfg.total_updates + 4)
+    out = train(more, resume=True, progress=False)
+    assert load_agent(out).provenance["updates"] == cfg.total_updates + 4
+    with pytest.raises(FileNotFoundError, match="no training state"):
+        train(tiny(tmp_path, "fresh"), resume=True, progress=False)
+
+
+def test_same_seed_same_checkpoint(tmp_path):
+    a = train(tiny(tmp_path, "a"), progress=False)
+    b = train(tiny(tmp_path, "b"), progress=False)
+    c = train(tiny(tmp_path, "c", seed=1), progress=False)
+    assert torch.equal(weights(a), weights(b))
+    assert not torch.equal(weights(a), weights(c))
+
+
+def test_config_is_strict(tmp_path):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump({"train": {"total_update": 5}}))
+    with pytest.raises(ValueError, match=r"unknown key\(s\) in config section 'train'"):
+        load_config(bad)
+    bad.write_text(yaml.safe_dump({"train": {"batch_size": "big"}}))
+    with pytest.raises(ValueError, match="train.batch_size must be a number"):
+        load_config(bad)
+    bad.write_text(yaml.safe_dump({"train": {"pretrain_updates": 10, "total_updates": 5}}))
+    with pytest.raises(ValueError, match="pretrain_updates"):
+        load_config(bad)
+    for path in ("train_default.yaml", "train_tiny.yaml", "train_gpu.yaml"):
+        load_config(REPO_ROOT / "config" / path)  # the shipped configs parse
+
+
+def test_plot_only(tmp_path, capsys):
+    cfg = tiny(tmp_path)
+    train(cfg, progress=False)
+    (Path(cfg.run_dir) / "curves.png").unlink()
+    assert main(["--plot", cfg.run_dir]) == 0
+    assert (Path(cfg.run_dir) / "curves.png").is_file()
