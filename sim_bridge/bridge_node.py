@@ -129,7 +129,7 @@ class SimBridgeNode(Node):
         self._clock_pub = self.create_publisher(ClockMsg, rc.CLOCK_TOPIC, rc.CLOCK_QOS)
         self._odom_pub = self.create_publisher(Odometry, rc.ODOM_TOPIC, rc.STATE_QOS)
         self._imu_pub = self.create_publisher(Imu, rc.IMU_TOPIC, rc.STATE_QOS)
-        self._fault_pub = self.create_publisher(DiagnosticArray, rc.FAULT_STATE_TOPIC, rc.STREAM_QOS)
+        self._fault_pub = self.create_publisher(DiagnosticArray, rc.FAULT_STATE_TOPIC, rc.STATE_QOS)
         self._landed_pub = self.create_publisher(Bool, rc.LANDED_TOPIC, rc.LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, rc.DIAGNOSTICS_QOS)
         self.create_subscription(TwistStamped, rc.COMMAND_TOPIC, self._on_command, rc.STREAM_QOS)

@@ -5,7 +5,7 @@ from typing import Callable, List, Optional
 
 import numpy as np
 import pytest
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
@@ -45,7 +45,7 @@ class Driver:
         self.stop_pub = n.create_publisher(Bool, rc.EMERGENCY_STOP_TOPIC, rc.EMERGENCY_STOP_QOS)
         n.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_QOS)
         n.create_subscription(Imu, rc.IMU_TOPIC, self.imu.append, rc.STATE_QOS)
-        n.create_subscription(DiagnosticArray, rc.FAULT_STATE_TOPIC, self.faults.append, rc.STREAM_QOS)
+        n.create_subscription(DiagnosticArray, rc.FAULT_STATE_TOPIC, self.faults.append, rc.STATE_QOS)
         n.create_subscription(Bool, rc.LANDED_TOPIC, lambda m: self.landed.append(m.data), rc.LATCHED_QOS)
         n.create_subscription(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, self._on_diag, rc.DIAGNOSTICS_QOS)
 
@@ -122,10 +122,12 @@ def test_lock_step_flight_matches_the_pure_sim_and_bad_commands_are_rejected(ros
         expected = local_trajectory(commands)
         for k, (odom, imu, state) in enumerate(zip(driver.odom, driver.imu, expected)):
             assert rc.stamp_to_nanoseconds(odom.header.stamp) == round(k * 1e9 / 30)
-            assert (odom.header.frame_id, odom.child_frame_id, imu.header.frame_id) == ("odom", "base_link", "base_link")
+            frames = (odom.header.frame_id, odom.child_frame_id, imu.header.frame_id)
+            assert frames == ("odom", "base_link", "base_link")
             got = rc.state_from_messages(odom, imu, GRAVITY)
             for name in ("position", "orientation", "linear_velocity", "angular_velocity", "specific_force"):
-                np.testing.assert_allclose(getattr(got, name), getattr(state, name), atol=1e-9, err_msg=f"{name} step {k}")
+                np.testing.assert_allclose(getattr(got, name), getattr(state, name), atol=1e-9,
+                                           err_msg=f"{name} step {k}")
             np.testing.assert_allclose(got.linear_acceleration, state.linear_acceleration, atol=1e-6)
         assert not driver.odom[-1].pose.pose.position.z < 0.5, "hover-ish commands should keep it up"
         assert driver.faults[-1].status[0].message == "none"
@@ -155,13 +157,21 @@ def test_lock_step_flight_matches_the_pure_sim_and_bad_commands_are_rejected(ros
     assert proc.returncode == 0, proc.read_log()[-3000:]
 
 
-def test_dead_policy_times_out_to_hover(ros_env, driver):
+def test_dead_policy_times_out_to_hover_and_fault_truth_is_published(ros_env, driver, tmp_path):
+    schedule = tmp_path / "faults.yaml"
+    schedule.write_text("faults:\n  - {type: push, name: kick, start: 0.1, duration: 0.1, force: [0.1, 0, 0]}\n")
     driver.policy = lambda msg: [0.0, 0.0, 0.0, 0.3] if len(driver.odom) == 1 else None  # answers once
-    proc = bridge(ros_env, command_timeout_s=0.05)
+    proc = bridge(ros_env, command_timeout_s=0.05, fault_schedule_file=str(schedule))
     try:
-        driver.spin_until(lambda: driver.counter("timeouts") >= 5, STARTUP_S, "5 timeouts")
-        assert len(driver.odom) >= 6
+        driver.spin_until(lambda: driver.counter("timeouts") >= 10 and len(driver.faults) >= 11,
+                          STARTUP_S, "10 timeouts")
         assert "no command for 0.05 s" in proc.read_log()
+        # Ground truth per step: the push acts over [0.1, 0.2) s = the steps reported at 4/30 .. 6/30 s.
+        active = {round(rc.stamp_to_seconds(f.header.stamp) * 30): f.status[0].message for f in driver.faults}
+        assert [k for k, v in sorted(active.items()) if v == "kick"] == [4, 5, 6]
+        assert active[0] == active[3] == active[7] == "none"
+        per_fault = driver.faults[5].status[1]
+        assert (per_fault.name, per_fault.message, per_fault.level) == ("sim/fault/kick", "active", DiagnosticStatus.WARN)
     finally:
         proc.stop()
 

@@ -9,7 +9,8 @@ from ament_index_python.packages import get_package_prefix
 from wm_monitor.launching import LaunchError, NodeProcess, find_executable, list_executables, start_node
 
 PRINT_ARGV = "import sys, os; print(sys.argv[1:]); print('DOMAIN', os.environ['ROS_DOMAIN_ID'])"
-IGNORE_SIGINT = "import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); print('ready', flush=True); time.sleep(60)"
+IGNORE_SIGINT = ("import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
+                 "print('ready', flush=True); time.sleep(60)")
 
 
 def test_finds_executables_like_ros2_run(built_workspace):

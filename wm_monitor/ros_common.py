@@ -7,8 +7,8 @@ namespaced or remapped node follows its namespace; only ``/clock`` is absolute, 
 QoS, and why:
 
     profile        reliability  durability       depth  topics
-    STATE_QOS      RELIABLE     TRANSIENT_LOCAL  10     odom, imu
-    STREAM_QOS     RELIABLE     VOLATILE         10     command, sim/fault_state, the node-suite streams
+    STATE_QOS      RELIABLE     TRANSIENT_LOCAL  10     odom, imu, sim/fault_state (per-step sim output)
+    STREAM_QOS     RELIABLE     VOLATILE         10     command, the node-suite streams
     LATCHED_QOS    RELIABLE     TRANSIENT_LOCAL  1      emergency_stop, sim/landed
     CLOCK_QOS      RELIABLE     VOLATILE         1      /clock (rclpy's TimeSource reads BEST_EFFORT, compatible)
 
