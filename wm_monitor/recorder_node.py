@@ -7,7 +7,6 @@ and a BEST_EFFORT publisher is not missed by a RELIABLE subscription.
 """
 from __future__ import annotations
 
-import importlib
 from typing import Dict, List
 
 import rclpy
@@ -16,17 +15,11 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from wm_monitor.recording import McapRecorder, RecordingError
+from wm_monitor.recording import McapRecorder, RecordingError, message_class
 
 # Topics every node has that carry nothing about the flight.
 IGNORED_TOPICS = frozenset({"/parameter_events", "/rosout"})
 RECORD_DEPTH = 100
-
-
-def message_class(datatype: str) -> type:
-    """``pkg/msg/Type`` -> the generated Python class."""
-    package, kind, name = datatype.split("/")
-    return getattr(importlib.import_module(f"{package}.{kind}"), name)
 
 
 class RecorderNode(Node):
@@ -60,7 +53,7 @@ class RecorderNode(Node):
             try:
                 cls = message_class(datatype)
                 self._recorder.add_topic(topic, datatype)
-            except (ImportError, AttributeError, ValueError, RecordingError) as exc:
+            except RecordingError as exc:
                 self.get_logger().warning(f"cannot record {topic} ({datatype}): {exc}")
                 self._subscriptions[topic] = None  # don't retry every pass
                 continue

@@ -8,6 +8,7 @@ installs under ``share/<pkg>/msg/``.
 """
 from __future__ import annotations
 
+import importlib
 import os
 import re
 from typing import Callable, Dict, List, Optional, Tuple
@@ -23,6 +24,15 @@ PRIMITIVES = frozenset(
 
 class RecordingError(RuntimeError):
     """A topic or type could not be recorded (unknown type, missing .msg file, closed writer)."""
+
+
+def message_class(datatype: str) -> type:
+    """``pkg/msg/Type`` -> the generated Python message class (to (de)serialise with rclpy)."""
+    package, kind, name = _split_type(datatype)
+    try:
+        return getattr(importlib.import_module(f"{package}.{kind}"), name)
+    except (ImportError, AttributeError) as exc:
+        raise RecordingError(f"message type {datatype!r} is not importable: {exc}") from exc
 
 
 def _default_share_dir(package: str) -> str:
