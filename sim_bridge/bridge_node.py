@@ -174,7 +174,10 @@ class SimBridgeNode(Node):
         try:
             return cls(**values)
         except ValueError as exc:
-            raise ValueError(f"parameter {prefix}{exc}") from None
+            message = str(exc)
+            own = f"{cls.__name__}."  # "SimConfig.seed: ..." -> "parameter seed: ..."
+            message = message[len(own):] if message.startswith(own) else message
+            raise ValueError(f"parameter {prefix}{message}") from None
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, msg: TwistStamped) -> None:
@@ -343,7 +346,8 @@ class SimBridgeNode(Node):
                     for k, v in values.items()],
         )
         msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
+        # Sim time, like every other node of the suite (they run on /clock).
+        msg.header.stamp = rc.stamp_from_seconds(self._sim.state.time)
         self._diag_pub.publish(msg)
 
     def destroy_node(self) -> None:

@@ -63,13 +63,18 @@ def test_node_stops_cleanly_on_sigint(ros_env):
     assert proc.returncode == 0, proc.read_log()
 
 
-def test_bad_parameter_exits_naming_it(ros_env):
-    proc = start_node("sim_bridge", env=ros_env, parameters={"timeout_fallback": "land"})
+@pytest.mark.parametrize("name,value,message", [
+    ("timeout_fallback", "land", "parameter timeout_fallback: must be one of hover, hold_last"),
+    ("seed", -1, "parameter seed: must be a non-negative integer"),
+    ("covariance.pose", [1.0], "parameter covariance.pose needs 6 values"),
+])
+def test_bad_parameter_exits_naming_it(ros_env, name, value, message):
+    proc = start_node("sim_bridge", env=ros_env, parameters={name: value})
     try:
         assert proc.wait(timeout_s=20) == 2
     finally:
         proc.stop()
-    assert "cannot start: parameter timeout_fallback: must be one of hover, hold_last" in proc.read_log()
+    assert f"cannot start: {message}" in proc.read_log()
 
 
 def test_shipped_params_file_matches_the_declared_defaults(built_workspace):
