@@ -33,6 +33,7 @@ from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
 from std_msgs.msg import Bool  # noqa: E402
+from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 from sim_bridge.faults import FaultConfigError, FaultSchedule  # noqa: E402
 from sim_bridge.quadcopter import QuadcopterSim, SimConfig, VehicleState  # noqa: E402
@@ -66,6 +67,8 @@ DESCRIPTIONS: Dict[str, str] = {
     "max_steps": "stop stepping after this many steps; 0: no limit",
     "fault_schedule_file": "YAML fault schedule (top-level key 'faults'); empty: no faults",
     "diagnostics_period_s": "wall s between the bridge's /diagnostics messages",
+    "sync_prediction_topic": "lock-step: also wait for a JointTrajectory stamped with the step on this topic "
+    "(the world model's prediction) before stepping; empty: wait for the command only",
     # StateCovariance
     "covariance.pose": "Odometry pose covariance diagonal (x, y, z, roll, pitch, yaw)",
     "covariance.twist": "Odometry twist covariance diagonal (vx, vy, vz, wx, wy, wz), base_link",
@@ -134,6 +137,12 @@ class SimBridgeNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, rc.DIAGNOSTICS_QOS)
         self.create_subscription(TwistStamped, rc.COMMAND_TOPIC, self._on_command, rc.STREAM_QOS)
         self.create_subscription(Bool, rc.EMERGENCY_STOP_TOPIC, self._on_emergency_stop, rc.EMERGENCY_STOP_QOS)
+        self._sync = self._cfg.lock_step and bool(self._cfg.sync_prediction_topic)
+        self._latest_prediction_ns = -1
+        self._sync_timeouts = 0
+        if self._sync:
+            self.create_subscription(
+                JointTrajectory, self._cfg.sync_prediction_topic, self._on_prediction, rc.STREAM_QOS)
 
         self._step_timer = None
         self._timeout_timer = None
@@ -207,11 +216,38 @@ class SimBridgeNode(Node):
                 throttle_duration_sec=WARN_THROTTLE_S,
             )
         elif verdict is Verdict.ACCEPTED and self._cfg.lock_step and not self._stopped:
-            self._advance(self._arbiter.consume())
+            if self._sync and self._timeout_timer is not None and self._timeout_timer.is_canceled():
+                self._timeout_timer.reset()  # the wait for the prediction is bounded from the first command on
+            self._advance_when_synced()
+
+    def _on_prediction(self, msg: JointTrajectory) -> None:
+        self._latest_prediction_ns = max(self._latest_prediction_ns, rc.stamp_to_nanoseconds(msg.header.stamp))
+        if not self._stopped:
+            self._advance_when_synced()
+
+    def _advance_when_synced(self) -> None:
+        """Lock-step: step once the command (and, when syncing, the prediction) for this step is in."""
+        expected = self._arbiter.expected_stamp
+        if self._arbiter.pending is None or expected is None:
+            return
+        if self._sync and self._latest_prediction_ns < expected:
+            return
+        self._advance(self._arbiter.consume())
 
     def _on_timeout(self) -> None:
         # Lock-step only: no acceptable command within command_timeout_s of the last state.
         if self._stopped or self._finished:
+            return
+        if self._arbiter.pending is not None:
+            # The command is in but the prediction is not: a slow or dead world model must not
+            # freeze the flight either; fly the policy's command and count it.
+            self._sync_timeouts += 1
+            self.get_logger().warning(
+                f"no prediction for the step within {self._cfg.command_timeout_s} s "
+                f"(sync timeout #{self._sync_timeouts}); stepping without it",
+                throttle_duration_sec=WARN_THROTTLE_S,
+            )
+            self._advance(self._arbiter.consume())
             return
         command = self._arbiter.fallback()
         self.get_logger().warning(
@@ -336,6 +372,7 @@ class SimBridgeNode(Node):
         values = {f.name: getattr(c, f.name) for f in dataclasses.fields(c)}
         values.update(step=self._sim.state.step, emergency_stop=self._stopped, landed=self._sim.landed,
                       collisions=self._collisions, finished=self._finished,
+                      prediction_sync_timeouts=self._sync_timeouts,
                       mode="lock_step" if self._cfg.lock_step else "real_time")
         status = DiagnosticStatus(
             level=level,

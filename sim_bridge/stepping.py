@@ -62,6 +62,11 @@ class BridgeConfig:
         max_steps: stop stepping after this many steps; 0: no limit.
         fault_schedule_file: YAML fault schedule (``faults:`` list); empty: no faults.
         diagnostics_period_s: wall seconds between the bridge's /diagnostics messages.
+        sync_prediction_topic: lock-step only: also wait for the world model's prediction
+            (trajectory_msgs/JointTrajectory) stamped with the step on this topic before stepping, so
+            the world model and the monitor see every step before the next one (the world model is
+            the slowest node; without this it would fall behind a bridge that runs as fast as the
+            policy answers). Empty: wait for the command only.
     """
 
     lock_step: bool = True
@@ -71,6 +76,7 @@ class BridgeConfig:
     max_steps: int = 0
     fault_schedule_file: str = ""
     diagnostics_period_s: float = 1.0
+    sync_prediction_topic: str = ""
 
     def __post_init__(self) -> None:
         if not isinstance(self.lock_step, bool):

@@ -220,3 +220,37 @@ def test_real_time_mode_with_the_shipped_params_file(ros_env, driver):
     finally:
         proc.stop()
     assert proc.returncode == 0, proc.read_log()[-3000:]
+
+
+def test_lock_step_waits_for_the_prediction_when_syncing(ros_env, driver):
+    """With sync_prediction_topic set, a command alone does not step the sim; the prediction of
+    the same stamp does; a missing prediction ends in a counted sync timeout, not a frozen sim."""
+    from trajectory_msgs.msg import JointTrajectory
+
+    prediction_pub = driver.node.create_publisher(JointTrajectory, rc.PREDICTION_TOPIC, rc.STREAM_QOS)
+    with QuadcopterSim(SimConfig(seed=0)) as sim:
+        hover = np.array([0.0, 0.0, 0.0, sim.hover_thrust])
+    predict = {"on": False}
+
+    def policy(msg):
+        driver.send(hover, msg.header.stamp)
+        if predict["on"]:
+            prediction = JointTrajectory()
+            prediction.header.stamp = msg.header.stamp
+            prediction_pub.publish(prediction)
+        return None
+
+    driver.policy = policy
+    proc = bridge(ros_env, command_timeout_s=2.0, sync_prediction_topic=rc.PREDICTION_TOPIC)
+    try:
+        driver.spin_until(lambda: len(driver.odom) >= 1, STARTUP_S, "the first state")
+        driver.spin_for(1.0)  # commands answered, no prediction: still the first state
+        assert len(driver.odom) == 1
+        predict["on"] = True
+        driver.spin_until(lambda: len(driver.odom) >= 20, 20.0, "20 synced steps")
+        stamps = [rc.stamp_to_nanoseconds(m.header.stamp) for m in driver.odom]
+        assert stamps == sorted(set(stamps))
+        driver.spin_until(lambda: driver.counter("prediction_sync_timeouts") >= 1, 10.0,
+                          "the counted sync timeout of the first step")
+    finally:
+        proc.stop()
