@@ -65,3 +65,42 @@ def test_errors_name_the_problem(tmp_path):
     rec.close()
     with pytest.raises(RecordingError, match="closed"):
         rec.add_topic("/odom", "nav_msgs/msg/Odometry")
+
+
+def test_record_node_writes_every_topic_incl_latched_through_dds(tmp_path, ros_env, rclpy_context):
+    """`record` as its own process (ament index): a latched stop published BEFORE it started is in
+    the bag, and so is a stream; the bag is valid after SIGINT."""
+    import time
+
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+
+    from wm_monitor import ros_common as rc
+    from wm_monitor.launching import start_node
+
+    node = Node("record_test", context=rclpy_context)
+    executor = SingleThreadedExecutor(context=rclpy_context)
+    executor.add_node(node)
+    stop_pub = node.create_publisher(Bool, rc.EMERGENCY_STOP_TOPIC, rc.EMERGENCY_STOP_QOS)
+    odom_pub = node.create_publisher(Odometry, rc.ODOM_TOPIC, rc.STATE_QOS)
+    stop_pub.publish(Bool(data=True))
+    bag = tmp_path / "rec.mcap"
+    proc = start_node("record", env=ros_env, parameters={"output": str(bag), "discovery_period": 0.1})
+    try:
+        proc.wait_for_log(r"recording /emergency_stop", 30.0)
+        proc.wait_for_log(r"recording /odom", 10.0)
+        for i in range(5):
+            msg = Odometry()
+            msg.pose.pose.position.z = float(i)
+            odom_pub.publish(msg)
+            executor.spin_once(timeout_sec=0.05)
+        time.sleep(0.5)
+    finally:
+        assert proc.stop() == 0, proc.read_log()[-3000:]
+        executor.shutdown()
+        node.destroy_node()
+    with open(bag, "rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        got = [(c.topic, m) for _, c, _, m in reader.iter_decoded_messages()]
+    assert ("/emergency_stop", True) in [(t, m.data) for t, m in got if t == "/emergency_stop"]
+    assert [m.pose.pose.position.z for t, m in got if t == "/odom"] == [0.0, 1.0, 2.0, 3.0, 4.0]

@@ -35,14 +35,14 @@ class RecorderNode(Node):
         output = self.get_parameter("output").value
         self._wanted: List[str] = [t for t in self.get_parameter("topics").value if t]
         self._recorder = McapRecorder(output)
-        self._subscriptions: Dict[str, object] = {}
+        self._recorded: Dict[str, object] = {}
         self._system_clock = Clock(clock_type=ClockType.SYSTEM_TIME)
         self.create_timer(float(self.get_parameter("discovery_period").value), self._discover)
         self.get_logger().info(f"recording {'all topics' if not self._wanted else self._wanted} to {output}")
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._subscriptions or topic in IGNORED_TOPICS:
+            if topic in self._recorded or topic in IGNORED_TOPICS:
                 continue
             if self._wanted and topic not in self._wanted:
                 continue
@@ -55,10 +55,10 @@ class RecorderNode(Node):
                 self._recorder.add_topic(topic, datatype)
             except RecordingError as exc:
                 self.get_logger().warning(f"cannot record {topic} ({datatype}): {exc}")
-                self._subscriptions[topic] = None  # don't retry every pass
+                self._recorded[topic] = None  # don't retry every pass
                 continue
             qos = _matching_qos([p.qos_profile for p in publishers])
-            self._subscriptions[topic] = self.create_subscription(
+            self._recorded[topic] = self.create_subscription(
                 cls, topic, lambda data, t=topic: self._write(t, data), qos, raw=True
             )
             self.get_logger().info(f"recording {topic} [{datatype}]")
