@@ -1,0 +1,139 @@
+"""World-model node step time on one core: filter update + 16-step imagination + decode, as the
+``world_model`` node runs it (target: p99 <= 5 ms).
+
+    python benchmarks/bench_world_model_step.py [--model models/square_default.pt] [--steps 1000]
+
+Times ``WorldModelRuntime`` (wm_monitor/node_runtime.py) on recorded flight messages, i.e. exactly
+the node's per-state work without DDS:
+
+    observe   course update + THE observation function (ros_common.observation_from_messages,
+              from Odometry + Imu messages) + filter update
+    predict   imagination of n steps from the received command + decode (obs and reward)
+    messages  the JointTrajectory and Path the node publishes
+    step      observe + predict            <- "world-model step" of the issue
+    total     step + messages
+
+(``benchmarks/bench_agent.py`` times the bare agent calls, filter / act / imagine, on random input;
+this script adds what the node does around them.) Inputs: a scripted-controller flight of the
+square (FlightEnv), its states converted to messages with the bridge's conversions, and the
+actions it flew as the commands. The process is pinned to one CPU core and torch to one thread.
+Without a model file, a freshly initialised agent of the ``default`` preset is timed (same shapes,
+same cost).
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Dict, List, Tuple
+
+import numpy as np
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+from wm_monitor import ros_common as rc  # noqa: E402
+from wm_monitor.agent import Agent, load_agent, preset  # noqa: E402
+from wm_monitor.flight_env import FlightEnv  # noqa: E402
+from wm_monitor.node_runtime import (WorldModelNodeConfig, WorldModelRuntime,  # noqa: E402
+                                     default_model_path)
+from wm_monitor.observation import ActionScaling, default_layout  # noqa: E402
+from wm_monitor.scripted_controller import ControllerParams, make_controller  # noqa: E402
+from wm_monitor.world_model_node import path_message, prediction_message  # noqa: E402
+
+TARGET_P99_MS = 5.0
+
+
+def record_flight(steps: int, seed: int) -> Tuple[List[Tuple[object, object]], np.ndarray]:
+    """(odom, imu) messages of a scripted flight and the commands flown, ``steps`` long
+    (episodes are chained when one ends)."""
+    env = FlightEnv(episode_seconds=steps / 30.0 + 1.0)
+    messages, commands = [], []
+    try:
+        while len(messages) < steps:
+            env.reset(seed)
+            ctrl = make_controller(env, ControllerParams(noise_std=0.0), seed)
+            obs, done = env.layout.build(env.state, env.last_action, env.course), False
+            while not done and len(messages) < steps:
+                stamp = rc.stamp_from_seconds(len(messages) * env.dt)  # increasing over chained episodes
+                messages.append((rc.state_to_odometry(env.state, stamp), rc.state_to_imu(env.state, stamp)))
+                action = ctrl(obs)
+                commands.append(env.scaling.to_command(np.clip(action, -1.0, 1.0)))
+                obs, _, term, trunc, _ = env.step(np.clip(action, -1.0, 1.0))
+                done = term or trunc
+            seed += 1
+    finally:
+        env.close()
+    return messages, np.asarray(commands)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--model", default=str(default_model_path()))
+    parser.add_argument("--preset", default="default", help="used when --model does not exist")
+    parser.add_argument("--steps", type=int, default=1000)
+    parser.add_argument("--warmup", type=int, default=50)
+    parser.add_argument("--n", type=int, default=WorldModelNodeConfig.horizon)
+    parser.add_argument("--core", type=int, default=None, help="CPU core to pin to (default: the last allowed)")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+
+    if hasattr(os, "sched_setaffinity"):
+        core = args.core if args.core is not None else max(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {core})
+    torch.set_num_threads(1)
+    if Path(args.model).is_file():
+        agent = load_agent(args.model)
+        source = args.model
+    else:
+        torch.manual_seed(args.seed)
+        agent = Agent(preset(args.preset), default_layout(), ActionScaling())
+        agent.warm_up(args.n)
+        source = f"untrained '{args.preset}' preset ({args.model} not found)"
+    messages, commands = record_flight(args.steps + args.warmup, args.seed)
+    runtime = WorldModelRuntime(agent, horizon=args.n)
+    gravity = WorldModelNodeConfig.gravity
+    layout, names = agent.layout, tuple(agent.layout.names)
+    pos_slice, att_slice = layout.slice("position"), layout.slice("attitude")
+    dt_ns = int(round(rc.NANOSECONDS_PER_SECOND / WorldModelNodeConfig.control_hz))
+
+    parts: Dict[str, List[float]] = {"observe": [], "predict": [], "messages": [], "step": [], "total": []}
+    for i, ((odom, imu), command) in enumerate(zip(messages, commands)):
+        stamp = rc.stamp_to_nanoseconds(odom.header.stamp)
+        p, o = odom.pose.pose.position, odom.pose.pose.orientation
+
+        def observe(last_action, course, odom=odom, imu=imu):
+            return rc.observation_from_messages(layout, odom, imu, last_action, course, gravity)
+
+        t0 = time.perf_counter()
+        skipped, _ = runtime.observe(stamp, np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]), observe)
+        t1 = time.perf_counter()
+        runtime.add_command(stamp, command)
+        prediction = runtime.predict()
+        t2 = time.perf_counter()
+        prediction_message(prediction, names, odom.header.stamp, rc.ODOM_FRAME, dt_ns)
+        path_message(prediction, pos_slice, att_slice, stamp, rc.ODOM_FRAME, dt_ns)
+        t3 = time.perf_counter()
+        if skipped is not None or prediction is None:
+            raise RuntimeError(f"step {i} was not predicted: {skipped}")
+        if i >= args.warmup:
+            for name, value in (("observe", t1 - t0), ("predict", t2 - t1), ("messages", t3 - t2),
+                                ("step", t2 - t0), ("total", t3 - t0)):
+                parts[name].append(value)
+
+    core_text = f"core {sorted(os.sched_getaffinity(0))}" if hasattr(os, "sched_getaffinity") else "1 core"
+    print(f"world-model node step, {source}, {core_text}, 1 torch thread, n={args.n}, {args.steps} steps")
+    for name, values in parts.items():
+        ms = np.asarray(values) * 1e3
+        print(f"  {name:8s} p50 {np.percentile(ms, 50):6.3f} ms   p99 {np.percentile(ms, 99):6.3f} ms"
+              f"   max {ms.max():6.3f} ms")
+    p99 = float(np.percentile(np.asarray(parts["step"]) * 1e3, 99))
+    verdict = "meets" if p99 <= TARGET_P99_MS else "MISSES"
+    print(f"world-model step p99 {p99:.3f} ms {verdict} the target p99 <= {TARGET_P99_MS} ms")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

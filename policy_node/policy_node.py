@@ -1,0 +1,154 @@
+"""ROS node ``policy``: the learned controller on ROS topics (glue; logic in ``wm_monitor.node_runtime``).
+
+Per state (``odom`` + ``imu`` of the same stamp, paired by exact stamp whichever arrives first):
+course update, THE observation function (``ros_common.observation_from_messages``), agent filter
+and actor, then publishes ``command`` (TwistStamped, stamp = the state's stamp, so the lock-step
+bridge steps on it) and ``policy/task_state`` (JointState: ``reward``, ``waypoint_1.x`` ..
+``waypoint_2.z``, ``corners_reached``; stamp = the state's). On ``emergency_stop`` true (latched) it
+stops commanding for good (logged once) and leaves the vehicle to the e-stop handler (the bridge);
+the task state keeps coming. Topics and QoS: docs/ARCHITECTURE.md, "Node suite topics".
+"""
+from __future__ import annotations
+
+from typing import Any, Dict, Optional
+
+import numpy as np
+import rclpy
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.executors import ExternalShutdownException
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from sensor_msgs.msg import Imu, JointState
+from std_msgs.msg import Bool
+
+from wm_monitor import ros_common as rc
+from wm_monitor.node_params import declare_config
+from wm_monitor.node_runtime import (PolicyNodeConfig, PolicyRuntime, StampPairer, TaskStep,
+                                     one_line, resolve_course_config, resolve_model_path)
+
+NODE_NAME = "policy"
+WARN_THROTTLE_S = 1.0
+TASK_STATE_NAMES = ("reward", "waypoint_1.x", "waypoint_1.y", "waypoint_1.z",
+                    "waypoint_2.x", "waypoint_2.y", "waypoint_2.z", "corners_reached")
+"""Names of ``policy/task_state`` (JointState.position carries the values)."""
+
+DESCRIPTIONS: Dict[str, str] = {
+    "model_path": "agent checkpoint (.pt); empty: the shipped share/wm_monitor/models/square_default.pt",
+    "course_file": "YAML with the 'course' section (same as training); empty: share/wm_monitor/config/course.yaml",
+    "gravity": "nominal g (m/s^2): world acceleration = R * imu specific force - g",
+    "pairing_depth": "odometry / imu messages buffered per topic while waiting for the same-stamp partner",
+}
+
+
+def task_state_message(stamp: Any, task: TaskStep) -> JointState:
+    """``policy/task_state`` of one step (names ``TASK_STATE_NAMES``)."""
+    msg = JointState()
+    msg.header.stamp = stamp
+    msg.name = list(TASK_STATE_NAMES)
+    values = [task.reward, *task.waypoint_1, *task.waypoint_2, task.corners_reached]
+    msg.position = [float(v) for v in values]
+    return msg
+
+
+def pose_arrays(odom: Odometry) -> tuple:
+    """Position (3,) and orientation (4, xyzw) of an odometry message."""
+    p = odom.pose.pose.position
+    o = odom.pose.pose.orientation
+    return np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w])
+
+
+class PolicyNode(Node):
+    """Glue between ``PolicyRuntime`` and the topics."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        from wm_monitor.agent import load_agent  # torch: imported once the parameters are read
+
+        self._cfg: PolicyNodeConfig = declare_config(self, PolicyNodeConfig, DESCRIPTIONS)
+        course = resolve_course_config(self._cfg.course_file)
+        model = resolve_model_path(self._cfg.model_path)
+        agent = load_agent(model)  # CheckpointError (a ValueError) names the file and the problem
+        self._runtime = PolicyRuntime(agent, course)
+        self._layout = agent.layout
+        self._pairer: StampPairer = StampPairer(self._cfg.pairing_depth)
+
+        self._command_pub = self.create_publisher(TwistStamped, rc.COMMAND_TOPIC, rc.STREAM_QOS)
+        self._task_pub = self.create_publisher(JointState, rc.TASK_STATE_TOPIC, rc.STREAM_QOS)
+        self.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_QOS)
+        self.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, rc.STATE_QOS)
+        self.create_subscription(Bool, rc.EMERGENCY_STOP_TOPIC, self._on_emergency_stop,
+                                 rc.EMERGENCY_STOP_QOS)
+        self.get_logger().info(
+            f"policy ready: model {model} ({agent.provenance.get('env_steps', '?')} env steps), "
+            f"obs {agent.obs_dim}, commanding on '{self.resolve_topic_name(rc.COMMAND_TOPIC)}'")
+
+    # ------------------------------------------------------------------ inputs
+    def _on_odom(self, msg: Odometry) -> None:
+        pair = self._pairer.add_first(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
+        if pair is not None:
+            self._step(*pair)
+
+    def _on_imu(self, msg: Imu) -> None:
+        pair = self._pairer.add_second(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
+        if pair is not None:
+            self._step(*pair)
+
+    def _on_emergency_stop(self, msg: Bool) -> None:
+        if msg.data:
+            if self._runtime.emergency_stop():
+                self.get_logger().warning(
+                    "EMERGENCY STOP: no more commands; the vehicle is left to the e-stop handler")
+        elif self._runtime.stopped:
+            self.get_logger().warning("emergency stop released on the topic: ignored, the stop is final",
+                                      throttle_duration_sec=WARN_THROTTLE_S)
+
+    # ------------------------------------------------------------------ step
+    def _step(self, stamp_ns: int, odom: Odometry, imu: Imu) -> None:
+        position, orientation = pose_arrays(odom)
+        gravity = self._cfg.gravity
+
+        def observe(last_action: np.ndarray, course: Any) -> np.ndarray:
+            return rc.observation_from_messages(self._layout, odom, imu, last_action, course, gravity)
+
+        result = self._runtime.step(stamp_ns, position, orientation, observe)
+        counters = self._runtime.counters
+        if result.restarted:
+            self.get_logger().warning(
+                f"state stamp {stamp_ns / 1e9:.3f} s is older than the last one: new flight, "
+                f"filter and course reset (restart #{counters.restarts})")
+        if result.command is not None:
+            # First: the lock-step bridge waits for it.
+            self._command_pub.publish(rc.command_to_twist(result.command, odom.header.stamp))
+        if result.task is not None:
+            self._task_pub.publish(task_state_message(odom.header.stamp, result.task))
+        if result.skipped == "duplicate":
+            self.get_logger().debug(f"duplicate state stamp {stamp_ns} ns ignored")
+        elif result.skipped is not None:
+            self.get_logger().warning(
+                f"skipped state at {stamp_ns / 1e9:.3f} s (#{counters.non_finite} non-finite): "
+                f"{result.skipped}", throttle_duration_sec=WARN_THROTTLE_S)
+
+
+def main(args: Optional[list] = None) -> None:
+    """Entry point ``policy``."""
+    rclpy.init(args=args)
+    node: Optional[PolicyNode] = None
+    try:
+        try:
+            node = PolicyNode()
+        except (ValueError, OSError) as exc:
+            # Bad parameter or checkpoint: one line naming it, exit non-zero (no traceback).
+            get_logger(NODE_NAME).fatal(f"cannot start: {one_line(exc)}")
+            raise SystemExit(2) from None
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
