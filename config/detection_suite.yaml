@@ -1,0 +1,126 @@
+# Detection benchmark suite (evaluate_detectors) and calibration flights (calibrate).
+# Format: wm_monitor/detection_suite.py. Seeds of calibration, held-out check and every scenario are
+# disjoint (checked). Episode k of a scenario flies seed seed_base + k; its fault starts at
+# start + u * start_jitter_s, u ~ U(0, 1) from the seed, so faults hit different phases of the course.
+# Magnitudes were chosen from physics before any run (not tuned on these seeds). For each fault type
+# the scenario listed LAST is its larger magnitude (the one the targets and the flight figure use).
+suite:
+  name: default
+  model: models/square_default.pt
+  monitor_config: config/monitor.yaml              # ours: written by calibrate (Calibration.save)
+  baselines_config: config/baselines.yaml
+  detector_calibration: config/detector_calibration.json   # baselines: written by calibrate
+  grace_s: 1.0              # s after a fault ends in which an alarm still counts as a detection
+  workers: 2
+  figure_horizon: 16        # the flight figures plot the prediction made 16 steps before
+calibration:
+  seed_base: 200000         # calibration flights 200000..
+  flights: 60               # 1 flight-hour
+  holdout_seed_base: 300000 # held-out check flights 300000..
+  holdout_flights: 30       # 0.5 flight-hour
+  episode_seconds: 60.0
+  false_alarm_target_per_hour: 1.0
+scenarios:
+  - {name: nominal, episodes: 60, seed_base: 400000, episode_seconds: 60.0}   # 1 nominal flight-hour
+  # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
+  - name: push_0.5
+    magnitude: "0.5 m/s in 0.1 s"
+    fault: {type: push, duration: 0.1, delta_v: [0.4, 0.3, 0.0]}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 410000
+    episode_seconds: 16.0
+  - name: push_1.0
+    magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
+    fault: {type: push, duration: 0.1, delta_v: [0.8, 0.6, 0.0]}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 411000
+    episode_seconds: 16.0
+  # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
+  - name: wind_0.03N
+    magnitude: "0.03 N (11 % of weight)"
+    fault: {type: wind, force: [0.0212, 0.0212, 0.0]}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 420000
+    episode_seconds: 16.0
+  - name: wind_0.06N
+    magnitude: "0.06 N (23 % of weight)"
+    fault: {type: wind, force: [0.0424, 0.0424, 0.0]}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 421000
+    episode_seconds: 16.0
+  # actuator: motor 2 (front-left) loses thrust until the end of the flight
+  - name: actuator_0.8
+    magnitude: "motor 2 at 80 % thrust"
+    fault: {type: actuator, motor: 2, factor: 0.8}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 430000
+    episode_seconds: 16.0
+  - name: actuator_0.6
+    magnitude: "motor 2 at 60 % thrust"
+    fault: {type: actuator, motor: 2, factor: 0.6}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 431000
+    episode_seconds: 16.0
+  # payload: mass (and inertia, same factor) picked up
+  - name: payload_1.2
+    magnitude: "mass and inertia x1.2"
+    fault: {type: payload, mass_factor: 1.2}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 440000
+    episode_seconds: 16.0
+  - name: payload_1.5
+    magnitude: "mass and inertia x1.5"
+    fault: {type: payload, mass_factor: 1.5}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 441000
+    episode_seconds: 16.0
+  # gravity: a global change (the paper's Walker experiment: +50 %)
+  - name: gravity_1.2
+    magnitude: "gravity x1.2"
+    fault: {type: gravity, factor: 1.2}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 450000
+    episode_seconds: 16.0
+  - name: gravity_1.5
+    magnitude: "gravity x1.5"
+    fault: {type: gravity, factor: 1.5}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 451000
+    episode_seconds: 16.0
+  # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
+  - name: sensor_vel_0.2
+    magnitude: "velocity bias 0.2 m/s + 0.02 m/s noise for 3 s"
+    fault: {type: sensor, field: linear_velocity, bias: [0.2, 0.0, 0.0], noise_std: 0.02, duration: 3.0}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 460000
+    episode_seconds: 16.0
+  - name: sensor_vel_0.5
+    magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
+    fault: {type: sensor, field: linear_velocity, bias: [0.5, 0.0, 0.0], noise_std: 0.05, duration: 3.0}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 461000
+    episode_seconds: 16.0
