@@ -270,7 +270,7 @@ def test_deviation_trips_latched_stop_that_a_late_handler_gets_and_reset_clears(
         # Judged from the first deviating state: k consecutive steps above ERROR -> the k-th trips.
         assert int(d["trip_step"]) == onset + PERSISTENCE - 1
         assert float(d["trip_time"]) == pytest.approx((onset + PERSISTENCE - 1) * DT, abs=1e-9)
-        assert d["tripped"] == "true"
+        assert d["tripped"] == "true" and f"tripped at step {onset + PERSISTENCE - 1}" in d["trip_reason"]
 
         late_handler = flight.add_handler("monitor_test_late_handler")
         flight.spin_until(lambda: late_handler == [True], WAIT_S, "the latched stop at a late handler")

@@ -342,6 +342,7 @@ class MonitorNode(Node):
         self._last_update: Optional[StepUpdate] = None
         self._last_level: Optional[MonitorState] = None
         self._stop_published = False
+        self._trip_reason = ""
         self._clock_warned = False
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_state_wall: Optional[float] = None
@@ -535,6 +536,7 @@ class MonitorNode(Node):
         self.decision.reset()
         self.counters.resets += 1
         self._stop_published = False
+        self._trip_reason = ""
         self._stop_pub.publish(Bool(data=False))
         response.success = True
         response.message = (f"cleared the stop latched at step {trip_step}" if was else "was not tripped")
@@ -549,13 +551,14 @@ class MonitorNode(Node):
             self._stop_pub.publish(Bool(data=True))
             self.counters.trips += 1
             d = self.params.decision
-            self.get_logger().error(
-                f"EMERGENCY STOP: smoothed score {verdict.score:.3g} above {d.error_threshold:g} for "
-                f"{d.persistence_steps} steps; tripped at step {verdict.trip_step} "
-                f"(stamp {verdict.trip_time:.3f} s)")
+            self._trip_reason = (
+                f"smoothed early score {verdict.score:.3g} above {d.error_threshold:g} for "
+                f"{d.persistence_steps} steps; tripped at step {verdict.trip_step} (stamp {verdict.trip_time:.3f} s)")
+            self.get_logger().error(f"EMERGENCY STOP: {self._trip_reason}")
         elif not verdict.tripped and self._stop_published:
             # Only without latch: the decision cleared itself.
             self._stop_published = False
+            self._trip_reason = ""
             self._stop_pub.publish(Bool(data=False))
 
     def _flush_rows(self) -> None:
@@ -626,7 +629,7 @@ class MonitorNode(Node):
             ("state", verdict.state.name), ("score", verdict.score),
             ("raw_score", None if upd is None else upd.score),
             ("consecutive_over", verdict.consecutive_over), ("tripped", verdict.tripped),
-            ("trip_step", verdict.trip_step), ("trip_time", verdict.trip_time),
+            ("trip_step", verdict.trip_step), ("trip_time", verdict.trip_time), ("trip_reason", self._trip_reason),
             ("warn_threshold", d.warn_threshold), ("error_threshold", d.error_threshold),
             ("persistence_steps", d.persistence_steps), ("calibrated", self.params.calibration is not None),
             ("last_state_step", self._newest_step), ("last_prediction_step", self._last_prediction_step),

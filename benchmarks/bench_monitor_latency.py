@@ -1,0 +1,262 @@
+"""Latency from an /odom message to the matching /anomaly_score, p50/p99, at 30 Hz, on one core.
+
+Target (issue 4): end-to-end p99 <= 15 ms. Two set-ups, every process pinned to the same CPU (this
+script sets its own affinity before it starts the nodes, which inherit it):
+
+1. ``alone``: the ``monitor`` node fed by this script at 30 Hz (wall): /clock, /imu, /odom, then the
+   prediction of that step (exact, so nothing trips) and the task state. Latency = receipt of the
+   score here - publication of the odometry here (one clock).
+2. ``pipeline`` (needs the model): sim_bridge in real time at 30 Hz + policy + world_model + monitor,
+   the demo's processes. This script is an independent subscriber of /odom and /anomaly_score;
+   latency = receipt of the score - receipt of the odometry it answers (both here; a score is paired
+   with the newest odometry before it, valid while latencies stay below one 33 ms period; odometry
+   without a score before the next one is counted as unmatched).
+
+The monitor judges state s against predictions made before s, so the world model's own inference
+for step s is not on this path, but it runs on the same core at the same moment and competes.
+
+    make build && source install/setup.bash
+    .venv/bin/python benchmarks/bench_monitor_latency.py [--seconds 20] [--cpu 0] [--only alone]
+"""
+from __future__ import annotations
+
+import argparse
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import List, Optional
+
+import numpy as np
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+TARGET_P99_MS = 15.0
+CONTROL_HZ = 30.0
+HORIZON = 16
+STARTUP_S = 60.0
+SETTLE_S = 2.0  # after the first score: let start-up transients (first callbacks, JIT of numpy paths) pass
+DEFAULT_MODEL = REPO / "models" / "square_default.pt"
+
+
+def percentiles(latencies_ms: List[float]) -> str:
+    a = np.asarray(latencies_ms)
+    if a.size == 0:
+        return "no samples"
+    return (f"n={a.size}  p50={np.percentile(a, 50):.2f} ms  p99={np.percentile(a, 99):.2f} ms  "
+            f"max={a.max():.2f} ms  mean={a.mean():.2f} ms")
+
+
+def verdict(latencies_ms: List[float]) -> str:
+    if not latencies_ms:
+        return "NO DATA"
+    p99 = float(np.percentile(latencies_ms, 99))
+    return f"{'PASS' if p99 <= TARGET_P99_MS else 'FAIL'} (p99 {p99:.2f} ms vs target <= {TARGET_P99_MS:g} ms)"
+
+
+def _synthetic(step: int, layout):
+    """A hovering circle (level attitude): state for the messages and its full observation vector."""
+    from types import SimpleNamespace
+
+    from sim_bridge.quadcopter import SimConfig
+
+    g = SimConfig().gravity
+    t = step / CONTROL_HZ
+    acc = np.array([-0.5 * math.sin(t), -0.5 * math.cos(t), 0.0])
+    s = SimpleNamespace(position=np.array([0.5 * math.sin(t), 0.5 * math.cos(t), 1.0]),
+                        orientation=np.array([0.0, 0.0, 0.0, 1.0]),
+                        linear_velocity=np.array([0.5 * math.cos(t), -0.5 * math.sin(t), 0.0]),
+                        linear_acceleration=acc, angular_velocity=np.array([0.1, -0.1, 0.0]),
+                        specific_force=acc + np.array([0.0, 0.0, g]))
+    obs = np.zeros(layout.size)
+    for group, value in (("position", s.position), ("velocity", s.linear_velocity), ("acceleration", acc),
+                         ("angular_velocity", s.angular_velocity), ("attitude", s.orientation)):
+        obs[layout.slice(group)] = value
+    return s, obs
+
+
+def bench_alone(seconds: float, env: dict) -> List[float]:
+    import rclpy
+    from builtin_interfaces.msg import Duration
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rosgraph_msgs.msg import Clock as ClockMsg
+    from sensor_msgs.msg import Imu, JointState
+    from std_msgs.msg import Float32
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from wm_monitor import ros_common as rc
+    from wm_monitor.launching import start_node
+    from wm_monitor.observation import ObservationLayout
+
+    layout = ObservationLayout()
+    joint_names = list(layout.names) + ["reward"]
+    rclpy.init()
+    node = Node("bench_monitor_feeder")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    clock_pub = node.create_publisher(ClockMsg, rc.CLOCK_TOPIC, rc.CLOCK_QOS)
+    odom_pub = node.create_publisher(rc.Odometry, rc.ODOM_TOPIC, rc.STATE_QOS)
+    imu_pub = node.create_publisher(Imu, rc.IMU_TOPIC, rc.STATE_QOS)
+    pred_pub = node.create_publisher(JointTrajectory, rc.PREDICTION_TOPIC, rc.STREAM_QOS)
+    task_pub = node.create_publisher(JointState, rc.TASK_STATE_TOPIC, rc.STREAM_QOS)
+    received: List[int] = []
+    node.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC, lambda m: received.append(time.perf_counter_ns()),
+                             rc.STREAM_QOS)
+    proc = start_node("monitor", env=env, params_files=[REPO / "config" / "monitor.yaml"],
+                      parameters={"use_sim_time": True})
+    latencies: List[float] = []
+    try:
+        deadline = time.monotonic() + STARTUP_S
+        while pred_pub.get_subscription_count() == 0 or node.count_publishers(rc.ANOMALY_SCORE_TOPIC) == 0:
+            if time.monotonic() > deadline or not proc.running:
+                raise RuntimeError(f"monitor did not come up:\n{proc.read_log()[-2000:]}")
+            executor.spin_once(timeout_sec=0.05)
+        period = 1.0 / CONTROL_HZ
+        total = int(seconds * CONTROL_HZ) + HORIZON + int(SETTLE_S * CONTROL_HZ)
+        first_judged = HORIZON + int(SETTLE_S * CONTROL_HZ)  # after warm-up and settling
+        unmatched = 0
+        t_next = time.monotonic()
+        for k in range(total):
+            state, _ = _synthetic(k, layout)
+            stamp = rc.stamp_from_seconds(k * period)
+            pred = JointTrajectory(joint_names=joint_names)
+            pred.header.stamp = stamp
+            for i in range(1, HORIZON + 1):
+                _, obs = _synthetic(k + i, layout)
+                d = rc.stamp_from_seconds(i * period)
+                pred.points.append(JointTrajectoryPoint(positions=list(obs) + [0.0],
+                                                        time_from_start=Duration(sec=d.sec, nanosec=d.nanosec)))
+            imu = rc.state_to_imu(state, stamp)
+            odom = rc.state_to_odometry(state, stamp)
+            task = JointState(name=["reward"], position=[0.0])
+            task.header.stamp = stamp
+            while time.monotonic() < t_next:  # wait for the 30 Hz tick, serving callbacks
+                executor.spin_once(timeout_sec=max(0.0, t_next - time.monotonic()))
+            n_before = len(received)
+            clock_pub.publish(ClockMsg(clock=stamp))
+            imu_pub.publish(imu)
+            sent = time.perf_counter_ns()
+            odom_pub.publish(odom)
+            pred_pub.publish(pred)
+            task_pub.publish(task)
+            t_next += period
+            while len(received) == n_before and time.monotonic() < t_next:
+                executor.spin_once(timeout_sec=max(0.0, min(0.002, t_next - time.monotonic())))
+            if k >= first_judged:
+                if len(received) > n_before:
+                    latencies.append((received[n_before] - sent) / 1e6)
+                else:
+                    unmatched += 1
+        print(f"  alone: {total} steps sent, {len(latencies)} matched, {unmatched} without a score within one period")
+    finally:
+        proc.stop()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return latencies
+
+
+def bench_pipeline(seconds: float, env: dict, model: Path) -> List[float]:
+    import rclpy
+    from nav_msgs.msg import Odometry
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from std_msgs.msg import Float32
+
+    from wm_monitor import ros_common as rc
+    from wm_monitor.launching import start_node
+
+    config = REPO / "config"
+    sim_time = {"use_sim_time": True}
+
+    def files(name: str) -> list:
+        path = config / name
+        return [path] if path.is_file() else []
+
+    rclpy.init()
+    node = Node("bench_latency_probe")
+    executor = SingleThreadedExecutor()
+    executor.add_node(node)
+    events: List[tuple] = []  # (perf_counter_ns, "odom" | "score")
+    node.create_subscription(Odometry, rc.ODOM_TOPIC, lambda m: events.append((time.perf_counter_ns(), "odom")),
+                             rc.STREAM_QOS)
+    node.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC,
+                             lambda m: events.append((time.perf_counter_ns(), "score")), rc.STREAM_QOS)
+    procs = []
+    try:
+        procs.append(start_node("monitor", env=env, params_files=files("monitor.yaml"), parameters=sim_time))
+        for name in ("world_model", "policy"):
+            procs.append(start_node(name, env=env, params_files=files(f"{name}.yaml"),
+                                    parameters={**sim_time, "model_path": str(model)}))
+        # Real time (not lock-step): the bridge publishes at 30 Hz wall whatever the others do.
+        steps = int((seconds + SETTLE_S) * CONTROL_HZ) + HORIZON
+        procs.append(start_node("sim_bridge", env=env, params_files=files("sim_bridge.yaml"),
+                                parameters={"lock_step": False, "real_time_factor": 1.0, "max_steps": steps}))
+        deadline = time.monotonic() + STARTUP_S + seconds + SETTLE_S
+        n_states = 0
+        while n_states < steps:
+            if time.monotonic() > deadline:
+                break
+            for p in procs:
+                if not p.running:
+                    raise RuntimeError(f"{p.name} exited:\n{p.read_log()[-2000:]}")
+            executor.spin_once(timeout_sec=0.05)
+            n_states = sum(1 for _, kind in events if kind == "odom")
+        executor.spin_once(timeout_sec=0.2)
+    finally:
+        for p in reversed(procs):
+            p.stop()
+        executor.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown()
+    latencies: List[float] = []
+    unmatched = 0
+    last_odom: Optional[int] = None
+    first_score = next((t for t, kind in events if kind == "score"), None)
+    settle_ns = int(SETTLE_S * 1e9)
+    for t, kind in events:
+        if kind == "odom":
+            if last_odom is not None and first_score is not None and last_odom > first_score + settle_ns:
+                unmatched += 1
+            last_odom = t
+        elif last_odom is not None:
+            if t > first_score + settle_ns:
+                latencies.append((t - last_odom) / 1e6)
+            last_odom = None
+    print(f"  pipeline: {sum(1 for _, k in events if k == 'odom')} states, {len(latencies)} matched scores "
+          f"after settling, {unmatched} states without a score before the next state")
+    return latencies
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seconds", type=float, default=20.0, help="measured flight time per set-up")
+    ap.add_argument("--cpu", type=int, default=None, help="CPU to pin everything to (default: lowest allowed)")
+    ap.add_argument("--only", choices=("alone", "pipeline"), default=None)
+    ap.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    args = ap.parse_args()
+    cpu = args.cpu if args.cpu is not None else min(os.sched_getaffinity(0))
+    os.sched_setaffinity(0, {cpu})  # children (the nodes) inherit it: one core for everything
+    domain = os.environ.get("ROS_DOMAIN_ID") or str(100 + os.getpid() % 50)
+    env = {"ROS_DOMAIN_ID": domain, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    os.environ.update(env)
+    print(f"odom -> /anomaly_score latency at {CONTROL_HZ:g} Hz, all processes on CPU {cpu}, "
+          f"ROS_DOMAIN_ID {domain}, {args.seconds:g} s per set-up")
+    results = {}
+    if args.only in (None, "alone"):
+        results["alone"] = bench_alone(args.seconds, env)
+    if args.only in (None, "pipeline"):
+        if args.model.is_file():
+            results["pipeline"] = bench_pipeline(args.seconds, env, args.model)
+        else:
+            print(f"  pipeline: skipped, no model at {args.model}")
+    for name, lat in results.items():
+        print(f"{name:>9}: {percentiles(lat)}  -> {verdict(lat)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
