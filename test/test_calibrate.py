@@ -1,0 +1,94 @@
+"""`calibrate` on a tiny run: a loadable calibrated monitor.yaml and a detector calibration file."""
+from __future__ import annotations
+
+
+import numpy as np
+import pytest
+
+from headless_helpers import FLIGHT_S, hovering_checkpoint, tiny_suite
+from wm_monitor import calibrate
+from wm_monitor.calibration import Calibration, load_monitor_params
+from wm_monitor.detection_suite import DetectorCalibration, SuiteError, load_suite
+from wm_monitor.error_tracker import score_error_trace
+
+
+@pytest.fixture(scope="module")
+def calibrated(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("cal")
+    ckpt = hovering_checkpoint(tmp / "hover.pt")
+    suite = tiny_suite(tmp, ckpt)
+    assert calibrate.main(["--suite", str(suite), "--summary-out", str(tmp / "summary.json")]) == 0
+    return tmp, suite
+
+
+def test_writes_a_loadable_calibrated_monitor_yaml(calibrated):
+    tmp, _ = calibrated
+    params = load_monitor_params(str(tmp / "monitor.yaml"))
+    cal = params.calibration
+    assert cal is not None and cal.n_flights == 3 and cal.seeds == (200000, 200001, 200002)
+    assert cal.flight_hours == pytest.approx(3 * (FLIGHT_S * 30 + 1) / 30 / 3600, rel=1e-6)  # states / hz
+    assert params.normaliser is not None and params.normaliser.center.shape == (16, 12)
+    assert params.normaliser.variables[0] == "position.x"
+    assert params.decision.warn_threshold <= params.decision.error_threshold
+    assert params.decision.persistence_steps == 3
+    # one nominal hour is not flown here: 0 trips in 9 s cannot verify 1 trip per hour
+    assert cal.target_verified is False
+    # the node's other parameters are kept
+    assert params.decision.state_timeout_s == pytest.approx(0.2)
+    assert Calibration.load(str(tmp / "monitor.yaml")).error_threshold == params.decision.error_threshold
+
+
+def test_detector_calibration_has_every_baseline(calibrated):
+    tmp, _ = calibrated
+    det = DetectorCalibration.load(tmp / "detectors.json")
+    assert set(det.detectors) == {"early", "one_step", "linear", "paper_horizon", "attitude_limit", "attitude_px4"}
+    assert det.linear_model is not None and det.linear_model.A.shape == (26, 26)
+    for name in ("early", "one_step", "linear"):
+        assert det.detectors[name].normaliser is not None
+    px4 = det.detectors["attitude_px4"]
+    assert (px4.error_threshold, px4.persistence_steps) == (1.0, 10)
+    for name, d in det.detectors.items():
+        ev = d.evidence
+        assert ev["calibration"]["flights"] == 3 and ev["holdout"]["flights"] == 2, name
+        assert d.persistence_steps == (10 if name == "attitude_px4" else 3)
+    assert det.info["calibration_seeds"] == [200000, 200002] and det.info["holdout_seeds"] == [300000, 300001]
+    params = load_monitor_params(str(tmp / "monitor.yaml"))
+    assert det.detectors["early"].error_threshold == pytest.approx(params.decision.error_threshold)
+
+
+def test_threshold_is_above_every_calibration_peak_when_no_trip_is_allowed(tmp_path):
+    ckpt = hovering_checkpoint(tmp_path / "hover.pt")
+    suite = load_suite(tiny_suite(tmp_path, ckpt, flights=2, holdout_flights=1, false_alarm_target_per_hour=0.0))
+    out = calibrate.run_calibration(suite, verbose=False)
+    ours = out["ours"]
+    assert ours.false_trips == 0
+    ev = out["results"]["early"].thresholds.evidence
+    assert ev["nominal_persistent_peaks"]["max"] <= ours.error_threshold
+
+
+def test_rescoring_the_held_out_errors_matches_the_reported_check(tmp_path):
+    """The held-out numbers are the calibrated score of those flights, thresholded as online."""
+    ckpt = hovering_checkpoint(tmp_path / "hover.pt")
+    suite = load_suite(tiny_suite(tmp_path, ckpt, flights=2, holdout_flights=1))
+    out = calibrate.run_calibration(suite, verbose=False)
+    res = out["results"]["early"]
+    assert res.holdout_stats.flights == 1
+    assert res.holdout_stats.flight_hours == pytest.approx((FLIGHT_S * 30 + 1) / 30 / 3600, rel=1e-6)
+    nz = out["ours"].normaliser
+    # the normaliser turns nominal errors into scores of order one (median ~ 0 per cell)
+    assert np.all(nz.scale > 0) and np.isfinite(nz.center).all()
+    raw, sm = score_error_trace(np.zeros((40, 16, 12)), nz, out["ours"].tracker_config())
+    assert np.isnan(sm[:16]).all() and np.isfinite(sm[16:]).all()
+
+
+def test_resized_calibration_must_keep_seeds_disjoint(tmp_path):
+    ckpt = hovering_checkpoint(tmp_path / "hover.pt")
+    suite = load_suite(tiny_suite(tmp_path, ckpt))
+    with pytest.raises(ValueError, match="overlap"):
+        calibrate.run_calibration(suite, flights=200001, verbose=False)
+
+
+def test_overlapping_seed_sets_are_rejected(tmp_path):
+    ckpt = tmp_path / "none.pt"
+    with pytest.raises(SuiteError, match="seed 400000"):
+        load_suite(tiny_suite(tmp_path, ckpt, seed_base=399999, flights=2))

@@ -1,0 +1,170 @@
+"""evaluate_detectors: suite files (coverage, seeds, validation), metric wiring on synthetic flights,
+and the whole command on a tiny suite with a tiny checkpoint."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import yaml
+
+from headless_helpers import hovering_checkpoint, tiny_suite
+from sim_bridge.faults import Fault
+from wm_monitor import calibrate, detection_benchmark as db
+from wm_monitor.detection_metrics import auroc
+from wm_monitor.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, SuiteError, load_suite,
+                                        suite_from_dict)
+from wm_monitor.error_tracker import DecisionConfig
+
+SIM_FAULT_TYPES = set(Fault._registry)  # every fault type the sim registers
+
+
+@pytest.mark.parametrize("path, min_magnitudes, min_hours", [(DEFAULT_SUITE, 2, 1.0), (LONG_SUITE, 2, 10.0),
+                                                             (QUICK_SUITE, 1, 0.0)])
+def test_shipped_suites_cover_every_fault_type(path, min_magnitudes, min_hours):
+    suite = load_suite(path)  # also checks that all seed sets are disjoint
+    assert set(suite.fault_types) == SIM_FAULT_TYPES
+    for ft in suite.fault_types:
+        assert len([s for s in suite.faulty if s.fault_type == ft]) >= min_magnitudes, ft
+    assert suite.nominal_hours() >= min_hours
+    cal = set(suite.calibration.seeds) | set(suite.calibration.holdout_seeds)
+    assert not cal & set(suite.evaluation_seeds())
+
+
+def test_default_and_quick_share_the_calibration_flights():
+    assert load_suite(DEFAULT_SUITE).calibration == load_suite(QUICK_SUITE).calibration
+
+
+def _doc(**scenario):
+    base = {"name": "push", "episodes": 2, "seed_base": 10, "fault": {"type": "push", "duration": 0.1,
+                                                                       "delta_v": [1.0, 0.0, 0.0]},
+            "start": 2.0, "episode_seconds": 5.0}
+    base.update(scenario)
+    return {"calibration": {"seed_base": 1000, "flights": 2, "holdout_seed_base": 2000, "holdout_flights": 1},
+            "scenarios": [base]}
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"episodes": 0}, r"scenarios\[0\]\.episodes"),
+    ({"fault": {"type": "push", "duration": 0.1, "delta_v": [1, 0]}}, r"scenarios\[0\]\.fault: .*delta_v"),
+    ({"fault": {"type": "laser", "duration": 0.1}}, r"scenarios\[0\]\.fault"),
+    ({"fault": {"type": "wind", "force": [0, 0, 0], "start": 1.0}}, r"fault.start"),
+    ({"start": 6.0}, r"not before the episode ends"),
+    ({"colour": "red"}, r"unknown key"),
+    ({"seed_base": 1001}, r"seed 1001 .* disjoint"),
+])
+def test_bad_suites_name_the_field(change, message):
+    with pytest.raises(SuiteError, match=message):
+        suite_from_dict(_doc(**change))
+
+
+def test_bad_sections_name_the_field():
+    with pytest.raises(SuiteError, match=r"suite\.workers must be of type int"):
+        suite_from_dict({"suite": {"workers": "two"}})
+    with pytest.raises(SuiteError, match=r"calibration: unknown key"):
+        suite_from_dict({"calibration": {"flight": 3}})
+
+
+def test_fault_start_is_jittered_per_seed_reproducibly():
+    s = suite_from_dict(_doc(start_jitter_s=1.0, episodes=20)).scenarios[0]
+    starts = [s.faults_for(seed)[0]["start"] for seed in s.seeds]
+    assert all(2.0 <= t < 3.0 for t in starts) and len(set(starts)) == len(starts)
+    assert starts == [s.faults_for(seed)[0]["start"] for seed in s.seeds]
+
+
+# ====================================================================== metrics on synthetic flights
+def _flight(key, onset, fault_len, steps=300, hz=30.0, bump=None, noise_seed=0):
+    t = np.arange(steps) / hz
+    active = np.zeros(steps, bool)
+    if onset is not None:
+        active[onset:onset + fault_len] = True
+    rng = np.random.default_rng(noise_seed)
+    base = rng.normal(0.0, 0.1, steps)
+    scores = {}
+    for det in (db.EARLY, db.PAPER, db.ONE_STEP, db.LINEAR, db.ATTITUDE):
+        s = base.copy()
+        if onset is not None and bump is not None and det in bump:
+            s[onset + bump[det]:onset + fault_len + 10] += 5.0
+        scores[det] = s
+    return {"key": key, "index": 0, "time": t, "fault_active": active, "scores": scores, "termination": None,
+            "groups": {"position": np.where(active, 2.0, 1.0), "velocity": np.where(active, 5.0, 1.0)}}
+
+
+def test_score_flights_detection_delay_false_alarms_auroc():
+    suite = suite_from_dict({"calibration": {"seed_base": 1000, "flights": 1, "holdout_seed_base": 2000},
+                             "scenarios": [{"name": "nominal", "episodes": 2, "seed_base": 0, "episode_seconds": 10.0},
+                                           _doc(episodes=3, seed_base=10)["scenarios"][0]]})
+    # ours rises 1 step after onset, the paper baseline 16 steps later, the rest never
+    bump = {db.EARLY: 1, db.PAPER: 16}
+    flights = [_flight("nominal", None, 0, noise_seed=k) for k in range(2)]
+    flights += [_flight("push", 100, 30, bump=bump, noise_seed=10 + k) for k in range(3)]
+    cfg = DecisionConfig(1.0, 1.0, persistence_steps=3)
+    decisions = {d: cfg for d in (db.EARLY, db.PAPER, db.ONE_STEP, db.LINEAR, db.ATTITUDE, "attitude_px4")}
+    m = db.score_flights(flights, decisions, suite)
+    ours = m["scenarios"]["push"]["detectors"][db.EARLY]
+    assert ours["detected"] == 3 and ours["delay_median_s"] == pytest.approx(3 / 30)  # 1 + (k - 1) steps
+    paper = m["scenarios"]["push"]["detectors"][db.PAPER]
+    assert paper["detected"] == 3 and paper["delay_median_s"] == pytest.approx(18 / 30)
+    assert m["scenarios"]["push"]["detectors"][db.LINEAR]["detected"] == 0
+    assert ours["auroc"] > 0.9 > m["scenarios"]["push"]["detectors"][db.LINEAR]["auroc"]
+    assert m["overall"][db.EARLY]["false_stops_in_nominal_flights"] == 0
+    assert m["overall"][db.EARLY]["nominal_flights"] == 2
+    assert m["scenarios"]["push"]["groups"]["top_group"] == "velocity"
+    fpr, tpr = np.asarray(m["roc"]["push"][db.EARLY]["fpr"]), np.asarray(m["roc"]["push"][db.EARLY]["tpr"])
+    assert np.all(np.diff(fpr) >= 0) and np.all(np.diff(tpr) >= 0)
+    assert np.trapz(tpr, fpr) == pytest.approx(m["fault_types"]["push"]["detectors"][db.EARLY]["auroc"], abs=0.02)
+    targets = db.check_targets(m, suite)
+    push = [t for t in targets if t["target"].startswith("push")][0]
+    assert push["met"]  # 3/3 within 0.1 s
+    auc = [t for t in targets if "AUROC" in t["target"]][0]
+    assert auc["met"]
+
+
+def test_alarm_trace_is_latched_and_skips_unjudged_steps():
+    score = np.array([np.nan, 2.0, 2.0, np.nan, 2.0, 0.0, 0.0])
+    alarm = db.alarm_trace(score, np.arange(7) / 30.0, DecisionConfig(1.0, 1.0, persistence_steps=3))
+    assert alarm.tolist() == [False, False, False, False, True, True, True]
+
+
+def test_roc_points_agree_with_auroc():
+    rng = np.random.default_rng(1)
+    neg, pos = rng.normal(0, 1, 3000), rng.normal(1.5, 1, 500)
+    fpr, tpr = db.roc_points(neg, pos, max_points=2000)
+    assert np.trapz(tpr, fpr) == pytest.approx(auroc(neg, pos), abs=0.01)
+
+
+# ====================================================================== the command, end to end
+def test_evaluate_detectors_on_a_tiny_suite(tmp_path):
+    ckpt = hovering_checkpoint(tmp_path / "hover.pt")
+    suite = tiny_suite(tmp_path, ckpt, flights=2, holdout_flights=1)
+    assert calibrate.main(["--suite", str(suite)]) == 0
+    out = tmp_path / "out" / "tiny.json"
+    assert db.main(["--suite", str(suite), "--out", str(out), "--workers", "1"]) == 0
+    doc = json.loads(out.read_text())
+    assert set(doc["metrics"]["scenarios"]) == {"nominal", "push"}
+    push = doc["metrics"]["scenarios"]["push"]["detectors"]
+    assert set(push) == set(db.REPORTED)
+    for det, v in push.items():
+        assert v["faulty_flights"] == 2, det
+        assert v["auroc"] is None or 0.0 <= v["auroc"] <= 1.0
+    assert doc["info"]["git_commit"] and doc["info"]["command"].startswith("evaluate_detectors")
+    assert doc["info"]["flights"] == 3
+    assert doc["thresholds"]["early"]["error_threshold"] is not None
+    assert any(t["target"].startswith("push") for t in doc["targets"])
+    md = (tmp_path / "out" / "tiny.md").read_text()
+    assert "| ours (early score) |" in md and "## Targets" in md
+    figs = tmp_path / "out" / "tiny_figures"
+    assert {p.name for p in figs.iterdir()} == {"roc.png", "delays.png", "flight_push.png"}
+
+
+def test_uncalibrated_monitor_is_refused(tmp_path):
+    ckpt = hovering_checkpoint(tmp_path / "hover.pt")
+    suite = tiny_suite(tmp_path, ckpt)
+    doc = yaml.safe_load(suite.read_text())
+    mon = yaml.safe_load(open(doc["suite"]["monitor_config"]))
+    mon["monitor"]["ros__parameters"]["calibration"] = {"calibrated": False}
+    mon["monitor"]["ros__parameters"].pop("normaliser", None)
+    with open(doc["suite"]["monitor_config"], "w") as fh:
+        yaml.safe_dump(mon, fh)
+    with pytest.raises(ValueError, match="not calibrated"):
+        db.main(["--suite", str(suite), "--out", str(tmp_path / "x.json")])
