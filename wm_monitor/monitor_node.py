@@ -351,10 +351,13 @@ class MonitorNode(Node):
         self._errors_pub = self.create_publisher(JointState, rc.MONITOR_ERRORS_TOPIC, rc.STREAM_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, rc.DIAGNOSTICS_QOS)
         self._stop_pub = self.create_publisher(Bool, rc.EMERGENCY_STOP_TOPIC, rc.EMERGENCY_STOP_QOS)
-        self.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_QOS)
-        self.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, rc.STATE_QOS)
+        # Order matters: when several messages wait at once, the executor serves subscriptions in
+        # creation order. A prediction of base t that is ready with state t+1 is stored first, so
+        # t+1 is judged against all n predictions (else P_t only back-fills the horizon errors).
         self.create_subscription(JointTrajectory, rc.PREDICTION_TOPIC, self._on_prediction, rc.STREAM_QOS)
         self.create_subscription(JointState, rc.TASK_STATE_TOPIC, self._on_task_state, rc.STREAM_QOS)
+        self.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, rc.STATE_QOS)
+        self.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_QOS)
         self.create_service(Trigger, rc.MONITOR_RESET_SERVICE, self._on_reset)
         # Wall-clock timer: keeps polling (STALE) and publishing diagnostics when /clock stops.
         self.create_timer(self._cfg.diagnostics_period_s, self._on_timer, clock=self._wall)

@@ -1,0 +1,156 @@
+"""The whole node suite through DDS, each node in its own process: sim_bridge (lock-step) + policy +
+world_model + monitor on the shipped model and the calibrated config/monitor.yaml (thresholds are
+not tuned here). A nominal flight trips no stop; the paper's push (config/faults/push_paper.yaml,
+step 240) trips it within 0.5 s of the onset, in sim time.
+
+Timing is taken from stamps, never from wall time: the onset is the schedule's start (s since
+reset, the bridge's stamps); the stop's time is ``trip_time`` on the monitor's /diagnostics, the
+stamp of the state whose judgement tripped it. The bridge runs lock-step and also waits for the
+world model's prediction of each step (``sync_prediction_topic``, as in the demo), so no node can
+fall behind the sim: the verdict for each step is formed before the sim moves on.
+
+Skipped, with the reason, when models/square_default.pt is not there (set WM_MONITOR_E2E_MODEL to
+try another checkpoint while developing; the thresholds then may not fit it).
+"""
+from __future__ import annotations
+
+import math
+import os
+import time
+from pathlib import Path
+from typing import Dict, List, Optional
+
+import pytest
+from diagnostic_msgs.msg import DiagnosticArray
+from nav_msgs.msg import Odometry
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import Bool, Float32
+
+from sim_bridge.faults import FaultSchedule
+from sim_bridge.quadcopter import SimConfig
+from wm_monitor import monitor_node as mn
+from wm_monitor import ros_common as rc
+from wm_monitor.launching import NodeProcess, start_node
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / "config"
+MODEL = Path(os.environ.get("WM_MONITOR_E2E_MODEL", REPO / "models" / "square_default.pt"))
+PUSH = CONFIG / "faults" / "push_paper.yaml"
+MAX_DELAY_S = 0.5            # issue: the push trips the stop within 0.5 s of its onset
+NOMINAL_S = 10.0             # sim seconds of the nominal flight
+AFTER_ONSET_S = 1.5          # sim seconds flown after the push's onset (>> MAX_DELAY_S: a late stop shows)
+STARTUP_S = 90.0             # torch import + model load + TorchScript warm-up, on a loaded 2-core machine
+FLIGHT_TIMEOUT_S = 120.0     # wall limit of one lock-step flight
+CONTROL_HZ = SimConfig().control_hz
+
+pytestmark = pytest.mark.skipif(
+    not MODEL.is_file(), reason=f"no trained model at {MODEL} (commit models/square_default.pt to run)")
+
+
+class Watcher:
+    """Test-side e-stop handler and observer: states, scores, the stop, the monitor's diagnostics."""
+
+    def __init__(self, context) -> None:
+        self.node = Node("e2e_watcher", context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.last_stamp_s = -1.0
+        self.stops: List[bool] = []
+        self.scores: List[float] = []
+        self.diag: Dict[str, str] = {}
+        n = self.node
+        n.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STREAM_QOS)
+        n.create_subscription(Bool, rc.EMERGENCY_STOP_TOPIC, lambda m: self.stops.append(m.data),
+                              rc.EMERGENCY_STOP_QOS)
+        n.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC, lambda m: self.scores.append(m.data), rc.STREAM_QOS)
+        n.create_subscription(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, self._on_diag, rc.DIAGNOSTICS_QOS)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        self.last_stamp_s = max(self.last_stamp_s, rc.stamp_to_seconds(msg.header.stamp))
+
+    def _on_diag(self, msg: DiagnosticArray) -> None:
+        for status in msg.status:
+            if status.name.endswith(mn.DIAG_NAME_SUFFIX):
+                self.diag = {kv.key: kv.value for kv in status.values}
+
+    def spin_until(self, condition, timeout_s: float, what: str, procs: List[NodeProcess]) -> None:
+        deadline = time.monotonic() + timeout_s
+        while not condition():
+            for p in procs:
+                if not p.running:
+                    raise AssertionError(f"{p.name} exited ({p.returncode}) while waiting for {what}:\n"
+                                         f"{p.read_log()[-3000:]}")
+            if time.monotonic() > deadline:
+                logs = "\n".join(f"--- {p.name}\n{p.read_log()[-1500:]}" for p in procs)
+                raise AssertionError(f"timed out after {timeout_s} s waiting for {what}\n{logs}")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()
+
+
+@pytest.fixture
+def watcher(rclpy_context):
+    w = Watcher(rclpy_context)
+    yield w
+    w.close()
+
+
+def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_when_tripped: bool) -> None:
+    """Start monitor, world_model, policy, then the bridge; fly ``seconds`` of sim time (lock-step)."""
+    sim_time = {"use_sim_time": True}
+    model = {"model_path": str(MODEL)}
+    procs: List[NodeProcess] = []
+    try:
+        procs.append(start_node("monitor", env=ros_env, params_files=[CONFIG / "monitor.yaml"], parameters=sim_time))
+        for name in ("world_model", "policy"):
+            procs.append(start_node(name, env=ros_env, params_files=[CONFIG / f"{name}.yaml"],
+                                    parameters={**sim_time, **model}))
+        for p, ready in zip(procs, ("monitoring", "world model ready", "policy ready")):
+            p.wait_for_log(ready, STARTUP_S)
+        watcher.spin_until(lambda: watcher.stops == [False], STARTUP_S, "the monitor's start-up false", procs)
+        bridge = {"fault_schedule_file": str(faults) if faults else "", "lock_step": True,
+                  "sync_prediction_topic": rc.PREDICTION_TOPIC, "max_steps": int(round(seconds * CONTROL_HZ))}
+        procs.append(start_node("sim_bridge", env=ros_env, params_files=[CONFIG / "sim_bridge.yaml"],
+                                parameters=bridge))
+        end = bridge["max_steps"] / CONTROL_HZ
+
+        def done() -> bool:
+            if stop_when_tripped and watcher.diag.get("tripped") == "true":
+                return True
+            return watcher.last_stamp_s >= end - 1e-6 and watcher.diag.get("last_state_step") == str(bridge["max_steps"])
+
+        watcher.spin_until(done, FLIGHT_TIMEOUT_S, f"a {seconds:g} s flight", procs)
+    finally:
+        for p in reversed(procs):
+            p.stop()
+
+
+def test_nominal_flight_trips_no_stop(ros_env, watcher):
+    fly(ros_env, watcher, NOMINAL_S, None, stop_when_tripped=True)
+    d = watcher.diag
+    assert d["calibrated"] == "true", "config/monitor.yaml must be calibrated (run `calibrate`)"
+    assert d["tripped"] == "false" and True not in watcher.stops, (
+        f"false stop at step {d.get('trip_step')} (t = {d.get('trip_time')} s): {d.get('trip_reason')}")
+    warmup = int(d.get("tracker.warmup_steps", "0"))
+    judged = int(round(NOMINAL_S * CONTROL_HZ)) + 1 - warmup
+    assert len(watcher.scores) >= judged - 1, f"{len(watcher.scores)} scores for {judged} judged states"
+    assert all(math.isfinite(s) for s in watcher.scores)
+    assert d["tracker.uncovered_steps"] == "0" and d["tracker.missed_steps"] == "0"
+
+
+def test_paper_push_trips_the_stop_within_half_a_second(ros_env, watcher):
+    onset = min(f.start for f in FaultSchedule.from_yaml(str(PUSH)).faults)
+    fly(ros_env, watcher, onset + AFTER_ONSET_S, PUSH, stop_when_tripped=True)
+    d = watcher.diag
+    assert d["tripped"] == "true", (
+        f"no stop within {AFTER_ONSET_S} s of the push at {onset} s (score now {d.get('score')})")
+    trip_time = float(d["trip_time"])
+    assert trip_time >= onset, f"stop at {trip_time} s, before the push at {onset} s: a false alarm"
+    delay = trip_time - onset
+    print(f"push at {onset:.3f} s, stop at {trip_time:.3f} s (step {d['trip_step']}): delay {delay:.3f} s; "
+          f"{d['trip_reason']}")
+    assert delay <= MAX_DELAY_S, f"stop {delay:.3f} s after the onset (limit {MAX_DELAY_S} s)"
+    assert True in watcher.stops
