@@ -37,7 +37,7 @@ import numpy as np
 from wm_monitor.calibration import CalibrationError, load_monitor_params
 from wm_monitor.detection_metrics import (FlightTrace, auroc, fault_windows, group_errors, group_rise,
                                           summarise)
-from wm_monitor.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, DetectorCalibration, Scenario,
+from wm_monitor.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, DetectorCalibration,
                                         Suite, SuiteError, jsonable, load_suite, repo_path, scenario_jobs)
 from wm_monitor.error_tracker import Decision, DecisionConfig, smooth_trace
 from wm_monitor.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, FlightJob, FlightRecord,
@@ -299,7 +299,7 @@ def draw_delays(metrics: Mapping[str, Any], suite: Suite, path: Path) -> Path:
                 ax.scatter([], [], color=f"C{j}", label=LABELS[det])
     ax.set_yticks(range(len(scen)))
     ax.set_yticklabels(scen, fontsize=8)
-    ax.set_xscale("symlog", linthresh=0.1)
+    ax.set_xlim(left=0.0)
     ax.set_xlabel("detection delay from fault onset [s] (detected flights; bar = median)")
     ax.invert_yaxis()
     ax.grid(alpha=0.3, axis="x")
@@ -339,8 +339,7 @@ def draw_flight_figures(flights: Sequence[Mapping[str, Any]], metrics: Mapping[s
             stop_time=stop, horizon_label=f"{fig['horizon']} steps ahead")
         p = folder / f"flight_{ft}.png"
         draw_flight_figure(trace, str(p), title=(
-            f"{info['largest']} (seed {f['seed']}): predictions {fig['horizon']} steps ahead; eq. 1/2 at base "
-            f"step t (known n steps later); stop score = ours, calibrated"))
+            f"{info['largest']}, seed {f['seed']} (errors: eq. 1/2 at base t; stop score: ours, calibrated)"))
         out.append(p)
     return out
 
