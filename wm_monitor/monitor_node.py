@@ -286,6 +286,7 @@ class NodeCounters:
     unpaired_dropped: int = 0
     predictions: int = 0
     rejected_predictions: int = 0
+    held_predictions_dropped: int = 0
     task_states: int = 0
     rejected_task_states: int = 0
     new_flights: int = 0
@@ -331,6 +332,10 @@ class MonitorNode(Node):
         self.counters = NodeCounters()
         self._horizon = p.tracker.horizon
 
+        # Predictions of a base step whose state has not been added yet wait here: the tracker
+        # expects state t before prediction t (else it evicts P_{t-n} one state too early).
+        self._held: Dict[int, np.ndarray] = {}
+        self._held_rewards: Dict[int, np.ndarray] = {}
         self._odom: Dict[int, Odometry] = {}
         self._imu: Dict[int, Imu] = {}
         self._stamps: Dict[int, Any] = {}
@@ -456,6 +461,7 @@ class MonitorNode(Node):
         if newest is not None and step < newest - self._horizon:
             self._new_flight(step)
         upd = self.tracker.add_observation(step, obs)
+        self._release(self.tracker, self._held)
         if not upd.accepted:
             return
         verdict = self.decision.update(upd.smoothed, stamp_s, step)
@@ -490,6 +496,8 @@ class MonitorNode(Node):
         self._early.clear()
         self._stamps.clear()
         self._rows.clear()
+        self._held.clear()
+        self._held_rewards.clear()
         self._newest_step = None
         self._last_prediction_step = None
         self._last_reward_step = None
@@ -501,16 +509,42 @@ class MonitorNode(Node):
             return
         try:
             obs_pred, reward_pred = self.decoder.decode(msg)
-            self.tracker.add_prediction(step, obs_pred)
-            if reward_pred is not None:
-                self.reward_tracker.add_prediction(step, reward_pred[:, None])
-        except ValueError as exc:  # PredictionError, or a shape the tracker refuses
-            self.counters.rejected_predictions += 1
-            self.get_logger().warning(
-                f"rejected prediction for base step {step} (#{self.counters.rejected_predictions}): {exc}",
-                throttle_duration_sec=WARN_THROTTLE_S)
+        except PredictionError as exc:
+            self._reject_prediction(step, exc)
             return
         self._last_prediction_step = step
+        self._add_prediction(self.tracker, self._held, step, obs_pred)
+        if reward_pred is not None:
+            self._add_prediction(self.reward_tracker, self._held_rewards, step, reward_pred[:, None])
+
+    def _reject_prediction(self, step: int, exc: Exception) -> None:
+        self.counters.rejected_predictions += 1
+        self.get_logger().warning(
+            f"rejected prediction for base step {step} (#{self.counters.rejected_predictions}): {exc}",
+            throttle_duration_sec=WARN_THROTTLE_S)
+
+    def _add_prediction(self, tracker: ErrorTracker, held: Dict[int, np.ndarray], step: int,
+                        pred: np.ndarray) -> None:
+        """Prediction of base ``step`` into ``tracker`` now, or once state ``step`` is in."""
+        last = tracker.last_step
+        if last is None or step > last:
+            held[step] = pred
+            while len(held) > self._horizon:
+                del held[min(held)]
+                self.counters.held_predictions_dropped += 1
+            return
+        try:
+            tracker.add_prediction(step, pred)
+        except ValueError as exc:  # a shape the tracker refuses
+            self._reject_prediction(step, exc)
+
+    def _release(self, tracker: ErrorTracker, held: Dict[int, np.ndarray]) -> None:
+        """Hand the held predictions whose base state has now been added to ``tracker``."""
+        last = tracker.last_step
+        if last is None:
+            return
+        for base in sorted(b for b in held if b <= last):
+            self._add_prediction(tracker, held, base, held.pop(base))
 
     def _on_task_state(self, msg: JointState) -> None:
         self.counters.task_states += 1
@@ -526,6 +560,7 @@ class MonitorNode(Node):
             return
         reward = float(msg.position[names.index(REWARD_NAME)])
         upd = self.reward_tracker.add_observation(step, np.array([reward]))
+        self._release(self.reward_tracker, self._held_rewards)
         self._last_reward_step = step
         for h in upd.horizon:
             row = self._rows.setdefault(h.base_step, _ErrorRow())
