@@ -10,26 +10,26 @@ train:
   episode_seconds: 60.0
   # demonstrations (scripted controller + correlated exploration noise, DART-style labels)
   demo_episodes: 16
-  demo_noise_rate_std: 0.06
-  demo_noise_thrust_std: 0.02
+  demo_noise_rate_std: 0.15
+  demo_noise_thrust_std: 0.03
   noise_correlation: 0.8
   # updates
-  pretrain_updates: 1500      # world model + behaviour cloning only
+  pretrain_updates: 600       # world model + behaviour cloning only, then DAgger-style collection
   total_updates: 4500
   batch_size: 16
   seq_len: 64
   imag_starts: 256
   lr_model: 3.0e-4
-  lr_actor: 1.0e-4
+  lr_actor: 3.0e-4
   lr_critic: 1.0e-4
   adam_eps: 1.0e-6
   rl_weight: 1.0
   bc_weight: 1.0              # BC on scripted labels stays in the actor loss (see MODEL_CARD.md)
   # online collection: the learned actor flies between update batches
-  updates_per_collect: 50
+  updates_per_collect: 25
   collect_steps: 300
   actor_noise_std: 0.03
-  online_demo_fraction: 0.25
+  online_demo_fraction: 0.2
   replay_capacity: 300000
   # bookkeeping
   log_every: 25

@@ -19,6 +19,8 @@ PROVENANCE = {"git_commit": "abc", "env_steps": 10, "updates": 2, "seed": 0, "wa
 def saved(tmp_path):
     torch.manual_seed(0)
     agent = Agent(CFG, default_layout(), ActionScaling(max_body_rate=(2.0, 2.0, 1.0)))
+    n = agent.obs_dim
+    agent.wm.set_normaliser(torch.linspace(-1, 1, n), torch.linspace(0.1, 1, n))
     path = agent.save(tmp_path / "agent.pt", PROVENANCE)
     return agent, path
 
@@ -34,6 +36,7 @@ def test_round_trip_same_predictions(saved):
     assert loaded.layout == agent.layout
     assert loaded.action_scaling == agent.action_scaling
     assert loaded.provenance["metrics"]["val_completion"] == 0.5
+    assert torch.equal(loaded.wm.obs_std, agent.wm.obs_std)  # normalisation travels with it
     rng = np.random.default_rng(0)
     f1, f2 = agent.new_filter(), loaded.new_filter()
     for _ in range(3):
@@ -152,3 +155,16 @@ def test_non_finite_weights(saved, tmp_path):
     payload["weights"]["world_model"][key] = payload["weights"]["world_model"][key] * np.nan
     with pytest.raises(CheckpointError, match="non-finite"):
         load_agent(save_checkpoint(payload, tmp_path / "nan.pt"))
+
+
+def test_wrong_normalisation(saved, tmp_path):
+    _, path = saved
+    payload = _payload(path)
+    payload["normalisation"]["observation"] = "symlog"
+    with pytest.raises(CheckpointError, match="normalisation must name observation"):
+        load_agent(save_checkpoint(payload, tmp_path / "norm.pt"))
+    payload = _payload(path)
+    payload["weights"]["world_model"]["obs_std"] = torch.zeros_like(
+        payload["weights"]["world_model"]["obs_std"])
+    with pytest.raises(CheckpointError, match="obs_std must be > 0"):
+        load_agent(save_checkpoint(payload, tmp_path / "std.pt"))

@@ -199,3 +199,24 @@ def test_fast_rollout_matches_training_code_path_and_shares_weights():
             p.mul_(0.5)
     assert torch.allclose(agent.imagine_batch(h, z, 3)[0], agent.imagine_reference(h, z, 3)[0],
                           atol=1e-5)
+
+
+def test_observation_normaliser_round_trip_and_validation():
+    agent = make_agent()
+    mean = torch.linspace(-1.0, 1.0, agent.obs_dim)
+    std = torch.linspace(0.01, 2.0, agent.obs_dim)
+    agent.wm.set_normaliser(mean, std)
+    x = torch.randn(7, agent.obs_dim) * 3.0
+    assert torch.allclose(agent.wm.denormalise(agent.wm.normalise(x)), x, atol=1e-4)
+    # a variable at its mean maps to 0; one std above maps to symlog(1)
+    assert torch.allclose(agent.wm.normalise(mean[None])[0], torch.zeros(agent.obs_dim))
+    assert torch.allclose(agent.wm.normalise((mean + std)[None])[0],
+                          torch.full((agent.obs_dim,), float(np.log(2.0))), atol=1e-6)
+    with pytest.raises(ValueError, match="std must be > 0"):
+        agent.wm.set_normaliser(mean, torch.zeros(agent.obs_dim))
+    with pytest.raises(ValueError, match="shape"):
+        agent.wm.set_normaliser(mean[:3], std[:3])
+    # the fast inference path sees the normaliser set after it was built
+    h, z = torch.randn(2, CFG.deter), torch.zeros(2, CFG.stoch_flat)
+    assert torch.allclose(agent.imagine_batch(h, z, 3)[0], agent.imagine_reference(h, z, 3)[0],
+                          atol=1e-4)

@@ -94,6 +94,7 @@ class TrainConfig:
     eval_every: int = 1000
     eval_episodes: int = 3
     max_wall_minutes: float = 85.0  # stop (and write the final checkpoint) after this
+    obs_std_min: float = 0.01  # floor of the per-variable observation std (constant variables)
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "TrainConfig":
@@ -327,6 +328,13 @@ class Trainer:
         self.last_metrics: dict = {}
         self.commit = git_commit()  # the code this run started with, not HEAD at save time
 
+    def fit_normaliser(self) -> None:
+        """Observation mean / std over the replay (the demonstrations), std floored."""
+        obs = torch.from_numpy(self.replay.data["obs"][: len(self.replay)]).double()
+        mean = obs.mean(0)
+        std = obs.std(0).clamp_min(self.cfg.obs_std_min)
+        self.agent.wm.set_normaliser(mean.float(), std.float())
+
     # -------------------------------------------------------------- one gradient step
     def update(self) -> dict:
         """World-model step, then actor/critic step on imagined rollouts from its posteriors."""
@@ -466,6 +474,7 @@ def train(cfg: TrainConfig, resume: bool = False, make_env: Optional[Callable[[]
         if len(trainer.replay) < cfg.seq_len:
             raise ValueError(f"demonstrations gave {len(trainer.replay)} steps, fewer than "
                              f"seq_len {cfg.seq_len}: raise demo_episodes or episode_seconds")
+        trainer.fit_normaliser()
 
     def wall() -> float:
         return trainer.wall_before + time.monotonic() - start

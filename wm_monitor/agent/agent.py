@@ -32,13 +32,14 @@ import torch
 from wm_monitor.agent.actor_critic import ActorCritic, imagine as imagine_rollout
 from wm_monitor.agent.checkpoint import (FORMAT, SCHEMA_VERSION, CheckpointError,
                                          check_state_dict, read_checkpoint, save_checkpoint)
-from wm_monitor.agent.dreamer_math import symexp
 from wm_monitor.agent.fast_rollout import build_fast_rollout
 from wm_monitor.agent.presets import ModelConfig
 from wm_monitor.agent.rssm import WorldModel
 from wm_monitor.observation import ACTION_SIZE, ActionScaling, LayoutError, ObservationLayout
 
 DEFAULT_HORIZON = 16
+# encoder input / decoder target: symlog((x - obs_mean) / obs_std), statistics in the weights
+OBS_NORMALISATION = "standardise_symlog"
 
 
 @dataclass(frozen=True)
@@ -123,7 +124,7 @@ class Agent:
             traj = imagine_rollout(self.wm, self.ac.actor, h, z, n, mode=True,
                                    first_action=first_action)
             feat = traj["feat"][1:]  # (n, K, F): all predicted states decoded in one call
-            obs = symexp(self.wm.decoder(feat))
+            obs = self.wm.denormalise(self.wm.decoder(feat))
             reward = self.wm.reward.mean(feat)
         return obs, reward, traj["action"]
 
@@ -151,7 +152,9 @@ class Agent:
             "act_dim": self.act_dim,
             "layout": self.layout.to_dict(),
             "action_scaling": self.action_scaling.to_dict(),
-            "normalisation": {"observation": "symlog", "reward": "symlog_twohot",
+            "normalisation": {"observation": OBS_NORMALISATION, "reward": "symlog_twohot",
+                              "obs_mean": self.wm.obs_mean.detach().clone(),
+                              "obs_std": self.wm.obs_std.detach().clone(),
                               "return": self.ac.returns.state_dict()},
             "weights": {name: {k: v.detach().clone() for k, v in module.state_dict().items()}
                         for name, module in self.modules().items()},
@@ -235,9 +238,13 @@ def load_agent(path: str | os.PathLike, expected_layout: Optional[ObservationLay
         check_state_dict(path, name, module.state_dict(), data["weights"][name])
         module.load_state_dict(data["weights"][name])
     norm = data["normalisation"]
-    if not isinstance(norm, dict) or norm.get("observation") != "symlog" or "return" not in norm:
-        raise CheckpointError(f"{path}: normalisation must name observation 'symlog' and carry "
-                              f"'return', got {norm!r}")
+    if not isinstance(norm, dict) or norm.get("observation") != OBS_NORMALISATION \
+            or "return" not in norm:
+        raise CheckpointError(f"{path}: normalisation must name observation "
+                              f"{OBS_NORMALISATION!r} and carry 'return', got "
+                              f"{norm.get('observation') if isinstance(norm, dict) else norm!r}")
+    if not bool((agent.wm.obs_std > 0).all()):
+        raise CheckpointError(f"{path}: weights.world_model.obs_std must be > 0")
     agent.ac.returns.load_state_dict(norm["return"])
     agent.ac.slow_critic.load_state_dict(agent.ac.critic.state_dict())
     agent.provenance = dict(data["provenance"])

@@ -11,7 +11,8 @@ Top-level keys (schema version 1):
     obs_dim, act_dim int
     layout           ObservationLayout.to_dict()
     action_scaling   ActionScaling.to_dict()
-    normalisation    {"observation": "symlog", "reward": "symlog_twohot", "return": {low, high, ...}}
+    normalisation    {"observation": "standardise_symlog", "obs_mean", "obs_std" (tensors, also in
+                      weights.world_model), "reward": "symlog_twohot", "return": {low, high, ...}}
     weights          {"world_model": state_dict, "actor": state_dict, "critic": state_dict}
     provenance       {"git_commit", "env_steps", "updates", "seed", "wall_time_s", "machine",
                       "created_utc", "metrics": {...}, ...}

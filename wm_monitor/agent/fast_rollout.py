@@ -38,6 +38,9 @@ class FastRollout(nn.Module):
         self.rew_body = wm.reward.net.body
         self.rew_out = wm.reward.net.out
         self.register_buffer("bins", wm.reward.bins.clone(), persistent=False)
+        # the same tensors as the world model's buffers (not copies): a later load stays visible
+        self.register_buffer("obs_mean", wm.obs_mean, persistent=False)
+        self.register_buffer("obs_std", wm.obs_std, persistent=False)
 
     def forward(self, h: torch.Tensor, z: torch.Tensor, first_action: Optional[torch.Tensor],
                 n: int) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -56,7 +59,7 @@ class FastRollout(nn.Module):
             actions.append(action)
         feat = torch.stack(feats)  # (n, K, F): every predicted state decoded in one call
         dec = self.dec_out(self.dec_body(feat))
-        obs = torch.sign(dec) * torch.expm1(torch.abs(dec))
+        obs = torch.sign(dec) * torch.expm1(torch.abs(dec)) * self.obs_std + self.obs_mean
         probs = torch.softmax(self.rew_out(self.rew_body(feat)), -1)
         sym = (probs * self.bins).sum(-1)
         reward = torch.sign(sym) * torch.expm1(torch.abs(sym))

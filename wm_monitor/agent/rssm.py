@@ -4,7 +4,7 @@ State s_t = (h_t, z_t): h deterministic GRU state (B, deter), z flattened one-ho
 (B, stoch * classes). One filter step, with the same indices as the training data:
 
     h_t = GRU(h_{t-1}, [z_{t-1}, a_{t-1}])      (sequence model; h_0, z_0 = zeros at is_first)
-    z_t ~ q(z | h_t, e_t), e_t = enc(symlog x_t)  (posterior, "observe")
+    z_t ~ q(z | h_t, e_t), e_t = enc(symlog((x_t - mean) / std))  (posterior, "observe")
     z_t ~ p(z | h_t)                            (prior, "imagine")
     x_t ~ dec(h_t, z_t), r_t ~ rew(h_t, z_t), c_t ~ cont(h_t, z_t)
 
@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from wm_monitor.agent.dreamer_math import make_bins, symlog
+from wm_monitor.agent.dreamer_math import make_bins, symexp, symlog
 from wm_monitor.agent.networks import MLP, TwoHotHead
 from wm_monitor.agent.presets import ModelConfig
 
@@ -124,7 +124,7 @@ class RSSM(nn.Module):
 
 
 class WorldModel(nn.Module):
-    """Encoder, RSSM, decoder (symlog observation), reward (two-hot) and continue heads."""
+    """Encoder, RSSM, decoder (standardised symlog observation), reward (two-hot), continue."""
 
     def __init__(self, cfg: ModelConfig, obs_dim: int, act_dim: int) -> None:
         super().__init__()
@@ -137,6 +137,31 @@ class WorldModel(nn.Module):
         bins = make_bins(cfg.reward_bins, cfg.bin_low, cfg.bin_high)
         self.reward = TwoHotHead(cfg.feat_dim, cfg.hidden, cfg.mlp_layers, bins)
         self.cont = MLP(cfg.feat_dim, cfg.hidden, cfg.mlp_layers, 1)
+        # Per-variable standardisation before symlog, fitted on the demonstrations and saved with
+        # the weights. Why: with symlog alone the loss weights each variable by its spread, and
+        # altitude and vertical speed (nearly constant in nominal flight, yet what the actor must
+        # hold) were reconstructed as constants; the filter then could not see a climb.
+        self.register_buffer("obs_mean", torch.zeros(obs_dim))
+        self.register_buffer("obs_std", torch.ones(obs_dim))
+
+    def set_normaliser(self, mean: torch.Tensor, std: torch.Tensor) -> None:
+        """Fix the observation standardisation (in place: shared views stay valid)."""
+        if mean.shape != (self.obs_dim,) or std.shape != (self.obs_dim,):
+            raise ValueError(f"normaliser needs mean and std of shape ({self.obs_dim},), got "
+                             f"{tuple(mean.shape)} and {tuple(std.shape)}")
+        if not bool(torch.all(std > 0)) or not bool(torch.isfinite(mean).all()):
+            raise ValueError("normaliser std must be > 0 and mean finite")
+        with torch.no_grad():
+            self.obs_mean.copy_(mean)
+            self.obs_std.copy_(std)
+
+    def normalise(self, obs: torch.Tensor) -> torch.Tensor:
+        """Raw observations (..., O) -> symlog((x - mean) / std): encoder input, decoder target."""
+        return symlog((obs - self.obs_mean) / self.obs_std)
+
+    def denormalise(self, out: torch.Tensor) -> torch.Tensor:
+        """Decoder output (..., O) -> raw units."""
+        return symexp(out) * self.obs_std + self.obs_mean
 
     @staticmethod
     def features(h: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
@@ -144,8 +169,8 @@ class WorldModel(nn.Module):
         return torch.cat([h, z], -1)
 
     def embed(self, obs: torch.Tensor) -> torch.Tensor:
-        """Raw observations (..., obs_dim) -> embedding (..., hidden); inputs are symlogged."""
-        return self.encoder(symlog(obs))
+        """Raw observations (..., obs_dim) -> embedding (..., hidden) (standardised + symlog)."""
+        return self.encoder(self.normalise(obs))
 
     def loss(self, batch: dict) -> tuple:
         """World-model loss on a replay batch; returns (WorldModelLosses, observe() output).
@@ -157,7 +182,7 @@ class WorldModel(nn.Module):
         out = self.rssm.observe(self.embed(batch["obs"]), batch["prev_action"], batch["is_first"])
         feat = self.features(out["h"], out["z"])
         recon = self.decoder(feat)
-        dec_loss = (recon - symlog(batch["obs"])).pow(2).sum(-1)
+        dec_loss = (recon - self.normalise(batch["obs"])).pow(2).sum(-1)
         # the reward at an episode's first step is not caused by any action of this episode
         rew_mask = (~batch["is_first"]).float()
         rew_loss = self.reward.loss(feat, batch["reward"]) * rew_mask
