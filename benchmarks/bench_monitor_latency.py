@@ -41,19 +41,53 @@ SETTLE_S = 2.0  # after the first score: let start-up transients (first callback
 DEFAULT_MODEL = REPO / "models" / "square_default.pt"
 
 
+def _ms(v: float) -> str:
+    return f"{v:.2f} ms" if math.isfinite(v) else f"> {1e3 / CONTROL_HZ:.0f} ms"
+
+
 def percentiles(latencies_ms: List[float]) -> str:
+    """Latencies of every judged state; inf = no score within one control period (censored: it
+    counts in the percentiles as slower than any measured one, so misses cannot hide)."""
     a = np.asarray(latencies_ms)
     if a.size == 0:
         return "no samples"
-    return (f"n={a.size}  p50={np.percentile(a, 50):.2f} ms  p99={np.percentile(a, 99):.2f} ms  "
-            f"max={a.max():.2f} ms  mean={a.mean():.2f} ms")
+    finite = a[np.isfinite(a)]
+    return (f"n={a.size} ({a.size - finite.size} missed the period)  p50={_ms(np.percentile(a, 50, method="higher"))}  "
+            f"p99={_ms(np.percentile(a, 99, method="higher"))}  max of measured={finite.max() if finite.size else math.nan:.2f} ms")
 
 
 def verdict(latencies_ms: List[float]) -> str:
     if not latencies_ms:
         return "NO DATA"
-    p99 = float(np.percentile(latencies_ms, 99))
-    return f"{'PASS' if p99 <= TARGET_P99_MS else 'FAIL'} (p99 {p99:.2f} ms vs target <= {TARGET_P99_MS:g} ms)"
+    p99 = float(np.percentile(latencies_ms, 99, method="higher"))
+    return f"{'PASS' if p99 <= TARGET_P99_MS else 'FAIL'} (p99 {_ms(p99)} vs target <= {TARGET_P99_MS:g} ms)"
+
+
+class MonitorDiagnostics:
+    """Keeps the monitor's newest /diagnostics values (its own callback time per state)."""
+
+    def __init__(self, node) -> None:
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        from wm_monitor import monitor_node as mn
+        from wm_monitor import ros_common as rc
+
+        self.values: dict = {}
+        self._suffix = mn.DIAG_NAME_SUFFIX
+        node.create_subscription(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, self._on_diag, rc.DIAGNOSTICS_QOS)
+
+    def _on_diag(self, msg) -> None:
+        for status in msg.status:
+            if status.name.endswith(self._suffix):
+                self.values = {kv.key: kv.value for kv in status.values}
+
+    def summary(self) -> str:
+        v = self.values
+        if not v:
+            return "no monitor diagnostics received"
+        return (f"monitor state callback: mean {float(v['state_callback_ms_mean']):.3f} ms, "
+                f"max {float(v['state_callback_ms_max']):.3f} ms over {v['states']} states; "
+                f"uncovered {v['tracker.uncovered_steps']}, late predictions {v['tracker.late_predictions']}")
 
 
 def _synthetic(step: int, layout):
@@ -102,6 +136,7 @@ def bench_alone(seconds: float, env: dict) -> List[float]:
     imu_pub = node.create_publisher(Imu, rc.IMU_TOPIC, rc.STATE_QOS)
     pred_pub = node.create_publisher(JointTrajectory, rc.PREDICTION_TOPIC, rc.STREAM_QOS)
     task_pub = node.create_publisher(JointState, rc.TASK_STATE_TOPIC, rc.STREAM_QOS)
+    diagnostics = MonitorDiagnostics(node)
     received: List[int] = []
     node.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC, lambda m: received.append(time.perf_counter_ns()),
                              rc.STREAM_QOS)
@@ -150,7 +185,10 @@ def bench_alone(seconds: float, env: dict) -> List[float]:
                     latencies.append((received[n_before] - sent) / 1e6)
                 else:
                     unmatched += 1
-        print(f"  alone: {total} steps sent, {len(latencies)} matched, {unmatched} without a score within one period")
+                    latencies.append(math.inf)
+        executor.spin_once(timeout_sec=0.2)
+        print(f"  alone: {total} steps sent, {len(latencies) - unmatched} matched, {unmatched} without a score within one period")
+        print(f"  alone: {diagnostics.summary()}")
     finally:
         proc.stop()
         executor.shutdown()
@@ -180,6 +218,7 @@ def bench_pipeline(seconds: float, env: dict, model: Path) -> List[float]:
     node = Node("bench_latency_probe")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
+    diagnostics = MonitorDiagnostics(node)
     events: List[tuple] = []  # (perf_counter_ns, "odom" | "score")
     node.create_subscription(Odometry, rc.ODOM_TOPIC, lambda m: events.append((time.perf_counter_ns(), "odom")),
                              rc.STREAM_QOS)
@@ -221,13 +260,15 @@ def bench_pipeline(seconds: float, env: dict, model: Path) -> List[float]:
         if kind == "odom":
             if last_odom is not None and first_score is not None and last_odom > first_score + settle_ns:
                 unmatched += 1
+                latencies.append(math.inf)
             last_odom = t
         elif last_odom is not None:
             if t > first_score + settle_ns:
                 latencies.append((t - last_odom) / 1e6)
             last_odom = None
-    print(f"  pipeline: {sum(1 for _, k in events if k == 'odom')} states, {len(latencies)} matched scores "
+    print(f"  pipeline: {sum(1 for _, k in events if k == 'odom')} states, {len(latencies) - unmatched} matched scores "
           f"after settling, {unmatched} states without a score before the next state")
+    print(f"  pipeline: {diagnostics.summary()}")
     return latencies
 
 
@@ -243,8 +284,9 @@ def main() -> int:
     domain = os.environ.get("ROS_DOMAIN_ID") or str(100 + os.getpid() % 50)
     env = {"ROS_DOMAIN_ID": domain, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     os.environ.update(env)
-    print(f"odom -> /anomaly_score latency at {CONTROL_HZ:g} Hz, all processes on CPU {cpu}, "
-          f"ROS_DOMAIN_ID {domain}, {args.seconds:g} s per set-up")
+    load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
+    print(f"odom -> /anomaly_score latency at {CONTROL_HZ:g} Hz, all processes on CPU {cpu} "
+          f"(of {os.cpu_count()}; load average {load}), ROS_DOMAIN_ID {domain}, {args.seconds:g} s per set-up")
     results = {}
     if args.only in (None, "alone"):
         results["alone"] = bench_alone(args.seconds, env)

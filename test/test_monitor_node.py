@@ -250,6 +250,12 @@ def test_nominal_flight_is_ok_scores_reach_a_listener_and_stale_when_inputs_stop
         flight.advance_clock(0.5)
         flight.spin_until(lambda: "no state for" in flight.diagnostics[-1].message, WAIT_S, "no-state STALE")
         assert flight.level() == DiagnosticStatus.STALE
+        # A new flight (the bridge restarted: stamps from 0 again): trackers reset, judged again after
+        # the warm-up, with predictions.
+        flight.step = 0
+        flight.fly(WARMUP + 4)
+        flight.spin_until(lambda: flight.level() == DiagnosticStatus.OK, WAIT_S, "OK on the new flight")
+        assert flight.diag()["new_flights"] == "1" and "new flight" in proc.read_log()
     finally:
         proc.stop()
 

@@ -60,6 +60,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
@@ -351,6 +352,8 @@ class MonitorNode(Node):
         self._clock_warned = False
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_state_wall: Optional[float] = None
+        self._busy_s = 0.0  # CPU-side time in the state callback (profiling, for diagnostics)
+        self._busy_max_s = 0.0
 
         self._score_pub = self.create_publisher(Float32, rc.ANOMALY_SCORE_TOPIC, rc.STREAM_QOS)
         self._errors_pub = self.create_publisher(JointState, rc.MONITOR_ERRORS_TOPIC, rc.STREAM_QOS)
@@ -444,6 +447,15 @@ class MonitorNode(Node):
             self.counters.unpaired_dropped += 1
 
     def _on_state(self, odom: Odometry, imu: Imu) -> None:
+        started = time.perf_counter()  # profiling only (diagnostics), never a stamp
+        try:
+            self._judge_state(odom, imu)
+        finally:
+            busy = time.perf_counter() - started
+            self._busy_s += busy
+            self._busy_max_s = max(self._busy_max_s, busy)
+
+    def _judge_state(self, odom: Odometry, imu: Imu) -> None:
         self.counters.states += 1
         step = self._step_of(odom.header.stamp, "state")
         if step is None:
@@ -673,6 +685,8 @@ class MonitorNode(Node):
             ("last_state_step", self._newest_step), ("last_prediction_step", self._last_prediction_step),
             ("last_reward_step", self._last_reward_step),
             ("n_predictions", None if upd is None else upd.n_predictions),
+            ("state_callback_ms_mean", 1e3 * self._busy_s / max(self.counters.states, 1)),
+            ("state_callback_ms_max", 1e3 * self._busy_max_s),
         ]
         if upd is not None:
             values += [(f"score.{n}", float(v)) for n, v in zip(self.tracker.names, upd.per_variable_score)]
