@@ -72,6 +72,7 @@ class PolicyNode(Node):
         self._runtime = PolicyRuntime(agent, course)
         self._layout = agent.layout
         self._pairer: StampPairer = StampPairer(self._cfg.pairing_depth)
+        self._commands_sent = 0
 
         self._command_pub = self.create_publisher(TwistStamped, rc.COMMAND_TOPIC, rc.STREAM_QOS)
         self._task_pub = self.create_publisher(JointState, rc.TASK_STATE_TOPIC, rc.STREAM_QOS)
@@ -113,6 +114,8 @@ class PolicyNode(Node):
 
         result = self._runtime.step(stamp_ns, position, orientation, observe)
         counters = self._runtime.counters
+        if counters.states == 1 and result.skipped is None:
+            self.get_logger().info(f"first state at {stamp_ns / 1e9:.3f} s")
         if result.restarted:
             self.get_logger().warning(
                 f"state stamp {stamp_ns / 1e9:.3f} s is older than the last one: new flight, "
@@ -120,6 +123,7 @@ class PolicyNode(Node):
         if result.command is not None:
             # First: the lock-step bridge waits for it.
             self._command_pub.publish(rc.command_to_twist(result.command, odom.header.stamp))
+            self._commands_sent += 1
         if result.task is not None:
             self._task_pub.publish(task_state_message(odom.header.stamp, result.task))
         if result.skipped == "duplicate":
@@ -128,6 +132,17 @@ class PolicyNode(Node):
             self.get_logger().warning(
                 f"skipped state at {stamp_ns / 1e9:.3f} s (#{counters.non_finite} non-finite): "
                 f"{result.skipped}", throttle_duration_sec=WARN_THROTTLE_S)
+
+    def summary(self) -> str:
+        """Counters, for the log at exit."""
+        c = self._runtime.counters
+        return (f"states {c.states}, commands {self._commands_sent}, non-finite {c.non_finite}, "
+                f"duplicates {c.duplicates}, restarts {c.restarts}, "
+                f"unpaired {self._pairer.counters.unmatched}, stopped {self._runtime.stopped}")
+
+    def destroy_node(self) -> None:
+        self.get_logger().info(f"policy done: {self.summary()}")
+        super().destroy_node()
 
 
 def main(args: Optional[list] = None) -> None:

@@ -30,6 +30,7 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.logging import get_logger
 from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile
 from sensor_msgs.msg import Imu
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -54,7 +55,15 @@ DESCRIPTIONS: Dict[str, str] = {
     "control_hz": "control rate; prediction row i has time_from_start (i + 1) / control_hz",
     "command_wait_s": "wall s to wait for the command stamped t before predicting with the actor's action (counted)",
     "publish_path": "also publish world_model/predicted_path (nav_msgs/Path) for RViz",
+    "queue_depth": "history depth of the odom / imu / command subscriptions: a backlog is worked "
+                   "through instead of losing states",
 }
+
+
+def deeper(profile: QoSProfile, depth: int) -> QoSProfile:
+    """``profile`` (reliability, durability from ros_common) with a subscriber history of ``depth``."""
+    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(depth, profile.depth),
+                      reliability=profile.reliability, durability=profile.durability)
 
 
 def duration_from_nanoseconds(nanoseconds: int) -> Duration:
@@ -124,9 +133,13 @@ class WorldModelNode(Node):
         self._prediction_pub = self.create_publisher(JointTrajectory, rc.PREDICTION_TOPIC, rc.STREAM_QOS)
         self._path_pub = (self.create_publisher(Path, rc.PREDICTED_PATH_TOPIC, rc.STREAM_QOS)
                           if self._cfg.publish_path else None)
-        self.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_QOS)
-        self.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, rc.STATE_QOS)
-        self.create_subscription(TwistStamped, rc.COMMAND_TOPIC, self._on_command, rc.STREAM_QOS)
+        # Commands first: with a backlog, rclpy's executor serves ready subscriptions in creation
+        # order, so the command stamped t is taken before state t+1 completes base t without it.
+        depth = self._cfg.queue_depth
+        self.create_subscription(TwistStamped, rc.COMMAND_TOPIC, self._on_command,
+                                 deeper(rc.STREAM_QOS, depth))
+        self.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, deeper(rc.STATE_QOS, depth))
+        self.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, deeper(rc.STATE_QOS, depth))
         # Wall clock: in lock-step, sim time does not move while the command is late.
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._wait_timer = self.create_timer(self._cfg.command_wait_s, self._on_wait_over,
@@ -205,6 +218,8 @@ class WorldModelNode(Node):
                 f"with the actor's action ({self._runtime.counters.commands_missing} so far)",
                 throttle_duration_sec=WARN_THROTTLE_S)
         self._pending_frame = odom.header.frame_id or rc.ODOM_FRAME
+        if self._runtime.counters.states == 1 and skipped is None:
+            self.get_logger().info(f"first state at {stamp_ns / 1e9:.3f} s")
         if self._runtime.counters.restarts != restarts:
             self.get_logger().warning(
                 f"state stamp {stamp_ns / 1e9:.3f} s is older than the last one: new flight, filter "
@@ -242,6 +257,10 @@ class WorldModelNode(Node):
             f"non-finite states {c.non_finite}, duplicates {c.duplicates}, "
             f"unpaired {self._pairer.counters.unmatched}; callbacks busy "
             f"{1e3 * self._busy_s / max(c.states, 1):.2f} ms per state, max {1e3 * self._busy_max_s:.2f} ms")
+
+    def destroy_node(self) -> None:
+        self._log_summary()
+        super().destroy_node()
 
 
 def main(args: Optional[list] = None) -> None:

@@ -1,0 +1,175 @@
+"""The ``world_model`` node through DDS: sim_bridge, policy and world_model each in their own
+process, a test-side rclpy node listening to the predictions."""
+from pathlib import Path
+from typing import Dict, List
+
+import numpy as np
+import pytest
+import torch
+from ament_index_python.packages import get_package_share_directory
+from nav_msgs.msg import Path as PathMsg
+from trajectory_msgs.msg import JointTrajectory
+
+from sim_bridge.quadcopter import SimConfig
+from wm_monitor import ros_common as rc
+from wm_monitor.agent import Agent, load_agent, preset
+from wm_monitor.launching import start_node
+from wm_monitor.node_runtime import WorldModelRuntime, default_model_path
+from wm_monitor.observation import ActionScaling, default_layout
+
+from wm_monitor.world_model_node import deeper
+from test_policy_node import LISTEN_DEPTH, STARTUP_S, Listener, ns
+
+GRAVITY = SimConfig().gravity
+DT_NS = round(1e9 / 30)
+
+
+class PredictionListener(Listener):
+    """The policy test's listener plus predictions and predicted paths."""
+
+    def __init__(self, context) -> None:
+        super().__init__(context)
+        self.predictions: List[JointTrajectory] = []
+        self.paths: List[PathMsg] = []
+        deep = deeper(rc.STREAM_QOS, LISTEN_DEPTH)
+        self.node.create_subscription(JointTrajectory, rc.PREDICTION_TOPIC, self.predictions.append, deep)
+        self.node.create_subscription(PathMsg, rc.PREDICTED_PATH_TOPIC, self.paths.append, deep)
+
+    def counts(self) -> dict:
+        return {**super().counts(), "predictions": len(self.predictions), "paths": len(self.paths)}
+
+
+@pytest.fixture
+def listener(rclpy_context):
+    d = PredictionListener(rclpy_context)
+    yield d
+    d.close()
+
+
+@pytest.fixture(scope="module")
+def tiny_checkpoint(tmp_path_factory):
+    torch.manual_seed(1)
+    agent = Agent(preset("tiny"), default_layout(), ActionScaling.from_sim_config(SimConfig()))
+    return agent.save(tmp_path_factory.mktemp("wm_model") / "tiny.pt", {"seed": 1})
+
+
+def fly(ros_env, listener, model: str, steps: int, wm_params: Dict, bridge_params: Dict, params_files=()):
+    """world_model and the lock-step bridge first, the policy last (the bridge steps on its first
+    command: then the world model has matched the bridge and sees every state); returns the procs."""
+    common = {"use_sim_time": True, **({"model_path": model} if model else {})}
+    wm = start_node("world_model", env=ros_env, parameters={**common, **wm_params}, params_files=params_files[1:])
+    procs = [wm]
+    try:
+        listener.wait_for_publishers(wm, (rc.PREDICTION_TOPIC, rc.PREDICTED_PATH_TOPIC))
+        procs.append(start_node("sim_bridge", env=ros_env, parameters={"max_steps": steps, **bridge_params}))
+        wm.wait_for_log("first state at 0.000 s", STARTUP_S)
+        policy = start_node("policy", env=ros_env, parameters=common, params_files=params_files[:1])
+        procs.insert(0, policy)
+        # Every state predicted: the world model may lag (lock-step runs at the policy's pace)
+        # but works through its backlog.
+        listener.spin_until(lambda: len(listener.odom) > steps and len(listener.predictions) > steps
+                            and len(listener.paths) > steps,
+                            STARTUP_S + steps / 5,
+                            lambda: f"{steps + 1} states and predictions, got {listener.counts()}\n"
+                                    + "\n".join(p.read_log()[-1500:] for p in procs))
+    except BaseException:
+        for proc in procs:
+            proc.stop()
+        raise
+    return procs
+
+
+def test_predictions_shape_names_stamps_and_values(ros_env, listener, tiny_checkpoint):
+    horizon, steps = 12, 60
+    procs = fly(ros_env, listener, str(tiny_checkpoint), steps, {"horizon": horizon}, {"command_timeout_s": 0.0})
+    for proc in reversed(procs):
+        proc.stop()
+    logs = "\n".join(proc.read_log()[-1500:] for proc in procs)
+    wm_log = procs[1].read_log()
+    assert procs[1].returncode == 0, logs
+    agent = load_agent(tiny_checkpoint)
+    names = list(agent.layout.names) + ["reward"]
+    state_stamps = [ns(m.header.stamp) for m in listener.odom]
+    got_stamps = sorted(ns(m.header.stamp) for m in listener.predictions)
+    assert got_stamps == state_stamps, f"{got_stamps}\n{listener.counts()}\n{logs}"
+    for msg in listener.predictions:
+        assert ns(msg.header.stamp) in state_stamps and msg.header.frame_id == "odom"
+        assert list(msg.joint_names) == names
+        assert len(msg.points) == horizon
+        for i, point in enumerate(msg.points):
+            assert ns(point.time_from_start) == (i + 1) * DT_NS
+            assert len(point.positions) == len(names) and np.all(np.isfinite(point.positions))
+    assert [ns(m.header.stamp) for m in listener.paths] == [ns(m.header.stamp) for m in listener.predictions]
+    pos = agent.layout.slice("position")
+    for path, msg in zip(listener.paths, listener.predictions):
+        assert path.header.frame_id == "odom" and len(path.poses) == horizon
+        got = np.array([[p.pose.position.x, p.pose.position.y, p.pose.position.z] for p in path.poses])
+        np.testing.assert_allclose(got, np.array([pt.positions for pt in msg.points])[:, pos])
+        assert ns(path.poses[0].header.stamp) == ns(msg.header.stamp) + DT_NS
+
+    # Values: the pure runtime on the same states and commands gives the same predictions.
+    runtime = WorldModelRuntime(agent, horizon=horizon)
+    imu = {ns(m.header.stamp): m for m in listener.imu}
+    commands = {ns(c.header.stamp): rc.twist_to_command(c) for c in listener.commands}
+    by_stamp = {ns(m.header.stamp): m for m in listener.predictions}
+    odom = {ns(m.header.stamp): m for m in listener.odom}
+    compared = 0
+    for stamp in sorted(by_stamp):
+        o, i = odom[stamp], imu[stamp]
+        p, q = o.pose.pose.position, o.pose.pose.orientation
+        runtime.observe(stamp, np.array([p.x, p.y, p.z]), np.array([q.x, q.y, q.z, q.w]),
+                        lambda a, c, o=o, i=i: rc.observation_from_messages(agent.layout, o, i, a, c, GRAVITY))
+        if stamp in commands:
+            runtime.add_command(stamp, commands[stamp])
+        expected = runtime.predict()
+        got = np.array([pt.positions for pt in by_stamp[stamp].points])
+        # A command the node did not wait for is replaced by its actor's action: equal to ~1e-7.
+        np.testing.assert_allclose(got[:, :-1], expected.obs, rtol=1e-4, atol=1e-4, err_msg=f"stamp {stamp}")
+        np.testing.assert_allclose(got[:, -1], expected.reward, rtol=1e-4, atol=1e-4)
+        compared += 1
+    assert compared == len(listener.predictions)
+    assert "world model ready" in wm_log and "horizon 12" in wm_log
+
+
+@pytest.mark.skipif(not default_model_path().is_file(), reason="the shipped model is not trained yet")
+def test_shipped_model_one_step_prediction_is_close(ros_env, listener):
+    steps = 120
+    share = Path(get_package_share_directory("wm_monitor")) / "config"
+    procs = fly(ros_env, listener, "", steps, {}, {},
+                params_files=(share / "policy.yaml", share / "world_model.yaml"))
+    for proc in reversed(procs):
+        proc.stop()
+    agent = load_agent(default_model_path())
+    pos = agent.layout.slice("position")
+    odom = {ns(m.header.stamp): m for m in listener.odom}
+    errors = []
+    for msg in listener.predictions:
+        following = odom.get(ns(msg.header.stamp) + DT_NS)
+        if following is None:
+            continue
+        p = following.pose.pose.position
+        errors.append(np.linalg.norm(np.array(msg.points[0].positions)[pos] - [p.x, p.y, p.z]))
+    assert len(errors) > steps * 0.8
+    errors = np.array(errors)
+    assert np.median(errors) < 0.03 and errors.max() < 0.15, (np.median(errors), errors.max())
+
+
+@pytest.mark.parametrize("problem", ["missing", "corrupt"])
+def test_bad_model_path_exits_non_zero_naming_the_file(ros_env, tmp_path, problem):
+    path = tmp_path / "wm.pt"
+    if problem == "corrupt":
+        path.write_bytes(b"\x00" * 64)
+    wm = start_node("world_model", env=ros_env, parameters={"model_path": str(path)})
+    code = wm.wait(STARTUP_S)
+    log = wm.read_log()
+    assert code == 2, log
+    lines = [line for line in log.splitlines() if "cannot start" in line]
+    assert len(lines) == 1 and str(path) in lines[0], log
+    assert ("no such file" if problem == "missing" else "not a wm_monitor checkpoint") in lines[0], log
+    assert "Traceback" not in log
+
+
+def test_bad_horizon_parameter_exits_naming_it(ros_env, tiny_checkpoint):
+    wm = start_node("world_model", env=ros_env, parameters={"model_path": str(tiny_checkpoint), "horizon": 0})
+    assert wm.wait(STARTUP_S) == 2
+    assert "cannot start: parameter horizon: must be an integer >= 1" in wm.read_log()
