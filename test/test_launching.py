@@ -43,7 +43,8 @@ def test_command_line_carries_params_files_overrides_and_remaps(tmp_path):
     assert yaml.safe_load(Path(argv[4]).read_text()) == {"/**": {"ros__parameters": {"seed": 3, "lock_step": False}}}
     with proc:
         proc.wait_for_log("DOMAIN 42", timeout_s=10)
-    assert proc.returncode == 0
+        # Let it exit on its own: leaving the block while it is still exiting would SIGINT it.
+        assert proc.wait(timeout_s=10) == 0
 
 
 def test_missing_params_file_is_an_error(tmp_path):
