@@ -90,6 +90,26 @@ CLOCK_QOS = QoSProfile(
 )
 DIAGNOSTICS_QOS = STREAM_QOS
 
+BACKLOG_DEPTH = 100
+"""Reader-side history of a node outside the lock-step loop (the monitor): the bridge waits for the
+command and the prediction, never for it, so a monitor stalled for a few hundred ms (a busy core)
+must find the states it missed queued, not overwritten (depth 10 lost 9 states after a 70 ms stall
+in a lock-step flight). ~3 s at 30 Hz; the monitor catches up at ~0.3 ms per state."""
+STATE_BACKLOG_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=BACKLOG_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""Subscriber side of ``odom`` / ``imu`` for such a node (compatible with STATE_QOS writers)."""
+STREAM_BACKLOG_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=BACKLOG_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""Subscriber side of the node-suite streams (predictions, task state) for such a node."""
+
 COMMAND_SIZE = 4
 NANOSECONDS_PER_SECOND = 1_000_000_000
 
@@ -332,11 +352,11 @@ def twist_to_command(msg: TwistStamped) -> np.ndarray:
 
 
 __all__ = [
-    "ANOMALY_SCORE_TOPIC", "BASE_FRAME", "CLOCK_QOS", "CLOCK_TOPIC", "COMMAND_SIZE", "COMMAND_TOPIC",
+    "ANOMALY_SCORE_TOPIC", "BACKLOG_DEPTH", "BASE_FRAME", "CLOCK_QOS", "CLOCK_TOPIC", "COMMAND_SIZE", "COMMAND_TOPIC",
     "CommandError", "DIAGNOSTICS_QOS", "DIAGNOSTICS_TOPIC", "EMERGENCY_STOP_QOS", "EMERGENCY_STOP_TOPIC",
     "FAULT_STATE_TOPIC", "IMU_TOPIC", "LANDED_TOPIC", "LATCHED_QOS", "MONITOR_ERRORS_TOPIC",
     "MONITOR_RESET_SERVICE", "MessageState", "ODOM_FRAME", "ODOM_TOPIC", "PREDICTED_PATH_TOPIC",
-    "PREDICTION_TOPIC", "STATE_QOS", "STREAM_QOS", "StateCovariance", "TASK_STATE_TOPIC",
+    "PREDICTION_TOPIC", "STATE_BACKLOG_QOS", "STATE_QOS", "STREAM_BACKLOG_QOS", "STREAM_QOS", "StateCovariance", "TASK_STATE_TOPIC",
     "command_to_twist", "observation_from_messages", "rotation_matrix", "stamp_from_nanoseconds",
     "stamp_from_seconds", "stamp_to_nanoseconds", "stamp_to_seconds", "state_from_messages",
     "state_to_imu", "state_to_odometry", "twist_to_command",
