@@ -27,6 +27,7 @@ from policy_node.policy_node import TASK_STATE_NAMES
 STARTUP_S = 25.0  # python + torch imports and model warm-up on a loaded 2-core machine
 GRAVITY = SimConfig().gravity
 LISTEN_DEPTH = 1000
+RELAY_ODOM, RELAY_IMU = "relay/odom", "relay/imu"
 DISCOVERY_SETTLE_S = 0.5  # after we see a publisher, its side may need a moment to match us
 
 
@@ -43,13 +44,35 @@ class Listener:
         self.tasks: List[JointState] = []
         n = self.node
         # Deep histories: this Python listener may lag behind the nodes on a busy machine.
-        n.create_subscription(Odometry, rc.ODOM_TOPIC, self.odom.append, deeper(rc.STATE_QOS, LISTEN_DEPTH))
-        n.create_subscription(Imu, rc.IMU_TOPIC, self.imu.append, deeper(rc.STATE_QOS, LISTEN_DEPTH))
+        n.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, deeper(rc.STATE_QOS, LISTEN_DEPTH))
+        n.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, deeper(rc.STATE_QOS, LISTEN_DEPTH))
+        # Relay: states forwarded to RELAY_* topics once ``open_relay`` is called, so a remapped
+        # policy only starts answering (and the lock-step flight only starts) once we hear it.
+        self.relay_open = False
+        self._relay_odom = n.create_publisher(Odometry, RELAY_ODOM, rc.STATE_QOS)
+        self._relay_imu = n.create_publisher(Imu, RELAY_IMU, rc.STATE_QOS)
         n.create_subscription(TwistStamped, rc.COMMAND_TOPIC, self.commands.append,
                               deeper(rc.STREAM_QOS, LISTEN_DEPTH))
         n.create_subscription(JointState, rc.TASK_STATE_TOPIC, self.tasks.append,
                               deeper(rc.STREAM_QOS, LISTEN_DEPTH))
         self.stop_pub = n.create_publisher(Bool, rc.EMERGENCY_STOP_TOPIC, rc.EMERGENCY_STOP_QOS)
+
+    def _on_odom(self, msg: Odometry) -> None:
+        self.odom.append(msg)
+        if self.relay_open:
+            self._relay_odom.publish(msg)
+
+    def _on_imu(self, msg: Imu) -> None:
+        self.imu.append(msg)
+        if self.relay_open:
+            self._relay_imu.publish(msg)
+
+    def open_relay(self) -> None:
+        """Forward what arrived so far (imu before odom, as the bridge does) and all that follows."""
+        self.relay_open = True
+        for odom, imu in zip(self.odom, self.imu):
+            self._relay_imu.publish(imu)
+            self._relay_odom.publish(odom)
 
     def counts(self) -> dict:
         return {"odom": len(self.odom), "imu": len(self.imu), "commands": len(self.commands),
@@ -123,12 +146,30 @@ def replay(path, odom: List[Odometry], imu: List[Imu]) -> list:
     return out
 
 
+def relayed_flight(ros_env, listener, policy_params, bridge_params, params_files=()):
+    """Policy (on sim time, reading our relay) and a lock-step bridge, started in an order that
+    loses nothing: the flight begins when the relay opens, after everyone has matched."""
+    policy = start_node("policy", env=ros_env, params_files=params_files,
+                        parameters={"use_sim_time": True, **policy_params},
+                        remappings={rc.ODOM_TOPIC: RELAY_ODOM, rc.IMU_TOPIC: RELAY_IMU})
+    bridge = start_node("sim_bridge", env=ros_env, parameters=bridge_params)
+    try:
+        listener.wait_for_publishers(policy, (rc.COMMAND_TOPIC, rc.TASK_STATE_TOPIC))
+        listener.spin_until(lambda: listener.odom and listener.imu, STARTUP_S, "the bridge's first state")
+        listener.open_relay()
+    except BaseException:
+        bridge.stop()
+        policy.stop()
+        raise
+    return policy, bridge
+
+
 def test_commands_answer_each_state_with_its_stamp_and_the_stop_ends_them(ros_env, listener, tiny_checkpoint):
     steps = 45
-    policy = start_node("policy", env=ros_env,
-                        parameters={"model_path": str(tiny_checkpoint), "use_sim_time": True})
-    listener.wait_for_publishers(policy, (rc.COMMAND_TOPIC, rc.TASK_STATE_TOPIC))
-    bridge = start_node("sim_bridge", env=ros_env, parameters={"command_timeout_s": 0.0, "max_steps": steps})
+    # The policy reads the states through our relay (topic remapping): the lock-step bridge waits
+    # for its first command, so nothing happens until all three of us have discovered each other.
+    policy, bridge = relayed_flight(ros_env, listener, {"model_path": str(tiny_checkpoint)},
+                                    {"command_timeout_s": 0.0, "max_steps": steps})
     try:
         listener.spin_until(lambda: len(listener.odom) > steps and len(listener.commands) >= steps
                             and len(listener.tasks) > steps, STARTUP_S + 10,
@@ -175,10 +216,8 @@ def test_commands_answer_each_state_with_its_stamp_and_the_stop_ends_them(ros_en
 def test_shipped_model_flies_with_the_default_params_file(ros_env, listener):
     seconds = 6.0
     steps = int(seconds * 30)
-    policy = start_node("policy", env=ros_env, params_files=[_share("config/policy.yaml")],
-                        parameters={"use_sim_time": True})
-    listener.wait_for_publishers(policy, (rc.COMMAND_TOPIC,))
-    bridge = start_node("sim_bridge", env=ros_env, parameters={"max_steps": steps})
+    policy, bridge = relayed_flight(ros_env, listener, {}, {"max_steps": steps},
+                                    params_files=[_share("config/policy.yaml")])
     try:
         listener.spin_until(lambda: len(listener.odom) > steps, STARTUP_S + seconds * 3, f"{steps} states")
         z = np.array([m.pose.pose.position.z for m in listener.odom])
