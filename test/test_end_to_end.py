@@ -43,6 +43,7 @@ AFTER_ONSET_S = 1.5          # sim seconds flown after the push's onset (>> MAX_
 STARTUP_S = 90.0             # torch import + model load + TorchScript warm-up, on a loaded 2-core machine
 FLIGHT_TIMEOUT_S = 120.0     # wall limit of one lock-step flight
 CONTROL_HZ = SimConfig().control_hz
+DRAIN_S = 5.0                # wall s for messages in flight to arrive after the flight ended
 
 pytestmark = pytest.mark.skipif(
     not MODEL.is_file(), reason=f"no trained model at {MODEL} (commit models/square_default.pt to run)")
@@ -63,7 +64,9 @@ class Watcher:
         n.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STREAM_QOS)
         n.create_subscription(Bool, rc.EMERGENCY_STOP_TOPIC, lambda m: self.stops.append(m.data),
                               rc.EMERGENCY_STOP_QOS)
-        n.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC, lambda m: self.scores.append(m.data), rc.STREAM_QOS)
+        # Backlog queues: this process is busy too; a stream reader that falls behind must not lose.
+        n.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC, lambda m: self.scores.append(m.data),
+                              rc.STREAM_BACKLOG_QOS)
         n.create_subscription(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, self._on_diag, rc.DIAGNOSTICS_QOS)
 
     def _on_odom(self, msg: Odometry) -> None:
@@ -123,6 +126,8 @@ def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_
             return watcher.last_stamp_s >= end - 1e-6 and watcher.diag.get("last_state_step") == str(bridge["max_steps"])
 
         watcher.spin_until(done, FLIGHT_TIMEOUT_S, f"a {seconds:g} s flight", procs)
+        watcher.spin_until(lambda: len(watcher.scores) >= int(watcher.diag.get("scores_published", "0")),
+                           DRAIN_S, "the published scores", procs)
     finally:
         for p in reversed(procs):
             p.stop()
@@ -134,11 +139,11 @@ def test_nominal_flight_trips_no_stop(ros_env, watcher):
     assert d["calibrated"] == "true", "config/monitor.yaml must be calibrated (run `calibrate`)"
     assert d["tripped"] == "false" and True not in watcher.stops, (
         f"false stop at step {d.get('trip_step')} (t = {d.get('trip_time')} s): {d.get('trip_reason')}")
-    warmup = int(d.get("tracker.warmup_steps", "0"))
-    judged = int(round(NOMINAL_S * CONTROL_HZ)) + 1 - warmup
-    assert len(watcher.scores) >= judged - 1, f"{len(watcher.scores)} scores for {judged} judged states"
-    assert all(math.isfinite(s) for s in watcher.scores)
-    assert d["tracker.uncovered_steps"] == "0" and d["tracker.missed_steps"] == "0"
+    states = int(round(NOMINAL_S * CONTROL_HZ)) + 1
+    assert d["states"] == str(states) and d["tracker.missed_steps"] == "0", "every state reached the monitor"
+    judged = states - int(d["tracker.warmup_steps"])
+    assert d["scores_published"] == str(judged) and d["tracker.uncovered_steps"] == "0", "every state judged"
+    assert len(watcher.scores) == judged and all(math.isfinite(s) for s in watcher.scores)
 
 
 def test_paper_push_trips_the_stop_within_half_a_second(ros_env, watcher):

@@ -282,6 +282,7 @@ class NodeCounters:
     """Input problems the node itself counts (the trackers count the rest)."""
 
     states: int = 0
+    scores_published: int = 0
     invalid_states: int = 0
     off_grid_stamps: int = 0
     unpaired_dropped: int = 0
@@ -362,10 +363,12 @@ class MonitorNode(Node):
         # Order matters: when several messages wait at once, the executor serves subscriptions in
         # creation order. A prediction of base t that is ready with state t+1 is stored first, so
         # t+1 is judged against all n predictions (else P_t only back-fills the horizon errors).
-        self.create_subscription(JointTrajectory, rc.PREDICTION_TOPIC, self._on_prediction, rc.STREAM_QOS)
-        self.create_subscription(JointState, rc.TASK_STATE_TOPIC, self._on_task_state, rc.STREAM_QOS)
-        self.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, rc.STATE_QOS)
-        self.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_QOS)
+        # Deep reader queues (BACKLOG): nobody waits for the monitor, so after a stall it must find
+        # the missed messages queued, not overwritten.
+        self.create_subscription(JointTrajectory, rc.PREDICTION_TOPIC, self._on_prediction, rc.STREAM_BACKLOG_QOS)
+        self.create_subscription(JointState, rc.TASK_STATE_TOPIC, self._on_task_state, rc.STREAM_BACKLOG_QOS)
+        self.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, rc.STATE_BACKLOG_QOS)
+        self.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_BACKLOG_QOS)
         self.create_service(Trigger, rc.MONITOR_RESET_SERVICE, self._on_reset)
         # Wall-clock timer: keeps polling (STALE) and publishing diagnostics when /clock stops.
         self.create_timer(self._cfg.diagnostics_period_s, self._on_timer, clock=self._wall)
@@ -440,9 +443,10 @@ class MonitorNode(Node):
             self._on_state(odom, msg)
 
     def _keep(self, store: Dict[int, Any], key: int, msg: Any) -> None:
-        """Hold one half of a state until the other half (same stamp) arrives; bounded."""
+        """Hold one half of a state until the other half (same stamp) arrives; bounded by the
+        reader backlog (after a stall one topic's queue may be served well ahead of the other's)."""
         store[key] = msg
-        while len(store) > self._horizon:
+        while len(store) > rc.BACKLOG_DEPTH:
             del store[min(store)]
             self.counters.unpaired_dropped += 1
 
@@ -472,6 +476,12 @@ class MonitorNode(Node):
         newest = self._newest_step
         if newest is not None and step < newest - self._horizon:
             self._new_flight(step)
+        if self._newest_step is None:
+            self.get_logger().info(f"first state of the flight: step {step} (stamp {stamp_s:.3f} s)")
+        elif step > self._newest_step + 1:
+            self.get_logger().warning(
+                f"states {self._newest_step + 1} .. {step - 1} never arrived (now step {step})",
+                throttle_duration_sec=WARN_THROTTLE_S)
         upd = self.tracker.add_observation(step, obs)
         self._release(self.tracker, self._held)
         if not upd.accepted:
@@ -481,6 +491,7 @@ class MonitorNode(Node):
         self._publish_stop_state(verdict)
         if upd.score is not None and upd.smoothed is not None:
             self._score_pub.publish(Float32(data=float(upd.smoothed)))
+            self.counters.scores_published += 1
         self._newest_step = step
         self._last_update = upd
         self._stamps[step] = odom.header.stamp
