@@ -37,6 +37,7 @@ N = 16
 WARMUP = 16
 PERSISTENCE = 3
 WARN, ERROR = 0.3, 0.5
+WALL_TIMEOUT_S = 0.5
 DEVIATION = 10.0  # raw units: the first deviating state alone lifts the EMA (0.3 * 10) over ERROR
 LAYOUT = ObservationLayout()  # what the world model sends: the full agent layout
 GRAVITY = SimConfig().gravity
@@ -262,7 +263,7 @@ def test_nominal_flight_is_ok_scores_reach_a_listener_and_stale_when_inputs_stop
 
 def test_deviation_trips_latched_stop_that_a_late_handler_gets_and_reset_clears(ros_env, flight):
     early_handler = flight.add_handler("monitor_test_handler")
-    proc = monitor(ros_env)
+    proc = monitor(ros_env, wall_state_timeout_s=WALL_TIMEOUT_S)
     try:
         flight.wait_for_monitor()
         flight.spin_until(lambda: early_handler == [False], WAIT_S, "the start-up 'not tripped'")
@@ -294,6 +295,9 @@ def test_deviation_trips_latched_stop_that_a_late_handler_gets_and_reset_clears(
         flight.spin_until(lambda: flight.level() == DiagnosticStatus.OK, WAIT_S, "OK after reset")
         assert early_handler.count(True) == 1 and early_handler[-1] is False
         assert flight.diag()["resets"] == "1" and flight.diag()["trip_step"] == "none"
+        # Everything stops, /clock too (a dead bridge): sim time stands still, the wall watchdog says STALE.
+        flight.spin_until(lambda: flight.level() == DiagnosticStatus.STALE, 3 * WALL_TIMEOUT_S + WAIT_S, "wall STALE")
+        assert "wall time" in flight.diagnostics[-1].message
     finally:
         proc.stop()
 
