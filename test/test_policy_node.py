@@ -21,12 +21,10 @@ from wm_monitor.agent import Agent, load_agent, preset
 from wm_monitor.launching import start_node
 from wm_monitor.node_runtime import PolicyRuntime, default_model_path
 from wm_monitor.observation import ActionScaling, default_layout
-from wm_monitor.world_model_node import deeper
 from policy_node.policy_node import TASK_STATE_NAMES
 
 STARTUP_S = 25.0  # python + torch imports and model warm-up on a loaded 2-core machine
 GRAVITY = SimConfig().gravity
-LISTEN_DEPTH = 1000
 RELAY_ODOM, RELAY_IMU = "relay/odom", "relay/imu"
 DISCOVERY_SETTLE_S = 0.5  # after we see a publisher, its side may need a moment to match us
 
@@ -43,18 +41,18 @@ class Listener:
         self.commands: List[TwistStamped] = []
         self.tasks: List[JointState] = []
         n = self.node
-        # Deep histories: this Python listener may lag behind the nodes on a busy machine.
-        n.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, deeper(rc.STATE_QOS, LISTEN_DEPTH))
-        n.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, deeper(rc.STATE_QOS, LISTEN_DEPTH))
+        # Backlog queues: this Python listener may lag behind the nodes on a busy machine.
+        n.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_BACKLOG_QOS)
+        n.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, rc.STATE_BACKLOG_QOS)
         # Relay: states forwarded to RELAY_* topics once ``open_relay`` is called, so a remapped
         # policy only starts answering (and the lock-step flight only starts) once we hear it.
         self.relay_open = False
         self._relay_odom = n.create_publisher(Odometry, RELAY_ODOM, rc.STATE_QOS)
         self._relay_imu = n.create_publisher(Imu, RELAY_IMU, rc.STATE_QOS)
         n.create_subscription(TwistStamped, rc.COMMAND_TOPIC, self.commands.append,
-                              deeper(rc.STREAM_QOS, LISTEN_DEPTH))
+                              rc.STREAM_BACKLOG_QOS)
         n.create_subscription(JointState, rc.TASK_STATE_TOPIC, self.tasks.append,
-                              deeper(rc.STREAM_QOS, LISTEN_DEPTH))
+                              rc.STREAM_BACKLOG_QOS)
         self.stop_pub = n.create_publisher(Bool, rc.EMERGENCY_STOP_TOPIC, rc.EMERGENCY_STOP_QOS)
 
     def _on_odom(self, msg: Odometry) -> None:

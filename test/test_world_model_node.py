@@ -17,8 +17,7 @@ from wm_monitor.launching import start_node
 from wm_monitor.node_runtime import WorldModelRuntime, default_model_path
 from wm_monitor.observation import ActionScaling, default_layout
 
-from wm_monitor.world_model_node import deeper
-from test_policy_node import LISTEN_DEPTH, STARTUP_S, Listener, ns
+from test_policy_node import STARTUP_S, Listener, ns
 
 GRAVITY = SimConfig().gravity
 DT_NS = round(1e9 / 30)
@@ -31,7 +30,7 @@ class PredictionListener(Listener):
         super().__init__(context)
         self.predictions: List[JointTrajectory] = []
         self.paths: List[PathMsg] = []
-        deep = deeper(rc.STREAM_QOS, LISTEN_DEPTH)
+        deep = rc.STREAM_BACKLOG_QOS
         self.node.create_subscription(JointTrajectory, rc.PREDICTION_TOPIC, self.predictions.append, deep)
         self.node.create_subscription(PathMsg, rc.PREDICTED_PATH_TOPIC, self.paths.append, deep)
 

@@ -18,7 +18,6 @@ means a new flight (the sim restarted): filter and course are reset, as at an ep
 """
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -113,10 +112,6 @@ class WorldModelNodeConfig:
             predicting with the actor's own action instead (counted). The next state ends the
             wait too. Why wall time: in lock-step, sim time stands still while the command is late.
         publish_path: also publish the predicted positions as nav_msgs/Path (RViz).
-        queue_depth: history depth of the node's odom / imu / command subscriptions (reliability
-            and durability are ros_common's). Deeper than the publishers' 10 because in lock-step
-            the sim runs as fast as the *policy* answers: a world model that is slower for a while
-            (a busy CPU) works through its backlog instead of losing states the monitor needs.
     """
 
     model_path: str = ""
@@ -127,12 +122,9 @@ class WorldModelNodeConfig:
     control_hz: float = float(SimConfig.control_hz)
     command_wait_s: float = 0.05
     publish_path: bool = True
-    queue_depth: int = 300
 
     def __post_init__(self) -> None:
         _check_common(self)
-        if not isinstance(self.queue_depth, int) or isinstance(self.queue_depth, bool) or self.queue_depth < 1:
-            raise ValueError(f"queue_depth: must be an integer >= 1, got {self.queue_depth!r}")
         if not isinstance(self.horizon, int) or isinstance(self.horizon, bool) or self.horizon < 1:
             raise ValueError(f"horizon: must be an integer >= 1, got {self.horizon!r}")
         _check_positive("control_hz", self.control_hz)
@@ -523,18 +515,9 @@ def one_line(exc: BaseException) -> str:
     return " ".join(str(exc).split())
 
 
-def config_from_values(cls: type, values: Dict[str, Any]) -> Any:
-    """Build a node config from parameter values; errors name the parameter."""
-    known = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(values) - known)
-    if unknown:
-        raise ValueError(f"unknown parameter(s) {unknown}")
-    return cls(**values)
-
-
 __all__ = [
     "COURSE_FILE", "CourseTracker", "PairingCounters", "PolicyNodeConfig", "PolicyRuntime",
     "PolicyStep", "Prediction", "SHIPPED_MODEL", "StampOrder", "StampPairer", "StepCounters",
-    "TaskStep", "WorldModelNodeConfig", "WorldModelRuntime", "config_from_values",
+    "TaskStep", "WorldModelNodeConfig", "WorldModelRuntime",
     "default_model_path", "one_line", "package_file", "resolve_course_config", "resolve_model_path",
 ]

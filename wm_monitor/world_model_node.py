@@ -30,7 +30,6 @@ from rclpy.clock import Clock, ClockType
 from rclpy.executors import ExternalShutdownException
 from rclpy.logging import get_logger
 from rclpy.node import Node
-from rclpy.qos import HistoryPolicy, QoSProfile
 from sensor_msgs.msg import Imu
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -55,15 +54,7 @@ DESCRIPTIONS: Dict[str, str] = {
     "control_hz": "control rate; prediction row i has time_from_start (i + 1) / control_hz",
     "command_wait_s": "wall s to wait for the command stamped t before predicting with the actor's action (counted)",
     "publish_path": "also publish world_model/predicted_path (nav_msgs/Path) for RViz",
-    "queue_depth": "history depth of the odom / imu / command subscriptions: a backlog is worked "
-                   "through instead of losing states",
 }
-
-
-def deeper(profile: QoSProfile, depth: int) -> QoSProfile:
-    """``profile`` (reliability, durability from ros_common) with a subscriber history of ``depth``."""
-    return QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=max(depth, profile.depth),
-                      reliability=profile.reliability, durability=profile.durability)
 
 
 def duration_from_nanoseconds(nanoseconds: int) -> Duration:
@@ -133,13 +124,13 @@ class WorldModelNode(Node):
         self._prediction_pub = self.create_publisher(JointTrajectory, rc.PREDICTION_TOPIC, rc.STREAM_QOS)
         self._path_pub = (self.create_publisher(Path, rc.PREDICTED_PATH_TOPIC, rc.STREAM_QOS)
                           if self._cfg.publish_path else None)
+        # Backlog queues: in lock-step the sim runs at the *policy's* pace, so a world model slowed
+        # down for a while (a busy CPU) works through queued states instead of losing them.
         # Commands first: with a backlog, rclpy's executor serves ready subscriptions in creation
         # order, so the command stamped t is taken before state t+1 completes base t without it.
-        depth = self._cfg.queue_depth
-        self.create_subscription(TwistStamped, rc.COMMAND_TOPIC, self._on_command,
-                                 deeper(rc.STREAM_QOS, depth))
-        self.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, deeper(rc.STATE_QOS, depth))
-        self.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, deeper(rc.STATE_QOS, depth))
+        self.create_subscription(TwistStamped, rc.COMMAND_TOPIC, self._on_command, rc.STREAM_BACKLOG_QOS)
+        self.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_BACKLOG_QOS)
+        self.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, rc.STATE_BACKLOG_QOS)
         # Wall clock: in lock-step, sim time does not move while the command is late.
         wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._wait_timer = self.create_timer(self._cfg.command_wait_s, self._on_wait_over,
