@@ -7,7 +7,9 @@ import numpy as np
 import pytest
 import torch
 from ament_index_python.packages import get_package_share_directory
-from nav_msgs.msg import Path as PathMsg
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry, Path as PathMsg
+from sensor_msgs.msg import Imu
 from trajectory_msgs.msg import JointTrajectory
 
 from sim_bridge.quadcopter import SimConfig
@@ -172,3 +174,50 @@ def test_bad_horizon_parameter_exits_naming_it(ros_env, tiny_checkpoint):
     wm = start_node("world_model", env=ros_env, parameters={"model_path": str(tiny_checkpoint), "horizon": 0})
     assert wm.wait(STARTUP_S) == 2
     assert "cannot start: parameter horizon: must be an integer >= 1" in wm.read_log()
+
+
+def test_non_finite_state_is_skipped_with_a_warning_and_no_nan_published(ros_env, listener, tiny_checkpoint):
+    """This test plays bridge and policy itself: states of a pure-sim flight and their commands,
+    one state with a NaN in the IMU."""
+    from wm_monitor.flight_env import FlightEnv
+
+    steps, bad_step = 12, 5
+    env = FlightEnv()
+    try:
+        env.reset(0)
+        states = [env.state]
+        for _ in range(steps - 1):
+            env.step(np.zeros(4))
+            states.append(env.state)
+        hover = env.scaling.to_command(np.zeros(4))
+    finally:
+        env.close()
+    wm = start_node("world_model", env=ros_env, parameters={"model_path": str(tiny_checkpoint), "horizon": 4})
+    node = listener.node
+    odom_pub = node.create_publisher(Odometry, rc.ODOM_TOPIC, rc.STATE_QOS)
+    imu_pub = node.create_publisher(Imu, rc.IMU_TOPIC, rc.STATE_QOS)
+    command_pub = node.create_publisher(TwistStamped, rc.COMMAND_TOPIC, rc.STREAM_QOS)
+    try:
+        listener.wait_for_publishers(wm, (rc.PREDICTION_TOPIC,))
+        listener.spin_until(lambda: node.count_subscribers(rc.COMMAND_TOPIC) > 0, STARTUP_S, "world model subscribed")
+        for k, state in enumerate(states):
+            stamp = rc.stamp_from_nanoseconds(k * DT_NS)
+            imu = rc.state_to_imu(state, stamp)
+            if k == bad_step:
+                imu.linear_acceleration.y = float("nan")
+            imu_pub.publish(imu)
+            odom_pub.publish(rc.state_to_odometry(state, stamp))
+            listener.spin_until(lambda k=k: len(listener.odom) > k, 5.0, f"state {k} looped back")
+            command_pub.publish(rc.command_to_twist(hover, stamp))
+            listener.spin_for(0.1)
+        listener.spin_until(lambda: len(listener.predictions) >= steps - 1, 10.0,
+                            lambda: f"{steps - 1} predictions, got {listener.counts()}\n{wm.read_log()[-2000:]}")
+        listener.spin_for(0.3)
+    finally:
+        wm.stop()
+    stamps = [ns(m.header.stamp) for m in listener.predictions]
+    assert stamps == [k * DT_NS for k in range(steps) if k != bad_step]
+    assert all(np.all(np.isfinite(p.positions)) for m in listener.predictions for p in m.points)
+    log = wm.read_log()
+    assert "skipped state at 0.167 s (#1 non-finite)" in log and "acceleration" in log, log[-2000:]
+    assert "non-finite states 1" in log and "commands used 11" in log, log[-2000:]
