@@ -3,6 +3,8 @@
 Target (issue 4): end-to-end p99 <= 15 ms. Two set-ups, every process pinned to the same CPU (this
 script sets its own affinity before it starts the nodes, which inherit it):
 
+0. ``relay``: the same feed into ``relay_node.py``, a no-op node that answers each /odom at once:
+   the floor of any Python ROS node on this machine (DDS, executor, scheduling).
 1. ``alone``: the ``monitor`` node fed by this script at 30 Hz (wall): /clock, /imu, /odom, then the
    prediction of that step (exact, so nothing trips) and the task state. Latency = receipt of the
    score here - publication of the odometry here (one clock).
@@ -16,7 +18,7 @@ The monitor judges state s against predictions made before s, so the world model
 for step s is not on this path, but it runs on the same core at the same moment and competes.
 
     make build && source install/setup.bash
-    .venv/bin/python benchmarks/bench_monitor_latency.py [--seconds 20] [--cpu 0] [--only alone]
+    .venv/bin/python benchmarks/bench_monitor_latency.py [--seconds 20] [--cpu 0] [--only alone] [--nice -10]
 """
 from __future__ import annotations
 
@@ -52,14 +54,14 @@ def percentiles(latencies_ms: List[float]) -> str:
     if a.size == 0:
         return "no samples"
     finite = a[np.isfinite(a)]
-    return (f"n={a.size} ({a.size - finite.size} missed the period)  p50={_ms(np.percentile(a, 50, method="higher"))}  "
-            f"p99={_ms(np.percentile(a, 99, method="higher"))}  max of measured={finite.max() if finite.size else math.nan:.2f} ms")
+    return (f"n={a.size} ({a.size - finite.size} missed the period)  p50={_ms(np.percentile(a, 50, method='higher'))}  "
+            f"p99={_ms(np.percentile(a, 99, method='higher'))}  max of measured={finite.max() if finite.size else math.nan:.2f} ms")
 
 
 def verdict(latencies_ms: List[float]) -> str:
     if not latencies_ms:
         return "NO DATA"
-    p99 = float(np.percentile(latencies_ms, 99, method="higher"))
+    p99 = float(np.percentile(latencies_ms, 99, method='higher'))
     return f"{'PASS' if p99 <= TARGET_P99_MS else 'FAIL'} (p99 {_ms(p99)} vs target <= {TARGET_P99_MS:g} ms)"
 
 
@@ -111,7 +113,8 @@ def _synthetic(step: int, layout):
     return s, obs
 
 
-def bench_alone(seconds: float, env: dict) -> List[float]:
+def bench_alone(seconds: float, env: dict, relay: bool = False) -> List[float]:
+    """``relay``: feed ``relay_node.py`` (a no-op node) instead of the monitor: the floor."""
     import rclpy
     from builtin_interfaces.msg import Duration
     from rclpy.executors import SingleThreadedExecutor
@@ -122,7 +125,7 @@ def bench_alone(seconds: float, env: dict) -> List[float]:
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     from wm_monitor import ros_common as rc
-    from wm_monitor.launching import start_node
+    from wm_monitor.launching import NodeProcess, start_node
     from wm_monitor.observation import ObservationLayout
 
     layout = ObservationLayout()
@@ -140,8 +143,12 @@ def bench_alone(seconds: float, env: dict) -> List[float]:
     received: List[int] = []
     node.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC, lambda m: received.append(time.perf_counter_ns()),
                              rc.STREAM_QOS)
-    proc = start_node("monitor", env=env, params_files=[REPO / "config" / "monitor.yaml"],
-                      parameters={"use_sim_time": True})
+    if relay:
+        proc = NodeProcess([sys.executable, str(Path(__file__).with_name("relay_node.py"))], env=env).start()
+    else:
+        proc = start_node("monitor", env=env, params_files=[REPO / "config" / "monitor.yaml"],
+                          parameters={"use_sim_time": True})
+    label = "relay" if relay else "alone"
     latencies: List[float] = []
     try:
         deadline = time.monotonic() + STARTUP_S
@@ -187,8 +194,10 @@ def bench_alone(seconds: float, env: dict) -> List[float]:
                     unmatched += 1
                     latencies.append(math.inf)
         executor.spin_once(timeout_sec=0.2)
-        print(f"  alone: {total} steps sent, {len(latencies) - unmatched} matched, {unmatched} without a score within one period")
-        print(f"  alone: {diagnostics.summary()}")
+        print(f"  {label}: {total} steps sent, {len(latencies) - unmatched} matched, "
+              f"{unmatched} without a score within one period")
+        if not relay:
+            print(f"  {label}: {diagnostics.summary()}")
     finally:
         proc.stop()
         executor.shutdown()
@@ -276,18 +285,26 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="measured flight time per set-up")
     ap.add_argument("--cpu", type=int, default=None, help="CPU to pin everything to (default: lowest allowed)")
-    ap.add_argument("--only", choices=("alone", "pipeline"), default=None)
+    ap.add_argument("--only", choices=("relay", "alone", "pipeline"), default=None)
     ap.add_argument("--model", type=Path, default=DEFAULT_MODEL)
+    ap.add_argument("--nice", type=int, default=0,
+                    help="niceness increment for this script and the nodes (e.g. -10: priority over "
+                         "background batch work, as a safety monitor would be deployed; needs privileges)")
     args = ap.parse_args()
     cpu = args.cpu if args.cpu is not None else min(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {cpu})  # children (the nodes) inherit it: one core for everything
+    if args.nice:
+        os.nice(args.nice)  # inherited too
     domain = os.environ.get("ROS_DOMAIN_ID") or str(100 + os.getpid() % 50)
     env = {"ROS_DOMAIN_ID": domain, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     os.environ.update(env)
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"odom -> /anomaly_score latency at {CONTROL_HZ:g} Hz, all processes on CPU {cpu} "
-          f"(of {os.cpu_count()}; load average {load}), ROS_DOMAIN_ID {domain}, {args.seconds:g} s per set-up")
+          f"(of {os.cpu_count()}; load average {load}), niceness {os.nice(0)}, ROS_DOMAIN_ID {domain}, "
+          f"{args.seconds:g} s per set-up")
     results = {}
+    if args.only in (None, "relay"):
+        results["relay"] = bench_alone(args.seconds, env, relay=True)
     if args.only in (None, "alone"):
         results["alone"] = bench_alone(args.seconds, env)
     if args.only in (None, "pipeline"):
