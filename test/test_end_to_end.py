@@ -1,6 +1,6 @@
 """The whole node suite through DDS, each node in its own process: sim_bridge (lock-step) + policy +
 world_model + monitor on the shipped model and the calibrated config/monitor.yaml (thresholds are
-not tuned here). A nominal flight trips no stop; the paper's push (config/faults/push_paper.yaml,
+not tuned here), on a sim seed the calibration did not fly. A nominal flight trips no stop; the paper's push (config/faults/push_paper.yaml,
 step 240) trips it within 0.5 s of the onset, in sim time.
 
 Timing is taken from stamps, never from wall time: the onset is the schedule's start (s since
@@ -30,6 +30,7 @@ from std_msgs.msg import Bool, Float32
 from sim_bridge.faults import FaultSchedule
 from sim_bridge.quadcopter import SimConfig
 from wm_monitor import monitor_node as mn
+from wm_monitor.calibration import load_monitor_params
 from wm_monitor import ros_common as rc
 from wm_monitor.launching import NodeProcess, start_node
 
@@ -44,6 +45,14 @@ STARTUP_S = 90.0             # torch import + model load + TorchScript warm-up, 
 FLIGHT_TIMEOUT_S = 120.0     # wall limit of one lock-step flight
 CONTROL_HZ = SimConfig().control_hz
 DRAIN_S = 5.0                # wall s for messages in flight to arrive after the flight ended
+
+
+
+def held_out_seed() -> int:
+    """A sim seed the calibration did not fly (its seeds are in config/monitor.yaml)."""
+    cal = load_monitor_params(str(CONFIG / "monitor.yaml")).calibration
+    return 1 + max(cal.seeds) if cal is not None else 0
+
 
 pytestmark = pytest.mark.skipif(
     not MODEL.is_file(), reason=f"no trained model at {MODEL} (commit models/square_default.pt to run)")
@@ -114,7 +123,7 @@ def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_
         for p, ready in zip(procs, ("monitoring", "world model ready", "policy ready")):
             p.wait_for_log(ready, STARTUP_S)
         watcher.spin_until(lambda: watcher.stops == [False], STARTUP_S, "the monitor's start-up false", procs)
-        bridge = {"fault_schedule_file": str(faults) if faults else "", "lock_step": True,
+        bridge = {"fault_schedule_file": str(faults) if faults else "", "lock_step": True, "seed": held_out_seed(),
                   "sync_prediction_topic": rc.PREDICTION_TOPIC, "max_steps": int(round(seconds * CONTROL_HZ))}
         procs.append(start_node("sim_bridge", env=ros_env, params_files=[CONFIG / "sim_bridge.yaml"],
                                 parameters=bridge))
