@@ -3,7 +3,8 @@
 train:
   seed: 0
   preset: default             # deter 256, hidden 256, 16 x 16 categoricals, 2-layer MLPs
-  model: {}
+  model:
+    decoder_scale: 10.0       # reconstruction weight (see ModelConfig); DreamerV3 uses 1
   threads: 1
   run_dir: runs/default
   output: models/square_default.pt
@@ -30,6 +31,7 @@ train:
   collect_steps: 300
   actor_noise_std: 0.03
   online_demo_fraction: 0.2
+  dagger_beta_max: 0.5       # actor episodes mix in the controller action with beta ~ U(0, 0.5)
   replay_capacity: 300000
   # bookkeeping
   log_every: 25

@@ -87,6 +87,10 @@ class TrainConfig:
     collect_steps: int = 300
     actor_noise_std: float = 0.03
     online_demo_fraction: float = 0.25  # share of online episodes flown by the noisy controller
+    # DAgger-style mixing: an actor episode executes (1 - beta) * actor + beta * controller with
+    # beta ~ U(0, dagger_beta_max) per episode, so early actors still visit states near their own
+    # distribution without flying straight out of bounds; 0 = the pure actor.
+    dagger_beta_max: float = 0.0
     replay_capacity: int = 300_000
     # bookkeeping
     log_every: int = 25
@@ -113,6 +117,8 @@ class TrainConfig:
         if not 0.0 <= cfg.online_demo_fraction <= 1.0:
             raise ValueError(f"train.online_demo_fraction must be in [0, 1], got "
                              f"{cfg.online_demo_fraction}")
+        if not 0.0 <= cfg.dagger_beta_max <= 1.0:
+            raise ValueError(f"train.dagger_beta_max must be in [0, 1], got {cfg.dagger_beta_max}")
         if not 0.0 <= cfg.noise_correlation < 1.0:
             raise ValueError(f"train.noise_correlation must be in [0, 1), got {cfg.noise_correlation}")
         return cfg
@@ -230,6 +236,7 @@ class Collector:
         self.actor_noise.reset()
         # per-episode noise scale in [0, 1]: some clean, some noisy episodes (coverage)
         self.noise_scale = float(self.rng.uniform(0.0, 1.0))
+        self.beta = float(self.rng.uniform(0.0, self.cfg.dagger_beta_max))
         self.label = self.expert.act(self.obs)
         self.replay.add(self.obs, np.zeros(4, np.float32), 0.0, True, False, self.label)
         self.ret, self.ep_steps = 0.0, 0
@@ -239,7 +246,8 @@ class Collector:
             action = self.label + self.noise_scale * self.demo_noise()
         else:
             latent = self.filter.update(self.obs, self.env.last_action)
-            action = self.agent.act(latent) + self.actor_noise()
+            action = ((1.0 - self.beta) * self.agent.act(latent) + self.beta * self.label
+                      + self.actor_noise())
         return np.clip(action, -1.0, 1.0)
 
     def run(self, steps: int, kind: Optional[str] = None) -> None:

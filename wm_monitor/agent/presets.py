@@ -23,6 +23,10 @@ class ModelConfig:
     free_bits: float = 1.0  # nats below which the KL terms are not minimised
     kl_dyn_scale: float = 0.5
     kl_rep_scale: float = 0.1
+    # weight of the observation reconstruction loss. DreamerV3 uses 1 (a unit-variance Gaussian
+    # on symlog targets); a larger weight makes the latent resolve smaller errors, which a
+    # precise flight controller acting on the latent needs.
+    decoder_scale: float = 1.0
     reward_bins: int = 255
     bin_low: float = -20.0  # bin range in symlog space
     bin_high: float = 20.0

@@ -195,7 +195,7 @@ class WorldModel(nn.Module):
         kl_rep = categorical_kl(out["post"], out["prior"].detach())
         dyn = torch.clamp(kl_dyn, min=cfg.free_bits)
         rep = torch.clamp(kl_rep, min=cfg.free_bits)
-        total = (dec_loss + rew_loss + cont_loss + cfg.kl_dyn_scale * dyn
+        total = (cfg.decoder_scale * dec_loss + rew_loss + cont_loss + cfg.kl_dyn_scale * dyn
                  + cfg.kl_rep_scale * rep).mean()
         losses = WorldModelLosses(
             total=total, decoder=dec_loss.mean().item(), reward=rew_loss.mean().item(),
