@@ -20,6 +20,7 @@ train:
   batch_size: 16
   seq_len: 64
   imag_starts: 256
+  burn_in: 8                  # window steps kept out of BC and imagination starts
   lr_model: 3.0e-4
   lr_actor: 3.0e-4
   lr_critic: 1.0e-4

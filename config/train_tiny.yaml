@@ -11,6 +11,7 @@ train:
   batch_size: 4
   seq_len: 16
   imag_starts: 16
+  burn_in: 4
   updates_per_collect: 3
   collect_steps: 60
   log_every: 2

@@ -73,6 +73,10 @@ class TrainConfig:
     batch_size: int = 16
     seq_len: int = 64
     imag_starts: int = 256  # imagination start states drawn from the batch's posteriors
+    # A window that starts mid-episode begins from the zero state: its first steps' latents know
+    # little (unlike a real episode start, which is the same state every time). They are kept out
+    # of behaviour cloning and imagination starts for ``burn_in`` steps (R2D2-style burn-in).
+    burn_in: int = 8
     lr_model: float = 3e-4
     lr_actor: float = 1e-4
     lr_critic: float = 1e-4
@@ -106,6 +110,8 @@ class TrainConfig:
         cfg = strict_dataclass(cls, data, "train")
         if not isinstance(cfg.model, dict):
             raise ValueError(f"train.model must be a mapping of preset overrides, got {cfg.model!r}")
+        if not 0 <= cfg.burn_in < cfg.seq_len:
+            raise ValueError(f"train.burn_in must be in [0, seq_len), got {cfg.burn_in}")
         for name in ("demo_episodes", "total_updates", "batch_size", "seq_len", "imag_starts",
                      "updates_per_collect", "collect_steps", "log_every", "checkpoint_every",
                      "eval_every", "replay_capacity", "threads"):
@@ -358,10 +364,14 @@ class Trainer:
         h = out["h"].detach().reshape(-1, agent.cfg.deter)
         z = out["z"].detach().reshape(-1, agent.cfg.stoch_flat)
         feat = wm.features(h, z)
-        expert = batch["has_expert"].reshape(-1)
+        steps = batch["obs"].shape[1]
+        informed = ((torch.arange(steps) >= cfg.burn_in)[None, :]
+                    | (torch.cumsum(batch["episode_start"].int(), 1) > 0)).reshape(-1)  # (B*T,)
+        expert = batch["has_expert"].reshape(-1) & informed
         bc_feat = feat[expert]
         bc_action = batch["expert_action"].reshape(-1, agent.act_dim)[expert]
-        pick = torch.randperm(h.shape[0])[: cfg.imag_starts]
+        candidates = torch.nonzero(informed).squeeze(-1)
+        pick = candidates[torch.randperm(candidates.shape[0])[: cfg.imag_starts]]
         pretraining = self.updates < cfg.pretrain_updates
         ac_losses = ac.loss(wm, h[pick], z[pick], 0.0 if pretraining else cfg.rl_weight,
                             bc_feat, bc_action, cfg.bc_weight)

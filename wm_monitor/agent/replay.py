@@ -66,6 +66,8 @@ class ReplayBuffer:
         out = {}
         for key, arr in self.data.items():
             out[key] = torch.from_numpy(arr[index])
+        # the real episode starts, before the window start is marked as one too (burn-in masks)
+        out["episode_start"] = out["is_first"].clone()
         # a window starts from the zero state, so its first step is treated as an episode start
         out["is_first"][:, 0] = True
         out["prev_action"][:, 0] = 0.0
