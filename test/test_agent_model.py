@@ -220,3 +220,28 @@ def test_observation_normaliser_round_trip_and_validation():
     h, z = torch.randn(2, CFG.deter), torch.zeros(2, CFG.stoch_flat)
     assert torch.allclose(agent.imagine_batch(h, z, 3)[0], agent.imagine_reference(h, z, 3)[0],
                           atol=1e-4)
+
+
+def test_actor_with_observation_input():
+    cfg = preset("tiny", actor_obs_input=True)
+    torch.manual_seed(0)
+    agent = Agent(cfg, default_layout(), ActionScaling())
+    filt = agent.new_filter()
+    obs = np.linspace(-1, 1, agent.obs_dim).astype(np.float32)
+    latent = filt.update(obs, np.zeros(4))
+    action = agent.act(latent)
+    imag = agent.imagine(latent, n=5)
+    assert np.allclose(imag.action[0], action, atol=1e-6)  # the actor read the real observation
+    h, z = latent.h.repeat(3, 1), latent.z.repeat(3, 1)
+    start = torch.as_tensor(obs)[None].repeat(3, 1)
+    fast = agent.imagine_batch(h, z, 5, start_obs=start)
+    ref = agent.imagine_reference(h, z, 5, start_obs=start)
+    for a, b in zip(fast, ref):
+        assert torch.allclose(a, b, atol=1e-5)
+    batch = synthetic_replay().sample(2, 6, np.random.default_rng(0))
+    _, out = agent.wm.loss(batch)
+    hh = out["h"].reshape(-1, cfg.deter)
+    zz = out["z"].reshape(-1, cfg.stoch_flat)
+    losses = agent.ac.loss(agent.wm, hh, zz, 1.0, start_obs=batch["obs"].reshape(-1, agent.obs_dim))
+    losses.actor.backward()
+    assert torch.isfinite(losses.actor)

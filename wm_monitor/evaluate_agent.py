@@ -73,7 +73,9 @@ def prediction_errors(agent: Agent, episode: dict, n: int) -> Optional[dict]:
     obs_err, rew_err = [], []
     for lo in range(0, bases, IMAGINE_CHUNK):
         hi = min(bases, lo + IMAGINE_CHUNK)
-        pred_obs, pred_rew, _ = agent.imagine_batch(episode["h"][lo:hi], episode["z"][lo:hi], n)
+        start_obs = torch.as_tensor(episode["obs"][lo:hi], dtype=torch.float32)
+        pred_obs, pred_rew, _ = agent.imagine_batch(episode["h"][lo:hi], episode["z"][lo:hi], n,
+                                                    start_obs=start_obs)
         # pred_obs[i-1, k] predicts obs[lo + k + i]
         idx = np.arange(lo, hi)[:, None] + np.arange(1, n + 1)[None, :]  # (K, n)
         truth_obs = episode["obs"][idx]  # (K, n, O)

@@ -39,6 +39,7 @@ import numpy as np
 import torch
 import yaml
 
+from wm_monitor.agent.actor_critic import actor_input
 from wm_monitor.agent.agent import Agent
 from wm_monitor.agent.checkpoint import save_checkpoint
 from wm_monitor.agent.presets import ModelConfig, preset, strict_dataclass
@@ -368,13 +369,15 @@ class Trainer:
         informed = ((torch.arange(steps) >= cfg.burn_in)[None, :]
                     | (torch.cumsum(batch["episode_start"].int(), 1) > 0)).reshape(-1)  # (B*T,)
         expert = batch["has_expert"].reshape(-1) & informed
-        bc_feat = feat[expert]
+        obs_flat = batch["obs"].reshape(-1, agent.obs_dim)
+        with torch.no_grad():
+            bc_input = actor_input(wm, feat[expert], obs_flat[expert], agent.cfg.actor_obs_input)
         bc_action = batch["expert_action"].reshape(-1, agent.act_dim)[expert]
         candidates = torch.nonzero(informed).squeeze(-1)
         pick = candidates[torch.randperm(candidates.shape[0])[: cfg.imag_starts]]
         pretraining = self.updates < cfg.pretrain_updates
         ac_losses = ac.loss(wm, h[pick], z[pick], 0.0 if pretraining else cfg.rl_weight,
-                            bc_feat, bc_action, cfg.bc_weight)
+                            bc_input, bc_action, cfg.bc_weight, start_obs=obs_flat[pick])
         self.opt_actor.zero_grad(set_to_none=True)
         self.opt_critic.zero_grad(set_to_none=True)
         (ac_losses.actor + ac_losses.critic).backward()

@@ -34,38 +34,61 @@ class ActorCriticLosses:
     return_scale: float
 
 
+def actor_input(wm: WorldModel, feat: torch.Tensor, obs: torch.Tensor | None,
+                use_obs: bool) -> torch.Tensor:
+    """What the actor reads: feat (..., F), plus the standardised observation if ``use_obs``.
+
+    ``obs`` is a raw observation (..., O); when None the decoder's reconstruction of ``feat`` is
+    used instead (imagined states have no real observation).
+    """
+    if not use_obs:
+        return feat
+    obs_in = wm.normalise(obs) if obs is not None else wm.decoder(feat)
+    return torch.cat([feat, obs_in], -1)
+
+
 def imagine(wm: WorldModel, actor: Actor, h: torch.Tensor, z: torch.Tensor, horizon: int,
-            mode: bool = False, first_action: torch.Tensor | None = None) -> dict:
+            mode: bool = False, first_action: torch.Tensor | None = None,
+            start_obs: torch.Tensor | None = None) -> dict:
     """Roll the prior forward ``horizon`` steps with the actor choosing actions.
 
-    h (K, deter), z (K, Z) -> feat (H + 1, K, F) for steps 0..H and action (H, K, A) where
-    action[i] is taken at step i. ``mode`` uses the actor's mean and the prior's argmax
-    (deterministic prediction); otherwise both are sampled. ``first_action`` (K, A) overrides
-    the actor at step 0.
+    h (K, deter), z (K, Z) -> feat (H + 1, K, F) for steps 0..H, action (H, K, A) where
+    action[i] is taken at step i, and actor_in (H, K, .): what the actor read at steps 0..H-1.
+    ``mode`` uses the actor's mean and the prior's argmax (deterministic prediction); otherwise
+    both are sampled. ``first_action`` (K, A) overrides the actor at step 0. ``start_obs`` (K, O):
+    the real observation of the start states (for an actor with observation input).
     """
+    use_obs = wm.cfg.actor_obs_input
     feats = [wm.features(h, z)]
     actions = []
+    inputs = []
     for step in range(horizon):
+        inp = actor_input(wm, feats[-1], start_obs if step == 0 else None, use_obs)
         if step == 0 and first_action is not None:
             action = first_action
         elif mode:
-            action = actor.mode(feats[-1])
+            action = actor.mode(inp)
         else:
-            action = actor(feats[-1]).sample().clamp(-1.0, 1.0)
+            action = actor(inp).sample().clamp(-1.0, 1.0)
         h = wm.rssm.sequence(h, z, action)
         z, _ = wm.rssm.prior(h, mode=mode)
         feats.append(wm.features(h, z))
         actions.append(action)
-    return {"feat": torch.stack(feats), "action": torch.stack(actions)}
+        inputs.append(inp)
+    return {"feat": torch.stack(feats), "action": torch.stack(actions),
+            "actor_in": torch.stack(inputs)}
 
 
 class ActorCritic(nn.Module):
     """Actor, critic and slow critic with DreamerV3's imagination losses."""
 
-    def __init__(self, cfg: ModelConfig, act_dim: int) -> None:
+    def __init__(self, cfg: ModelConfig, act_dim: int, obs_dim: int = 0) -> None:
         super().__init__()
         self.cfg = cfg
-        self.actor = Actor(cfg.feat_dim, act_dim, cfg.hidden, cfg.mlp_layers,
+        if cfg.actor_obs_input and obs_dim < 1:
+            raise ValueError("actor_obs_input needs obs_dim >= 1")
+        in_dim = cfg.feat_dim + (obs_dim if cfg.actor_obs_input else 0)
+        self.actor = Actor(in_dim, act_dim, cfg.hidden, cfg.mlp_layers,
                            cfg.actor_min_std, cfg.actor_max_std)
         bins = make_bins(cfg.reward_bins, cfg.bin_low, cfg.bin_high)
         self.critic = TwoHotHead(cfg.feat_dim, cfg.hidden, cfg.mlp_layers, bins)
@@ -84,15 +107,17 @@ class ActorCritic(nn.Module):
 
     def loss(self, wm: WorldModel, h: torch.Tensor, z: torch.Tensor, rl_weight: float,
              bc_feat: torch.Tensor | None = None, bc_action: torch.Tensor | None = None,
-             bc_weight: float = 0.0) -> ActorCriticLosses:
+             bc_weight: float = 0.0, start_obs: torch.Tensor | None = None) -> ActorCriticLosses:
         """Imagination losses from start states h (K, deter), z (K, Z) (detached here).
 
-        ``bc_feat`` (N, F) / ``bc_action`` (N, A): posterior features and expert actions for the
-        behaviour-cloning term (skipped when None or ``bc_weight`` is 0).
+        ``bc_feat`` (N, .) / ``bc_action`` (N, A): actor inputs (see :func:`actor_input`) at
+        posterior states and expert actions for the behaviour-cloning term (skipped when None or
+        ``bc_weight`` is 0). ``start_obs`` (K, O): raw observations of the start states.
         """
         cfg = self.cfg
         with torch.no_grad():
-            traj = imagine(wm, self.actor, h.detach(), z.detach(), cfg.imag_horizon)
+            traj = imagine(wm, self.actor, h.detach(), z.detach(), cfg.imag_horizon,
+                           start_obs=start_obs)
             feat, action = traj["feat"], traj["action"]  # (H+1, K, F), (H, K, A)
             reward = wm.reward.mean(feat[1:])  # (H, K)
             cont = torch.sigmoid(wm.cont(feat[1:]).squeeze(-1))  # (H, K)
@@ -104,7 +129,7 @@ class ActorCritic(nn.Module):
                 torch.cat([torch.ones_like(cont[:1]), cfg.gamma * cont[:-1]]), 0)  # (H, K)
             scale = self.returns.update(ret)
             adv = (ret - value[:-1]) / scale
-        dist = self.actor(feat[:-1])
+        dist = self.actor(traj["actor_in"])
         logp = dist.log_prob(action).sum(-1)  # (H, K)
         entropy = dist.entropy().sum(-1)
         reinforce = -(weight * (logp * adv + cfg.entropy_scale * entropy)).mean()

@@ -29,7 +29,7 @@ from typing import Any, Mapping, Optional
 import numpy as np
 import torch
 
-from wm_monitor.agent.actor_critic import ActorCritic, imagine as imagine_rollout
+from wm_monitor.agent.actor_critic import ActorCritic, actor_input, imagine as imagine_rollout
 from wm_monitor.agent.checkpoint import (FORMAT, SCHEMA_VERSION, CheckpointError,
                                          check_state_dict, read_checkpoint, save_checkpoint)
 from wm_monitor.agent.fast_rollout import build_fast_rollout
@@ -44,10 +44,12 @@ OBS_NORMALISATION = "standardise_symlog"
 
 @dataclass(frozen=True)
 class Latent:
-    """Model state s_t = (h_t, z_t), each (1, dim) float32 tensors (batch of one)."""
+    """Model state s_t = (h_t, z_t), each (1, dim) float32 tensors (batch of one), and the raw
+    observation x_t (1, obs_dim) it was filtered from (read by an actor with observation input)."""
 
     h: torch.Tensor
     z: torch.Tensor
+    obs: Optional[torch.Tensor] = None
 
 
 @dataclass(frozen=True)
@@ -81,7 +83,7 @@ class Agent:
         self.obs_dim = layout.size
         self.act_dim = act_dim
         self.wm = WorldModel(cfg, self.obs_dim, act_dim)
-        self.ac = ActorCritic(cfg, act_dim)
+        self.ac = ActorCritic(cfg, act_dim, self.obs_dim)
         self.provenance: dict = {}
         self._fast: Optional[torch.nn.Module] = None
 
@@ -94,35 +96,40 @@ class Agent:
         """Deterministic action (actor mean) (act_dim,) in [-1, 1] for ``latent``."""
         with torch.inference_mode():
             feat = self.wm.features(latent.h, latent.z)
-            return self.ac.actor.mode(feat)[0].numpy().astype(np.float32)
+            inp = actor_input(self.wm, feat, latent.obs, self.cfg.actor_obs_input)
+            return self.ac.actor.mode(inp)[0].numpy().astype(np.float32)
 
     def imagine(self, latent: Latent, n: int = DEFAULT_HORIZON,
                 first_action: Optional[np.ndarray] = None) -> Imagination:
         """Predict n observations, rewards and the actor's actions after ``latent`` (see module doc)."""
         first = None if first_action is None else _vector(first_action, self.act_dim,
                                                           "first_action").clamp(-1.0, 1.0)
-        obs, reward, action = self.imagine_batch(latent.h, latent.z, n, first)
+        obs, reward, action = self.imagine_batch(latent.h, latent.z, n, first, latent.obs)
         return Imagination(obs=obs[:, 0].numpy(), reward=reward[:, 0].numpy(),
                            action=action[:, 0].numpy())
 
     def imagine_batch(self, h: torch.Tensor, z: torch.Tensor, n: int,
-                      first_action: Optional[torch.Tensor] = None) -> tuple:
+                      first_action: Optional[torch.Tensor] = None,
+                      start_obs: Optional[torch.Tensor] = None) -> tuple:
         """Batched open-loop prediction: h (K, deter), z (K, Z) -> obs (n, K, O) raw,
-        reward (n, K), action (n, K, A). Deterministic (actor mean, prior argmax)."""
+        reward (n, K), action (n, K, A). Deterministic (actor mean, prior argmax).
+        ``start_obs`` (K, O): the raw observations the start states were filtered from (used by
+        an actor with observation input; the decoded observation otherwise)."""
         if n < 1:
             raise ValueError(f"imagination horizon n must be >= 1, got {n}")
         if self._fast is None:
             # shares the weights (no copy); same numbers as actor_critic.imagine(mode=True)
             self._fast = build_fast_rollout(self.wm, self.ac.actor)
         with torch.inference_mode():
-            return self._fast(h, z, first_action, n)
+            return self._fast(h, z, first_action, n, start_obs)
 
     def imagine_reference(self, h: torch.Tensor, z: torch.Tensor, n: int,
-                          first_action: Optional[torch.Tensor] = None) -> tuple:
+                          first_action: Optional[torch.Tensor] = None,
+                          start_obs: Optional[torch.Tensor] = None) -> tuple:
         """:meth:`imagine_batch` through the training code path (slower; for tests)."""
         with torch.inference_mode():
             traj = imagine_rollout(self.wm, self.ac.actor, h, z, n, mode=True,
-                                   first_action=first_action)
+                                   first_action=first_action, start_obs=start_obs)
             feat = traj["feat"][1:]  # (n, K, F): all predicted states decoded in one call
             obs = self.wm.denormalise(self.wm.decoder(feat))
             reward = self.wm.reward.mean(feat)
@@ -191,7 +198,7 @@ class LatentFilter:
             h = rssm.sequence(self._h, self._z, a)
             z, _ = rssm.posterior(h, agent.wm.embed(x), mode=True)
         self._h, self._z, self._first = h, z, False
-        self.latent = Latent(h=h, z=z)
+        self.latent = Latent(h=h, z=z, obs=x)
         return self.latent
 
 

@@ -27,6 +27,7 @@ class FastRollout(nn.Module):
         self.stoch = int(cfg.stoch)
         self.classes = int(cfg.classes)
         self.act_dim = int(actor.act_dim)
+        self.use_obs = bool(cfg.actor_obs_input)
         self.img_in = wm.rssm.img_in.body
         self.gru = wm.rssm.gru
         self.prior_body = wm.rssm.prior_net.body
@@ -43,15 +44,23 @@ class FastRollout(nn.Module):
         self.register_buffer("obs_std", wm.obs_std, persistent=False)
 
     def forward(self, h: torch.Tensor, z: torch.Tensor, first_action: Optional[torch.Tensor],
-                n: int) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+                n: int, start_obs: Optional[torch.Tensor] = None
+                ) -> Tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         feats = []
         actions = []
         for step in range(n):
             if step == 0 and first_action is not None:
                 action = first_action
             else:
-                action = torch.tanh(self.actor_out(self.actor_body(torch.cat([h, z], -1)))
-                                    [:, : self.act_dim])
+                inp = torch.cat([h, z], -1)
+                if self.use_obs:
+                    if step == 0 and start_obs is not None:
+                        x = (start_obs - self.obs_mean) / self.obs_std
+                        obs_in = torch.sign(x) * torch.log1p(torch.abs(x))
+                    else:
+                        obs_in = self.dec_out(self.dec_body(inp))
+                    inp = torch.cat([inp, obs_in], -1)
+                action = torch.tanh(self.actor_out(self.actor_body(inp))[:, : self.act_dim])
             h = self.gru(self.img_in(torch.cat([z, action], -1)), h)
             logits = self.prior_out(self.prior_body(h)).view(-1, self.stoch, self.classes)
             z = F.one_hot(logits.argmax(-1), self.classes).to(h.dtype).view(-1, self.stoch * self.classes)

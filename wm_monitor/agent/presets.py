@@ -30,6 +30,10 @@ class ModelConfig:
     reward_bins: int = 255
     bin_low: float = -20.0  # bin range in symlog space
     bin_high: float = 20.0
+    # The actor also sees the current observation (standardised + symlog), next to the model
+    # state; in imagination it sees the decoded observation of the imagined state. Off = the
+    # DreamerV3 actor on (h, z) alone.
+    actor_obs_input: bool = False
     actor_min_std: float = 0.1
     actor_max_std: float = 1.0
     imag_horizon: int = 15
