@@ -5,6 +5,7 @@ train:
   preset: default             # deter 256, hidden 256, 16 x 16 categoricals, 2-layer MLPs
   model:
     decoder_scale: 10.0       # reconstruction weight (see ModelConfig); DreamerV3 uses 1
+    actor_obs_input: true     # actor reads (h, z) and the current observation (MODEL_CARD.md)
   threads: 1
   run_dir: runs/default
   output: models/square_default.pt
