@@ -9,7 +9,8 @@ script sets its own affinity before it starts the nodes, which inherit it):
    prediction of that step (exact, so nothing trips) and the task state. Latency = receipt of the
    score here - publication of the odometry here (one clock).
 2. ``pipeline`` (needs the model): sim_bridge in real time at 30 Hz + policy + world_model + monitor,
-   the demo's processes. This script is an independent subscriber of /odom and /anomaly_score;
+   the demo's processes (the monitor's emergency_stop remapped to a topic nobody reads, so that a
+   trip cannot end the flight). This script is an independent subscriber of /odom and /anomaly_score;
    latency = receipt of the score - receipt of the odometry it answers (both here; a score is paired
    with the newest odometry before it, valid while latencies stay below one 33 ms period; odometry
    without a score before the next one is counted as unmatched).
@@ -41,6 +42,7 @@ HORIZON = 16
 STARTUP_S = 60.0
 SETTLE_S = 2.0  # after the first score: let start-up transients (first callbacks, JIT of numpy paths) pass
 DEFAULT_MODEL = REPO / "models" / "square_default.pt"
+UNUSED_STOP_TOPIC = "bench/emergency_stop_not_connected"
 
 
 def _ms(v: float) -> str:
@@ -54,8 +56,9 @@ def percentiles(latencies_ms: List[float]) -> str:
     if a.size == 0:
         return "no samples"
     finite = a[np.isfinite(a)]
-    return (f"n={a.size} ({a.size - finite.size} missed the period)  p50={_ms(np.percentile(a, 50, method='higher'))}  "
-            f"p99={_ms(np.percentile(a, 99, method='higher'))}  max of measured={finite.max() if finite.size else math.nan:.2f} ms")
+    q = {p: _ms(np.percentile(a, p, method='higher')) for p in (50, 90, 99)}
+    return (f"n={a.size} ({a.size - finite.size} missed the period)  p50={q[50]}  p90={q[90]}  p99={q[99]}  "
+            f"max of measured={finite.max() if finite.size else math.nan:.2f} ms")
 
 
 def verdict(latencies_ms: List[float]) -> str:
@@ -142,7 +145,7 @@ def bench_alone(seconds: float, env: dict, relay: bool = False) -> List[float]:
     diagnostics = MonitorDiagnostics(node)
     received: List[int] = []
     node.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC, lambda m: received.append(time.perf_counter_ns()),
-                             rc.STREAM_QOS)
+                             rc.STREAM_BACKLOG_QOS)
     if relay:
         proc = NodeProcess([sys.executable, str(Path(__file__).with_name("relay_node.py"))], env=env).start()
     else:
@@ -229,21 +232,27 @@ def bench_pipeline(seconds: float, env: dict, model: Path) -> List[float]:
     executor.add_node(node)
     diagnostics = MonitorDiagnostics(node)
     events: List[tuple] = []  # (perf_counter_ns, "odom" | "score")
+    # Backlog queues: a probe that falls behind must not lose events (it would mis-pair them).
     node.create_subscription(Odometry, rc.ODOM_TOPIC, lambda m: events.append((time.perf_counter_ns(), "odom")),
-                             rc.STREAM_QOS)
+                             rc.STREAM_BACKLOG_QOS)
     node.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC,
-                             lambda m: events.append((time.perf_counter_ns(), "score")), rc.STREAM_QOS)
+                             lambda m: events.append((time.perf_counter_ns(), "score")), rc.STREAM_BACKLOG_QOS)
     procs = []
     try:
-        procs.append(start_node("monitor", env=env, params_files=files("monitor.yaml"), parameters=sim_time))
+        # The monitor's stop goes to a topic nobody reads: a trip (e.g. a model the thresholds were
+        # not calibrated for) must not end the flight or silence the policy; the score path is unchanged.
+        procs.append(start_node("monitor", env=env, params_files=files("monitor.yaml"), parameters=sim_time,
+                                remappings={rc.EMERGENCY_STOP_TOPIC: UNUSED_STOP_TOPIC}))
         for name in ("world_model", "policy"):
             procs.append(start_node(name, env=env, params_files=files(f"{name}.yaml"),
                                     parameters={**sim_time, "model_path": str(model)}))
+        for p, ready in zip(procs, ("monitoring", "world model ready", "policy ready")):
+            p.wait_for_log(ready, STARTUP_S)  # the bridge must not fly while the model loads
         # Real time (not lock-step): the bridge publishes at 30 Hz wall whatever the others do.
         steps = int((seconds + SETTLE_S) * CONTROL_HZ) + HORIZON
         procs.append(start_node("sim_bridge", env=env, params_files=files("sim_bridge.yaml"),
                                 parameters={"lock_step": False, "real_time_factor": 1.0, "max_steps": steps}))
-        deadline = time.monotonic() + STARTUP_S + seconds + SETTLE_S
+        deadline = time.monotonic() + 2 * (seconds + SETTLE_S) + STARTUP_S
         n_states = 0
         while n_states < steps:
             if time.monotonic() > deadline:
