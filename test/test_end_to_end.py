@@ -1,7 +1,8 @@
 """The whole node suite through DDS, each node in its own process: sim_bridge (lock-step) + policy +
 world_model + monitor on the shipped model and the calibrated config/monitor.yaml (thresholds are
-not tuned here), on a sim seed the calibration did not fly. A nominal flight trips no stop; the paper's push (config/faults/push_paper.yaml,
-step 240) trips it within 0.5 s of the onset, in sim time.
+not tuned here), on a sim seed the calibration did not fly. A nominal flight trips no stop; the
+paper's push (config/faults/push_paper.yaml, step 240) trips it within 0.5 s of the onset, in sim
+time.
 
 Timing is taken from stamps, never from wall time: the onset is the schedule's start (s since
 reset, the bridge's stamps); the stop's time is ``trip_time`` on the monitor's /diagnostics, the
@@ -116,7 +117,8 @@ def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_
     model = {"model_path": str(MODEL)}
     procs: List[NodeProcess] = []
     try:
-        procs.append(start_node("monitor", env=ros_env, params_files=[CONFIG / "monitor.yaml"], parameters=sim_time))
+        procs.append(start_node("monitor", env=ros_env, params_files=[CONFIG / "monitor.yaml"],
+                                parameters=sim_time))
         for name in ("world_model", "policy"):
             procs.append(start_node(name, env=ros_env, params_files=[CONFIG / f"{name}.yaml"],
                                     parameters={**sim_time, **model}))
@@ -132,7 +134,8 @@ def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_
         def done() -> bool:
             if stop_when_tripped and watcher.diag.get("tripped") == "true":
                 return True
-            return watcher.last_stamp_s >= end - 1e-6 and watcher.diag.get("last_state_step") == str(bridge["max_steps"])
+            last = watcher.diag.get("last_state_step")
+            return watcher.last_stamp_s >= end - 1e-6 and last == str(bridge["max_steps"])
 
         watcher.spin_until(done, FLIGHT_TIMEOUT_S, f"a {seconds:g} s flight", procs)
         watcher.spin_until(lambda: len(watcher.scores) >= int(watcher.diag.get("scores_published", "0")),

@@ -269,7 +269,8 @@ class PredictionDecoder:
             t_ns = point.time_from_start.sec * rc.NANOSECONDS_PER_SECOND + point.time_from_start.nanosec
             if abs(t_ns - (i + 1) * period_ns) > self.config.stamp_tolerance * period_ns:
                 raise PredictionError(
-                    f"points[{i}].time_from_start is {t_ns / 1e9:.4f} s, expected {(i + 1) * period_ns / 1e9:.4f} s "
+                    f"points[{i}].time_from_start is {t_ns / 1e9:.4f} s, "
+                    f"expected {(i + 1) * period_ns / 1e9:.4f} s "
                     f"(control_hz {self.config.control_hz:g})")
             rows.append(point.positions)
         table = np.asarray(rows, dtype=np.float64)  # (n, width)
@@ -614,7 +615,8 @@ class MonitorNode(Node):
             d = self.params.decision
             self._trip_reason = (
                 f"smoothed early score {verdict.score:.3g} above {d.error_threshold:g} for "
-                f"{d.persistence_steps} steps; tripped at step {verdict.trip_step} (stamp {verdict.trip_time:.3f} s)")
+                f"{d.persistence_steps} steps; tripped at step {verdict.trip_step} "
+                f"(stamp {verdict.trip_time:.3f} s)")
             self.get_logger().error(f"EMERGENCY STOP: {self._trip_reason}")
         elif not verdict.tripped and self._stop_published:
             # Only without latch: the decision cleared itself.
