@@ -6,7 +6,9 @@ test_end_to_end.py. Plus pure checks of the node's helpers (no DDS)."""
 from __future__ import annotations
 
 import math
+import shutil
 import time
+from pathlib import Path
 from types import SimpleNamespace
 from typing import Callable, Dict, List, Optional
 
@@ -30,6 +32,7 @@ from wm_monitor.error_tracker import Normaliser
 from wm_monitor.launching import start_node
 from wm_monitor.observation import ObservationLayout
 
+REPO = Path(__file__).resolve().parents[1]
 STARTUP_S = 30.0  # python imports on a loaded 2-core machine
 WAIT_S = 10.0
 DT = 1.0 / SimConfig().control_hz
@@ -311,17 +314,38 @@ def test_bad_parameters_exit_2_naming_the_field(ros_env):
     assert "monitored_groups" in proc.read_log() and "waypoint_1" in proc.read_log()
 
 
+def calibration(error_threshold: float = 2.0) -> Calibration:
+    """A calibration record as `calibrate` writes it (values made up, shapes real)."""
+    names = ObservationLayout().monitored_names
+    return Calibration(
+        warn_threshold=1.0, error_threshold=error_threshold, persistence_steps=3, ema_alpha=0.3,
+        combine="mean", horizon=N, control_hz=SimConfig().control_hz, false_alarm_target_per_hour=1.0,
+        warn_exceedance=0.01, error_exceedance=0.001, n_flights=1, flight_hours=0.1, seeds=(0,),
+        false_trips=0, false_trip_rate_per_hour=0.0, false_trip_rate_upper_per_hour=30.0, confidence=0.95,
+        target_verified=False, warmup_steps=WARMUP,
+        normaliser=Normaliser(names, np.zeros((N, 12)), np.ones((N, 12))))
+
+
+def test_a_file_written_by_calibrate_is_accepted_and_its_control_rate_enforced(ros_env, flight, tmp_path):
+    path = tmp_path / "monitor.yaml"
+    shutil.copy(REPO / "config" / "monitor.yaml", path)
+    calibration(error_threshold=7.5).save(str(path))
+    proc = start_node("monitor", env=ros_env, params_files=[path], parameters={"use_sim_time": True})
+    try:
+        flight.spin_until(lambda: flight.diag().get("calibrated") == "true", STARTUP_S, "calibrated diagnostics")
+        assert float(flight.diag()["error_threshold"]) == 7.5
+    finally:
+        proc.stop()
+    proc = start_node("monitor", env=ros_env, params_files=[path], parameters={"control_hz": 60.0})
+    assert proc.wait(STARTUP_S) == 2
+    assert "calibration.control_hz" in proc.read_log()
+
+
 # ------------------------------------------------------------------------------- pure helpers
 def test_node_defaults_agree_with_the_sim_and_file_parameters_cover_the_calibration():
     cfg = mn.MonitorNodeConfig()
     assert cfg.control_hz == SimConfig().control_hz and cfg.gravity == SimConfig().gravity
-    names = ObservationLayout().monitored_names
-    cal = Calibration(
-        warn_threshold=1.0, error_threshold=2.0, persistence_steps=3, ema_alpha=0.3, combine="mean",
-        horizon=N, control_hz=30.0, false_alarm_target_per_hour=1.0, warn_exceedance=0.01,
-        error_exceedance=0.001, n_flights=1, flight_hours=0.1, seeds=(0,), false_trips=0,
-        false_trip_rate_per_hour=0.0, false_trip_rate_upper_per_hour=30.0, confidence=0.95,
-        target_verified=False, normaliser=Normaliser(names, np.zeros((N, 12)), np.ones((N, 12))))
+    cal = calibration()
 
     def dotted(d, prefix=""):
         for k, v in d.items():
