@@ -34,10 +34,11 @@ def hover_action() -> float:
         sim.close()
 
 
-def hovering_checkpoint(path: Path, seed: int = 0) -> Path:
-    """Write the tiny hovering checkpoint to ``path``."""
+def hovering_checkpoint(path: Path, seed: int = 0, actor_obs_input: bool = False) -> Path:
+    """Write the tiny hovering checkpoint to ``path`` (``actor_obs_input`` as the shipped preset)."""
     torch.manual_seed(seed)
-    agent = Agent(preset("tiny"), default_layout(), ActionScaling.from_sim_config(SimConfig()))
+    agent = Agent(preset("tiny", actor_obs_input=actor_obs_input), default_layout(),
+                  ActionScaling.from_sim_config(SimConfig()))
     last = [m for m in agent.ac.actor.net.modules() if isinstance(m, nn.Linear)][-1]
     with torch.no_grad():
         last.weight.zero_()

@@ -115,6 +115,19 @@ def test_batched_imagination_equals_the_in_loop_one(agent, env, flight):
         np.testing.assert_allclose(online.scores[name], trace, rtol=1e-4, atol=1e-5, equal_nan=True)
 
 
+def test_batched_equals_in_loop_with_an_actor_reading_the_observation(tmp_path):
+    agent = load_agent(hovering_checkpoint(tmp_path / "obs.pt", seed=1, actor_obs_input=True))
+    env = FlightEnv(episode_seconds=1.0)
+    try:
+        batched = fly(agent, env, 5, _bank(agent), faults=PUSH)
+        online = fly(agent, env, 5, _bank(agent), faults=PUSH, after_trip="land",
+                     decision_config=DecisionConfig(1e12, 1e12))
+    finally:
+        env.close()
+    np.testing.assert_allclose(online.predictions, batched.predictions, atol=1e-4)
+    np.testing.assert_allclose(online.scores[EARLY], batched.scores[EARLY], rtol=1e-4, equal_nan=True)
+
+
 def test_land_mode_trips_then_lands(agent):
     env = FlightEnv(episode_seconds=8.0)
     try:

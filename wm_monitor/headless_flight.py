@@ -263,6 +263,7 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
     act_l: List[np.ndarray] = []
     hs: List[torch.Tensor] = []
     zs: List[torch.Tensor] = []
+    xs: List[Optional[torch.Tensor]] = []  # latent.obs: what an actor with observation input reads
     preds_l: List[np.ndarray] = []
     rpreds_l: List[np.ndarray] = []
     trip_step: Optional[int] = None
@@ -304,6 +305,7 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
         else:
             hs.append(latent.h[0])
             zs.append(latent.z[0])
+            xs.append(getattr(latent, "obs", None))
         if done:
             break
         obs, reward, terminated, truncated, info = env.step(applied)
@@ -323,7 +325,7 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
         preds = np.asarray(preds_l)
         rpreds = np.asarray(rpreds_l)
     else:
-        preds, rpreds = _batched_predictions(agent, hs, zs, act_arr, n, imagine_chunk)
+        preds, rpreds = _batched_predictions(agent, hs, zs, xs, act_arr, n, imagine_chunk)
         for s in range(T1):
             rec.feed(_step_inputs(obs_arr, act_arr, rew_arr, preds, rpreds, s))
         if decision is not None:
@@ -354,8 +356,9 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
         trip_step=trip_step, trip_time=trip_time, landed=bool(env.sim.landed))
 
 
-def _batched_predictions(agent: Any, hs: List[torch.Tensor], zs: List[torch.Tensor], actions: np.ndarray,
-                         n: int, chunk: int) -> Tuple[np.ndarray, np.ndarray]:
+def _batched_predictions(agent: Any, hs: List[torch.Tensor], zs: List[torch.Tensor],
+                         xs: List[Optional[torch.Tensor]], actions: np.ndarray, n: int, chunk: int
+                         ) -> Tuple[np.ndarray, np.ndarray]:
     """Predictions of every base s with a known action, from its recorded latent, in batches.
 
     Same computation as ``Agent.imagine(latent_s, n, first_action=a_s)`` per step (deterministic:
@@ -371,9 +374,12 @@ def _batched_predictions(agent: Any, hs: List[torch.Tensor], zs: List[torch.Tens
     h = torch.stack([hs[b] for b in bases])
     z = torch.stack([zs[b] for b in bases])
     first = torch.as_tensor(actions[bases], dtype=torch.float32).clamp(-1.0, 1.0)
+    # the start observations, as Agent.imagine passes latent.obs (None: the filter keeps none)
+    x0 = torch.cat([xs[b] for b in bases]) if all(xs[b] is not None for b in bases) else None
     for lo in range(0, bases.size, chunk):
         hi = min(bases.size, lo + chunk)
-        obs, rew, _ = agent.imagine_batch(h[lo:hi], z[lo:hi], n, first[lo:hi])
+        extra = () if x0 is None else (x0[lo:hi],)
+        obs, rew, _ = agent.imagine_batch(h[lo:hi], z[lo:hi], n, first[lo:hi], *extra)
         preds[bases[lo:hi]] = obs.numpy().transpose(1, 0, 2)   # (n, K, D) -> (K, n, D)
         rpreds[bases[lo:hi]] = rew.numpy().T                   # (n, K) -> (K, n)
     return preds, rpreds
