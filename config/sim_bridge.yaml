@@ -24,6 +24,7 @@ sim_bridge:
     fault_schedule_file: ""    # YAML with a top-level 'faults' list; empty: no faults
     diagnostics_period_s: 1.0
     sync_prediction_topic: ""  # lock-step: also wait for the world model's prediction (demo: world_model/prediction)
+    min_subscribers: 0         # start gate: first state once this many subscribers match odom (demo: the suite)
     # --- frames and covariances (ground truth: small, not zero)
     odom_frame_id: odom
     base_frame_id: base_link

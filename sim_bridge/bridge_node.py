@@ -43,6 +43,9 @@ from wm_monitor import ros_common as rc  # noqa: E402
 NODE_NAME = "sim_bridge"
 COVARIANCE_PREFIX = "covariance."
 WARN_THROTTLE_S = 1.0
+GATE_PERIOD_S = 0.05
+"""How often the start gate counts subscribers."""
+GATE_LOG_PERIOD_S = 2.0
 """At most one log line per second per kind of command problem (a broken sender floods)."""
 
 DESCRIPTIONS: Dict[str, str] = {
@@ -67,6 +70,8 @@ DESCRIPTIONS: Dict[str, str] = {
     "max_steps": "stop stepping after this many steps; 0: no limit",
     "fault_schedule_file": "YAML fault schedule (top-level key 'faults'); empty: no faults",
     "diagnostics_period_s": "wall s between the bridge's /diagnostics messages",
+    "min_subscribers": "publish the first state only once this many subscribers are matched on odom "
+    "(a suite started together; 0: start at once)",
     "sync_prediction_topic": "lock-step: also wait for a JointTrajectory stamped with the step on this topic "
     "(the world model's prediction) before stepping; empty: wait for the command only",
     # StateCovariance
@@ -146,22 +151,44 @@ class SimBridgeNode(Node):
 
         self._step_timer = None
         self._timeout_timer = None
+        self.create_timer(self._cfg.diagnostics_period_s, self._publish_diagnostics)
+        self._landed_pub.publish(Bool(data=False))
+        self._start_info = (
+            f"{'lock-step' if self._cfg.lock_step else 'real-time'} sim at {sim_cfg.control_hz} Hz, "
+            f"seed {sim_cfg.seed}, faults {faults.names or 'none'}, hover thrust {self._sim.hover_thrust:.4f}"
+        )
+        self._gate_timer = None
+        self._gate_checks = 0
+        if self._cfg.min_subscribers > 0:
+            self._gate_timer = self.create_timer(GATE_PERIOD_S, self._on_gate)
+            self.get_logger().info(f"waiting for {self._cfg.min_subscribers} subscribers on "
+                                   f"{self._odom_pub.topic_name} before the first state")
+        else:
+            self._begin()
+
+    def _on_gate(self) -> None:
+        # Start gate: nodes of a suite discover each other in about a second; a monitor or recorder
+        # that matches late would miss the first steps of a lock-step flight that runs ahead.
+        count = self._odom_pub.get_subscription_count()
+        self._gate_checks += 1
+        if count >= self._cfg.min_subscribers:
+            self._gate_timer.cancel()
+            self._begin()
+        elif self._gate_checks % int(GATE_LOG_PERIOD_S / GATE_PERIOD_S) == 0:
+            self.get_logger().info(f"{count} of {self._cfg.min_subscribers} subscribers on {self._odom_pub.topic_name}")
+
+    def _begin(self) -> None:
+        """Publish the first state and start stepping."""
         if self._cfg.lock_step:
             if self._cfg.timeout_enabled:
                 self._timeout_timer = self.create_timer(self._cfg.command_timeout_s, self._on_timeout)
                 self._timeout_timer.cancel()  # runs once a first command was accepted
         else:
             self._start_stepping_on_timer()
-        self.create_timer(self._cfg.diagnostics_period_s, self._publish_diagnostics)
-
-        self._landed_pub.publish(Bool(data=False))
         self._publish_state(self._sim.state)
         if self._cfg.lock_step:
             self._arbiter.expect(rc.stamp_to_nanoseconds(rc.stamp_from_seconds(self._sim.state.time)))
-        self.get_logger().info(
-            f"{'lock-step' if self._cfg.lock_step else 'real-time'} sim at {sim_cfg.control_hz} Hz, "
-            f"seed {sim_cfg.seed}, faults {faults.names or 'none'}, hover thrust {self._sim.hover_thrust:.4f}"
-        )
+        self.get_logger().info(self._start_info)
 
     # ------------------------------------------------------------------ parameters
     def _declare(self, name: str, default: Any) -> Any:

@@ -67,6 +67,8 @@ class BridgeConfig:
             the world model and the monitor see every step before the next one (the world model is
             the slowest node; without this it would fall behind a bridge that runs as fast as the
             policy answers). Empty: wait for the command only.
+        min_subscribers: publish the first state only once this many subscriptions are matched on
+            odom (nodes started together discover each other in about a second); 0: start at once.
     """
 
     lock_step: bool = True
@@ -77,6 +79,7 @@ class BridgeConfig:
     fault_schedule_file: str = ""
     diagnostics_period_s: float = 1.0
     sync_prediction_topic: str = ""
+    min_subscribers: int = 0
 
     def __post_init__(self) -> None:
         if not isinstance(self.lock_step, bool):
@@ -97,6 +100,8 @@ class BridgeConfig:
             raise ValueError(f"timeout_fallback: must be one of {options}, got {self.timeout_fallback!r}") from None
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 0:
             raise ValueError(f"max_steps: must be an integer >= 0, got {self.max_steps!r}")
+        if isinstance(self.min_subscribers, bool) or not isinstance(self.min_subscribers, int) or self.min_subscribers < 0:
+            raise ValueError(f"min_subscribers: must be an integer >= 0, got {self.min_subscribers!r}")
         if not isinstance(self.fault_schedule_file, str):
             raise ValueError(f"fault_schedule_file: must be a string, got {self.fault_schedule_file!r}")
 

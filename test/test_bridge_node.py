@@ -254,3 +254,20 @@ def test_lock_step_waits_for_the_prediction_when_syncing(ros_env, driver):
                           "the counted sync timeout of the first step")
     finally:
         proc.stop()
+
+
+def test_start_gate_holds_the_first_state_until_enough_subscribers(ros_env, driver, rclpy_context):
+    """min_subscribers=2: with only the driver subscribed nothing is published; a second
+    subscriber on odom opens the gate."""
+    proc = bridge(ros_env, min_subscribers=2)
+    try:
+        proc.wait_for_log(r"waiting for 2 subscribers", STARTUP_S)
+        driver.spin_for(1.5)
+        assert driver.odom == []
+        late = Node("late_listener", context=rclpy_context)
+        late.create_subscription(Odometry, rc.ODOM_TOPIC, lambda m: None, rc.STATE_QOS)
+        driver.executor.add_node(late)
+        driver.spin_until(lambda: len(driver.odom) >= 1, 10.0, "the first state after the gate opened")
+        late.destroy_node()
+    finally:
+        proc.stop()

@@ -80,6 +80,7 @@ def test_real_time_uses_the_newest_fresh_command():
     ("timeout_fallback", "land", "timeout_fallback: must be one of hover, hold_last"),
     ("real_time_factor", 0.0, "real_time_factor"),
     ("max_steps", -1, "max_steps"),
+    ("min_subscribers", -2, "min_subscribers"),
     ("lock_step", "yes", "lock_step"),
     ("command_timeout_s", float("nan"), "command_timeout_s"),
 ])
