@@ -85,7 +85,8 @@ def test_record_node_writes_every_topic_incl_latched_through_dds(tmp_path, ros_e
     odom_pub = node.create_publisher(Odometry, rc.ODOM_TOPIC, rc.STATE_QOS)
     stop_pub.publish(Bool(data=True))
     bag = tmp_path / "rec.mcap"
-    proc = start_node("record", env=ros_env, parameters={"output": str(bag), "discovery_period": 0.1})
+    proc = start_node("record", env=ros_env, parameters={"output": str(bag), "discovery_period": 0.1,
+                                                          "use_sim_time": True})  # no /clock here
     try:
         proc.wait_for_log(r"recording /emergency_stop", 30.0)
         proc.wait_for_log(r"recording /odom", 10.0)

@@ -26,10 +26,11 @@ from wm_monitor import launching
 NODE_ORDER = ("record", "monitor", "world_model", "policy", "sim_bridge")
 """Start order: the recorder first (it must see everything), the bridge last (its first state is
 latched, so nodes that start later still get it, but nothing should miss the start)."""
+ODOM_LISTENERS = ("record", "monitor", "world_model", "policy", "demo watcher")
+"""Subscribers of /odom the bridge waits for before its first state (its start gate)."""
 WALL_TIMEOUT_S = 600.0
 LANDED_GRACE_S = 1.0
-"""Sim seconds recorded after touchdown, so the bag shows the vehicle resting."""
-READY_TIMEOUT_S = 120.0
+"""Wall seconds the recorder keeps going after touchdown (the last states and diagnostics)."""
 
 
 @dataclass
@@ -72,13 +73,14 @@ def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
 def _node_parameters(args: argparse.Namespace, model: str, faults: str, bag: str) -> Dict[str, dict]:
     sim_time = {"use_sim_time": True}
     return {
-        "record": {"output": bag, **sim_time},
+        "record": {"output": bag},
         "monitor": dict(sim_time),
         "world_model": {"model_path": model, **sim_time},
         "policy": {"model_path": model, **sim_time},
         # Lock-step waits for the world model's prediction too, so the monitor judges every step.
         "sim_bridge": {"fault_schedule_file": faults, "lock_step": not args.real_time,
-                       "sync_prediction_topic": "" if args.real_time else "world_model/prediction"},
+                       "sync_prediction_topic": "" if args.real_time else "world_model/prediction",
+                       "min_subscribers": len(ODOM_LISTENERS)},
     }
 
 
@@ -125,18 +127,23 @@ class Watcher:
             return
         active = [kv.value for kv in msg.status[0].values if kv.key == "active" and kv.value]
         if active:
-            self.timeline.fault_onset = self._rc.stamp_to_seconds(msg.header.stamp)
-            self.timeline.fault_names = active[0].split(",")
+            # The state stamped t reports the faults active during the step that ended at t; the
+            # onset is the scheduled start (per-fault statuses carry it), else the step's start.
+            names = active[0].split(",")
+            starts = [float(kv.value) for st in msg.status[1:] if st.name.rsplit("/", 1)[-1] in names
+                      for kv in st.values if kv.key == "start"]
+            step_start = self._rc.stamp_to_seconds(msg.header.stamp) - 1.0 / self.timeline.control_hz
+            self.timeline.fault_onset = min(starts) if starts else step_start
+            self.timeline.fault_names = names
             print(f"[{self.timeline.fault_onset:7.3f} s] fault {', '.join(self.timeline.fault_names)} began "
                   f"(step {self.timeline.step(self.timeline.fault_onset)})", flush=True)
 
     def _on_stop(self, msg) -> None:
         if msg.data and self.timeline.stop_time is None:
-            # The Bool has no stamp: the flight clock is the newest state seen (lock-step: the bridge
-            # cannot have moved on by more than the steps the monitor is behind).
+            # The Bool has no stamp: take the newest state seen; the monitor's own trip stamp (on
+            # /diagnostics, just after) replaces it when it arrives.
             self.timeline.stop_time = self.timeline.sim_time
-            print(f"[{self.timeline.stop_time:7.3f} s] EMERGENCY STOP fired by the monitor "
-                  f"(step {self.timeline.step(self.timeline.stop_time)})", flush=True)
+            print(f"[{self.timeline.stop_time:7.3f} s] EMERGENCY STOP received from the monitor", flush=True)
 
     def _on_landed(self, msg) -> None:
         if msg.data and self.timeline.landed_time is None:
@@ -149,9 +156,13 @@ class Watcher:
 
     def _on_diagnostics(self, msg) -> None:
         for status in msg.status:
-            for kv in status.values:
-                if kv.key == "trip_reason" and kv.value and not self.timeline.trip_reason:
-                    self.timeline.trip_reason = kv.value
+            values = {kv.key: kv.value for kv in status.values}
+            if values.get("tripped") == "true" and values.get("trip_reason") and not self.timeline.trip_reason:
+                self.timeline.trip_reason = values["trip_reason"]
+                try:
+                    self.timeline.stop_time = float(values["trip_time"])
+                except (KeyError, ValueError):
+                    pass
 
     def close(self) -> None:
         self.node.destroy_node()
@@ -175,6 +186,7 @@ def run(args: argparse.Namespace) -> int:
           f"  watch it live: ROS_DOMAIN_ID={domain} ros2 topic echo /anomaly_score", flush=True)
 
     import rclpy
+    from rclpy.executors import ExternalShutdownException
 
     rclpy.init()
     timeline = Timeline()
@@ -196,12 +208,17 @@ def run(args: argparse.Namespace) -> int:
                 for name in dead:
                     print(f"--- {name}.log (tail)\n{nodes[name].read_log()[-1500:]}", file=sys.stderr)
                 break
-            if timeline.landed_time is not None and timeline.sim_time >= timeline.landed_time + LANDED_GRACE_S:
+            if timeline.landed_time is not None:
+                grace_end = time.monotonic() + LANDED_GRACE_S
+                while time.monotonic() < grace_end:
+                    watcher.spin_once()
                 break
             if timeline.stop_time is None and timeline.sim_time >= args.duration:
                 break
         else:
             print(f"demo: wall-clock limit of {WALL_TIMEOUT_S:.0f} s reached", file=sys.stderr)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        print("demo: interrupted; stopping the nodes", file=sys.stderr)
     finally:
         for name in reversed(NODE_ORDER):  # the recorder last: it closes the bag with everything in it
             if name in nodes:

@@ -95,11 +95,14 @@ def draw_flight_figure(
     ]
     if trace.stop_time is not None:
         handles.append(plt.Line2D([], [], color=STOP_COLOUR, ls=":", label="emergency stop"))
-    fig.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=8, frameon=False)
+    # Title on top, the legend under it, the axes below both.
+    legend_top = 1.0 - (0.3 if title else 0.05) / fig.get_figheight()
+    fig.legend(handles=handles, loc="upper center", ncol=len(handles), fontsize=8, frameon=False,
+               bbox_to_anchor=(0.5, legend_top))
     axes[-1].set_xlabel("time [s]")
     if title:
-        fig.suptitle(title, y=0.995, fontsize=10)
-    fig.tight_layout(rect=(0, 0, 1, 0.97))
+        fig.suptitle(title, y=0.997, fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, legend_top - 0.25 / fig.get_figheight()))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path

@@ -37,7 +37,10 @@ class RecorderNode(Node):
         self._recorder = McapRecorder(output)
         self._recorded: Dict[str, object] = {}
         self._system_clock = Clock(clock_type=ClockType.SYSTEM_TIME)
-        self.create_timer(float(self.get_parameter("discovery_period").value), self._discover)
+        # Discovery runs on the steady clock: with use_sim_time a ROS-time timer would wait for a /clock
+        # that may only start once every subscriber (this one included) is there.
+        self.create_timer(float(self.get_parameter("discovery_period").value), self._discover,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"recording {'all topics' if not self._wanted else self._wanted} to {output}")
 
     def _discover(self) -> None:
