@@ -49,7 +49,7 @@ SCORE_OF = {EARLY: EARLY, PAPER: PAPER, ONE_STEP: ONE_STEP, LINEAR: LINEAR, ATTI
             "attitude_px4": ATTITUDE}
 LABELS = {EARLY: "ours (early score)", PAPER: "paper eq. 1 (horizon)", ONE_STEP: "one-step",
           LINEAR: "linear model", ATTITUDE: "attitude (calibrated)", "attitude_px4": "attitude (PX4 60°)"}
-ROC_POINTS = 400
+ROC_POINTS = 150  # per curve in the JSON and figure: enough for the plot, small file
 # Benchmark targets (issue 5), checked and reported, never tuned for.
 PUSH_TARGET_RATE = 0.95
 PUSH_TARGET_MEDIAN_S = 0.2
@@ -338,8 +338,8 @@ def draw_flight_figures(flights: Sequence[Mapping[str, Any]], metrics: Mapping[s
             score=score, score_threshold=decisions[EARLY].error_threshold, fault_intervals=intervals,
             stop_time=stop, horizon_label=f"{fig['horizon']} steps ahead")
         p = folder / f"flight_{ft}.png"
-        draw_flight_figure(trace, str(p), title=(
-            f"{info['largest']}, seed {f['seed']} (errors: eq. 1/2 at base t; stop score: ours, calibrated)"))
+        # no title: draw_flight_figure puts its legend where a title would go; the caption is in the report
+        draw_flight_figure(trace, str(p))
         out.append(p)
     return out
 
