@@ -3,7 +3,9 @@
 Target (issue 4): end-to-end p99 <= 15 ms. Two set-ups, every process pinned to the same CPU (this
 script sets its own affinity before it starts the nodes, which inherit it):
 
-0. ``relay``: the same feed into ``relay_node.py``, a no-op node that answers each /odom at once:
+0. ``inproc``: no DDS: the monitor node's callbacks (/imu, /odom, prediction) called directly in
+   this process, the node's own CPU cost per step (not a latency: the floor the others add to).
+   ``relay``: the same feed into ``relay_node.py``, a no-op node that answers each /odom at once:
    the floor of any Python ROS node on this machine (DDS, executor, scheduling).
 1. ``alone``: the ``monitor`` node fed by this script at 30 Hz (wall): /clock, /imu, /odom, then the
    prediction of that step (exact, so nothing trips) and the task state. Latency = receipt of the
@@ -209,6 +211,48 @@ def bench_alone(seconds: float, env: dict, relay: bool = False) -> List[float]:
     return latencies
 
 
+def bench_inproc(steps: int) -> List[float]:
+    """The monitor node's own cost per state without DDS: its /imu + /odom callbacks called
+    directly in this process (conversion, tracker, decision, publishing), then the prediction."""
+    import rclpy
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from wm_monitor import monitor_node as mn
+    from wm_monitor import ros_common as rc
+    from wm_monitor.observation import ObservationLayout
+
+    layout = ObservationLayout()
+    # Synthetic sim stamps on a wall-clock node: silence the (correct) clock-mismatch warning.
+    rclpy.init(args=["--ros-args", "--params-file", str(REPO / "config" / "monitor.yaml"),
+                     "-p", "clock_mismatch_warn_s:=1.0e12"])
+    node = mn.MonitorNode()
+    costs: List[float] = []
+    try:
+        period = 1.0 / CONTROL_HZ
+        for k in range(steps):
+            state, _ = _synthetic(k, layout)
+            stamp = rc.stamp_from_seconds(k * period)
+            pred = JointTrajectory(joint_names=list(layout.names) + ["reward"])
+            pred.header.stamp = stamp
+            for i in range(1, HORIZON + 1):
+                _, obs = _synthetic(k + i, layout)
+                d = rc.stamp_from_seconds(i * period)
+                pred.points.append(JointTrajectoryPoint(positions=list(obs) + [0.0],
+                                                        time_from_start=Duration(sec=d.sec, nanosec=d.nanosec)))
+            imu, odom = rc.state_to_imu(state, stamp), rc.state_to_odometry(state, stamp)
+            started = time.perf_counter_ns()
+            node._on_imu(imu)
+            node._on_odom(odom)
+            node._on_prediction(pred)
+            if k >= HORIZON:
+                costs.append((time.perf_counter_ns() - started) / 1e6)
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return costs
+
+
 def bench_pipeline(seconds: float, env: dict, model: Path) -> List[float]:
     import rclpy
     from nav_msgs.msg import Odometry
@@ -294,7 +338,7 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=20.0, help="measured flight time per set-up")
     ap.add_argument("--cpu", type=int, default=None, help="CPU to pin everything to (default: lowest allowed)")
-    ap.add_argument("--only", choices=("relay", "alone", "pipeline"), default=None)
+    ap.add_argument("--only", choices=("inproc", "relay", "alone", "pipeline"), default=None)
     ap.add_argument("--model", type=Path, default=DEFAULT_MODEL)
     ap.add_argument("--nice", type=int, default=0,
                     help="niceness increment for this script and the nodes (e.g. -10: priority over "
@@ -312,6 +356,8 @@ def main() -> int:
           f"(of {os.cpu_count()}; load average {load}), niceness {os.nice(0)}, ROS_DOMAIN_ID {domain}, "
           f"{args.seconds:g} s per set-up")
     results = {}
+    if args.only in (None, "inproc"):
+        results["inproc"] = bench_inproc(int(args.seconds * CONTROL_HZ) + HORIZON)
     if args.only in (None, "relay"):
         results["relay"] = bench_alone(args.seconds, env, relay=True)
     if args.only in (None, "alone"):
@@ -322,7 +368,8 @@ def main() -> int:
         else:
             print(f"  pipeline: skipped, no model at {args.model}")
     for name, lat in results.items():
-        print(f"{name:>9}: {percentiles(lat)}  -> {verdict(lat)}")
+        tail = "(CPU cost per step, not a latency)" if name == "inproc" else f"-> {verdict(lat)}"
+        print(f"{name:>9}: {percentiles(lat)}  {tail}")
     return 0
 
 
