@@ -1,5 +1,6 @@
 """The ``policy`` node through DDS: sim_bridge and policy each in their own process (found via the
 ament index), a test-side rclpy node listening (what ``ros2 topic echo`` is)."""
+import os
 import time
 from pathlib import Path
 from typing import Any, Callable, List
@@ -25,6 +26,7 @@ from policy_node.policy_node import TASK_STATE_NAMES
 
 STARTUP_S = 25.0  # python + torch imports and model warm-up on a loaded 2-core machine
 GRAVITY = SimConfig().gravity
+FLIGHT_MODEL_ENV = "WM_MONITOR_FLIGHT_MODEL"
 RELAY_ODOM, RELAY_IMU = "relay/odom", "relay/imu"
 DISCOVERY_SETTLE_S = 0.5  # after we see a publisher, its side may need a moment to match us
 
@@ -210,18 +212,26 @@ def test_commands_answer_each_state_with_its_stamp_and_the_stop_ends_them(ros_en
     assert policy.returncode == 0, policy.read_log()[-3000:]
 
 
-@pytest.mark.skipif(not default_model_path().is_file(), reason="the shipped model is not trained yet")
+def flight_model() -> Path:
+    """The trained model the flight tests use: the shipped one, or $WM_MONITOR_FLIGHT_MODEL
+    (e.g. a checkpoint of a training run in progress)."""
+    override = os.environ.get(FLIGHT_MODEL_ENV)
+    return Path(override) if override else default_model_path()
+
+
+@pytest.mark.skipif(not flight_model().is_file(), reason="the shipped model is not trained yet")
 def test_shipped_model_flies_with_the_default_params_file(ros_env, listener):
     seconds = 6.0
     steps = int(seconds * 30)
-    policy, bridge = relayed_flight(ros_env, listener, {}, {"max_steps": steps},
+    override = {"model_path": str(flight_model())} if os.environ.get(FLIGHT_MODEL_ENV) else {}
+    policy, bridge = relayed_flight(ros_env, listener, override, {"max_steps": steps},
                                     params_files=[_share("config/policy.yaml")])
     try:
         listener.spin_until(lambda: len(listener.odom) > steps, STARTUP_S + seconds * 3, f"{steps} states")
         z = np.array([m.pose.pose.position.z for m in listener.odom])
         assert z.min() > 0.6 and z.max() < 1.4, f"altitude kept near 1 m: min {z.min():.2f}, max {z.max():.2f}"
         assert "timeout" not in bridge.read_log()
-        assert f"model {default_model_path()}" in policy.read_log()
+        assert f"model {flight_model()}" in policy.read_log()
     finally:
         bridge.stop()
         policy.stop()
