@@ -75,8 +75,8 @@ class Watcher:
         n.create_subscription(Bool, rc.EMERGENCY_STOP_TOPIC, lambda m: self.stops.append(m.data),
                               rc.EMERGENCY_STOP_QOS)
         # Backlog queues: this process is busy too; a stream reader that falls behind must not lose.
-        n.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC, lambda m: self.scores.append(m.data),
-                              rc.STREAM_BACKLOG_QOS)
+        self.score_sub = n.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC,
+                                               lambda m: self.scores.append(m.data), rc.STREAM_BACKLOG_QOS)
         n.create_subscription(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, self._on_diag, rc.DIAGNOSTICS_QOS)
 
     def _on_odom(self, msg: Odometry) -> None:
@@ -125,6 +125,9 @@ def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_
         for p, ready in zip(procs, ("monitoring", "world model ready", "policy ready")):
             p.wait_for_log(ready, STARTUP_S)
         watcher.spin_until(lambda: watcher.stops == [False], STARTUP_S, "the monitor's start-up false", procs)
+        # /anomaly_score is VOLATILE: scores sent before discovery matched this reader are not replayed.
+        watcher.spin_until(lambda: watcher.score_sub.get_publisher_count() > 0, STARTUP_S,
+                           "the monitor's /anomaly_score publisher", procs)
         bridge = {"fault_schedule_file": str(faults) if faults else "", "lock_step": True, "seed": held_out_seed(),
                   "sync_prediction_topic": rc.PREDICTION_TOPIC, "max_steps": int(round(seconds * CONTROL_HZ))}
         procs.append(start_node("sim_bridge", env=ros_env, params_files=[CONFIG / "sim_bridge.yaml"],
