@@ -1,5 +1,6 @@
 # Default training run: the shipped models/square_default.pt. Sized for a 2-core CPU (one torch
-# thread, ~0.6 s per update of world model + actor + critic) to finish in about an hour.
+# thread; measured ~1.7 updates/s of world model + actor + critic on the shared 2-core VM): the
+# shipped run took 45.5 min from scratch (models/MODEL_CARD.md).
 train:
   seed: 0
   preset: default             # deter 256, hidden 256, 16 x 16 categoricals, 2-layer MLPs

@@ -43,6 +43,9 @@ def save_checkpoint(payload: Mapping[str, Any], path: str | os.PathLike) -> Path
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a model file is meant to be shared
     try:
         with os.fdopen(fd, "wb") as stream:
             torch.save(dict(payload), stream)
