@@ -168,3 +168,19 @@ def test_wrong_normalisation(saved, tmp_path):
         payload["weights"]["world_model"]["obs_std"])
     with pytest.raises(CheckpointError, match="obs_std must be > 0"):
         load_agent(save_checkpoint(payload, tmp_path / "std.pt"))
+
+
+def test_shipped_model_loads_and_is_small():
+    from pathlib import Path
+
+    shipped = Path(__file__).resolve().parents[1] / "models" / "square_default.pt"
+    assert shipped.stat().st_size < 10 * 1024 * 1024
+    agent = load_agent(shipped)
+    assert agent.layout == default_layout()
+    prov = agent.provenance
+    for key in ("git_commit", "env_steps", "updates", "seed", "wall_time_s", "metrics",
+                "train_config"):
+        assert key in prov, key
+    latent = agent.new_filter().update(np.zeros(agent.obs_dim), np.zeros(4))
+    imag = agent.imagine(latent, 16)
+    assert imag.obs.shape == (16, agent.obs_dim) and np.all(np.isfinite(imag.obs))
