@@ -1,5 +1,4 @@
 """Checkpoint round trip and one test per kind of bad checkpoint (each names its problem)."""
-import copy
 import os
 
 import numpy as np
