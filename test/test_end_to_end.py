@@ -165,6 +165,7 @@ def test_paper_push_trips_the_stop_within_half_a_second(ros_env, watcher):
     onset = min(f.start for f in FaultSchedule.from_yaml(str(PUSH)).faults)
     fly(ros_env, watcher, onset + AFTER_ONSET_S, PUSH, stop_when_tripped=True)
     d = watcher.diag
+    assert d["calibrated"] == "true", "config/monitor.yaml must be calibrated (run `calibrate`)"
     assert d["tripped"] == "true", (
         f"no stop within {AFTER_ONSET_S} s of the push at {onset} s (score now {d.get('score')})")
     trip_time = float(d["trip_time"])
