@@ -60,8 +60,8 @@ def draw_flight_figure(
     error_rows = [
         (label, series)
         for label, series in (
-            ("smoothed obs. error", trace.obs_error),
-            ("smoothed reward error", trace.reward_error),
+            ("obs. error, eq. 1\n(at base step t)", trace.obs_error),
+            ("reward error, eq. 2\n(at base step t)", trace.reward_error),
             ("stop score", trace.score),
         )
         if series is not None
