@@ -13,19 +13,17 @@ from __future__ import annotations
 from typing import Any, Dict, Optional
 
 import numpy as np
-import rclpy
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
-from rclpy.executors import ExternalShutdownException
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool
 
 from wm_monitor import ros_common as rc
+from wm_monitor.node_main import run_node
 from wm_monitor.node_params import declare_config
 from wm_monitor.node_runtime import (PolicyNodeConfig, PolicyRuntime, StampPairer, TaskStep,
-                                     one_line, resolve_course_config, resolve_model_path)
+                                     resolve_course_config, resolve_model_path)
 
 NODE_NAME = "policy"
 WARN_THROTTLE_S = 1.0
@@ -147,22 +145,7 @@ class PolicyNode(Node):
 
 def main(args: Optional[list] = None) -> None:
     """Entry point ``policy``."""
-    rclpy.init(args=args)
-    node: Optional[PolicyNode] = None
-    try:
-        try:
-            node = PolicyNode()
-        except (ValueError, OSError) as exc:
-            # Bad parameter or checkpoint: one line naming it, exit non-zero (no traceback).
-            get_logger(NODE_NAME).fatal(f"cannot start: {one_line(exc)}")
-            raise SystemExit(2) from None
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(PolicyNode, NODE_NAME, (ValueError, OSError), args)
 
 
 if __name__ == "__main__":

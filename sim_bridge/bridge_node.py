@@ -21,7 +21,6 @@ import dataclasses  # noqa: E402
 from typing import Any, Dict, Optional  # noqa: E402
 
 import numpy as np  # noqa: E402
-import rclpy  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from geometry_msgs.msg import TwistStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
@@ -39,6 +38,7 @@ from sim_bridge.faults import FaultConfigError, FaultSchedule  # noqa: E402
 from sim_bridge.quadcopter import QuadcopterSim, SimConfig, VehicleState  # noqa: E402
 from sim_bridge.stepping import BridgeConfig, CommandArbiter, Verdict  # noqa: E402
 from wm_monitor import ros_common as rc  # noqa: E402
+from wm_monitor.node_main import run_node  # noqa: E402
 
 NODE_NAME = "sim_bridge"
 COVARIANCE_PREFIX = "covariance."
@@ -421,22 +421,7 @@ class SimBridgeNode(Node):
 
 def main(args: Optional[list] = None) -> None:
     """Entry point ``sim_bridge``."""
-    rclpy.init(args=args)
-    node: Optional[SimBridgeNode] = None
-    try:
-        try:
-            node = SimBridgeNode()
-        except (ValueError, FaultConfigError, OSError) as exc:
-            # Bad configuration: say which parameter, exit non-zero (no traceback for a typo).
-            get_logger(NODE_NAME).fatal(f"cannot start: {exc}")
-            raise SystemExit(2) from None
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimBridgeNode, NODE_NAME, (ValueError, FaultConfigError, OSError), args)
 
 
 if __name__ == "__main__":

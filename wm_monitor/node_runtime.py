@@ -510,14 +510,9 @@ class WorldModelRuntime:
                           first_action=first, used_command=command is not None)
 
 
-def one_line(exc: BaseException) -> str:
-    """An exception's message on one line (torch errors span several), for start-up failures."""
-    return " ".join(str(exc).split())
-
-
 __all__ = [
     "COURSE_FILE", "CourseTracker", "PairingCounters", "PolicyNodeConfig", "PolicyRuntime",
     "PolicyStep", "Prediction", "SHIPPED_MODEL", "StampOrder", "StampPairer", "StepCounters",
     "TaskStep", "WorldModelNodeConfig", "WorldModelRuntime",
-    "default_model_path", "one_line", "package_file", "resolve_course_config", "resolve_model_path",
+    "default_model_path", "package_file", "resolve_course_config", "resolve_model_path",
 ]

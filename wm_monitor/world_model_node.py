@@ -22,21 +22,19 @@ import time
 from typing import Any, Dict, Optional
 
 import numpy as np
-import rclpy
 from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from wm_monitor import ros_common as rc
+from wm_monitor.node_main import run_node
 from wm_monitor.node_params import declare_config
 from wm_monitor.node_runtime import (Prediction, StampPairer, WorldModelNodeConfig,
-                                     WorldModelRuntime, one_line, resolve_course_config,
+                                     WorldModelRuntime, resolve_course_config,
                                      resolve_model_path)
 
 NODE_NAME = "world_model"
@@ -256,22 +254,7 @@ class WorldModelNode(Node):
 
 def main(args: Optional[list] = None) -> None:
     """Entry point ``world_model``."""
-    rclpy.init(args=args)
-    node: Optional[WorldModelNode] = None
-    try:
-        try:
-            node = WorldModelNode()
-        except (ValueError, OSError) as exc:
-            # Bad parameter or checkpoint: one line naming it, exit non-zero (no traceback).
-            get_logger(NODE_NAME).fatal(f"cannot start: {one_line(exc)}")
-            raise SystemExit(2) from None
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(WorldModelNode, NODE_NAME, (ValueError, OSError), args)
 
 
 if __name__ == "__main__":
