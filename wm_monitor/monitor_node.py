@@ -65,13 +65,10 @@ from dataclasses import dataclass
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
-from rclpy.logging import get_logger
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool, Float32
@@ -82,6 +79,7 @@ from wm_monitor import ros_common as rc
 from wm_monitor.calibration import CalibrationError, MonitorParams, monitor_params_from_dict
 from wm_monitor.error_tracker import (DecisionConfig, Decision, ErrorTracker, HorizonError,
                                       MonitorState, StepUpdate, TrackerConfig, Verdict)
+from wm_monitor.node_main import run_node
 from wm_monitor.observation import DEFAULT_GROUPS, DEFAULT_MONITORED, ObservationLayout
 
 NODE_NAME = "monitor"
@@ -734,23 +732,8 @@ class MonitorNode(Node):
 
 
 def main(args: Optional[list] = None) -> None:
-    """Entry point ``monitor``."""
-    rclpy.init(args=args)
-    node: Optional[MonitorNode] = None
-    try:
-        try:
-            node = MonitorNode()
-        except ValueError as exc:
-            # Bad configuration: say which parameter, exit non-zero (no traceback for a typo).
-            get_logger(NODE_NAME).fatal(f"cannot start: {exc}")
-            raise SystemExit(2) from None
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    """Entry point ``monitor`` (a bad parameter: one fatal line naming it, exit status 2)."""
+    run_node(MonitorNode, NODE_NAME, (ValueError,), args)
 
 
 if __name__ == "__main__":
