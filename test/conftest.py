@@ -24,8 +24,6 @@ REPO = Path(__file__).resolve().parents[1]
 VENV = REPO / ".venv"
 INSTALL = REPO / "install"
 PACKAGE = "wm_monitor"
-DOMAIN_IDS = range(1, 101)  # 0 is the default everyone else uses; ids above ~230 overflow DDS ports
-LOCK_DIR = Path(tempfile.gettempdir()) / "wm_monitor_ros_domains"
 BUILD_LOCK = Path(tempfile.gettempdir()) / "wm_monitor_colcon_build.lock"
 BUILD_TIMEOUT_S = 900
 
@@ -77,24 +75,14 @@ def built_workspace() -> Iterator[Path]:
 
 @pytest.fixture
 def ros_domain_id() -> Iterator[int]:
-    """A ROS_DOMAIN_ID (1..100) held exclusively by this test."""
-    LOCK_DIR.mkdir(exist_ok=True)
-    n = len(DOMAIN_IDS)
-    start = (os.getpid() * 7 + next(_counter)) % n  # spread concurrent runs apart
-    for offset in range(n):
-        domain = DOMAIN_IDS[(start + offset) % n]
-        handle = open(LOCK_DIR / f"{domain}.lock", "w")
-        try:
-            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            handle.close()
-            continue
-        try:
+    """A ROS_DOMAIN_ID (1..100) held exclusively by this test (and from any demo run meanwhile)."""
+    from wm_monitor.launching import LaunchError, reserve_domain_id
+
+    try:
+        with reserve_domain_id(os.getpid() * 7 + next(_counter)) as domain:
             yield domain
-        finally:
-            handle.close()  # releases the lock
-        return
-    pytest.fail(f"all ROS domain ids {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} are held by other tests")
+    except LaunchError as exc:
+        pytest.fail(str(exc))
 
 
 @pytest.fixture

@@ -64,7 +64,8 @@ def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
     parser.add_argument("--duration", type=float, default=20.0, help="sim seconds to fly if no stop fires")
     parser.add_argument("--out", default="runs/demo", help="folder for the bag, logs and figure")
     parser.add_argument("--domain-id", type=int, default=None,
-                        help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else a random one in 1..100)")
+                        help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else a free one in 1..100 that no "
+                             "test or other demo on this machine holds)")
     parser.add_argument("--real-time", action="store_true", help="step on a wall timer instead of lock-step")
     parser.add_argument("--no-plot", action="store_true", help="skip the figure")
     return parser.parse_args(argv)
@@ -169,6 +170,15 @@ class Watcher:
 
 
 def run(args: argparse.Namespace) -> int:
+    explicit = args.domain_id if args.domain_id is not None else os.environ.get("ROS_DOMAIN_ID")
+    if explicit not in (None, ""):
+        return fly(args, int(explicit))
+    with launching.reserve_domain_id(random.randrange(len(launching.DOMAIN_IDS))) as domain:
+        return fly(args, domain)
+
+
+def fly(args: argparse.Namespace, domain: int) -> int:
+    """The demo flight on ROS domain ``domain``."""
     out = Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
     model = os.path.abspath(args.model) if args.model else _share("models", "square_default.pt")
@@ -177,7 +187,6 @@ def run(args: argparse.Namespace) -> int:
         if not os.path.isfile(path):
             print(f"demo: {label} {path} does not exist", file=sys.stderr)
             return 2
-    domain = args.domain_id if args.domain_id is not None else int(os.environ.get("ROS_DOMAIN_ID") or random.randint(1, 100))
     env = {"ROS_DOMAIN_ID": str(domain),
            "ROS_AUTOMATIC_DISCOVERY_RANGE": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")}
     os.environ.update(env)  # the watcher joins the same domain

@@ -11,6 +11,8 @@ it like a terminal would: SIGINT (rclpy shuts down cleanly), then SIGKILL if it 
 from __future__ import annotations
 
 import atexit
+import contextlib
+import fcntl
 import os
 import re
 import signal
@@ -31,10 +33,37 @@ KILL_TIMEOUT_S = 5.0
 LOG_POLL_S = 0.05
 
 PathLike = Union[str, Path]
+DOMAIN_IDS = range(1, 101)
+"""ROS_DOMAIN_IDs handed out by ``reserve_domain_id``: 0 is everyone's default, ids above ~230
+overflow the DDS port range."""
+DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "wm_monitor_ros_domains"
 
 
 class LaunchError(RuntimeError):
     """An executable cannot be found or a node process cannot be started or stopped."""
+
+
+@contextlib.contextmanager
+def reserve_domain_id(seed: int = 0):
+    """Hold a ROS_DOMAIN_ID in ``DOMAIN_IDS`` that no other holder on this machine (a test, a demo)
+    has at the same time (one flock'ed file per id), so concurrent flights never cross-talk.
+    ``seed`` spreads concurrent callers over the range. Raises LaunchError when all are taken."""
+    DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
+    n = len(DOMAIN_IDS)
+    for offset in range(n):
+        domain = DOMAIN_IDS[(seed + offset) % n]
+        handle = open(DOMAIN_LOCK_DIR / f"{domain}.lock", "w")
+        try:
+            fcntl.flock(handle, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            handle.close()
+            continue
+        try:
+            yield domain
+        finally:
+            handle.close()  # releases the lock
+        return
+    raise LaunchError(f"all ROS domain ids {DOMAIN_IDS.start}..{DOMAIN_IDS.stop - 1} are held")
 
 
 def _not_built_hint(package: str) -> str:
@@ -264,6 +293,6 @@ def start_node(
 
 
 __all__ = [
-    "LaunchError", "NodeProcess", "PACKAGE", "find_executable", "format_params_file",
-    "list_executables", "package_lib_dir", "ros_arguments", "start_node",
+    "DOMAIN_IDS", "LaunchError", "NodeProcess", "PACKAGE", "find_executable", "format_params_file",
+    "list_executables", "package_lib_dir", "reserve_domain_id", "ros_arguments", "start_node",
 ]
