@@ -111,8 +111,9 @@ def watcher(rclpy_context):
     w.close()
 
 
-def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_when_tripped: bool) -> None:
-    """Start monitor, world_model, policy, then the bridge; fly ``seconds`` of sim time (lock-step)."""
+def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_when_tripped: bool) -> str:
+    """Start monitor, world_model, policy, then the bridge; fly ``seconds`` of sim time (lock-step).
+    Returns the nodes' fallback warnings (a late command or prediction changes what is predicted)."""
     sim_time = {"use_sim_time": True}
     model = {"model_path": str(MODEL)}
     procs: List[NodeProcess] = []
@@ -146,14 +147,18 @@ def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_
     finally:
         for p in reversed(procs):
             p.stop()
+    fallbacks = [f"{p.name}: {line.strip()}" for p in procs for line in p.read_log().splitlines()
+                 if "no command within" in line or "sync timeout" in line or "no prediction for" in line]
+    return "\n".join(fallbacks[-10:]) or "no fallbacks logged"
 
 
 def test_nominal_flight_trips_no_stop(ros_env, watcher):
-    fly(ros_env, watcher, NOMINAL_S, None, stop_when_tripped=True)
+    fallbacks = fly(ros_env, watcher, NOMINAL_S, None, stop_when_tripped=True)
     d = watcher.diag
     assert d["calibrated"] == "true", "config/monitor.yaml must be calibrated (run `calibrate`)"
     assert d["tripped"] == "false" and True not in watcher.stops, (
-        f"false stop at step {d.get('trip_step')} (t = {d.get('trip_time')} s): {d.get('trip_reason')}")
+        f"false stop at step {d.get('trip_step')} (t = {d.get('trip_time')} s): {d.get('trip_reason')}; "
+        f"late predictions {d.get('tracker.late_predictions')}, node fallbacks:\n{fallbacks}")
     states = int(round(NOMINAL_S * CONTROL_HZ)) + 1
     assert d["states"] == str(states) and d["tracker.missed_steps"] == "0", "every state reached the monitor"
     judged = states - int(d["tracker.warmup_steps"])

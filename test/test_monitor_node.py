@@ -51,7 +51,7 @@ PARAMS = {
     "score.ema_alpha": 0.3, "score.combine": "mean", "score.min_predictions": 1, "score.warmup_steps": WARMUP,
     "decision.warn_threshold": WARN, "decision.error_threshold": ERROR,
     "decision.persistence_steps": PERSISTENCE, "decision.state_timeout_s": 0.2, "decision.latch": True,
-    "calibration.calibrated": False, "diagnostics_period_s": 0.05,
+    "calibration.calibrated": False, "poll_period_s": 0.05, "diagnostics_period_s": 0.05,
 }
 
 

@@ -119,7 +119,10 @@ class MonitorNodeConfig:
         Must equal ``calibration.control_hz`` when the file is calibrated.
     gravity: nominal g (m/s^2) to turn the IMU's specific force into acceleration, as
         ``ros_common.state_from_messages`` wants. Default = ``SimConfig.gravity`` (test-checked).
-    diagnostics_period_s: wall seconds between polls of the decision and /diagnostics messages.
+    poll_period_s: wall seconds between polls of the decision (STALE); a change of level is
+        published at once.
+    diagnostics_period_s: wall seconds between /diagnostics heartbeats (a full status costs the
+        publisher and every subscriber ~0.2 ms and more; at 10 Hz it measurably hurt latency).
     wall_state_timeout_s: wall seconds without a state after which the monitor says STALE even when
         sim time stands still (a dead bridge stops /clock); <= 0 disables.
     stamp_tolerance: largest distance of a stamp from the step grid, in control periods.
@@ -131,14 +134,16 @@ class MonitorNodeConfig:
 
     control_hz: float = 30.0
     gravity: float = 9.81
-    diagnostics_period_s: float = 0.1
+    poll_period_s: float = 0.1
+    diagnostics_period_s: float = 1.0
     wall_state_timeout_s: float = 1.0
     stamp_tolerance: float = 0.25
     reward_grace_steps: int = 1
     clock_mismatch_warn_s: float = 1.0
 
     def __post_init__(self) -> None:
-        for name in ("control_hz", "gravity", "diagnostics_period_s", "stamp_tolerance", "clock_mismatch_warn_s"):
+        for name in ("control_hz", "gravity", "poll_period_s", "diagnostics_period_s", "stamp_tolerance",
+                     "clock_mismatch_warn_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
@@ -161,7 +166,8 @@ class MonitorNodeConfig:
 NODE_DESCRIPTIONS: Dict[str, str] = {
     "control_hz": "control steps per sim second; step index = round(stamp * control_hz)",
     "gravity": "nominal g (m/s^2): world acceleration = R * imu specific force - g",
-    "diagnostics_period_s": "wall s between decision polls (STALE) and /diagnostics messages",
+    "poll_period_s": "wall s between decision polls (STALE); a change of level is published at once",
+    "diagnostics_period_s": "wall s between /diagnostics heartbeats",
     "wall_state_timeout_s": "wall s without a state before STALE even if sim time stands still; <= 0: off",
     "stamp_tolerance": "largest distance of a stamp from the step grid (control periods)",
     "reward_grace_steps": "steps a /monitor/errors row waits for the reward error after state t+n",
@@ -369,8 +375,9 @@ class MonitorNode(Node):
         self.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, rc.STATE_BACKLOG_QOS)
         self.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_BACKLOG_QOS)
         self.create_service(Trigger, rc.MONITOR_RESET_SERVICE, self._on_reset)
-        # Wall-clock timer: keeps polling (STALE) and publishing diagnostics when /clock stops.
-        self.create_timer(self._cfg.diagnostics_period_s, self._on_timer, clock=self._wall)
+        # Wall-clock timers: keep polling (STALE) and publishing diagnostics when /clock stops.
+        self.create_timer(self._cfg.poll_period_s, self._on_poll, clock=self._wall)
+        self.create_timer(self._cfg.diagnostics_period_s, self._on_heartbeat, clock=self._wall)
 
         self._stop_pub.publish(Bool(data=False))  # "alive, not tripped" for late handlers
         d = p.decision
@@ -660,7 +667,16 @@ class MonitorNode(Node):
         self._errors_pub.publish(msg)
         self.counters.error_rows_published += 1
 
-    def _on_timer(self) -> None:
+    def _on_poll(self) -> None:
+        verdict = self._polled()
+        if verdict.state != self._last_level:
+            self._publish_diagnostics(verdict)
+
+    def _on_heartbeat(self) -> None:
+        self._publish_diagnostics(self._polled())
+
+    def _polled(self) -> Verdict:
+        """The decision at node-clock now, STALE also when no state came for too long (wall)."""
         verdict = self.decision.poll(self._now_s())
         wall_limit = self._cfg.wall_state_timeout_s
         if (wall_limit > 0 and not verdict.tripped and self._last_state_wall is not None
@@ -670,7 +686,7 @@ class MonitorNode(Node):
                 verdict = dataclasses.replace(
                     verdict, state=MonitorState.STALE,
                     reason=f"no state for {age:.3g} s of wall time (limit {wall_limit:g} s)")
-        self._publish_diagnostics(verdict)
+        return verdict
 
     def _publish_diagnostics(self, verdict: Verdict) -> None:
         self._last_level = verdict.state
