@@ -111,6 +111,9 @@ def watcher(rclpy_context):
     w.close()
 
 
+LOCK_STEP_TIMEOUT_S = 3.0
+
+
 def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_when_tripped: bool) -> str:
     """Start monitor, world_model, policy, then the bridge; fly ``seconds`` of sim time (lock-step).
     Returns the nodes' fallback warnings (a late command or prediction changes what is predicted)."""
@@ -130,7 +133,11 @@ def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_
         watcher.spin_until(lambda: watcher.score_sub.get_publisher_count() > 0, STARTUP_S,
                            "the monitor's /anomaly_score publisher", procs)
         bridge = {"fault_schedule_file": str(faults) if faults else "", "lock_step": True, "seed": held_out_seed(),
-                  "sync_prediction_topic": rc.PREDICTION_TOPIC, "max_steps": int(round(seconds * CONTROL_HZ))}
+                  "sync_prediction_topic": rc.PREDICTION_TOPIC, "max_steps": int(round(seconds * CONTROL_HZ)),
+                  # Lock-step waits this long (wall) for a command or prediction before a fallback; on a
+                  # loaded 2-core machine a node can stall for over the default 0.5 s, and a hover
+                  # fallback changes the flight. The test is about the monitor, not the fallback.
+                  "command_timeout_s": LOCK_STEP_TIMEOUT_S}
         procs.append(start_node("sim_bridge", env=ros_env, params_files=[CONFIG / "sim_bridge.yaml"],
                                 parameters=bridge))
         end = bridge["max_steps"] / CONTROL_HZ

@@ -29,6 +29,8 @@ latched, so nodes that start later still get it, but nothing should miss the sta
 ODOM_LISTENERS = ("record", "monitor", "world_model", "policy", "demo watcher")
 """Subscribers of /odom the bridge waits for before its first state (its start gate)."""
 WALL_TIMEOUT_S = 600.0
+LOCK_STEP_TIMEOUT_S = 3.0
+"""Wall seconds the lock-step bridge waits for a command / prediction before its fallback."""
 LANDED_GRACE_S = 1.0
 """Wall seconds the recorder keeps going after touchdown (the last states and diagnostics)."""
 
@@ -81,7 +83,9 @@ def _node_parameters(args: argparse.Namespace, model: str, faults: str, bag: str
         # Lock-step waits for the world model's prediction too, so the monitor judges every step.
         "sim_bridge": {"fault_schedule_file": faults, "lock_step": not args.real_time,
                        "sync_prediction_topic": "" if args.real_time else "world_model/prediction",
-                       "min_subscribers": len(ODOM_LISTENERS)},
+                       "min_subscribers": len(ODOM_LISTENERS),
+                       # a stall of a node on a loaded machine must not turn into a hover fallback
+                       "command_timeout_s": LOCK_STEP_TIMEOUT_S},
     }
 
 
