@@ -29,6 +29,8 @@ from typing import Any, Mapping, Optional, Sequence, Tuple
 import numpy as np
 import yaml
 
+from wm_monitor.observation import finite_vector
+
 # Signs of the corners relative to the square's centre, in flight order (see module docstring).
 CORNER_SIGNS: Tuple[Tuple[float, float], ...] = ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))
 N_CORNERS = len(CORNER_SIGNS)
@@ -170,15 +172,6 @@ def tilt_angle(orientation: Sequence[float]) -> float:
     return math.acos(max(-1.0, min(1.0, cos_tilt)))
 
 
-def _as_vector(value: Sequence[float], size: int, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.shape != (size,):
-        raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be finite, got {arr.tolist()}")
-    return arr
-
-
 class SquareCourse:
     """Stateful progress along the square: current / next waypoint, reward, completion.
 
@@ -247,7 +240,7 @@ class SquareCourse:
     # ------------------------------------------------------------------ stepping
     def reset(self, position: Sequence[float]) -> None:
         """Start over at corner 0 with the vehicle at ``position``."""
-        pos = _as_vector(position, 3, "position")
+        pos = finite_vector(position, 3, "position")
         self._target = 0
         self._reached = 0
         self._distance = float(np.linalg.norm(pos - self._corners[0]))
@@ -259,7 +252,7 @@ class SquareCourse:
         """
         if not math.isfinite(self._distance):
             raise RuntimeError("SquareCourse.update called before reset")
-        pos = _as_vector(position, 3, "position")
+        pos = finite_vector(position, 3, "position")
         cfg = self.config
         distance = float(np.linalg.norm(pos - self._corners[self._target]))
         reward = cfg.approach_weight * (self._distance - distance)
@@ -279,12 +272,12 @@ class SquareCourse:
         Checked in order crash, out of bounds, tilt: a crash is the most specific explanation.
         """
         cfg = self.config
-        pos = _as_vector(position, 3, "position")
+        pos = finite_vector(position, 3, "position")
         if collided or pos[2] < cfg.min_altitude:
             return TerminationReason.CRASH
         offset = np.abs(pos[:2] - np.asarray(cfg.origin))
         if np.any(offset > cfg.bound_horizontal) or pos[2] > cfg.max_altitude:
             return TerminationReason.OUT_OF_BOUNDS
-        if tilt_angle(_as_vector(orientation, 4, "orientation")) > cfg.max_tilt:
+        if tilt_angle(finite_vector(orientation, 4, "orientation")) > cfg.max_tilt:
             return TerminationReason.EXCESSIVE_TILT
         return None

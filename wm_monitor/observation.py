@@ -54,7 +54,7 @@ class LayoutError(ValueError):
     """A serialised observation layout that is malformed or not what this code can build."""
 
 
-def _finite_vector(value: Any, size: int, name: str) -> np.ndarray:
+def finite_vector(value: Any, size: int, name: str) -> np.ndarray:
     """``value`` as a float64 vector of ``size``; ``ValueError`` naming ``name`` otherwise."""
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != (size,):
@@ -187,7 +187,7 @@ class ObservationLayout:
                 value = sources[group]()
             except AttributeError as exc:
                 raise ValueError(f"cannot build observation group {group!r}: {exc}") from None
-            out[self.slice(group)] = _finite_vector(value, len(KNOWN_GROUPS[group]), group)
+            out[self.slice(group)] = finite_vector(value, len(KNOWN_GROUPS[group]), group)
         return out
 
     # ------------------------------------------------------------------ serialisation
@@ -293,7 +293,7 @@ class ActionScaling:
 
     def to_command(self, action: Sequence[float]) -> np.ndarray:
         """Normalised action (4,) -> command (roll rate, pitch rate, yaw rate rad/s, thrust [0, 1])."""
-        a = _finite_vector(action, ACTION_SIZE, "action")
+        a = finite_vector(action, ACTION_SIZE, "action")
         outside = np.flatnonzero(np.abs(a) > 1.0 + self.tolerance)
         if outside.size:
             raise ValueError(f"action element(s) {outside.tolist()} outside [-1, 1]: {a.tolist()}")
@@ -305,7 +305,7 @@ class ActionScaling:
 
     def to_action(self, command: Sequence[float]) -> np.ndarray:
         """Command (4,) -> normalised action; rejects commands beyond the scaling's range."""
-        c = _finite_vector(command, ACTION_SIZE, "command")
+        c = finite_vector(command, ACTION_SIZE, "command")
         a = np.empty(ACTION_SIZE, dtype=np.float64)
         a[:3] = c[:3] / self._rates
         a[3] = 2.0 * (c[3] - self.thrust_min) / self._thrust_span - 1.0
@@ -344,6 +344,7 @@ __all__ = [
     "DEFAULT_MONITORED",
     "KNOWN_GROUPS",
     "LayoutError",
+    "finite_vector",
     "OBS_DTYPE",
     "ObservationLayout",
     "SCHEMA_VERSION",

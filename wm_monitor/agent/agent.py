@@ -35,7 +35,7 @@ from wm_monitor.agent.checkpoint import (FORMAT, SCHEMA_VERSION, CheckpointError
 from wm_monitor.agent.fast_rollout import build_fast_rollout
 from wm_monitor.agent.presets import ModelConfig
 from wm_monitor.agent.rssm import WorldModel
-from wm_monitor.observation import ACTION_SIZE, ActionScaling, LayoutError, ObservationLayout
+from wm_monitor.observation import ACTION_SIZE, ActionScaling, LayoutError, ObservationLayout, finite_vector
 
 DEFAULT_HORIZON = 16
 # encoder input / decoder target: symlog((x - obs_mean) / obs_std), statistics in the weights
@@ -63,13 +63,7 @@ class Imagination:
 
 def _vector(value: Any, size: int, name: str) -> torch.Tensor:
     """A finite float vector of ``size`` as a (1, size) float32 tensor; ValueError otherwise."""
-    arr = np.asarray(value, dtype=np.float32)
-    if arr.shape != (size,):
-        raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    bad = np.flatnonzero(~np.isfinite(arr))
-    if bad.size:
-        raise ValueError(f"{name} has non-finite element(s) at index {bad.tolist()}")
-    return torch.from_numpy(arr.copy()).unsqueeze(0)
+    return torch.from_numpy(finite_vector(value, size, name).astype(np.float32)).unsqueeze(0)
 
 
 class Agent:
