@@ -110,10 +110,19 @@ def test_calibrate_from_traces_end_to_end_and_yaml_round_trip(tmp_path):
     assert params.monitored_groups == ("position", "velocity", "acceleration", "angular_velocity")
 
 
-def test_shipped_monitor_yaml_is_valid_and_uncalibrated():
-    params = load_monitor_params(os.path.join(REPO, "config", "monitor.yaml"))
-    assert params.calibration is None and params.normaliser is None
+def test_shipped_monitor_yaml_is_valid_and_self_consistent():
+    """The shipped file loads strictly; calibrated, it carries its record and a normaliser over the
+    monitored variables (`calibrate` wrote it); uncalibrated, neither."""
+    path = os.path.join(REPO, "config", "monitor.yaml")
+    params = load_monitor_params(path)
     assert params.tracker.horizon == 16
+    if params.calibration is None:
+        assert params.normaliser is None
+        return
+    cal = Calibration.load(path)
+    assert cal.n_flights == len(cal.seeds) > 0 and cal.flight_hours > 0
+    assert params.decision.error_threshold == cal.error_threshold >= cal.warn_threshold
+    assert params.normaliser is not None and len(params.normaliser.variables) == 12
 
 
 def _write(tmp_path, params):
@@ -171,8 +180,10 @@ def test_missing_section_and_bad_yaml(tmp_path):
     path.write_text("other_node: {ros__parameters: {}}\n")
     with pytest.raises(CalibrationError, match="no 'monitor: ros__parameters:' section"):
         Calibration.load(str(path))
+    uncalibrated = {"horizon": 16, "decision": {"warn_threshold": 0.3, "error_threshold": 0.5},
+                    "calibration": {"calibrated": False}}
     with pytest.raises(CalibrationError, match="calibrated is false"):
-        Calibration.load(os.path.join(REPO, "config", "monitor.yaml"))
+        Calibration.load(_write(tmp_path, uncalibrated))
 
 
 def test_calibration_gives_the_configs_it_was_made_for():
