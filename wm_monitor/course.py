@@ -30,6 +30,7 @@ import numpy as np
 import yaml
 
 from wm_monitor.observation import finite_vector
+from wm_monitor.strict_config import strict_dataclass
 
 # Signs of the corners relative to the square's centre, in flight order (see module docstring).
 CORNER_SIGNS: Tuple[Tuple[float, float], ...] = ((-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0))
@@ -113,13 +114,7 @@ class CourseConfig:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "CourseConfig":
         """Build from a mapping; unknown keys raise ``ValueError`` naming them (catches typos)."""
-        if not isinstance(data, Mapping):
-            raise ValueError(f"course config must be a mapping, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown course config key(s) {unknown}; known: {sorted(known)}")
-        return cls(**dict(data))
+        return strict_dataclass(cls, data, "course")
 
     def to_dict(self) -> dict:
         """Plain-python form (YAML / checkpoint friendly)."""

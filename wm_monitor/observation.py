@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from typing import Any, Dict, Mapping, Sequence, Tuple
 
 import numpy as np
+from wm_monitor.strict_config import strict_dataclass
 
 SCHEMA_VERSION = 1
 
@@ -323,13 +324,7 @@ class ActionScaling:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "ActionScaling":
         """Inverse of ``to_dict``; unknown keys raise ``ValueError`` naming them."""
-        if not isinstance(data, Mapping):
-            raise ValueError(f"action scaling must be a mapping, got {type(data).__name__}")
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"action scaling has unknown key(s) {unknown}; known: {sorted(known)}")
-        return cls(**dict(data))
+        return strict_dataclass(cls, data, "action_scaling")
 
 
 def default_layout() -> ObservationLayout:

@@ -29,6 +29,7 @@ from typing import Any, Mapping, Optional, Sequence
 import numpy as np
 
 from wm_monitor.observation import ACTION_SIZE, ActionScaling, ObservationLayout
+from wm_monitor.strict_config import strict_dataclass
 
 
 @dataclass(frozen=True)
@@ -104,11 +105,7 @@ class ControllerParams:
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "ControllerParams":
         """Build from a mapping; unknown keys raise ``ValueError`` naming them."""
-        known = {f.name for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"unknown controller param(s) {unknown}; known: {sorted(known)}")
-        return cls(**dict(data))
+        return strict_dataclass(cls, data, "controller")
 
 
 def _smooth_norm_limit(vec: np.ndarray, limit: float) -> np.ndarray:
