@@ -245,7 +245,8 @@ def fly(args: argparse.Namespace, domain: int) -> int:
             from wm_monitor import plot_flight
 
             png = str(out / "flight.png")
-            if plot_flight.main([bag, "--out", png, "--title", "wm_monitor demo: push at step 240"]) != 0:
+            title = f"wm_monitor demo: {', '.join(timeline.fault_names) or 'no fault'} ({os.path.basename(faults)})"
+            if plot_flight.main([bag, "--out", png, "--title", title]) != 0:
                 status = status or 1
     return status
 
