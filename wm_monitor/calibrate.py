@@ -40,7 +40,7 @@ from wm_monitor.detection_suite import (DEFAULT_SUITE, DetectorCalibration, Dete
                                         jsonable, load_suite, repo_path)
 from wm_monitor.error_tracker import TrackerConfig, score_error_trace
 from wm_monitor.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, FlightJob, FlightRecord,
-                                        WorkerSetup, replay_errors, run_flights)
+                                        WorkerSetup, progress_printer, replay_errors, run_flights)
 
 SECONDS_PER_HOUR = 3600.0
 
@@ -164,10 +164,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
     jobs += [FlightJob("holdout", i, s, None, cal_cfg.episode_seconds) for i, s in enumerate(cal_cfg.holdout_seeds)]
     t0 = time.monotonic()
 
-    def progress(done: int, total: int) -> None:
-        if verbose and (done == total or done % max(1, total // 10) == 0):
-            print(f"  flown {done}/{total} ({time.monotonic() - t0:.0f} s)", flush=True)
-
+    progress = progress_printer(t0, verbose)
     if verbose:
         print(f"calibrate: {len(jobs)} nominal flights of {cal_cfg.episode_seconds:g} s "
               f"({cal_cfg.flights} calibration, {cal_cfg.holdout_flights} held out), {workers} workers", flush=True)

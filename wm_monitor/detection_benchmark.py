@@ -41,7 +41,7 @@ from wm_monitor.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, 
                                         Suite, SuiteError, jsonable, load_suite, repo_path, scenario_jobs)
 from wm_monitor.error_tracker import Decision, DecisionConfig, smooth_trace
 from wm_monitor.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, FlightJob, FlightRecord,
-                                        WorkerSetup, run_flights)
+                                        WorkerSetup, progress_printer, run_flights)
 
 # Reported detectors, in table order; attitude_px4 reuses the attitude score with PX4's thresholds.
 REPORTED = (EARLY, PAPER, ONE_STEP, LINEAR, ATTITUDE, "attitude_px4")
@@ -460,10 +460,7 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
         options={"figure_horizon": st.figure_horizon})
     jobs = scenario_jobs(suite.scenarios)
 
-    def progress(done: int, total: int) -> None:
-        if verbose and (done == total or done % max(1, total // 10) == 0):
-            print(f"  flown {done}/{total} ({time.monotonic() - t0:.0f} s)", flush=True)
-
+    progress = progress_printer(t0, verbose)
     if verbose:
         print(f"evaluate_detectors: suite {st.name!r}, {len(jobs)} flights "
               f"({sum(j.episode_seconds for j in jobs) / 3600:.2f} flight-hours), {workers} workers", flush=True)

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -473,6 +474,16 @@ def _run_job(args: Tuple[FlightJob, Any]) -> Any:
     job, reduce_fn = args
     assert _WORKER is not None, "worker not initialised"
     return reduce_fn(_WORKER.fly(job), job, _WORKER)
+
+
+def progress_printer(started: float, verbose: bool = True) -> Any:
+    """A ``run_flights`` progress callback printing about every 10 % (``started``: time.monotonic())."""
+
+    def progress(done: int, total: int) -> None:
+        if verbose and (done == total or done % max(1, total // 10) == 0):
+            print(f"  flown {done}/{total} ({time.monotonic() - started:.0f} s)", flush=True)
+
+    return progress
 
 
 def run_flights(setup: WorkerSetup, jobs: Sequence[FlightJob], reduce_fn: Any, workers: int = 2,
