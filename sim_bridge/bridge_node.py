@@ -43,10 +43,11 @@ from wm_monitor.node_main import run_node  # noqa: E402
 NODE_NAME = "sim_bridge"
 COVARIANCE_PREFIX = "covariance."
 WARN_THROTTLE_S = 1.0
+"""At most one log line per second per kind of command problem (a broken sender floods)."""
 GATE_PERIOD_S = 0.05
 """How often the start gate counts subscribers."""
 GATE_LOG_PERIOD_S = 2.0
-"""At most one log line per second per kind of command problem (a broken sender floods)."""
+"""How often the start gate logs that it is still waiting."""
 
 DESCRIPTIONS: Dict[str, str] = {
     # SimConfig
