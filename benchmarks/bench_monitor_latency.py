@@ -17,6 +17,9 @@ script sets its own affinity before it starts the nodes, which inherit it):
    with the newest odometry before it, valid while latencies stay below one 33 ms period; odometry
    without a score before the next one is counted as unmatched).
 
+First a 10 s clock-spin probe (``machine_jitter.stalls``) prints how often this core is taken away
+from any process: a period with a stall longer than 15 ms cannot meet the target whatever the code.
+
 The monitor judges state s against predictions made before s, so the world model's own inference
 for step s is not on this path, but it runs on the same core at the same moment and competes.
 
@@ -37,6 +40,9 @@ import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from machine_jitter import describe_stalls, stalls  # noqa: E402
 
 TARGET_P99_MS = 15.0
 CONTROL_HZ = 30.0
@@ -343,6 +349,8 @@ def main() -> int:
     ap.add_argument("--nice", type=int, default=0,
                     help="niceness increment for this script and the nodes (e.g. -10: priority over "
                          "background batch work, as a safety monitor would be deployed; needs privileges)")
+    ap.add_argument("--stall-probe-s", type=float, default=10.0,
+                    help="seconds of clock spinning first, to measure the machine's own stalls")
     args = ap.parse_args()
     cpu = args.cpu if args.cpu is not None else min(os.sched_getaffinity(0))
     os.sched_setaffinity(0, {cpu})  # children (the nodes) inherit it: one core for everything
@@ -355,6 +363,8 @@ def main() -> int:
     print(f"odom -> /anomaly_score latency at {CONTROL_HZ:g} Hz, all processes on CPU {cpu} "
           f"(of {os.cpu_count()}; load average {load}), niceness {os.nice(0)}, ROS_DOMAIN_ID {domain}, "
           f"{args.seconds:g} s per set-up")
+    # The machine's own floor: periods in which any process on this core is not run (see machine_jitter)
+    print(describe_stalls(stalls(args.stall_probe_s)))
     results = {}
     if args.only in (None, "inproc"):
         results["inproc"] = bench_inproc(int(args.seconds * CONTROL_HZ) + HORIZON)

@@ -13,6 +13,11 @@ the node's per-state work without DDS:
     step      observe + predict            <- "world-model step" of the issue
     total     step + messages
 
+It then times a fixed allocation-free workload of the step's median length on the same core
+(``machine_jitter.py``): the p99 that workload reaches is the machine's preemption noise, which no
+code change removes; read the step's p99 against it. Last, a clock-spin probe
+(``machine_jitter.stalls``) counts the gaps in which this core ran nothing of ours.
+
 (``benchmarks/bench_agent.py`` times the bare agent calls, filter / act / imagine, on random input;
 this script adds what the node does around them.) Inputs: a scripted-controller flight of the
 square (FlightEnv), its states converted to messages with the bridge's conversions, and the
@@ -33,6 +38,7 @@ import numpy as np
 import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from wm_monitor import ros_common as rc  # noqa: E402
 from wm_monitor.agent import Agent, load_agent, preset  # noqa: E402
@@ -42,6 +48,8 @@ from wm_monitor.node_runtime import (WorldModelNodeConfig, WorldModelRuntime,  #
 from wm_monitor.observation import ActionScaling, default_layout  # noqa: E402
 from wm_monitor.scripted_controller import ControllerParams, make_controller  # noqa: E402
 from wm_monitor.world_model_node import path_message, prediction_message  # noqa: E402
+
+from machine_jitter import describe, describe_stalls, fixed_work_percentiles, stalls  # noqa: E402
 
 TARGET_P99_MS = 5.0
 
@@ -78,6 +86,8 @@ def main() -> int:
     parser.add_argument("--n", type=int, default=WorldModelNodeConfig.horizon)
     parser.add_argument("--core", type=int, default=None, help="CPU core to pin to (default: the last allowed)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--stall-probe-s", type=float, default=10.0,
+                        help="seconds of clock spinning at the end, to measure the machine's own stalls")
     args = parser.parse_args()
 
     if hasattr(os, "sched_setaffinity"):
@@ -129,7 +139,11 @@ def main() -> int:
         ms = np.asarray(values) * 1e3
         print(f"  {name:8s} p50 {np.percentile(ms, 50):6.3f} ms   p99 {np.percentile(ms, 99):6.3f} ms"
               f"   max {ms.max():6.3f} ms")
-    p99 = float(np.percentile(np.asarray(parts["step"]) * 1e3, 99))
+    step_ms = np.asarray(parts["step"]) * 1e3
+    p50, p99 = float(np.percentile(step_ms, 50)), float(np.percentile(step_ms, 99))
+    print(f"  step: {100 * np.mean(step_ms > 2 * p50):.1f}% of steps > 2x median")
+    print(describe(fixed_work_percentiles(p50, len(step_ms))))
+    print(describe_stalls(stalls(args.stall_probe_s)))
     verdict = "meets" if p99 <= TARGET_P99_MS else "MISSES"
     print(f"world-model step p99 {p99:.3f} ms {verdict} the target p99 <= {TARGET_P99_MS} ms")
     return 0

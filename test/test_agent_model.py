@@ -4,7 +4,7 @@ import pytest
 import torch
 
 from wm_monitor.agent import Agent, preset
-from wm_monitor.agent.actor_critic import imagine
+from wm_monitor.agent.actor_critic import actor_input, imagine
 from wm_monitor.agent.presets import ModelConfig
 from wm_monitor.agent.replay import ReplayBuffer
 from wm_monitor.agent.rssm import categorical_kl, sample_onehot
@@ -183,7 +183,7 @@ def test_replay_windows_respect_write_head():
                           replay.sample(5, 4, np.random.default_rng(1))["obs"])
 
 
-def test_fast_rollout_matches_training_code_path_and_shares_weights():
+def test_inference_kernel_rollout_matches_training_code_path_and_follows_weight_changes():
     agent = make_agent()
     h = torch.randn(5, CFG.deter) * 0.5
     z = torch.zeros(5, CFG.stoch_flat)
@@ -194,11 +194,41 @@ def test_fast_rollout_matches_training_code_path_and_shares_weights():
         for a, b in zip(fast, ref):
             assert a.shape == b.shape
             assert torch.allclose(a, b, atol=1e-5)
-    with torch.no_grad():  # weights changed in place (optimiser, load_state_dict): still shared
+    with torch.no_grad():  # weights changed in place (optimiser, load_state_dict): kernel rebuilt
         for p in agent.wm.decoder.parameters():
             p.mul_(0.5)
     assert torch.allclose(agent.imagine_batch(h, z, 3)[0], agent.imagine_reference(h, z, 3)[0],
                           atol=1e-5)
+
+
+def test_inference_kernel_filter_and_actor_match_torch_modules():
+    cfg = preset("tiny", actor_obs_input=True)
+    torch.manual_seed(3)
+    agent = Agent(cfg, default_layout(), ActionScaling())
+    rng = np.random.default_rng(3)
+    filt = agent.new_filter()
+    h, z = agent.wm.rssm.initial(1)
+    prev = np.zeros(4, np.float32)
+    for step in range(6):
+        obs = rng.normal(size=agent.obs_dim).astype(np.float32)
+        latent = filt.update(obs, prev)
+        x = torch.as_tensor(obs)[None]
+        with torch.no_grad():  # the training modules, one filter step by hand
+            h = agent.wm.rssm.sequence(h, z, torch.as_tensor(prev)[None] * (step > 0))
+            z, _ = agent.wm.rssm.posterior(h, agent.wm.embed(x), mode=True)
+            feat = agent.wm.features(h, z)
+            ref_action = agent.ac.actor.mode(actor_input(agent.wm, feat, x, True))[0].numpy()
+        assert torch.allclose(latent.h, h, atol=1e-5)
+        assert torch.allclose(latent.z, z, atol=1e-6)  # torch adds straight-through terms
+        action = agent.act(latent)
+        assert np.allclose(action, ref_action, atol=1e-5)
+        prev = action
+    # one state as 1-D vectors (the node's path) == the same state in a batch
+    single = agent.imagine(latent, n=5, first_action=prev)
+    batch = agent.imagine_batch(latent.h.repeat(2, 1), latent.z.repeat(2, 1), 5,
+                                torch.as_tensor(prev)[None].repeat(2, 1), latent.obs.repeat(2, 1))
+    assert np.allclose(single.obs, batch[0][:, 1].numpy(), atol=1e-5)
+    assert np.allclose(single.reward, batch[1][:, 1].numpy(), atol=1e-5)
 
 
 def test_observation_normaliser_round_trip_and_validation():

@@ -28,11 +28,12 @@ from typing import Any, Mapping, Optional
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 
 from wm_monitor.agent.actor_critic import ActorCritic, actor_input, imagine as imagine_rollout
 from wm_monitor.agent.checkpoint import (FORMAT, SCHEMA_VERSION, CheckpointError,
                                          check_state_dict, read_checkpoint, save_checkpoint)
-from wm_monitor.agent.fast_rollout import build_fast_rollout
+from wm_monitor.agent.fast_rollout import InferenceKernel, weight_tensors, weights_version
 from wm_monitor.agent.presets import ModelConfig
 from wm_monitor.agent.rssm import WorldModel
 from wm_monitor.observation import ACTION_SIZE, ActionScaling, LayoutError, ObservationLayout, finite_vector
@@ -61,11 +62,6 @@ class Imagination:
     action: np.ndarray  # (n, act_dim); action[0] is the action at the base step t
 
 
-def _vector(value: Any, size: int, name: str) -> torch.Tensor:
-    """A finite float vector of ``size`` as a (1, size) float32 tensor; ValueError otherwise."""
-    return torch.from_numpy(finite_vector(value, size, name).astype(np.float32)).unsqueeze(0)
-
-
 class Agent:
     """World model, actor and critic with their observation layout and action scaling."""
 
@@ -79,43 +75,60 @@ class Agent:
         self.wm = WorldModel(cfg, self.obs_dim, act_dim)
         self.ac = ActorCritic(cfg, act_dim, self.obs_dim)
         self.provenance: dict = {}
-        self._fast: Optional[torch.nn.Module] = None
+        self._kernel: Optional[InferenceKernel] = None
+        self._kernel_version = -1
+        self._weights = weight_tensors((self.wm, self.ac.actor))
 
     # ------------------------------------------------------------------ inference
     def new_filter(self) -> "LatentFilter":
         """A fresh stateful filter (zero state)."""
         return LatentFilter(self)
 
+    def inference(self) -> InferenceKernel:
+        """The numpy inference kernel (filter step, actor, imagination) of the current weights;
+        rebuilt when a parameter or buffer changed in place since it was made."""
+        version = weights_version(self._weights)
+        if self._kernel is None or version != self._kernel_version:
+            with torch.no_grad():
+                self._kernel = InferenceKernel(self.wm, self.ac.actor)
+            self._kernel_version = version
+        return self._kernel
+
     def act(self, latent: Latent) -> np.ndarray:
         """Deterministic action (actor mean) (act_dim,) in [-1, 1] for ``latent``."""
-        with torch.inference_mode():
-            feat = self.wm.features(latent.h, latent.z)
-            inp = actor_input(self.wm, feat, latent.obs, self.cfg.actor_obs_input)
-            return self.ac.actor.mode(inp)[0].numpy().astype(np.float32)
+        kernel = self.inference()
+        obs_in = None if latent.obs is None or not self.cfg.actor_obs_input else \
+            kernel.normalise(latent.obs[0].numpy())
+        return kernel.act(latent.h[0].numpy(), obs_in, latent.z[0].numpy()).astype(np.float32)
 
     def imagine(self, latent: Latent, n: int = DEFAULT_HORIZON,
                 first_action: Optional[np.ndarray] = None) -> Imagination:
         """Predict n observations, rewards and the actor's actions after ``latent`` (see module doc)."""
-        first = None if first_action is None else _vector(first_action, self.act_dim,
-                                                          "first_action").clamp(-1.0, 1.0)
-        obs, reward, action = self.imagine_batch(latent.h, latent.z, n, first, latent.obs)
-        return Imagination(obs=obs[:, 0].numpy(), reward=reward[:, 0].numpy(),
-                           action=action[:, 0].numpy())
+        if n < 1:
+            raise ValueError(f"imagination horizon n must be >= 1, got {n}")
+        first = None if first_action is None else np.clip(
+            finite_vector(first_action, self.act_dim, "first_action").astype(np.float32), -1.0, 1.0)
+        start = None if latent.obs is None else latent.obs[0].numpy()
+        # a batch of one runs on 1-D vectors: the fastest path (see fast_rollout)
+        obs, reward, action = self.inference().rollout(latent.h[0].numpy(), latent.z[0].numpy(),
+                                                       first, n, start)
+        return Imagination(obs=obs, reward=reward, action=action)
 
     def imagine_batch(self, h: torch.Tensor, z: torch.Tensor, n: int,
                       first_action: Optional[torch.Tensor] = None,
                       start_obs: Optional[torch.Tensor] = None) -> tuple:
         """Batched open-loop prediction: h (K, deter), z (K, Z) -> obs (n, K, O) raw,
-        reward (n, K), action (n, K, A). Deterministic (actor mean, prior argmax).
+        reward (n, K), action (n, K, A) (torch tensors). Deterministic (actor mean, prior argmax).
         ``start_obs`` (K, O): the raw observations the start states were filtered from (used by
         an actor with observation input; the decoded observation otherwise)."""
         if n < 1:
             raise ValueError(f"imagination horizon n must be >= 1, got {n}")
-        if self._fast is None:
-            # shares the weights (no copy); same numbers as actor_critic.imagine(mode=True)
-            self._fast = build_fast_rollout(self.wm, self.ac.actor)
-        with torch.inference_mode():
-            return self._fast(h, z, first_action, n, start_obs)
+
+        def arr(t: Optional[torch.Tensor]) -> Optional[np.ndarray]:
+            return None if t is None else t.detach().numpy().astype(np.float32, copy=False)
+
+        out = self.inference().rollout(arr(h), arr(z), arr(first_action), n, arr(start_obs))
+        return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in out)
 
     def imagine_reference(self, h: torch.Tensor, z: torch.Tensor, n: int,
                           first_action: Optional[torch.Tensor] = None,
@@ -131,7 +144,7 @@ class Agent:
 
     def warm_up(self, n: int = DEFAULT_HORIZON) -> None:
         """Run the inference path a few times so the first real step is not the slow one
-        (TorchScript optimises a function on its first calls)."""
+        (the kernel is built and numpy/BLAS allocate their buffers on the first calls)."""
         filt = self.new_filter()
         for _ in range(3):
             latent = filt.update(np.zeros(self.obs_dim, np.float32), np.zeros(self.act_dim))
@@ -176,23 +189,25 @@ class LatentFilter:
 
     def reset(self) -> None:
         """Back to the zero state; the next update is treated as an episode's first step."""
-        self._h, self._z = self.agent.wm.rssm.initial(1)
+        cfg = self.agent.cfg
+        self._h = np.zeros(cfg.deter, np.float32)
+        self._z = np.zeros(cfg.stoch_flat, np.float32)  # one-hot (zeros before the first step)
         self._first = True
         self.latent: Optional[Latent] = None
 
     def update(self, obs: np.ndarray, prev_action: np.ndarray) -> Latent:
         """Fold in x_t with a_{t-1}; returns latent_t (posterior argmax, deterministic)."""
         agent = self.agent
-        x = _vector(obs, agent.obs_dim, "obs")
-        a = _vector(prev_action, agent.act_dim, "prev_action")
+        x = finite_vector(obs, agent.obs_dim, "obs").astype(np.float32)
+        a = finite_vector(prev_action, agent.act_dim, "prev_action").astype(np.float32)
         if self._first:
-            a = torch.zeros_like(a)
-        with torch.inference_mode():
-            rssm = agent.wm.rssm
-            h = rssm.sequence(self._h, self._z, a)
-            z, _ = rssm.posterior(h, agent.wm.embed(x), mode=True)
+            a = np.zeros_like(a)
+        kernel = agent.inference()
+        h = kernel.sequence(self._h, a, self._z)
+        z = kernel.onehot(kernel.posterior(h, x))
         self._h, self._z, self._first = h, z, False
-        self.latent = Latent(h=h, z=z, obs=x)
+        self.latent = Latent(h=torch.from_numpy(h)[None], z=torch.from_numpy(z)[None],
+                             obs=torch.from_numpy(x)[None])
         return self.latent
 
 
@@ -201,14 +216,16 @@ def load_agent(path: str | os.PathLike, expected_layout: Optional[ObservationLay
     """Load and validate a checkpoint; raises :class:`CheckpointError` naming what is wrong.
 
     ``expected_layout``: the layout the caller will feed (default: this code's default layout);
-    a checkpoint trained on another layout is refused. ``threads``: torch intra-op threads
-    (1 by default: the nodes share a small CPU); None leaves the setting alone. ``warm_up``
+    a checkpoint trained on another layout is refused. ``threads``: torch intra-op and BLAS
+    threads (1 by default: the nodes share a small CPU); None leaves the settings alone. ``warm_up``
     runs the inference path a few times so that the first control step is not slow.
     """
     from wm_monitor.observation import default_layout
 
     if threads is not None:
         torch.set_num_threads(threads)
+        # inference runs in numpy (fast_rollout): its BLAS gets the same thread budget
+        threadpool_limits(threads, user_api="blas")
     path = Path(path)
     data = read_checkpoint(path)
     try:
