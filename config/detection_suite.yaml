@@ -13,16 +13,18 @@ suite:
   grace_s: 1.0              # s after a fault ends in which an alarm still counts as a detection
   workers: 2
   figure_horizon: 16        # the flight figures plot the prediction made 16 steps before
-# Calibration: at a budget of r false trips per flight-hour about r false stops are *expected* per
-# nominal hour, so 1/h would fail "no false stop in the nominal hour" about 2 times in 3; 0.5/h with
-# 2 h of calibration flights allows no trip there (threshold = the highest nominal persistent peak).
+# Calibration: the budget is the long-run target, 0.1 false trips per flight-hour (1 per 10 h). 2 h of
+# calibration flights can only show rates down to ~1/2 h (the highest nominal persistent peak), so the
+# threshold is extrapolated from the exponential tail of the flights' peaks (calibration.tail_threshold).
+# (Before: 0.5/h with the empirical rule alone, i.e. the highest of 120 peaks: about 1 new flight in
+# 121 exceeds it, which gave 1 false stop in the 60-flight nominal hour.)
 calibration:
   seed_base: 200000         # calibration flights 200000..
   flights: 120              # 2 flight-hours
   holdout_seed_base: 300000 # held-out check flights 300000..
   holdout_flights: 30       # 0.5 flight-hour
   episode_seconds: 60.0
-  false_alarm_target_per_hour: 0.5   # stated budget; 2 h of data cannot verify it (0 trips in H h bound the rate at ~3/H)
+  false_alarm_target_per_hour: 0.1   # stated budget; 2 h of data cannot verify it (evaluate_detectors --long measures it)
 scenarios:
   - {name: nominal, episodes: 60, seed_base: 400000, episode_seconds: 60.0}   # 1 nominal flight-hour
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s

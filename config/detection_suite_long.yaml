@@ -16,7 +16,7 @@ calibration:
   holdout_seed_base: 300000 # held-out check flights 300000..
   holdout_flights: 150      # 2.5 flight-hours
   episode_seconds: 60.0
-  false_alarm_target_per_hour: 0.5
+  false_alarm_target_per_hour: 0.1
 scenarios:
   - {name: nominal, episodes: 600, seed_base: 500000, episode_seconds: 60.0}  # 10 nominal flight-hours
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s

@@ -17,7 +17,7 @@ calibration:
   holdout_seed_base: 300000
   holdout_flights: 30
   episode_seconds: 60.0
-  false_alarm_target_per_hour: 0.5   # stated budget; 2 h of data cannot verify it (0 trips in H h bound the rate at ~3/H)
+  false_alarm_target_per_hour: 0.1   # as the default suite
 scenarios:
   - {name: nominal, episodes: 2, seed_base: 700000, episode_seconds: 20.0}
   - {name: push_1.0, magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)", fault: {delta_v: [0.8, 0.6, 0.0], duration: 0.1, type: push}, start: 5.0, start_jitter_s: 2.0, episodes: 2, seed_base: 710000, episode_seconds: 11.0}

@@ -9,8 +9,8 @@ import yaml
 
 from wm_monitor.calibration import (Calibration, CalibrationConfig, CalibrationError, calibrate_from_traces,
                                     calibrate_thresholds, false_trip_stats, fit_normaliser, load_monitor_params,
-                                    persistent_peak, poisson_upper_bound)
-from wm_monitor.error_tracker import Decision, TrackerConfig
+                                    persistent_peak, poisson_upper_bound, tail_threshold)
+from wm_monitor.error_tracker import Decision, TrackerConfig, smooth_trace
 
 HZ = 30.0
 NAMES = ("a", "b")
@@ -211,3 +211,35 @@ def test_warmup_steps_are_left_out_of_the_normaliser_and_thresholds():
     assert cal.normaliser == clean.normaliser
     assert cal.error_threshold == pytest.approx(clean.error_threshold)
     assert Calibration.from_params(cal.to_params() | {"monitored_groups": ["x"]}).warmup_steps == 5
+
+
+def test_tail_fit_extrapolates_exponential_peaks_to_a_rate_below_the_data():
+    # per-flight peaks drawn from u0 + Exp(beta): the fitted tail recovers beta, and the threshold
+    # it gives for a rate 10x below one trip per calibration span lies where the exponential says
+    rng = np.random.default_rng(0)
+    beta_true, flights, hours = 0.5, 600, 10.0
+    peaks = 2.0 + rng.exponential(beta_true, flights)
+    cfg = CalibrationConfig(tail_fraction=0.3)
+    tail = tail_threshold(peaks, hours, cfg)
+    assert tail is not None and tail.n_over == 180
+    assert tail.beta == pytest.approx(beta_true, rel=0.15)
+    # exact for the true distribution: P(peak > θ) = exp(-(θ - 2) / beta); rate = 60 flights/h * P
+    target = 0.01
+    expected = 2.0 + beta_true * math.log(flights / hours / target)
+    assert tail.threshold_for(target) == pytest.approx(expected, abs=0.3)
+    assert tail.rate_per_hour(tail.threshold_for(target)) == pytest.approx(target)
+    assert tail_threshold(peaks[:20], hours, cfg) is None  # 6 tail flights < min_tail_flights
+    assert tail_threshold(peaks, hours, CalibrationConfig(tail_fraction=0.0)) is None
+
+
+def test_thresholds_rise_to_the_tail_extrapolation_for_a_budget_below_the_data():
+    rng = np.random.default_rng(1)
+    # smoothed noise (as the monitor's EMA score), 2 h at 30 Hz; the ERROR search starts low (1 %)
+    traces = [smooth_trace(rng.exponential(1.0, 1800), 0.3) for _ in range(120)]
+    kw = dict(false_alarm_target_per_hour=0.1, warn_exceedance=0.05, error_exceedance=0.01)
+    empirical = calibrate_thresholds(traces, 3, 30.0, CalibrationConfig(tail_fraction=0.0, **kw))
+    with_tail = calibrate_thresholds(traces, 3, 30.0, CalibrationConfig(**kw))
+    assert empirical.tail is None and with_tail.tail is not None
+    assert with_tail.error_threshold > empirical.error_threshold  # beyond the highest calibration peak
+    assert with_tail.stats.tripped_flights == 0
+    assert with_tail.tail.rate_per_hour(with_tail.error_threshold) == pytest.approx(0.1)

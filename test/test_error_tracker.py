@@ -85,7 +85,7 @@ def test_normaliser_counts_each_variable_in_its_own_units():
     assert score == pytest.approx(5.0 / 3)
     score_max, _, _ = early_score(err, nz, TrackerConfig(horizon=N, combine="max"))
     assert score_max == pytest.approx(2.0)
-    one, _, used1 = early_score(err, nz, TrackerConfig(horizon=N, early_horizons=(1,)))
+    one, _, used1 = early_score(err, nz, TrackerConfig(horizon=N, max_prediction_age=1))
     assert (one, used1) == (pytest.approx(1.0), 1)
 
 

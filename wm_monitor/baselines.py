@@ -81,7 +81,7 @@ def one_step_detector(monitored_indices: Sequence[int], names: Optional[Sequence
                       config: TrackerConfig = TrackerConfig(),
                       normaliser: Optional[Normaliser] = None) -> EarlyScoreDetector:
     """Baseline (b): only the prediction made one step before enters the score."""
-    cfg = dataclasses.replace(config, min_predictions=1, early_horizons=(1,))
+    cfg = dataclasses.replace(config, min_predictions=1, max_prediction_age=1)
     det = EarlyScoreDetector(monitored_indices, names, cfg, normaliser)
     det.name = "one_step"
     return det

@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
+import math
 import subprocess
 import sys
 import time
@@ -35,7 +36,7 @@ from wm_monitor.baselines import (AttitudeLimitDetector, LinearDynamicsModel, Li
                                   load_baseline_config)
 from wm_monitor.calibration import (Calibration, CalibrationConfig, ThresholdResult, calibrate_from_traces,
                                     calibrate_thresholds, false_trip_stats, load_monitor_params,
-                                    persistent_peak)
+                                    persistent_peak, tail_threshold)
 from wm_monitor.detection_suite import (DEFAULT_SUITE, DetectorCalibration, DetectorThresholds, Suite,
                                         jsonable, load_suite, repo_path)
 from wm_monitor.error_tracker import TrackerConfig, score_error_trace
@@ -68,7 +69,7 @@ def git_commit() -> str:
 
 def one_step_config(tc: TrackerConfig, ema_alpha: float) -> TrackerConfig:
     """The one-step baseline's TrackerConfig (as ``baselines.one_step_detector`` builds it)."""
-    return dataclasses.replace(tc, ema_alpha=ema_alpha, min_predictions=1, early_horizons=(1,))
+    return dataclasses.replace(tc, ema_alpha=ema_alpha, min_predictions=1, max_prediction_age=1)
 
 
 def _stats_dict(st: Any) -> Dict[str, Any]:
@@ -104,6 +105,11 @@ def _evaluate(name: str, th: ThresholdResult, cal_scores: Sequence[np.ndarray], 
     evidence = {"calibration": _stats_dict(th.stats), "holdout": _stats_dict(hold) if hold else None,
                 "target_per_hour": cfg.false_alarm_target_per_hour, "target_verified": th.target_verified,
                 "nominal_persistent_peaks": _peaks(cal_scores, th.persistence_steps)}
+    tail = tail_threshold([persistent_peak(t, th.persistence_steps) for t in cal_scores],
+                          th.stats.flight_hours, cfg)
+    if tail is not None:  # what the exponential tail of the calibration peaks says of this threshold
+        evidence["tail_fit"] = {**dataclasses.asdict(tail),
+                                "extrapolated_rate_per_hour": tail.rate_per_hour(max(th.error_threshold, tail.u))}
     evidence.update(extra or {})
     det = DetectorThresholds(name, th.warn_threshold, th.error_threshold, th.persistence_steps, normaliser,
                              jsonable(evidence))
@@ -227,7 +233,8 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
             "terminated_flights": len(terminations), "termination_reasons": sorted(set(terminations)),
             "persistence_steps": k, "false_alarm_target_per_hour": target,
             "tracker": {"horizon": tc.horizon, "ema_alpha": tc.ema_alpha, "combine": tc.combine,
-                        "min_predictions": tc.min_predictions, "warmup_steps": tc.warmup_steps},
+                        "min_predictions": tc.min_predictions, "warmup_steps": tc.warmup_steps,
+                        "max_prediction_age": tc.max_prediction_age},
             "fly_wall_s": fly_s, "wall_s": time.monotonic() - t0, "workers": workers}
     return {"ours": ours, "results": results, "linear_model": lin, "info": jsonable(info)}
 
@@ -241,17 +248,20 @@ def format_summary(out: Dict[str, Any]) -> str:
              f"target: {info['false_alarm_target_per_hour']:g} false trips per flight-hour, persistence "
              f"{info['persistence_steps']} steps",
              f"{'detector':15s} {'warn':>9s} {'error':>9s} {'k':>3s} {'cal trips':>9s} {'cal rate':>8s} "
-             f"{'upper':>7s} {'verified':>8s} {'held-out trips':>14s} {'rate':>6s} {'upper':>7s}"]
+             f"{'upper':>7s} {'verified':>8s} {'held-out trips':>14s} {'rate':>6s} {'upper':>7s} {'tail':>6s}"]
     for name, r in out["results"].items():
         t = r.thresholds
         c, h = r.calibration_stats, r.holdout_stats
         hold = (f"{h.tripped_flights:>8d}/{h.flights:<5d} {h.rate_per_hour:6.2f} {h.rate_upper_per_hour:7.2f}"
                 if h else f"{'-':>14s}")
+        tail = (t.evidence or {}).get("tail_fit")
         lines.append(f"{name:15s} {t.warn_threshold:9.4g} {t.error_threshold:9.4g} {t.persistence_steps:3d} "
                      f"{c.tripped_flights:>4d}/{c.flights:<4d} {c.rate_per_hour:8.2f} {c.rate_upper_per_hour:7.2f} "
-                     f"{str(r.target_verified):>8s} {hold}")
+                     f"{str(r.target_verified):>8s} {hold} "
+                     f"{tail['extrapolated_rate_per_hour'] if tail else math.nan:6.3f}")
     lines.append("verified = the calibration flights bound the false-trip rate below the target at "
-                 "95 % (0 trips in H hours bound it at ~3/H)")
+                 "95 % (0 trips in H hours bound it at ~3/H); tail = false trips per hour the exponential "
+                 "tail of the calibration flights' peaks extrapolates at the error threshold")
     return "\n".join(lines)
 
 

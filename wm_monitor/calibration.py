@@ -56,6 +56,10 @@ class CalibrationConfig:
     per_horizon: statistics per (horizon row, variable) rather than per variable.
     min_scale: floor of a normaliser scale (an error that is always 0 must not divide by 0).
     confidence: level of the reported upper bound on the false-trip rate.
+    tail_fraction: share of the flights (those with the highest persistent peaks) whose peaks fit
+        the exponential tail that extrapolates the trip rate beyond the calibration hours (see
+        :func:`tail_threshold`); 0 = no extrapolation (empirical rate only).
+    min_tail_flights: fewest flights in that tail for the fit to be used.
     """
 
     false_alarm_target_per_hour: float = 1.0
@@ -65,6 +69,8 @@ class CalibrationConfig:
     per_horizon: bool = True
     min_scale: float = 1e-6
     confidence: float = 0.95
+    tail_fraction: float = 0.3
+    min_tail_flights: int = 10
 
     def __post_init__(self) -> None:
         if not (self.false_alarm_target_per_hour >= 0 and math.isfinite(self.false_alarm_target_per_hour)):
@@ -83,6 +89,11 @@ class CalibrationConfig:
             raise CalibrationError(f"min_scale must be > 0, got {self.min_scale!r}")
         if not (0.0 < self.confidence < 1.0):
             raise CalibrationError(f"confidence must be in (0, 1), got {self.confidence!r}")
+        if not (0.0 <= self.tail_fraction < 1.0):
+            raise CalibrationError(f"tail_fraction must be in [0, 1), got {self.tail_fraction!r}")
+        if isinstance(self.min_tail_flights, bool) or not isinstance(self.min_tail_flights, int) \
+                or self.min_tail_flights < 2:
+            raise CalibrationError(f"min_tail_flights must be an int >= 2, got {self.min_tail_flights!r}")
 
 
 # ====================================================================== normaliser
@@ -211,6 +222,49 @@ def false_trip_stats(score_traces: Sequence[np.ndarray], threshold: float, persi
 
 
 @dataclass(frozen=True)
+class TailFit:
+    """Exponential tail of the per-flight persistent peaks (peaks-over-threshold, shape 0).
+
+    Rate of flights whose peak exceeds θ >= u:  λ(θ) = n_over / hours * exp(-(θ - u) / beta).
+    """
+
+    u: float
+    beta: float
+    n_over: int
+    hours: float
+
+    def rate_per_hour(self, threshold: float) -> float:
+        """Extrapolated false trips per flight-hour at ``threshold`` (>= u)."""
+        return self.n_over / self.hours * math.exp(-(threshold - self.u) / self.beta)
+
+    def threshold_for(self, rate_per_hour: float) -> float:
+        """The threshold whose extrapolated rate is ``rate_per_hour`` (never below u)."""
+        if rate_per_hour <= 0:
+            return math.inf
+        return self.u + self.beta * max(0.0, math.log(self.n_over / (self.hours * rate_per_hour)))
+
+
+def tail_threshold(peaks: Sequence[float], hours: float, config: CalibrationConfig) -> Optional[TailFit]:
+    """Fit :class:`TailFit` to the top ``tail_fraction`` of per-flight persistent peaks.
+
+    Why: H hours of nominal flights can only show rates down to about 1/H; a budget below that
+    (1 false trip per 10 h from 2 h of data) needs the tail of the peak distribution. The excesses
+    over u are taken as exponential (the maximum-likelihood scale is their mean), the usual model
+    for maxima of light-tailed noise. None when too few flights for a fit.
+    """
+    p = np.sort(np.asarray([v for v in peaks if math.isfinite(v)], dtype=np.float64))
+    n_over = int(math.floor(config.tail_fraction * p.size))
+    if config.tail_fraction <= 0 or n_over < config.min_tail_flights or hours <= 0:
+        return None
+    u = float(p[p.size - n_over - 1])  # the largest peak below the tail
+    excess = p[p.size - n_over:] - u
+    beta = float(excess.mean())
+    if not beta > 0:
+        return None
+    return TailFit(u=u, beta=beta, n_over=n_over, hours=float(hours))
+
+
+@dataclass(frozen=True)
 class ThresholdResult:
     """Chosen thresholds and the false-trip check that supports them."""
 
@@ -219,6 +273,7 @@ class ThresholdResult:
     persistence_steps: int
     stats: FalseTripStats
     target_verified: bool
+    tail: Optional[TailFit] = None
 
 
 def calibrate_thresholds(score_traces: Sequence[np.ndarray], persistence_steps: int, control_hz: float,
@@ -228,7 +283,10 @@ def calibrate_thresholds(score_traces: Sequence[np.ndarray], persistence_steps: 
     ERROR is the smallest of {the (1 - error_exceedance) quantile, each flight's persistent peak}
     that is at least that quantile and keeps the false-trip rate at or below the target. The rate
     falls monotonically as the threshold rises (fewer flights trip, exposure grows), and at the
-    largest persistent peak no flight trips, so a threshold always exists.
+    largest persistent peak no flight trips, so a threshold always exists. When the per-flight
+    peaks allow a tail fit (:func:`tail_threshold`), ERROR is raised to where the extrapolated rate
+    meets the target, if that is higher: the empirical rule alone cannot tell rates below one trip
+    per calibration span.
     """
     if not score_traces:
         raise CalibrationError("score_traces is empty: need at least one nominal flight")
@@ -254,9 +312,14 @@ def calibrate_thresholds(score_traces: Sequence[np.ndarray], persistence_steps: 
             if st.rate_per_hour <= target:
                 chosen = st
                 break
+    peaks = [persistent_peak(t, persistence_steps) for t in traces]
+    tail = tail_threshold(peaks, sum(t.size for t in traces) / control_hz / SECONDS_PER_HOUR, config)
+    # a zero budget has no finite tail threshold: the empirical rule (highest peak) is all there is
+    if tail is not None and target > 0 and tail.threshold_for(target) > chosen.threshold:
+        chosen = stats(tail.threshold_for(target))
     error_th = chosen.threshold
     return ThresholdResult(min(warn_q, error_th), error_th, persistence_steps, chosen,
-                           target_verified=chosen.rate_upper_per_hour <= target)
+                           target_verified=chosen.rate_upper_per_hour <= target, tail=tail)
 
 
 # ====================================================================== the Calibration record
@@ -289,6 +352,7 @@ class Calibration:
     score: str = "early"
     normaliser: Optional[Normaliser] = None
     warmup_steps: int = 0
+    max_prediction_age: int = 0
     schema_version: int = SCHEMA_VERSION
 
     def __post_init__(self) -> None:
@@ -320,7 +384,7 @@ class Calibration:
     def tracker_config(self, **overrides: Any) -> TrackerConfig:
         """The TrackerConfig (horizon, smoothing, combine) the scores were computed with."""
         kwargs = dict(horizon=self.horizon, ema_alpha=self.ema_alpha, combine=self.combine,
-                      warmup_steps=self.warmup_steps)
+                      warmup_steps=self.warmup_steps, max_prediction_age=self.max_prediction_age)
         kwargs.update(overrides)
         return TrackerConfig(**kwargs)
 
@@ -330,7 +394,8 @@ class Calibration:
         params: Dict[str, Any] = {
             "horizon": self.horizon,
             "score": {"ema_alpha": float(self.ema_alpha), "combine": self.combine,
-                      "warmup_steps": int(self.warmup_steps)},
+                      "warmup_steps": int(self.warmup_steps),
+                      "max_prediction_age": int(self.max_prediction_age)},
             "decision": {"warn_threshold": float(self.warn_threshold),
                          "error_threshold": float(self.error_threshold),
                          "persistence_steps": int(self.persistence_steps)},
@@ -383,6 +448,7 @@ class Calibration:
             ema_alpha=_get(sc, "score", "ema_alpha", float),
             combine=_get(sc, "score", "combine", str),
             warmup_steps=_get(sc, "score", "warmup_steps", int),
+            max_prediction_age=_get(sc, "score", "max_prediction_age", int, default=0),
             horizon=_get(p, "", "horizon", int),
             control_hz=_get(cal, "calibration", "control_hz", float),
             false_alarm_target_per_hour=_get(cal, "calibration", "false_alarm_target_per_hour", float),
@@ -479,7 +545,7 @@ def calibration_record(th: ThresholdResult, config: CalibrationConfig, tracker_c
         warn_threshold=th.warn_threshold, error_threshold=th.error_threshold,
         persistence_steps=th.persistence_steps, ema_alpha=tracker_config.ema_alpha,
         combine=tracker_config.combine, horizon=tracker_config.horizon, control_hz=float(control_hz),
-        warmup_steps=tracker_config.warmup_steps,
+        warmup_steps=tracker_config.warmup_steps, max_prediction_age=tracker_config.max_prediction_age,
         false_alarm_target_per_hour=config.false_alarm_target_per_hour,
         warn_exceedance=config.warn_exceedance, error_exceedance=config.error_exceedance,
         n_flights=st.flights, flight_hours=st.flight_hours, seeds=tuple(int(s) for s in seeds),
@@ -490,7 +556,7 @@ def calibration_record(th: ThresholdResult, config: CalibrationConfig, tracker_c
 
 # ====================================================================== monitor.yaml
 MONITOR_KEYS = {"horizon", "monitored_groups", "score", "decision", "calibration", "normaliser"}
-SCORE_KEYS = {"ema_alpha", "combine", "min_predictions", "warmup_steps"}
+SCORE_KEYS = {"ema_alpha", "combine", "min_predictions", "warmup_steps", "max_prediction_age"}
 DECISION_KEYS = {"warn_threshold", "error_threshold", "persistence_steps", "state_timeout_s", "latch"}
 
 
@@ -525,7 +591,8 @@ def monitor_params_from_dict(params: Mapping[str, Any], strict: bool = True) -> 
             horizon=_get(p, "", "horizon", int), ema_alpha=_get(sc, "score", "ema_alpha", float),
             combine=_get(sc, "score", "combine", str),
             min_predictions=_get(sc, "score", "min_predictions", int, default=1),
-            warmup_steps=_get(sc, "score", "warmup_steps", int, default=TrackerConfig().warmup_steps))
+            warmup_steps=_get(sc, "score", "warmup_steps", int, default=TrackerConfig().warmup_steps),
+            max_prediction_age=_get(sc, "score", "max_prediction_age", int, default=0))
         decision = DecisionConfig(
             warn_threshold=_get(dec, "decision", "warn_threshold", float),
             error_threshold=_get(dec, "decision", "error_threshold", float),

@@ -118,7 +118,7 @@ def roc_points(neg: np.ndarray, pos: np.ndarray, max_points: int = ROC_POINTS) -
     return np.concatenate([[1.0], fpr, [0.0]])[::-1], np.concatenate([[1.0], tpr, [0.0]])[::-1]
 
 
-def _negatives_positives(traces: Sequence[FlightTrace], grace_s: float) -> Tuple[np.ndarray, np.ndarray]:
+def negatives_positives(traces: Sequence[FlightTrace], grace_s: float) -> Tuple[np.ndarray, np.ndarray]:
     neg, pos = [], []
     for tr in traces:
         outside = np.ones(tr.time.size, dtype=bool)
@@ -183,7 +183,7 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
             d = _summary_dict(s)
             if sc.fault is not None:
                 nom = [t for k in nominal_keys for t in traces[det].get(k, [])]
-                neg, pos = _negatives_positives(trs + nom, grace)
+                neg, pos = negatives_positives(trs + nom, grace)
                 d["auroc"] = auroc(neg, pos)
                 delays[det][sc.name] = [r.delay_s for r in s.flights if r.detected]
             row["detectors"][det] = d
@@ -197,7 +197,7 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
         for det in decisions:
             trs = [t for k in names for t in traces[det].get(k, [])]
             nom = [t for k in nominal_keys for t in traces[det].get(k, [])]
-            neg, pos = _negatives_positives(trs + nom, grace)
+            neg, pos = negatives_positives(trs + nom, grace)
             s = summarise(trs, grace)
             out["fault_types"][ft]["detectors"][det] = {**_summary_dict(s), "auroc": auroc(neg, pos)}
             fpr, tpr = roc_points(neg, pos)

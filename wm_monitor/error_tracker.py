@@ -59,8 +59,10 @@ class TrackerConfig:
     ema_alpha: weight of the newest early score in the exponential moving average (1 = no smoothing).
     combine: how per-variable normalised errors are combined: "mean" or "max" over variables.
     min_predictions: fewest predictions that must cover a state for it to be judged (else STALE).
-    early_horizons: which i (1-based) enter the early score; None = all 1..n. (1,) is the one-step
-        baseline.
+    max_prediction_age: the early score of a state uses the predictions made at most this many steps
+        before it (rows 1..k); 0 = all n. 1 is the one-step baseline. Chosen on development flights
+        (``python -m wm_monitor.score_selection``): the freshest predictions separate faulty from
+        nominal states best, older ones add nominal spread more than signal.
     warmup_steps: states after the first one (of a flight, or after reset) that are not judged: the
         start of a flight (take-off, a filter's recurrent state settling) is not what nominal
         statistics describe, and judging it gave false trips at step 1 on sim flights.
@@ -70,7 +72,7 @@ class TrackerConfig:
     ema_alpha: float = 0.3
     combine: str = "mean"
     min_predictions: int = 1
-    early_horizons: Optional[Tuple[int, ...]] = None
+    max_prediction_age: int = 0
     warmup_steps: int = 16
 
     def __post_init__(self) -> None:
@@ -85,22 +87,18 @@ class TrackerConfig:
                 f"min_predictions must be an int in [1, horizon={self.horizon}], got {self.min_predictions!r}")
         if isinstance(self.warmup_steps, bool) or not isinstance(self.warmup_steps, int) or self.warmup_steps < 0:
             raise ValueError(f"warmup_steps must be an int >= 0, got {self.warmup_steps!r}")
-        if self.early_horizons is not None:
-            hs = tuple(int(h) for h in self.early_horizons)
-            if not hs or any(h < 1 or h > self.horizon for h in hs) or len(set(hs)) != len(hs):
-                raise ValueError(
-                    f"early_horizons must be distinct ints in [1, {self.horizon}], got {self.early_horizons!r}")
-            if self.min_predictions > len(hs):
-                raise ValueError(
-                    f"min_predictions={self.min_predictions} exceeds the {len(hs)} early_horizons")
-            object.__setattr__(self, "early_horizons", hs)
+        k = self.max_prediction_age
+        if isinstance(k, bool) or not isinstance(k, int) or not (0 <= k <= self.horizon):
+            raise ValueError(f"max_prediction_age must be an int in [0, horizon={self.horizon}] "
+                             f"(0 = all), got {k!r}")
+        if k and self.min_predictions > k:
+            raise ValueError(f"min_predictions={self.min_predictions} exceeds max_prediction_age={k}")
 
     def horizon_mask(self) -> np.ndarray:
         """Boolean (n,) mask of the prediction rows that enter the early score."""
         mask = np.ones(self.horizon, dtype=bool)
-        if self.early_horizons is not None:
-            mask[:] = False
-            mask[[h - 1 for h in self.early_horizons]] = True
+        if self.max_prediction_age:
+            mask[self.max_prediction_age:] = False
         return mask
 
 

@@ -2,8 +2,10 @@
 raises the emergency stop (glue around ``ErrorTracker`` + ``Decision``, error_tracker.py).
 
 **Which score drives the stop, and why.** The stop is driven by the *early score*, smoothed: when
-state x_s arrives it is compared at once with every stored prediction that covered s (made at bases
-s-1 .. s-n), each absolute error normalised per (horizon row, variable) by nominal statistics from
+state x_s arrives it is compared at once with the stored predictions that covered s and are at most
+``score.max_prediction_age`` steps old (bases s-1 .. s-k; k = 2 in the shipped config, chosen on
+development flights by ``wm_monitor.score_selection``: the freshest predictions separate faults
+best), each absolute error normalised per (horizon row, variable) by nominal statistics from
 the calibration, averaged per variable, combined over variables, then smoothed by an EMA. That
 smoothed value is what ``/anomaly_score`` carries and what ``Decision`` compares with the calibrated
 thresholds (k consecutive judged steps above ``decision.error_threshold`` trip a latched stop). The
@@ -185,6 +187,8 @@ FILE_PARAMETERS: Dict[str, Tuple[Any, str]] = {
     "score.combine": (_TRACKER.combine, "combine per-variable scores: mean or max"),
     "score.min_predictions": (_TRACKER.min_predictions, "fewest covering predictions to judge a state"),
     "score.warmup_steps": (_TRACKER.warmup_steps, "states after the first of a flight that are not judged"),
+    "score.max_prediction_age": (_TRACKER.max_prediction_age,
+                                 "early score uses predictions made at most this many steps before (0 = all n)"),
     "decision.warn_threshold": (None, "WARN when the smoothed score exceeds this (calibrated)"),
     "decision.error_threshold": (None, "steps above this count towards the trip (calibrated)"),
     "decision.persistence_steps": (_DECISION_DEFAULTS["persistence_steps"],

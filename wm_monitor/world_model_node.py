@@ -107,7 +107,7 @@ class WorldModelNode(Node):
         course = resolve_course_config(self._cfg.course_file)
         model = resolve_model_path(self._cfg.model_path)
         agent = load_agent(model)  # CheckpointError (a ValueError) names the file and the problem
-        agent.warm_up(self._cfg.horizon)  # TorchScript specialises on the first calls of this n
+        agent.warm_up(self._cfg.horizon)  # the first calls build the kernel and BLAS buffers
         self._layout = agent.layout
         self._names = tuple(agent.layout.names)
         self._position = agent.layout.slice("position")
