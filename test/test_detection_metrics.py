@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 from wm_monitor.detection_metrics import (FlightTrace, alarm_onsets, auroc, auroc_from_traces, delay_stats,
-                                          evaluate_flight, group_errors, group_rise, summarise)
+                                          evaluate_flight, group_errors, group_rise, paired_bootstrap_auroc,
+                                          summarise)
 
 DT = 0.1
 
@@ -115,3 +116,32 @@ def test_trace_validation_names_the_field():
         FlightTrace(np.arange(4.0), np.zeros(4), np.zeros(3, bool), np.zeros(4, bool))
     with pytest.raises(ValueError, match="strictly increasing"):
         FlightTrace(np.array([0.0, 0.0]), np.zeros(2), np.zeros(2, bool), np.zeros(2, bool))
+
+
+def test_auroc_mid_ranks_match_a_pairwise_count_with_ties():
+    rng = np.random.default_rng(0)
+    neg = rng.integers(0, 5, 300).astype(float)   # many ties
+    pos = rng.integers(2, 8, 200).astype(float)
+    pairs = (pos[:, None] > neg[None, :]).mean() + 0.5 * (pos[:, None] == neg[None, :]).mean()
+    assert auroc(neg, pos) == pytest.approx(pairs, abs=1e-12)
+
+
+def _flights(rng, shift, n_fault=12, n_nom=6):
+    """(neg, pos) per flight: faulty flights carry positives shifted by ``shift``."""
+    out = [(rng.normal(size=50), shift + rng.normal(size=20)) for _ in range(n_fault)]
+    return out + [(rng.normal(size=100), np.empty(0)) for _ in range(n_nom)]
+
+
+def test_paired_bootstrap_separates_a_better_detector_and_not_an_identical_one():
+    rng = np.random.default_rng(1)
+    ours = _flights(rng, 2.0)
+    same = [(n.copy(), p.copy()) for n, p in ours]
+    worse = [(n, p - 1.5) for n, p in ours]  # the same flights, positives less separated
+    ci = paired_bootstrap_auroc({"ours": ours, "same": same, "worse": worse}, "ours", resamples=100)
+    assert ci["same"] == (0.0, 0.0)
+    assert ci["worse"][0] > 0.0  # ours is better on every resample of these flights
+    lucky = _flights(np.random.default_rng(2), 2.0)  # other noise, same separation: not separable
+    both = paired_bootstrap_auroc({"ours": ours, "other": lucky}, "ours", resamples=200)
+    assert both["other"][0] < 0.0 < both["other"][1]
+    with pytest.raises(ValueError, match="same flights"):
+        paired_bootstrap_auroc({"ours": ours, "short": ours[:-1]}, "ours")

@@ -148,7 +148,8 @@ class Watcher:
             # The Bool has no stamp: take the newest state seen; the monitor's own trip stamp (on
             # /diagnostics, just after) replaces it when it arrives.
             self.timeline.stop_time = self.timeline.sim_time
-            print(f"[{self.timeline.stop_time:7.3f} s] EMERGENCY STOP received from the monitor", flush=True)
+            print(f"[{self.timeline.stop_time:7.3f} s] EMERGENCY STOP received from the monitor (time of the "
+                  f"newest state seen here; the monitor's trip stamp is in the summary)", flush=True)
 
     def _on_landed(self, msg) -> None:
         if msg.data and self.timeline.landed_time is None:

@@ -36,7 +36,7 @@ import numpy as np
 
 from wm_monitor.calibration import CalibrationError, load_monitor_params
 from wm_monitor.detection_metrics import (FlightTrace, auroc, fault_windows, group_errors, group_rise,
-                                          summarise)
+                                          paired_bootstrap_auroc, summarise)
 from wm_monitor.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, DetectorCalibration,
                                         Suite, SuiteError, jsonable, load_suite, repo_path, scenario_jobs)
 from wm_monitor.error_tracker import Decision, DecisionConfig, smooth_trace
@@ -50,6 +50,10 @@ SCORE_OF = {EARLY: EARLY, PAPER: PAPER, ONE_STEP: ONE_STEP, LINEAR: LINEAR, ATTI
 LABELS = {EARLY: "ours (early score)", PAPER: "paper eq. 1 (horizon)", ONE_STEP: "one-step",
           LINEAR: "linear model", ATTITUDE: "attitude (calibrated)", "attitude_px4": "attitude (PX4 60°)"}
 ROC_POINTS = 150  # per curve in the JSON and figure: enough for the plot, small file
+# Paired bootstrap over flights of AUROC(ours) - AUROC(baseline): resamples and a fixed seed (the
+# interval is then reproducible); 200 resamples put the 2.5 / 97.5 % points on 5 draws each.
+BOOTSTRAP_RESAMPLES = 200
+BOOTSTRAP_SEED = 0
 # Benchmark targets (issue 5), checked and reported, never tuned for.
 PUSH_TARGET_RATE = 0.95
 PUSH_TARGET_MEDIAN_S = 0.2
@@ -118,15 +122,20 @@ def roc_points(neg: np.ndarray, pos: np.ndarray, max_points: int = ROC_POINTS) -
     return np.concatenate([[1.0], fpr, [0.0]])[::-1], np.concatenate([[1.0], tpr, [0.0]])[::-1]
 
 
+def flight_classes(trace: FlightTrace, grace_s: float) -> Tuple[np.ndarray, np.ndarray]:
+    """(negatives, positives) of one flight: scores outside every fault window (and its grace),
+    and scores of fault-active steps."""
+    outside = np.ones(trace.time.size, dtype=bool)
+    for a, b in fault_windows(trace, grace_s):
+        outside[a:b] = False
+    return trace.score[outside], trace.score[trace.fault_active]
+
+
 def negatives_positives(traces: Sequence[FlightTrace], grace_s: float) -> Tuple[np.ndarray, np.ndarray]:
-    neg, pos = [], []
-    for tr in traces:
-        outside = np.ones(tr.time.size, dtype=bool)
-        for a, b in fault_windows(tr, grace_s):
-            outside[a:b] = False
-        pos.append(tr.score[tr.fault_active])
-        neg.append(tr.score[outside])
-    return (np.concatenate(neg) if neg else np.empty(0)), (np.concatenate(pos) if pos else np.empty(0))
+    """Pooled :func:`flight_classes` of ``traces``."""
+    classes = [flight_classes(tr, grace_s) for tr in traces]
+    return (np.concatenate([n for n, _ in classes]) if classes else np.empty(0),
+            np.concatenate([p for _, p in classes]) if classes else np.empty(0))
 
 
 def _summary_dict(s: Any) -> Dict[str, Any]:
@@ -202,6 +211,13 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
             out["fault_types"][ft]["detectors"][det] = {**_summary_dict(s), "auroc": auroc(neg, pos)}
             fpr, tpr = roc_points(neg, pos)
             out["roc"][ft][det] = {"fpr": fpr, "tpr": tpr}
+        # is ours' AUROC really above or below each baseline's, or within what the flights allow?
+        scored = [d for d in decisions if SCORE_OF[d] == d]  # attitude_px4 shares attitude's score
+        if EARLY in scored:
+            per_flight = {d: [flight_classes(t, grace) for k in names + nominal_keys for t in traces[d].get(k, [])]
+                          for d in scored}
+            ci = paired_bootstrap_auroc(per_flight, EARLY, BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_SEED)
+            out["fault_types"][ft]["auroc_diff_ci95"] = {d: list(v) for d, v in ci.items()}
     for det in decisions:
         alltr = [t for lst in traces[det].values() for t in lst]
         nom = [t for k in nominal_keys for t in traces[det].get(k, [])]
@@ -390,6 +406,14 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
             v = info_ft["detectors"][d]
             cells.append(f"{v['detected']}/{v['faulty_flights']}, AUROC {_fmt(v['auroc'])}")
         L.append(f"| {ft} | " + " | ".join(cells) + " |")
+    cis = {ft: v.get("auroc_diff_ci95") for ft, v in metrics["fault_types"].items() if v.get("auroc_diff_ci95")}
+    if cis:
+        others = list(next(iter(cis.values())))
+        L += ["", "AUROC of ours minus each baseline, 95 % interval of a paired bootstrap over flights "
+              f"({BOOTSTRAP_RESAMPLES} resamples; an interval containing 0 does not separate the two):", "",
+              "| fault type | " + " | ".join(LABELS[d] for d in others) + " |", "|---|" + "---|" * len(others)]
+        for ft, ci in cis.items():
+            L.append(f"| {ft} | " + " | ".join(f"[{ci[d][0]:+.4f}, {ci[d][1]:+.4f}]" for d in others) + " |")
     L += ["", "## Per scenario", ""]
     for name, row in metrics["scenarios"].items():
         if row["fault"] is None:

@@ -135,18 +135,54 @@ def auroc(negatives: np.ndarray, positives: np.ndarray) -> float:
     if n0 == 0 or n1 == 0:
         return math.nan
     values = np.concatenate([neg, pos])
-    order = np.argsort(values, kind="mergesort")
-    sorted_vals = values[order]
-    ranks = np.empty(values.size)
     # Mid-ranks: every member of a tie group gets the mean of the 1-based ranks it spans.
-    boundaries = np.flatnonzero(np.diff(sorted_vals)) + 1
-    starts = np.concatenate([[0], boundaries])
-    ends = np.concatenate([boundaries, [values.size]])
-    for s, e in zip(starts, ends):
-        ranks[order[s:e]] = 0.5 * (s + 1 + e)
+    _, inverse, counts = np.unique(values, return_inverse=True, return_counts=True)
+    first = np.cumsum(counts) - counts  # 0-based rank where each tie group starts
+    ranks = (first + 0.5 * (counts + 1))[inverse]
     rank_sum_pos = ranks[n0:].sum()
     u = rank_sum_pos - n1 * (n1 + 1) / 2.0
     return float(u / (n0 * n1))
+
+
+def paired_bootstrap_auroc(per_flight: Mapping[str, Sequence[Tuple[np.ndarray, np.ndarray]]], reference: str,
+                           resamples: int = 200, confidence: float = 0.95, seed: int = 0
+                           ) -> Dict[str, Tuple[float, float]]:
+    """Percentile intervals of AUROC(reference) - AUROC(other), resampling whole flights.
+
+    per_flight[detector] = [(negatives_i, positives_i) for flight i], the same flights in the same
+    order for every detector (each detector scores the same steps). Flights with positives (faulty)
+    and without (nominal) are resampled separately with replacement, the same draw for every
+    detector (paired), so the interval reflects which flights happened to be flown. Returns
+    {other: (low, high)}; an interval above 0 means the reference ranks faults higher on these
+    kinds of flights, one that contains 0 does not separate the two.
+    """
+    if reference not in per_flight:
+        raise ValueError(f"reference {reference!r} not among {sorted(per_flight)}")
+    n = {len(v) for v in per_flight.values()}
+    if len(n) != 1:
+        raise ValueError(f"every detector needs the same flights, got counts {sorted(n)}")
+    ref = per_flight[reference]
+    faulty = np.array([i for i, (_, p) in enumerate(ref) if np.isfinite(p).any()], dtype=np.int64)
+    nominal = np.array([i for i, (_, p) in enumerate(ref) if not np.isfinite(p).any()], dtype=np.int64)
+    if faulty.size == 0:
+        raise ValueError("no flight has positive (fault-active) steps")
+    rng = np.random.default_rng(seed)
+    diffs: Dict[str, List[float]] = {d: [] for d in per_flight if d != reference}
+    for _ in range(resamples):
+        pick = np.concatenate([rng.choice(faulty, faulty.size),
+                               rng.choice(nominal, nominal.size) if nominal.size else nominal])
+
+        def area(det: str) -> float:
+            flights = per_flight[det]
+            return auroc(np.concatenate([flights[i][0] for i in pick]),
+                         np.concatenate([flights[i][1] for i in pick]))
+
+        a_ref = area(reference)
+        for d in diffs:
+            diffs[d].append(a_ref - area(d))
+    tail = 50.0 * (1.0 - confidence)
+    return {d: (float(np.nanpercentile(v, tail)), float(np.nanpercentile(v, 100.0 - tail)))
+            for d, v in diffs.items()}
 
 
 def auroc_from_traces(traces: Sequence[FlightTrace], grace_s: float) -> float:
