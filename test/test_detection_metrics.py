@@ -5,8 +5,8 @@ import numpy as np
 import pytest
 
 from wm_monitor.detection_metrics import (FlightTrace, alarm_onsets, auroc, auroc_from_traces, delay_stats,
-                                          evaluate_flight, group_errors, group_rise, paired_bootstrap_auroc,
-                                          summarise)
+                                          WeightedAuroc, evaluate_flight, group_errors, group_rise,
+                                          paired_bootstrap_auroc, summarise)
 
 DT = 0.1
 
@@ -145,3 +145,14 @@ def test_paired_bootstrap_separates_a_better_detector_and_not_an_identical_one()
     assert both["other"][0] < 0.0 < both["other"][1]
     with pytest.raises(ValueError, match="same flights"):
         paired_bootstrap_auroc({"ours": ours, "short": ours[:-1]}, "ours")
+
+
+def test_weighted_auroc_equals_auroc_on_the_repeated_pool():
+    rng = np.random.default_rng(3)
+    flights = _flights(rng, 1.0, n_fault=5, n_nom=4)
+    flights[0] = (np.round(flights[0][0]), np.round(flights[0][1]))  # ties across flights
+    flights[1] = (np.append(flights[1][0], np.nan), flights[1][1])   # non-finite scores are dropped
+    weights = np.array([2, 0, 1, 3, 1, 0, 1, 2, 1])
+    pool_neg = np.concatenate([np.repeat(n[None], k, 0).ravel() for (n, _), k in zip(flights, weights)])
+    pool_pos = np.concatenate([np.repeat(p[None], k, 0).ravel() for (_, p), k in zip(flights, weights)])
+    assert WeightedAuroc(flights)(weights) == pytest.approx(auroc(pool_neg, pool_pos), abs=1e-12)

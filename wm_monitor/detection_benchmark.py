@@ -58,6 +58,8 @@ BOOTSTRAP_SEED = 0
 PUSH_TARGET_RATE = 0.95
 PUSH_TARGET_MEDIAN_S = 0.2
 OTHER_TARGET_RATE = 0.90
+LONG_RUN_HOURS = 10.0  # a suite with this many nominal hours is judged by the rate target
+LONG_RUN_MAX_STOPS = 1
 
 
 # ====================================================================== per flight (in the workers)
@@ -247,9 +249,15 @@ def check_targets(metrics: Mapping[str, Any], suite: Suite) -> List[Dict[str, An
             checks.append({"target": f"{t} ({info['largest']}) detected >= {OTHER_TARGET_RATE:.0%}", "met": bool(ok),
                            "value": f"{big['detected']}/{big['faulty_flights']}"})
     ov = metrics["overall"][EARLY]
-    checks.append({"target": "no false stop of ours in the nominal flights", "met": ov["false_stops_in_nominal_flights"] == 0,
-                   "value": f"{ov['false_stops_in_nominal_flights']} of {ov['nominal_flights']} flights "
-                            f"({ov['nominal_flight_hours']:.2f} h)"})
+    stops, hours = ov["false_stops_in_nominal_flights"], ov["nominal_flight_hours"]
+    where = f"{stops} of {ov['nominal_flights']} flights ({hours:.2f} h)"
+    if hours >= LONG_RUN_HOURS - 0.01:  # the long run: the rate target (hours rounded from steps)
+        rate = stops / hours * LONG_RUN_HOURS if hours > 0 else math.inf
+        checks.append({"target": f"at most {LONG_RUN_MAX_STOPS} false stop of ours per {LONG_RUN_HOURS:g} nominal "
+                                 "flight-hours", "met": rate <= LONG_RUN_MAX_STOPS + 1e-9,
+                       "value": f"{where}: {rate:.2f} per {LONG_RUN_HOURS:g} h"})
+    else:
+        checks.append({"target": "no false stop of ours in the nominal flights", "met": stops == 0, "value": where})
     for t, info in ft.items():
         ours = info["detectors"][EARLY]["auroc"]
         others = {d: v["auroc"] for d, v in info["detectors"].items() if d not in (EARLY, "attitude_px4")}

@@ -144,6 +144,44 @@ def auroc(negatives: np.ndarray, positives: np.ndarray) -> float:
     return float(u / (n0 * n1))
 
 
+class WeightedAuroc:
+    """AUROC of a pooled set of flights, each counted with an integer weight, in O(N) per call.
+
+    The scores of every flight are sorted once; a call with weights w (one per flight) gives what
+    :func:`auroc` gives on the pool where flight i appears w_i times (ties count one half), which
+    is what a bootstrap resample of flights needs, without re-sorting for every resample.
+    """
+
+    def __init__(self, flights: Sequence[Tuple[np.ndarray, np.ndarray]]) -> None:
+        values, labels, owner = [], [], []
+        for i, (neg, pos) in enumerate(flights):
+            for arr, label in ((neg, 0), (pos, 1)):
+                a = np.asarray(arr, dtype=np.float64).reshape(-1)
+                a = a[np.isfinite(a)]
+                values.append(a)
+                labels.append(np.full(a.size, label, np.int8))
+                owner.append(np.full(a.size, i, np.int64))
+        v = np.concatenate(values) if values else np.empty(0)
+        order = np.argsort(v, kind="mergesort")
+        v = v[order]
+        self._label = np.concatenate(labels)[order] if labels else np.empty(0, np.int8)
+        self._owner = np.concatenate(owner)[order] if owner else np.empty(0, np.int64)
+        self._starts = np.concatenate([[0], np.flatnonzero(np.diff(v)) + 1]) if v.size else np.empty(0, np.int64)
+        self.flights = len(flights)
+
+    def __call__(self, weights: np.ndarray) -> float:
+        w = np.asarray(weights, dtype=np.float64)[self._owner]
+        wn = np.where(self._label == 0, w, 0.0)
+        wp = w - wn
+        n0, n1 = wn.sum(), wp.sum()
+        if n0 == 0 or n1 == 0:
+            return math.nan
+        gn = np.add.reduceat(wn, self._starts)  # weighted negatives / positives per tie group
+        gp = np.add.reduceat(wp, self._starts)
+        below = np.cumsum(gn) - gn
+        return float((gp * (below + 0.5 * gn)).sum() / (n0 * n1))
+
+
 def paired_bootstrap_auroc(per_flight: Mapping[str, Sequence[Tuple[np.ndarray, np.ndarray]]], reference: str,
                            resamples: int = 200, confidence: float = 0.95, seed: int = 0
                            ) -> Dict[str, Tuple[float, float]]:
@@ -162,24 +200,20 @@ def paired_bootstrap_auroc(per_flight: Mapping[str, Sequence[Tuple[np.ndarray, n
     if len(n) != 1:
         raise ValueError(f"every detector needs the same flights, got counts {sorted(n)}")
     ref = per_flight[reference]
-    faulty = np.array([i for i, (_, p) in enumerate(ref) if np.isfinite(p).any()], dtype=np.int64)
-    nominal = np.array([i for i, (_, p) in enumerate(ref) if not np.isfinite(p).any()], dtype=np.int64)
+    has_pos = np.array([bool(np.isfinite(np.asarray(p, dtype=np.float64)).any()) for _, p in ref])
+    faulty, nominal = np.flatnonzero(has_pos), np.flatnonzero(~has_pos)
     if faulty.size == 0:
         raise ValueError("no flight has positive (fault-active) steps")
+    area = {d: WeightedAuroc(v) for d, v in per_flight.items()}
     rng = np.random.default_rng(seed)
     diffs: Dict[str, List[float]] = {d: [] for d in per_flight if d != reference}
     for _ in range(resamples):
         pick = np.concatenate([rng.choice(faulty, faulty.size),
                                rng.choice(nominal, nominal.size) if nominal.size else nominal])
-
-        def area(det: str) -> float:
-            flights = per_flight[det]
-            return auroc(np.concatenate([flights[i][0] for i in pick]),
-                         np.concatenate([flights[i][1] for i in pick]))
-
-        a_ref = area(reference)
+        weights = np.bincount(pick, minlength=len(ref))
+        a_ref = area[reference](weights)
         for d in diffs:
-            diffs[d].append(a_ref - area(d))
+            diffs[d].append(a_ref - area[d](weights))
     tail = 50.0 * (1.0 - confidence)
     return {d: (float(np.nanpercentile(v, tail)), float(np.nanpercentile(v, 100.0 - tail)))
             for d, v in diffs.items()}
