@@ -95,9 +95,12 @@ def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] 
         f["linear"] = replay_errors(LinearModelDetector(lin, idx, names, tc), f["obs"].astype(np.float64),
                                     f["actions"].astype(np.float64))[0]
 
+    # the normaliser depends on the errors only, not on k: one per predictor (judged steps, as calibrate)
+    normaliser = {key: fit_normaliser([f[key][tc.warmup_steps:] for f in fit], names)
+                  for key in ("abs_errors", "linear")}
+
     def table(key: str, config: Any) -> Dict[str, float]:
-        nz = fit_normaliser([f[key][tc.warmup_steps:] for f in fit], names)  # the judged steps, as calibrate
-        score = {id(f): score_error_trace(f[key], nz, config)[1] for f in neg + faulty}
+        score = {id(f): score_error_trace(f[key], normaliser[key], config)[1] for f in neg + faulty}
         row = {}
         for ft in types:
             fl = [f for f in faulty if type_of[f["key"]] == ft] + neg
