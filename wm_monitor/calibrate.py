@@ -79,8 +79,8 @@ def _stats_dict(st: Any) -> Dict[str, Any]:
             "tripped_flights": [k for k, t in enumerate(st.trip_steps) if t is not None]}
 
 
-def _peaks(traces: Sequence[np.ndarray], k: int) -> Dict[str, float]:
-    p = np.asarray([persistent_peak(t, k) for t in traces])
+def _peaks(peaks: Sequence[float]) -> Dict[str, float]:
+    p = np.asarray(peaks, dtype=np.float64)
     p = p[np.isfinite(p)]
     if p.size == 0:
         return {}
@@ -102,11 +102,11 @@ def _evaluate(name: str, th: ThresholdResult, cal_scores: Sequence[np.ndarray], 
               ) -> DetectorResult:
     hold = (false_trip_stats(hold_scores, th.error_threshold, th.persistence_steps, hz, cfg.confidence)
             if hold_scores else None)
+    peaks = [persistent_peak(t, th.persistence_steps) for t in cal_scores]
     evidence = {"calibration": _stats_dict(th.stats), "holdout": _stats_dict(hold) if hold else None,
                 "target_per_hour": cfg.false_alarm_target_per_hour, "target_verified": th.target_verified,
-                "nominal_persistent_peaks": _peaks(cal_scores, th.persistence_steps)}
-    tail = tail_threshold([persistent_peak(t, th.persistence_steps) for t in cal_scores],
-                          th.stats.flight_hours, cfg)
+                "nominal_persistent_peaks": _peaks(peaks)}
+    tail = tail_threshold(peaks, th.stats.flight_hours, cfg)
     if tail is not None:  # what the exponential tail of the calibration peaks says of this threshold
         evidence["tail_fit"] = {**dataclasses.asdict(tail),
                                 "extrapolated_rate_per_hour": tail.rate_per_hour(max(th.error_threshold, tail.u))}

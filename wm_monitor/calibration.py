@@ -304,15 +304,14 @@ def calibrate_thresholds(score_traces: Sequence[np.ndarray], persistence_steps: 
     def stats(th: float) -> FalseTripStats:
         return false_trip_stats(traces, th, persistence_steps, control_hz, config.confidence)
 
+    peaks = [persistent_peak(t, persistence_steps) for t in traces]
     chosen = stats(err_q)
     if chosen.rate_per_hour > target:
-        peaks = sorted({p for p in (persistent_peak(t, persistence_steps) for t in traces) if p > err_q})
-        for p in peaks:  # ascending: first one meeting the target is the lowest
+        for p in sorted({p for p in peaks if p > err_q}):  # ascending: the first meeting the target is the lowest
             st = stats(p)
             if st.rate_per_hour <= target:
                 chosen = st
                 break
-    peaks = [persistent_peak(t, persistence_steps) for t in traces]
     tail = tail_threshold(peaks, sum(t.size for t in traces) / control_hz / SECONDS_PER_HOUR, config)
     # a zero budget has no finite tail threshold: the empirical rule (highest peak) is all there is
     if tail is not None and target > 0 and tail.threshold_for(target) > chosen.threshold:

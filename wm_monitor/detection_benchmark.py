@@ -133,11 +133,15 @@ def flight_classes(trace: FlightTrace, grace_s: float) -> Tuple[np.ndarray, np.n
     return trace.score[outside], trace.score[trace.fault_active]
 
 
-def negatives_positives(traces: Sequence[FlightTrace], grace_s: float) -> Tuple[np.ndarray, np.ndarray]:
-    """Pooled :func:`flight_classes` of ``traces``."""
-    classes = [flight_classes(tr, grace_s) for tr in traces]
+def pool_classes(classes: Sequence[Tuple[np.ndarray, np.ndarray]]) -> Tuple[np.ndarray, np.ndarray]:
+    """All flights' (negatives, positives) pooled into one pair."""
     return (np.concatenate([n for n, _ in classes]) if classes else np.empty(0),
             np.concatenate([p for _, p in classes]) if classes else np.empty(0))
+
+
+def negatives_positives(traces: Sequence[FlightTrace], grace_s: float) -> Tuple[np.ndarray, np.ndarray]:
+    """Pooled :func:`flight_classes` of ``traces``."""
+    return pool_classes([flight_classes(tr, grace_s) for tr in traces])
 
 
 def _summary_dict(s: Any) -> Dict[str, Any]:
@@ -205,10 +209,12 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
         names = [s.name for s in suite.faulty if s.fault_type == ft]
         out["fault_types"][ft] = {"scenarios": names, "largest": names[-1], "detectors": {}}
         out["roc"][ft] = {}
+        per_flight: Dict[str, List[Tuple[np.ndarray, np.ndarray]]] = {}  # the same flights, in order
         for det in decisions:
             trs = [t for k in names for t in traces[det].get(k, [])]
             nom = [t for k in nominal_keys for t in traces[det].get(k, [])]
-            neg, pos = negatives_positives(trs + nom, grace)
+            per_flight[det] = [flight_classes(t, grace) for t in trs + nom]
+            neg, pos = pool_classes(per_flight[det])
             s = summarise(trs, grace)
             out["fault_types"][ft]["detectors"][det] = {**_summary_dict(s), "auroc": auroc(neg, pos)}
             fpr, tpr = roc_points(neg, pos)
@@ -216,9 +222,8 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
         # is ours' AUROC really above or below each baseline's, or within what the flights allow?
         scored = [d for d in decisions if SCORE_OF[d] == d]  # attitude_px4 shares attitude's score
         if EARLY in scored:
-            per_flight = {d: [flight_classes(t, grace) for k in names + nominal_keys for t in traces[d].get(k, [])]
-                          for d in scored}
-            ci = paired_bootstrap_auroc(per_flight, EARLY, BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_SEED)
+            ci = paired_bootstrap_auroc({d: per_flight[d] for d in scored}, EARLY, BOOTSTRAP_RESAMPLES,
+                                        seed=BOOTSTRAP_SEED)
             out["fault_types"][ft]["auroc_diff_ci95"] = {d: list(v) for d, v in ci.items()}
     for det in decisions:
         alltr = [t for lst in traces[det].values() for t in lst]

@@ -126,30 +126,17 @@ def auroc(negatives: np.ndarray, positives: np.ndarray) -> float:
     """Area under the ROC curve: P(score_pos > score_neg) + 0.5 P(equal), by mid-rank sums.
 
     Non-finite scores are dropped. NaN when either class is empty (undefined); 0.5 when all
-    scores tie.
+    scores tie. (One flight of weight one in :class:`WeightedAuroc`: the same ranking code.)
     """
-    neg = np.asarray(negatives, dtype=np.float64).reshape(-1)
-    pos = np.asarray(positives, dtype=np.float64).reshape(-1)
-    neg, pos = neg[np.isfinite(neg)], pos[np.isfinite(pos)]
-    n0, n1 = neg.size, pos.size
-    if n0 == 0 or n1 == 0:
-        return math.nan
-    values = np.concatenate([neg, pos])
-    # Mid-ranks: every member of a tie group gets the mean of the 1-based ranks it spans.
-    _, inverse, counts = np.unique(values, return_inverse=True, return_counts=True)
-    first = np.cumsum(counts) - counts  # 0-based rank where each tie group starts
-    ranks = (first + 0.5 * (counts + 1))[inverse]
-    rank_sum_pos = ranks[n0:].sum()
-    u = rank_sum_pos - n1 * (n1 + 1) / 2.0
-    return float(u / (n0 * n1))
+    return WeightedAuroc([(negatives, positives)])(np.ones(1))
 
 
 class WeightedAuroc:
     """AUROC of a pooled set of flights, each counted with an integer weight, in O(N) per call.
 
-    The scores of every flight are sorted once; a call with weights w (one per flight) gives what
-    :func:`auroc` gives on the pool where flight i appears w_i times (ties count one half), which
-    is what a bootstrap resample of flights needs, without re-sorting for every resample.
+    The scores of every flight are sorted once; a call with weights w (one per flight) gives the
+    AUROC (ties count one half) of the pool where flight i appears w_i times, which is what a
+    bootstrap resample of flights needs, without re-sorting for every resample.
     """
 
     def __init__(self, flights: Sequence[Tuple[np.ndarray, np.ndarray]]) -> None:

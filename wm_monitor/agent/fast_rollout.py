@@ -1,10 +1,11 @@
 """Deterministic single-core inference (filter step, actor, n-step imagination) in numpy.
 
 The ROS nodes run filter + 16-step imagination + decode every control step (30 Hz) on one core,
-with a batch of one. At that size the cost is per-operation overhead, not FLOPs: a TorchScript
-version of this code spent ~4 ms per 16-step rollout, most of it in dispatch around 1x256
+with a batch of one. At that size the cost is per-operation overhead and weight traffic, not FLOPs:
+a TorchScript version of this code spent ~4 ms per 16-step rollout, most of it in dispatch around 1x256
 matrix-vector products, and missed the 5 ms p99 step target. The same arithmetic in numpy, with
-fewer operations, takes about half that (``benchmarks/bench_world_model_step.py``):
+fewer operations, takes 3.3 ms instead of 3.9 ms (p50, bare rollout, idle core; the node's step:
+``benchmarks/bench_world_model_step.py``):
 
 * LayerNorm's mean subtraction is folded into the preceding weights (centre each weight column
   over the outputs: ``W x + b - mean(W x + b) = (W - mean_rows W) x + (b - mean b)``);
@@ -241,7 +242,7 @@ class InferenceKernel:
                 ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(h, z one-hot, a_t or None) -> obs (n, ..., O) raw, reward (n, ...), action (n, ..., A)."""
         hs, zs, decoded, actions = [], [], [], []
-        zi: Optional[np.ndarray] = None  # after step 0, z is the prior argmax: indices
+        zi: Optional[np.ndarray] = None  # after step 0, z is the prior argmax, passed as indices
         for step in range(n):
             if step == 0 and first_action is not None:
                 action = first_action
@@ -254,8 +255,8 @@ class InferenceKernel:
                 action = self.act(h, decoded[-1], z_index=zi)
             else:
                 action = self.act(h, None, z_index=zi)
-            h = self.sequence(h, action, z, zi) if zi is None else self.sequence(h, action, z_index=zi)
-            zi = self.z_index(self.prior(h))
+            h = self.sequence(h, action, z, zi)
+            z, zi = None, self.z_index(self.prior(h))
             hs.append(h)
             zs.append(zi)
             actions.append(action)
