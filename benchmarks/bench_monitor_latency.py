@@ -124,23 +124,39 @@ def _synthetic(step: int, layout):
     return s, obs
 
 
+def _exact_prediction(step: int, layout, stamp):
+    """The prediction of ``step`` as the world model publishes it, exactly right (nothing trips):
+    the synthetic states of step+1 .. step+n and reward 0."""
+    from builtin_interfaces.msg import Duration
+    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+
+    from wm_monitor import ros_common as rc
+
+    pred = JointTrajectory(joint_names=list(layout.names) + ["reward"])
+    pred.header.stamp = stamp
+    for i in range(1, HORIZON + 1):
+        _, obs = _synthetic(step + i, layout)
+        d = rc.stamp_from_seconds(i * (1.0 / CONTROL_HZ))
+        pred.points.append(JointTrajectoryPoint(positions=list(obs) + [0.0],
+                                                time_from_start=Duration(sec=d.sec, nanosec=d.nanosec)))
+    return pred
+
+
 def bench_alone(seconds: float, env: dict, relay: bool = False) -> List[float]:
     """``relay``: feed ``relay_node.py`` (a no-op node) instead of the monitor: the floor."""
     import rclpy
-    from builtin_interfaces.msg import Duration
     from rclpy.executors import SingleThreadedExecutor
     from rclpy.node import Node
     from rosgraph_msgs.msg import Clock as ClockMsg
     from sensor_msgs.msg import Imu, JointState
     from std_msgs.msg import Float32
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+    from trajectory_msgs.msg import JointTrajectory
 
     from wm_monitor import ros_common as rc
     from wm_monitor.launching import NodeProcess, start_node
     from wm_monitor.observation import ObservationLayout
 
     layout = ObservationLayout()
-    joint_names = list(layout.names) + ["reward"]
     rclpy.init()
     node = Node("bench_monitor_feeder")
     executor = SingleThreadedExecutor()
@@ -175,13 +191,7 @@ def bench_alone(seconds: float, env: dict, relay: bool = False) -> List[float]:
         for k in range(total):
             state, _ = _synthetic(k, layout)
             stamp = rc.stamp_from_seconds(k * period)
-            pred = JointTrajectory(joint_names=joint_names)
-            pred.header.stamp = stamp
-            for i in range(1, HORIZON + 1):
-                _, obs = _synthetic(k + i, layout)
-                d = rc.stamp_from_seconds(i * period)
-                pred.points.append(JointTrajectoryPoint(positions=list(obs) + [0.0],
-                                                        time_from_start=Duration(sec=d.sec, nanosec=d.nanosec)))
+            pred = _exact_prediction(k, layout, stamp)
             imu = rc.state_to_imu(state, stamp)
             odom = rc.state_to_odometry(state, stamp)
             task = JointState(name=["reward"], position=[0.0])
@@ -221,8 +231,6 @@ def bench_inproc(steps: int) -> List[float]:
     """The monitor node's own cost per state without DDS: its /imu + /odom callbacks called
     directly in this process (conversion, tracker, decision, publishing), then the prediction."""
     import rclpy
-    from builtin_interfaces.msg import Duration
-    from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
     from wm_monitor import monitor_node as mn
     from wm_monitor import ros_common as rc
@@ -239,13 +247,7 @@ def bench_inproc(steps: int) -> List[float]:
         for k in range(steps):
             state, _ = _synthetic(k, layout)
             stamp = rc.stamp_from_seconds(k * period)
-            pred = JointTrajectory(joint_names=list(layout.names) + ["reward"])
-            pred.header.stamp = stamp
-            for i in range(1, HORIZON + 1):
-                _, obs = _synthetic(k + i, layout)
-                d = rc.stamp_from_seconds(i * period)
-                pred.points.append(JointTrajectoryPoint(positions=list(obs) + [0.0],
-                                                        time_from_start=Duration(sec=d.sec, nanosec=d.nanosec)))
+            pred = _exact_prediction(k, layout, stamp)
             imu, odom = rc.state_to_imu(state, stamp), rc.state_to_odometry(state, stamp)
             started = time.perf_counter_ns()
             node._on_imu(imu)
