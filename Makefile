@@ -31,7 +31,7 @@ $(BUILD_STAMP): $(STAMP) $(BUILD_INPUTS)
 
 # The main job: the demo flight with an injected fault, on the shipped model.
 demo: build
-	$(RUN) source $(VENV)/bin/activate && $(PY) -m wm_monitor.demo $(DEMO_ARGS)
+	$(RUN) source $(VENV)/bin/activate && $(PY) -m wm_monitor.tools.demo $(DEMO_ARGS)
 
 # The tests. Each test run gets its own ROS_DOMAIN_ID range (see test/conftest.py).
 test: build

@@ -18,7 +18,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from wm_monitor.agent import Agent, load_agent, preset  # noqa: E402
-from wm_monitor.observation import ActionScaling, default_layout  # noqa: E402
+from wm_monitor.task.observation import ActionScaling, default_layout  # noqa: E402
 
 
 def main() -> int:

@@ -20,13 +20,13 @@ REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
 from sim_bridge.faults import FaultSchedule  # noqa: E402
-from wm_monitor.baselines import (AttitudeLimitDetector, LinearDynamicsModel, LinearModelDetector,  # noqa: E402
+from wm_monitor.monitor.baselines import (AttitudeLimitDetector, LinearDynamicsModel, LinearModelDetector,  # noqa: E402
                                   StepInput, load_baseline_config, run_detector)
-from wm_monitor.calibration import CalibrationConfig, calibrate_from_traces, false_trip_stats  # noqa: E402
-from wm_monitor.detection_metrics import FlightTrace, summarise  # noqa: E402
-from wm_monitor.error_tracker import Decision, DecisionConfig, TrackerConfig, score_error_trace  # noqa: E402
-from wm_monitor.flight_env import FlightEnv, rollout  # noqa: E402
-from wm_monitor.scripted_controller import make_controller  # noqa: E402
+from wm_monitor.monitor.calibration import CalibrationConfig, calibrate_from_traces, false_trip_stats  # noqa: E402
+from wm_monitor.evaluation.detection_metrics import FlightTrace, summarise  # noqa: E402
+from wm_monitor.monitor.error_tracker import Decision, DecisionConfig, TrackerConfig, score_error_trace  # noqa: E402
+from wm_monitor.task.flight_env import FlightEnv, rollout  # noqa: E402
+from wm_monitor.task.scripted_controller import make_controller  # noqa: E402
 
 GRACE_S = 1.0
 FAULTS = {

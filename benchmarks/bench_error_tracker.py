@@ -17,7 +17,7 @@ import numpy as np
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-from wm_monitor.error_tracker import (Decision, DecisionConfig, ErrorTracker, Normaliser,  # noqa: E402
+from wm_monitor.monitor.error_tracker import (Decision, DecisionConfig, ErrorTracker, Normaliser,  # noqa: E402
                                       TrackerConfig, score_error_trace)
 
 TARGET_MS_PER_STEP = 1.0

@@ -9,8 +9,8 @@ import time
 
 sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 
-from wm_monitor.flight_env import FlightEnv
-from wm_monitor.scripted_controller import make_controller
+from wm_monitor.task.flight_env import FlightEnv
+from wm_monitor.task.scripted_controller import make_controller
 
 
 def main() -> None:

@@ -20,11 +20,11 @@ sys.path.insert(0, REPO)
 import numpy as np  # noqa: E402
 
 from wm_monitor.agent.agent import load_agent  # noqa: E402
-from wm_monitor.baselines import LinearDynamicsModel  # noqa: E402
-from wm_monitor.detection_suite import DEFAULT_SUITE, load_suite  # noqa: E402
-from wm_monitor.error_tracker import TrackerConfig  # noqa: E402
-from wm_monitor.flight_env import FlightEnv  # noqa: E402
-from wm_monitor.headless_flight import DetectorBank, fly, monitored_variables  # noqa: E402
+from wm_monitor.monitor.baselines import LinearDynamicsModel  # noqa: E402
+from wm_monitor.evaluation.detection_suite import DEFAULT_SUITE, load_suite  # noqa: E402
+from wm_monitor.monitor.error_tracker import TrackerConfig  # noqa: E402
+from wm_monitor.task.flight_env import FlightEnv  # noqa: E402
+from wm_monitor.evaluation.headless_flight import DetectorBank, fly, monitored_variables  # noqa: E402
 
 SUITE_BUDGET_S = 20 * 60.0
 GROUPS = ("position", "velocity", "acceleration", "angular_velocity")

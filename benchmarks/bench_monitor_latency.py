@@ -82,12 +82,12 @@ class MonitorDiagnostics:
     def __init__(self, node) -> None:
         from diagnostic_msgs.msg import DiagnosticArray
 
-        from wm_monitor import monitor_node as mn
-        from wm_monitor import ros_common as rc
+        from wm_monitor.ros import monitor_node as mn
+        from wm_monitor.ros import topics as rt
 
         self.values: dict = {}
         self._suffix = mn.DIAG_NAME_SUFFIX
-        node.create_subscription(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, self._on_diag, rc.DIAGNOSTICS_QOS)
+        node.create_subscription(DiagnosticArray, rt.DIAGNOSTICS_TOPIC, self._on_diag, rt.DIAGNOSTICS_QOS)
 
     def _on_diag(self, msg) -> None:
         for status in msg.status:
@@ -130,7 +130,8 @@ def _exact_prediction(step: int, layout, stamp):
     from builtin_interfaces.msg import Duration
     from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-    from wm_monitor import ros_common as rc
+    from wm_monitor.ros import conversions as rc
+
 
     pred = JointTrajectory(joint_names=list(layout.names) + ["reward"])
     pred.header.stamp = stamp
@@ -152,24 +153,26 @@ def bench_alone(seconds: float, env: dict, relay: bool = False) -> List[float]:
     from std_msgs.msg import Float32
     from trajectory_msgs.msg import JointTrajectory
 
-    from wm_monitor import ros_common as rc
-    from wm_monitor.launching import NodeProcess, start_node
-    from wm_monitor.observation import ObservationLayout
+    from wm_monitor.ros import conversions as rc
+
+    from wm_monitor.ros import topics as rt
+    from wm_monitor.tools.launching import NodeProcess, start_node
+    from wm_monitor.task.observation import ObservationLayout
 
     layout = ObservationLayout()
     rclpy.init()
     node = Node("bench_monitor_feeder")
     executor = SingleThreadedExecutor()
     executor.add_node(node)
-    clock_pub = node.create_publisher(ClockMsg, rc.CLOCK_TOPIC, rc.CLOCK_QOS)
-    odom_pub = node.create_publisher(rc.Odometry, rc.ODOM_TOPIC, rc.STATE_QOS)
-    imu_pub = node.create_publisher(Imu, rc.IMU_TOPIC, rc.STATE_QOS)
-    pred_pub = node.create_publisher(JointTrajectory, rc.PREDICTION_TOPIC, rc.STREAM_QOS)
-    task_pub = node.create_publisher(JointState, rc.TASK_STATE_TOPIC, rc.STREAM_QOS)
+    clock_pub = node.create_publisher(ClockMsg, rt.CLOCK_TOPIC, rt.CLOCK_QOS)
+    odom_pub = node.create_publisher(rc.Odometry, rt.ODOM_TOPIC, rt.STATE_QOS)
+    imu_pub = node.create_publisher(Imu, rt.IMU_TOPIC, rt.STATE_QOS)
+    pred_pub = node.create_publisher(JointTrajectory, rt.PREDICTION_TOPIC, rt.STREAM_QOS)
+    task_pub = node.create_publisher(JointState, rt.TASK_STATE_TOPIC, rt.STREAM_QOS)
     diagnostics = MonitorDiagnostics(node)
     received: List[int] = []
-    node.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC, lambda m: received.append(time.perf_counter_ns()),
-                             rc.STREAM_BACKLOG_QOS)
+    node.create_subscription(Float32, rt.ANOMALY_SCORE_TOPIC, lambda m: received.append(time.perf_counter_ns()),
+                             rt.STREAM_BACKLOG_QOS)
     if relay:
         proc = NodeProcess([sys.executable, str(Path(__file__).with_name("relay_node.py"))], env=env).start()
     else:
@@ -179,7 +182,7 @@ def bench_alone(seconds: float, env: dict, relay: bool = False) -> List[float]:
     latencies: List[float] = []
     try:
         deadline = time.monotonic() + STARTUP_S
-        while pred_pub.get_subscription_count() == 0 or node.count_publishers(rc.ANOMALY_SCORE_TOPIC) == 0:
+        while pred_pub.get_subscription_count() == 0 or node.count_publishers(rt.ANOMALY_SCORE_TOPIC) == 0:
             if time.monotonic() > deadline or not proc.running:
                 raise RuntimeError(f"monitor did not come up:\n{proc.read_log()[-2000:]}")
             executor.spin_once(timeout_sec=0.05)
@@ -232,9 +235,9 @@ def bench_inproc(steps: int) -> List[float]:
     directly in this process (conversion, tracker, decision, publishing), then the prediction."""
     import rclpy
 
-    from wm_monitor import monitor_node as mn
-    from wm_monitor import ros_common as rc
-    from wm_monitor.observation import ObservationLayout
+    from wm_monitor.ros import monitor_node as mn
+    from wm_monitor.ros import conversions as rc
+    from wm_monitor.task.observation import ObservationLayout
 
     layout = ObservationLayout()
     # Synthetic sim stamps on a wall-clock node: silence the (correct) clock-mismatch warning.
@@ -268,8 +271,9 @@ def bench_pipeline(seconds: float, env: dict, model: Path) -> List[float]:
     from rclpy.node import Node
     from std_msgs.msg import Float32
 
-    from wm_monitor import ros_common as rc
-    from wm_monitor.launching import start_node
+
+    from wm_monitor.ros import topics as rt
+    from wm_monitor.tools.launching import start_node
 
     config = REPO / "config"
     sim_time = {"use_sim_time": True}
@@ -285,16 +289,16 @@ def bench_pipeline(seconds: float, env: dict, model: Path) -> List[float]:
     diagnostics = MonitorDiagnostics(node)
     events: List[tuple] = []  # (perf_counter_ns, "odom" | "score")
     # Backlog queues: a probe that falls behind must not lose events (it would mis-pair them).
-    node.create_subscription(Odometry, rc.ODOM_TOPIC, lambda m: events.append((time.perf_counter_ns(), "odom")),
-                             rc.STREAM_BACKLOG_QOS)
-    node.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC,
-                             lambda m: events.append((time.perf_counter_ns(), "score")), rc.STREAM_BACKLOG_QOS)
+    node.create_subscription(Odometry, rt.ODOM_TOPIC, lambda m: events.append((time.perf_counter_ns(), "odom")),
+                             rt.STREAM_BACKLOG_QOS)
+    node.create_subscription(Float32, rt.ANOMALY_SCORE_TOPIC,
+                             lambda m: events.append((time.perf_counter_ns(), "score")), rt.STREAM_BACKLOG_QOS)
     procs = []
     try:
         # The monitor's stop goes to a topic nobody reads: a trip (e.g. a model the thresholds were
         # not calibrated for) must not end the flight or silence the policy; the score path is unchanged.
         procs.append(start_node("monitor", env=env, params_files=files("monitor.yaml"), parameters=sim_time,
-                                remappings={rc.EMERGENCY_STOP_TOPIC: UNUSED_STOP_TOPIC}))
+                                remappings={rt.EMERGENCY_STOP_TOPIC: UNUSED_STOP_TOPIC}))
         for name in ("world_model", "policy"):
             procs.append(start_node(name, env=env, params_files=files(f"{name}.yaml"),
                                     parameters={**sim_time, "model_path": str(model)}))

@@ -3,7 +3,7 @@
 
     python benchmarks/bench_world_model_step.py [--model models/square_default.pt] [--steps 1000]
 
-Times ``WorldModelRuntime`` (wm_monitor/node_runtime.py) on recorded flight messages, i.e. exactly
+Times ``WorldModelRuntime`` (wm_monitor/runtime/) on recorded flight messages, i.e. exactly
 the node's per-state work without DDS:
 
     observe   course update + THE observation function (ros_common.observation_from_messages,
@@ -40,14 +40,17 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from wm_monitor import ros_common as rc  # noqa: E402
+from wm_monitor.ros import conversions as rc  # noqa: E402
+
+from wm_monitor.ros import topics as rt  # noqa: E402
 from wm_monitor.agent import Agent, load_agent, preset  # noqa: E402
-from wm_monitor.flight_env import FlightEnv  # noqa: E402
-from wm_monitor.node_runtime import (WorldModelNodeConfig, WorldModelRuntime,  # noqa: E402
-                                     default_model_path)
-from wm_monitor.observation import ActionScaling, default_layout  # noqa: E402
-from wm_monitor.scripted_controller import ControllerParams, make_controller  # noqa: E402
-from wm_monitor.world_model_node import path_message, prediction_message  # noqa: E402
+from wm_monitor.task.flight_env import FlightEnv  # noqa: E402
+from wm_monitor.common.paths import default_model_path  # noqa: E402
+from wm_monitor.runtime.node_configs import WorldModelNodeConfig  # noqa: E402
+from wm_monitor.runtime.world_model import WorldModelRuntime  # noqa: E402
+from wm_monitor.task.observation import ActionScaling, default_layout  # noqa: E402
+from wm_monitor.task.scripted_controller import ControllerParams, make_controller  # noqa: E402
+from wm_monitor.ros.world_model_node import path_message, prediction_message  # noqa: E402
 
 from machine_jitter import describe, describe_stalls, fixed_work_percentiles, stalls  # noqa: E402
 
@@ -123,8 +126,8 @@ def main() -> int:
         runtime.add_command(stamp, command)
         prediction = runtime.predict()
         t2 = time.perf_counter()
-        prediction_message(prediction, names, odom.header.stamp, rc.ODOM_FRAME, dt_ns)
-        path_message(prediction, pos_slice, att_slice, stamp, rc.ODOM_FRAME, dt_ns)
+        prediction_message(prediction, names, odom.header.stamp, rt.ODOM_FRAME, dt_ns)
+        path_message(prediction, pos_slice, att_slice, stamp, rt.ODOM_FRAME, dt_ns)
         t3 = time.perf_counter()
         if skipped is not None or prediction is None:
             raise RuntimeError(f"step {i} was not predicted: {skipped}")

@@ -16,18 +16,18 @@ from std_msgs.msg import Float32
 from trajectory_msgs.msg import JointTrajectory
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from wm_monitor import ros_common as rc  # noqa: E402
+from wm_monitor.ros import topics as rt  # noqa: E402
 
 
 def main() -> None:
     rclpy.init()
     node = Node("latency_relay")
-    pub = node.create_publisher(Float32, rc.ANOMALY_SCORE_TOPIC, rc.STREAM_QOS)
-    node.create_subscription(JointTrajectory, rc.PREDICTION_TOPIC, lambda m: None, rc.STREAM_BACKLOG_QOS)
-    node.create_subscription(JointState, rc.TASK_STATE_TOPIC, lambda m: None, rc.STREAM_BACKLOG_QOS)
-    node.create_subscription(Imu, rc.IMU_TOPIC, lambda m: None, rc.STATE_BACKLOG_QOS)
-    node.create_subscription(Odometry, rc.ODOM_TOPIC, lambda m: pub.publish(Float32(data=0.0)),
-                             rc.STATE_BACKLOG_QOS)
+    pub = node.create_publisher(Float32, rt.ANOMALY_SCORE_TOPIC, rt.STREAM_QOS)
+    node.create_subscription(JointTrajectory, rt.PREDICTION_TOPIC, lambda m: None, rt.STREAM_BACKLOG_QOS)
+    node.create_subscription(JointState, rt.TASK_STATE_TOPIC, lambda m: None, rt.STREAM_BACKLOG_QOS)
+    node.create_subscription(Imu, rt.IMU_TOPIC, lambda m: None, rt.STATE_BACKLOG_QOS)
+    node.create_subscription(Odometry, rt.ODOM_TOPIC, lambda m: pub.publish(Float32(data=0.0)),
+                             rt.STATE_BACKLOG_QOS)
     try:
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -1,4 +1,4 @@
-# Baseline detectors of the detection benchmark (wm_monitor/baselines.py). Plain YAML, no node.
+# Baseline detectors of the detection benchmark (wm_monitor/monitor/baselines.py). Plain YAML, no node.
 paper_horizon:
   ema_alpha: 0.3          # smoothing of e_obs_t, as the paper plots a smoothed error
   min_steps_used: 16      # emit e_obs_t only when all n states of its horizon arrived

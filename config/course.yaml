@@ -1,4 +1,4 @@
-# The square course task (wm_monitor/course.py, flight_env.py, scripted_controller.py).
+# The square course task (wm_monitor/task/course.py, flight_env.py, scripted_controller.py).
 # Defaults of the dataclasses mirror these values; test/test_course.py checks that they agree.
 course:
   side: 1.0                  # m, edge of the square (paper: 1 m x 1 m)

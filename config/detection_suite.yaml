@@ -1,5 +1,5 @@
 # Detection benchmark suite (evaluate_detectors) and calibration flights (calibrate).
-# Format: wm_monitor/detection_suite.py. Seeds of calibration, held-out check and every scenario are
+# Format: wm_monitor/evaluation/detection_suite.py. Seeds of calibration, held-out check and every scenario are
 # disjoint (checked). Episode k of a scenario flies seed seed_base + k; its fault starts at
 # start + u * start_jitter_s, u ~ U(0, 1) from the seed, so faults hit different phases of the course.
 # Magnitudes were chosen from physics before any run (not tuned on these seeds). For each fault type

@@ -1,6 +1,6 @@
 # Parameters of the `policy` node (ROS 2 params file). Every parameter is also declared in the node
 # (policy_node/policy_node.py) with this default and a description; all read-only.
-# Dataclass: wm_monitor.node_runtime.PolicyNodeConfig. Topics / QoS: docs/ARCHITECTURE.md.
+# Dataclass: wm_monitor.runtime.node_configs.PolicyNodeConfig. Topics / QoS: docs/ARCHITECTURE.md.
 policy:
   ros__parameters:
     model_path: ""          # agent checkpoint; "" = share/wm_monitor/models/square_default.pt (else the repo's models/)

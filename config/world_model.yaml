@@ -1,6 +1,6 @@
 # Parameters of the `world_model` node (ROS 2 params file). Every parameter is also declared in the
-# node (wm_monitor/world_model_node.py) with this default and a description; all read-only.
-# Dataclass: wm_monitor.node_runtime.WorldModelNodeConfig. Topics / QoS: docs/ARCHITECTURE.md.
+# node (wm_monitor/ros/world_model_node.py) with this default and a description; all read-only.
+# Dataclass: wm_monitor.runtime.node_configs.WorldModelNodeConfig. Topics / QoS: docs/ARCHITECTURE.md.
 world_model:
   ros__parameters:
     model_path: ""          # agent checkpoint; "" = share/wm_monitor/models/square_default.pt (else the repo's models/)

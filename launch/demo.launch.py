@@ -1,4 +1,4 @@
-"""Stock ROS 2 Jazzy launch file: the same start-up as `make demo` (wm_monitor.demo).
+"""Stock ROS 2 Jazzy launch file: the same start-up as `make demo` (wm_monitor.tools.demo).
 
     ros2 launch wm_monitor demo.launch.py                       # the paper's push at step 240
     ros2 launch wm_monitor demo.launch.py faults:=<file.yaml> record:=false

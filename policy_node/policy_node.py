@@ -1,4 +1,4 @@
-"""ROS node ``policy``: the learned controller on ROS topics (glue; logic in ``wm_monitor.node_runtime``).
+"""ROS node ``policy``: the learned controller on ROS topics (glue; logic in ``wm_monitor.runtime``).
 
 Per state (``odom`` + ``imu`` of the same stamp, paired by exact stamp whichever arrives first):
 course update, THE observation function (``ros_common.observation_from_messages``), agent filter
@@ -19,11 +19,16 @@ from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool
 
-from wm_monitor import ros_common as rc
-from wm_monitor.node_main import run_node
-from wm_monitor.node_params import declare_config
-from wm_monitor.node_runtime import (PolicyNodeConfig, PolicyRuntime, StampPairer, TaskStep,
-                                     resolve_course_config, resolve_model_path)
+from wm_monitor.ros import conversions as rc
+
+from wm_monitor.ros import topics as rt
+from wm_monitor.ros.node_main import run_node
+from wm_monitor.ros.node_params import declare_config
+from wm_monitor.common.paths import resolve_model_path
+from wm_monitor.runtime.node_configs import PolicyNodeConfig
+from wm_monitor.runtime.policy import PolicyRuntime
+from wm_monitor.runtime.stamps import StampPairer
+from wm_monitor.runtime.task import TaskStep, resolve_course_config
 
 NODE_NAME = "policy"
 WARN_THROTTLE_S = 1.0
@@ -72,15 +77,15 @@ class PolicyNode(Node):
         self._pairer: StampPairer = StampPairer(self._cfg.pairing_depth)
         self._commands_sent = 0
 
-        self._command_pub = self.create_publisher(TwistStamped, rc.COMMAND_TOPIC, rc.STREAM_QOS)
-        self._task_pub = self.create_publisher(JointState, rc.TASK_STATE_TOPIC, rc.STREAM_QOS)
-        self.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_QOS)
-        self.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, rc.STATE_QOS)
-        self.create_subscription(Bool, rc.EMERGENCY_STOP_TOPIC, self._on_emergency_stop,
-                                 rc.EMERGENCY_STOP_QOS)
+        self._command_pub = self.create_publisher(TwistStamped, rt.COMMAND_TOPIC, rt.STREAM_QOS)
+        self._task_pub = self.create_publisher(JointState, rt.TASK_STATE_TOPIC, rt.STREAM_QOS)
+        self.create_subscription(Odometry, rt.ODOM_TOPIC, self._on_odom, rt.STATE_QOS)
+        self.create_subscription(Imu, rt.IMU_TOPIC, self._on_imu, rt.STATE_QOS)
+        self.create_subscription(Bool, rt.EMERGENCY_STOP_TOPIC, self._on_emergency_stop,
+                                 rt.EMERGENCY_STOP_QOS)
         self.get_logger().info(
             f"policy ready: model {model} ({agent.provenance.get('env_steps', '?')} env steps), "
-            f"obs {agent.obs_dim}, commanding on '{self.resolve_topic_name(rc.COMMAND_TOPIC)}'")
+            f"obs {agent.obs_dim}, commanding on '{self.resolve_topic_name(rt.COMMAND_TOPIC)}'")
 
     # ------------------------------------------------------------------ inputs
     def _on_odom(self, msg: Odometry) -> None:

@@ -2,7 +2,7 @@
 
 Publishes every step, in this order: ``/clock`` (the bridge owns sim time), ``imu``,
 ``sim/fault_state``, ``odom`` (last: it is the step's trigger). Takes commands on ``command``
-(geometry_msgs/TwistStamped, mapping in ``wm_monitor.ros_common``), the emergency stop on
+(geometry_msgs/TwistStamped, mapping in ``wm_monitor.ros.conversions``), the emergency stop on
 ``emergency_stop`` (std_msgs/Bool, latched) and reports ``sim/landed`` (std_msgs/Bool, latched) and
 its command counters on ``/diagnostics``. Stepping rules (lock-step / real time, timeouts,
 fallback): ``sim_bridge.stepping``. Topics, QoS and parameters: docs/ARCHITECTURE.md, "ROS interface".
@@ -37,8 +37,9 @@ from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 from sim_bridge.faults import FaultConfigError, FaultSchedule  # noqa: E402
 from sim_bridge.quadcopter import QuadcopterSim, SimConfig, VehicleState  # noqa: E402
 from sim_bridge.stepping import BridgeConfig, CommandArbiter, Verdict  # noqa: E402
-from wm_monitor import ros_common as rc  # noqa: E402
-from wm_monitor.node_main import run_node  # noqa: E402
+from wm_monitor.ros import conversions as rc  # noqa: E402
+from wm_monitor.ros import topics as rt  # noqa: E402
+from wm_monitor.ros.node_main import run_node  # noqa: E402
 
 NODE_NAME = "sim_bridge"
 COVARIANCE_PREFIX = "covariance."
@@ -113,8 +114,8 @@ class SimBridgeNode(Node):
         sim_cfg = self._declare_dataclass(SimConfig, "")
         self._cfg = self._declare_dataclass(BridgeConfig, "")
         self._covariance = self._declare_dataclass(rc.StateCovariance, COVARIANCE_PREFIX)
-        self._odom_frame = self._declare("odom_frame_id", rc.ODOM_FRAME)
-        self._base_frame = self._declare("base_frame_id", rc.BASE_FRAME)
+        self._odom_frame = self._declare("odom_frame_id", rt.ODOM_FRAME)
+        self._base_frame = self._declare("base_frame_id", rt.BASE_FRAME)
 
         faults = FaultSchedule()
         if self._cfg.fault_schedule_file:
@@ -135,20 +136,20 @@ class SimBridgeNode(Node):
         self._landed_reported = False
         self._collisions = 0
 
-        self._clock_pub = self.create_publisher(ClockMsg, rc.CLOCK_TOPIC, rc.CLOCK_QOS)
-        self._odom_pub = self.create_publisher(Odometry, rc.ODOM_TOPIC, rc.STATE_QOS)
-        self._imu_pub = self.create_publisher(Imu, rc.IMU_TOPIC, rc.STATE_QOS)
-        self._fault_pub = self.create_publisher(DiagnosticArray, rc.FAULT_STATE_TOPIC, rc.STATE_QOS)
-        self._landed_pub = self.create_publisher(Bool, rc.LANDED_TOPIC, rc.LATCHED_QOS)
-        self._diag_pub = self.create_publisher(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, rc.DIAGNOSTICS_QOS)
-        self.create_subscription(TwistStamped, rc.COMMAND_TOPIC, self._on_command, rc.STREAM_QOS)
-        self.create_subscription(Bool, rc.EMERGENCY_STOP_TOPIC, self._on_emergency_stop, rc.EMERGENCY_STOP_QOS)
+        self._clock_pub = self.create_publisher(ClockMsg, rt.CLOCK_TOPIC, rt.CLOCK_QOS)
+        self._odom_pub = self.create_publisher(Odometry, rt.ODOM_TOPIC, rt.STATE_QOS)
+        self._imu_pub = self.create_publisher(Imu, rt.IMU_TOPIC, rt.STATE_QOS)
+        self._fault_pub = self.create_publisher(DiagnosticArray, rt.FAULT_STATE_TOPIC, rt.STATE_QOS)
+        self._landed_pub = self.create_publisher(Bool, rt.LANDED_TOPIC, rt.LATCHED_QOS)
+        self._diag_pub = self.create_publisher(DiagnosticArray, rt.DIAGNOSTICS_TOPIC, rt.DIAGNOSTICS_QOS)
+        self.create_subscription(TwistStamped, rt.COMMAND_TOPIC, self._on_command, rt.STREAM_QOS)
+        self.create_subscription(Bool, rt.EMERGENCY_STOP_TOPIC, self._on_emergency_stop, rt.EMERGENCY_STOP_QOS)
         self._sync = self._cfg.lock_step and bool(self._cfg.sync_prediction_topic)
         self._latest_prediction_ns = -1
         self._sync_timeouts = 0
         if self._sync:
             self.create_subscription(
-                JointTrajectory, self._cfg.sync_prediction_topic, self._on_prediction, rc.STREAM_QOS)
+                JointTrajectory, self._cfg.sync_prediction_topic, self._on_prediction, rt.STREAM_QOS)
 
         self._step_timer = None
         self._timeout_timer = None

@@ -76,7 +76,7 @@ def built_workspace() -> Iterator[Path]:
 @pytest.fixture
 def ros_domain_id() -> Iterator[int]:
     """A ROS_DOMAIN_ID (1..100) held exclusively by this test (and from any demo run meanwhile)."""
-    from wm_monitor.launching import LaunchError, reserve_domain_id
+    from wm_monitor.tools.launching import LaunchError, reserve_domain_id
 
     try:
         with reserve_domain_id(os.getpid() * 7 + next(_counter)) as domain:

@@ -16,8 +16,8 @@ from torch import nn
 
 from sim_bridge.quadcopter import QuadcopterSim, SimConfig
 from wm_monitor.agent import Agent, preset
-from wm_monitor.detection_suite import REPO_ROOT
-from wm_monitor.observation import ActionScaling, default_layout
+from wm_monitor.evaluation.detection_suite import REPO_ROOT
+from wm_monitor.task.observation import ActionScaling, default_layout
 
 FLIGHT_S = 3.0  # short enough that the open-loop hover stays airborne
 PROVENANCE = {"git_commit": "test", "env_steps": 0, "updates": 0, "seed": 0, "wall_time_s": 0.0,

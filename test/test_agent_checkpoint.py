@@ -7,7 +7,7 @@ import torch
 
 from wm_monitor.agent import Agent, CheckpointError, load_agent, preset
 from wm_monitor.agent.checkpoint import save_checkpoint
-from wm_monitor.observation import ActionScaling, ObservationLayout, default_layout
+from wm_monitor.task.observation import ActionScaling, ObservationLayout, default_layout
 
 CFG = preset("tiny")
 PROVENANCE = {"git_commit": "abc", "env_steps": 10, "updates": 2, "seed": 0, "wall_time_s": 1.5,

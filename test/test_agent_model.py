@@ -8,7 +8,7 @@ from wm_monitor.agent.actor_critic import actor_input, imagine
 from wm_monitor.agent.presets import ModelConfig
 from wm_monitor.agent.replay import ReplayBuffer
 from wm_monitor.agent.rssm import categorical_kl, sample_onehot
-from wm_monitor.observation import ActionScaling, default_layout
+from wm_monitor.task.observation import ActionScaling, default_layout
 
 CFG = preset("tiny")
 

@@ -8,9 +8,9 @@ import torch
 import yaml
 
 from wm_monitor.agent import load_agent
-from wm_monitor.evaluate_agent import evaluate
-from wm_monitor.flight_env import FlightEnv
-from wm_monitor.train import REPO_ROOT, TrainConfig, load_config, main, train
+from wm_monitor.evaluation.evaluate_agent import evaluate
+from wm_monitor.task.flight_env import FlightEnv
+from wm_monitor.tools.train import REPO_ROOT, TrainConfig, load_config, main, train
 
 TINY = REPO_ROOT / "config" / "train_tiny.yaml"
 

@@ -5,11 +5,11 @@ import os
 import numpy as np
 import pytest
 
-from wm_monitor.baselines import (AttitudeLimitDetector, BaselineConfig, EarlyScoreDetector, LinearDynamicsModel,
+from wm_monitor.monitor.baselines import (AttitudeLimitDetector, BaselineConfig, EarlyScoreDetector, LinearDynamicsModel,
                                   LinearModelDetector, PaperHorizonDetector, StepInput, baseline_config_from_dict,
                                   load_baseline_config, one_step_detector, roll_pitch, run_detector)
-from wm_monitor.calibration import CalibrationConfig, calibrate_thresholds
-from wm_monitor.error_tracker import Decision, DecisionConfig, TrackerConfig
+from wm_monitor.monitor.calibration import CalibrationConfig, calibrate_thresholds
+from wm_monitor.monitor.error_tracker import Decision, DecisionConfig, TrackerConfig
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 N = 4

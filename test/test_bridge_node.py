@@ -14,8 +14,9 @@ from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool
 
 from sim_bridge.quadcopter import QuadcopterSim, SimConfig
-from wm_monitor import ros_common as rc
-from wm_monitor.launching import find_executable, start_node
+from wm_monitor.ros import conversions as rc
+from wm_monitor.ros import topics as rt
+from wm_monitor.tools.launching import find_executable, start_node
 
 STARTUP_S = 20.0  # node start (python imports, pybullet) on a loaded 2-core machine
 STEPS = 30
@@ -41,13 +42,13 @@ class Driver:
         self.bridge_diag: List[dict] = []
         self.policy: Optional[Callable[[Odometry], Optional[np.ndarray]]] = None
         n = self.node
-        self.command_pub = n.create_publisher(rc.TwistStamped, rc.COMMAND_TOPIC, rc.STREAM_QOS)
-        self.stop_pub = n.create_publisher(Bool, rc.EMERGENCY_STOP_TOPIC, rc.EMERGENCY_STOP_QOS)
-        n.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_QOS)
-        n.create_subscription(Imu, rc.IMU_TOPIC, self.imu.append, rc.STATE_QOS)
-        n.create_subscription(DiagnosticArray, rc.FAULT_STATE_TOPIC, self.faults.append, rc.STATE_QOS)
-        n.create_subscription(Bool, rc.LANDED_TOPIC, lambda m: self.landed.append(m.data), rc.LATCHED_QOS)
-        n.create_subscription(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, self._on_diag, rc.DIAGNOSTICS_QOS)
+        self.command_pub = n.create_publisher(rc.TwistStamped, rt.COMMAND_TOPIC, rt.STREAM_QOS)
+        self.stop_pub = n.create_publisher(Bool, rt.EMERGENCY_STOP_TOPIC, rt.EMERGENCY_STOP_QOS)
+        n.create_subscription(Odometry, rt.ODOM_TOPIC, self._on_odom, rt.STATE_QOS)
+        n.create_subscription(Imu, rt.IMU_TOPIC, self.imu.append, rt.STATE_QOS)
+        n.create_subscription(DiagnosticArray, rt.FAULT_STATE_TOPIC, self.faults.append, rt.STATE_QOS)
+        n.create_subscription(Bool, rt.LANDED_TOPIC, lambda m: self.landed.append(m.data), rt.LATCHED_QOS)
+        n.create_subscription(DiagnosticArray, rt.DIAGNOSTICS_TOPIC, self._on_diag, rt.DIAGNOSTICS_QOS)
 
     def _on_odom(self, msg: Odometry) -> None:
         self.odom.append(msg)
@@ -227,7 +228,7 @@ def test_lock_step_waits_for_the_prediction_when_syncing(ros_env, driver):
     the same stamp does; a missing prediction ends in a counted sync timeout, not a frozen sim."""
     from trajectory_msgs.msg import JointTrajectory
 
-    prediction_pub = driver.node.create_publisher(JointTrajectory, rc.PREDICTION_TOPIC, rc.STREAM_QOS)
+    prediction_pub = driver.node.create_publisher(JointTrajectory, rt.PREDICTION_TOPIC, rt.STREAM_QOS)
     with QuadcopterSim(SimConfig(seed=0)) as sim:
         hover = np.array([0.0, 0.0, 0.0, sim.hover_thrust])
     predict = {"on": False}
@@ -241,7 +242,7 @@ def test_lock_step_waits_for_the_prediction_when_syncing(ros_env, driver):
         return None
 
     driver.policy = policy
-    proc = bridge(ros_env, command_timeout_s=2.0, sync_prediction_topic=rc.PREDICTION_TOPIC)
+    proc = bridge(ros_env, command_timeout_s=2.0, sync_prediction_topic=rt.PREDICTION_TOPIC)
     try:
         driver.spin_until(lambda: len(driver.odom) >= 1, STARTUP_S, "the first state")
         driver.spin_for(1.0)  # commands answered, no prediction: still the first state
@@ -265,7 +266,7 @@ def test_start_gate_holds_the_first_state_until_enough_subscribers(ros_env, driv
         driver.spin_for(1.5)
         assert driver.odom == []
         late = Node("late_listener", context=rclpy_context)
-        late.create_subscription(Odometry, rc.ODOM_TOPIC, lambda m: None, rc.STATE_QOS)
+        late.create_subscription(Odometry, rt.ODOM_TOPIC, lambda m: None, rt.STATE_QOS)
         driver.executor.add_node(late)
         driver.spin_until(lambda: len(driver.odom) >= 1, 10.0, "the first state after the gate opened")
         late.destroy_node()

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from headless_helpers import FLIGHT_S, hovering_checkpoint, tiny_suite
-from wm_monitor import calibrate
-from wm_monitor.calibration import Calibration, load_monitor_params
-from wm_monitor.detection_suite import DetectorCalibration, SuiteError, load_suite
-from wm_monitor.error_tracker import score_error_trace
+from wm_monitor.tools import calibrate
+from wm_monitor.monitor.calibration import Calibration, load_monitor_params
+from wm_monitor.evaluation.detection_suite import DetectorCalibration, SuiteError, load_suite
+from wm_monitor.monitor.error_tracker import score_error_trace
 
 
 @pytest.fixture(scope="module")

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import yaml
 
-from wm_monitor.calibration import (Calibration, CalibrationConfig, CalibrationError, calibrate_from_traces,
+from wm_monitor.monitor.calibration import (Calibration, CalibrationConfig, CalibrationError, calibrate_from_traces,
                                     calibrate_thresholds, false_trip_stats, fit_normaliser, load_monitor_params,
                                     persistent_peak, poisson_upper_bound, tail_threshold)
-from wm_monitor.error_tracker import Decision, TrackerConfig, smooth_trace
+from wm_monitor.monitor.error_tracker import Decision, TrackerConfig, smooth_trace
 
 HZ = 30.0
 NAMES = ("a", "b")
@@ -54,7 +54,7 @@ def test_persistent_peak_and_first_trip_with_unjudged_steps():
     assert st.tripped_flights == 1 and st.trip_steps == (4,)
     assert st.exposure_hours == pytest.approx(5 / 3600)  # counted up to and including the trip step
     # Same rule as the online Decision.
-    from wm_monitor.error_tracker import DecisionConfig
+    from wm_monitor.monitor.error_tracker import DecisionConfig
     d = Decision(DecisionConfig(3.9, 3.9, persistence_steps=3))
     trips = [d.update(None if np.isnan(v) else float(v), now=float(k), step=k).tripped for k, v in enumerate(s)]
     assert trips.index(True) == 4

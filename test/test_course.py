@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from wm_monitor.course import (
+from wm_monitor.task.course import (
     CourseConfig,
     SquareCourse,
     TerminationReason,

@@ -10,11 +10,12 @@ import yaml
 
 from headless_helpers import hovering_checkpoint, tiny_suite
 from sim_bridge.faults import Fault
-from wm_monitor import calibrate, detection_benchmark as db
-from wm_monitor.detection_metrics import auroc
-from wm_monitor.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, SuiteError, load_suite,
+from wm_monitor.tools import calibrate
+from wm_monitor.evaluation import detection_benchmark as db
+from wm_monitor.evaluation.detection_metrics import auroc
+from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, SuiteError, load_suite,
                                         suite_from_dict)
-from wm_monitor.error_tracker import DecisionConfig
+from wm_monitor.monitor.error_tracker import DecisionConfig
 
 SIM_FAULT_TYPES = set(Fault._registry)  # every fault type the sim registers
 

@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from wm_monitor.detection_metrics import (FlightTrace, alarm_onsets, auroc, auroc_from_traces, delay_stats,
+from wm_monitor.evaluation.detection_metrics import (FlightTrace, alarm_onsets, auroc, auroc_from_traces, delay_stats,
                                           WeightedAuroc, evaluate_flight, group_errors, group_rise,
                                           paired_bootstrap_auroc, summarise)
 

@@ -30,10 +30,11 @@ from std_msgs.msg import Bool, Float32
 
 from sim_bridge.faults import FaultSchedule
 from sim_bridge.quadcopter import SimConfig
-from wm_monitor import monitor_node as mn
-from wm_monitor.calibration import load_monitor_params
-from wm_monitor import ros_common as rc
-from wm_monitor.launching import NodeProcess, start_node
+from wm_monitor.ros import monitor_node as mn
+from wm_monitor.monitor.calibration import load_monitor_params
+from wm_monitor.ros import conversions as rc
+from wm_monitor.ros import topics as rt
+from wm_monitor.tools.launching import NodeProcess, start_node
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
@@ -71,13 +72,13 @@ class Watcher:
         self.scores: List[float] = []
         self.diag: Dict[str, str] = {}
         n = self.node
-        n.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STREAM_QOS)
-        n.create_subscription(Bool, rc.EMERGENCY_STOP_TOPIC, lambda m: self.stops.append(m.data),
-                              rc.EMERGENCY_STOP_QOS)
+        n.create_subscription(Odometry, rt.ODOM_TOPIC, self._on_odom, rt.STREAM_QOS)
+        n.create_subscription(Bool, rt.EMERGENCY_STOP_TOPIC, lambda m: self.stops.append(m.data),
+                              rt.EMERGENCY_STOP_QOS)
         # Backlog queues: this process is busy too; a stream reader that falls behind must not lose.
-        self.score_sub = n.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC,
-                                               lambda m: self.scores.append(m.data), rc.STREAM_BACKLOG_QOS)
-        n.create_subscription(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, self._on_diag, rc.DIAGNOSTICS_QOS)
+        self.score_sub = n.create_subscription(Float32, rt.ANOMALY_SCORE_TOPIC,
+                                               lambda m: self.scores.append(m.data), rt.STREAM_BACKLOG_QOS)
+        n.create_subscription(DiagnosticArray, rt.DIAGNOSTICS_TOPIC, self._on_diag, rt.DIAGNOSTICS_QOS)
 
     def _on_odom(self, msg: Odometry) -> None:
         self.last_stamp_s = max(self.last_stamp_s, rc.stamp_to_seconds(msg.header.stamp))
@@ -133,7 +134,7 @@ def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_
         watcher.spin_until(lambda: watcher.score_sub.get_publisher_count() > 0, STARTUP_S,
                            "the monitor's /anomaly_score publisher", procs)
         bridge = {"fault_schedule_file": str(faults) if faults else "", "lock_step": True, "seed": held_out_seed(),
-                  "sync_prediction_topic": rc.PREDICTION_TOPIC, "max_steps": int(round(seconds * CONTROL_HZ)),
+                  "sync_prediction_topic": rt.PREDICTION_TOPIC, "max_steps": int(round(seconds * CONTROL_HZ)),
                   # Lock-step waits this long (wall) for a command or prediction before a fallback; on a
                   # loaded 2-core machine a node can stall for over the default 0.5 s, and a hover
                   # fallback changes the flight. The test is about the monitor, not the fallback.

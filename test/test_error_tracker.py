@@ -4,7 +4,7 @@ import math
 import numpy as np
 import pytest
 
-from wm_monitor.error_tracker import (Decision, DecisionConfig, ErrorTracker, ExponentialSmoother,
+from wm_monitor.monitor.error_tracker import (Decision, DecisionConfig, ErrorTracker, ExponentialSmoother,
                                       MonitorState, Normaliser, TrackerConfig, early_score,
                                       score_error_trace, smooth_trace)
 

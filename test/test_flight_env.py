@@ -2,8 +2,8 @@
 import numpy as np
 import pytest
 
-from wm_monitor.flight_env import FlightEnv, rollout
-from wm_monitor.scripted_controller import make_controller
+from wm_monitor.task.flight_env import FlightEnv, rollout
+from wm_monitor.task.scripted_controller import make_controller
 
 
 @pytest.fixture(scope="module")

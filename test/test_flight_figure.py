@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from wm_monitor.flight_figure import FlightTrace, aligned_predictions, draw_flight_figure
+from wm_monitor.evaluation.flight_figure import FlightTrace, aligned_predictions, draw_flight_figure
 
 
 def test_aligned_predictions_pick_the_step_horizon_ahead():

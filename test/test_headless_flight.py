@@ -10,10 +10,10 @@ import pytest
 from headless_helpers import hovering_checkpoint
 from sim_bridge.faults import FaultSchedule
 from wm_monitor.agent.agent import load_agent
-from wm_monitor.baselines import LinearDynamicsModel
-from wm_monitor.error_tracker import DecisionConfig, TrackerConfig
-from wm_monitor.flight_env import FlightEnv
-from wm_monitor.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, DetectorBank, FlightJob,
+from wm_monitor.monitor.baselines import LinearDynamicsModel
+from wm_monitor.monitor.error_tracker import DecisionConfig, TrackerConfig
+from wm_monitor.task.flight_env import FlightEnv
+from wm_monitor.evaluation.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, DetectorBank, FlightJob,
                                         WorkerSetup, fly, monitored_group_columns, monitored_variables,
                                         run_flights)
 

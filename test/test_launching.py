@@ -6,7 +6,7 @@ import pytest
 import yaml
 from ament_index_python.packages import get_package_prefix
 
-from wm_monitor.launching import LaunchError, NodeProcess, find_executable, list_executables, start_node
+from wm_monitor.tools.launching import LaunchError, NodeProcess, find_executable, list_executables, start_node
 
 PRINT_ARGV = "import sys, os; print(sys.argv[1:]); print('DOMAIN', os.environ['ROS_DOMAIN_ID'])"
 IGNORE_SIGINT = ("import signal, time; signal.signal(signal.SIGINT, signal.SIG_IGN); "
@@ -84,7 +84,7 @@ def test_shipped_params_file_matches_the_declared_defaults(built_workspace):
 
     from sim_bridge.quadcopter import SimConfig
     from sim_bridge.stepping import BridgeConfig
-    from wm_monitor.ros_common import StateCovariance
+    from wm_monitor.ros.conversions import StateCovariance
 
     def flat(d, prefix=""):
         out = {}

@@ -25,12 +25,13 @@ from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from sim_bridge.quadcopter import SimConfig
-from wm_monitor import monitor_node as mn
-from wm_monitor import ros_common as rc
-from wm_monitor.calibration import Calibration
-from wm_monitor.error_tracker import Normaliser
-from wm_monitor.launching import start_node
-from wm_monitor.observation import ObservationLayout
+from wm_monitor.ros import monitor_node as mn
+from wm_monitor.ros import conversions as rc
+from wm_monitor.ros import topics as rt
+from wm_monitor.monitor.calibration import Calibration
+from wm_monitor.monitor.error_tracker import Normaliser
+from wm_monitor.tools.launching import start_node
+from wm_monitor.task.observation import ObservationLayout
 
 REPO = Path(__file__).resolve().parents[1]
 STARTUP_S = 30.0  # python imports on a loaded 2-core machine
@@ -110,21 +111,21 @@ class FakeFlight:
         self.node = Node("monitor_test_flight", context=context)
         self.executor.add_node(self.node)
         n = self.node
-        self.clock_pub = n.create_publisher(ClockMsg, rc.CLOCK_TOPIC, rc.CLOCK_QOS)
-        self.odom_pub = n.create_publisher(rc.Odometry, rc.ODOM_TOPIC, rc.STATE_QOS)
-        self.imu_pub = n.create_publisher(Imu, rc.IMU_TOPIC, rc.STATE_QOS)
-        self.pred_pub = n.create_publisher(JointTrajectory, rc.PREDICTION_TOPIC, rc.STREAM_QOS)
-        self.task_pub = n.create_publisher(JointState, rc.TASK_STATE_TOPIC, rc.STREAM_QOS)
-        self.reset_client = n.create_client(Trigger, rc.MONITOR_RESET_SERVICE)
+        self.clock_pub = n.create_publisher(ClockMsg, rt.CLOCK_TOPIC, rt.CLOCK_QOS)
+        self.odom_pub = n.create_publisher(rc.Odometry, rt.ODOM_TOPIC, rt.STATE_QOS)
+        self.imu_pub = n.create_publisher(Imu, rt.IMU_TOPIC, rt.STATE_QOS)
+        self.pred_pub = n.create_publisher(JointTrajectory, rt.PREDICTION_TOPIC, rt.STREAM_QOS)
+        self.task_pub = n.create_publisher(JointState, rt.TASK_STATE_TOPIC, rt.STREAM_QOS)
+        self.reset_client = n.create_client(Trigger, rt.MONITOR_RESET_SERVICE)
         self.diagnostics: List[DiagnosticStatus] = []
         self.errors: List[JointState] = []
-        n.create_subscription(DiagnosticArray, rc.DIAGNOSTICS_TOPIC, self._on_diag, rc.DIAGNOSTICS_QOS)
-        n.create_subscription(JointState, rc.MONITOR_ERRORS_TOPIC, self.errors.append, rc.STREAM_QOS)
+        n.create_subscription(DiagnosticArray, rt.DIAGNOSTICS_TOPIC, self._on_diag, rt.DIAGNOSTICS_QOS)
+        n.create_subscription(JointState, rt.MONITOR_ERRORS_TOPIC, self.errors.append, rt.STREAM_QOS)
         # `ros2 topic echo /anomaly_score`: its own node, default QoS (reliable, volatile, depth 10).
         self.echo = Node("monitor_test_echo", context=context)
         self.executor.add_node(self.echo)
         self.scores: List[float] = []
-        self.echo.create_subscription(Float32, rc.ANOMALY_SCORE_TOPIC, lambda m: self.scores.append(m.data), 10)
+        self.echo.create_subscription(Float32, rt.ANOMALY_SCORE_TOPIC, lambda m: self.scores.append(m.data), 10)
         self.handlers: List[Node] = []
         self.step = 0
 
@@ -135,8 +136,8 @@ class FakeFlight:
         """A new e-stop handler node (latched QoS, as handlers must use); returns what it receives."""
         received: List[bool] = []
         node = Node(name, context=self.context)
-        node.create_subscription(Bool, rc.EMERGENCY_STOP_TOPIC, lambda m: received.append(m.data),
-                                 rc.EMERGENCY_STOP_QOS)
+        node.create_subscription(Bool, rt.EMERGENCY_STOP_TOPIC, lambda m: received.append(m.data),
+                                 rt.EMERGENCY_STOP_QOS)
         self.executor.add_node(node)
         self.handlers.append(node)
         return received

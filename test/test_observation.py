@@ -4,8 +4,8 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from wm_monitor.course import SquareCourse
-from wm_monitor.observation import ActionScaling, LayoutError, ObservationLayout, SCHEMA_VERSION
+from wm_monitor.task.course import SquareCourse
+from wm_monitor.task.observation import ActionScaling, LayoutError, ObservationLayout, SCHEMA_VERSION
 
 
 def _state(**over):

@@ -9,10 +9,10 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
-from wm_monitor import ros_common as rc
-from wm_monitor.observation import ObservationLayout
-from wm_monitor.plot_flight import BagError, flight_trace, load_flight, main
-from wm_monitor.recording import McapRecorder
+from wm_monitor.ros import conversions as rc
+from wm_monitor.task.observation import ObservationLayout
+from wm_monitor.tools.plot_flight import BagError, flight_trace, load_flight, main
+from wm_monitor.ros.mcap_writer import McapRecorder
 
 HZ = 30.0
 N = 4

@@ -17,11 +17,13 @@ from sensor_msgs.msg import Imu, JointState
 from std_msgs.msg import Bool
 
 from sim_bridge.quadcopter import SimConfig
-from wm_monitor import ros_common as rc
+from wm_monitor.ros import conversions as rc
+from wm_monitor.ros import topics as rt
 from wm_monitor.agent import Agent, load_agent, preset
-from wm_monitor.launching import start_node
-from wm_monitor.node_runtime import PolicyRuntime, default_model_path
-from wm_monitor.observation import ActionScaling, default_layout
+from wm_monitor.tools.launching import start_node
+from wm_monitor.common.paths import default_model_path
+from wm_monitor.runtime.policy import PolicyRuntime
+from wm_monitor.task.observation import ActionScaling, default_layout
 from policy_node.policy_node import TASK_STATE_NAMES
 
 STARTUP_S = 25.0  # python + torch imports and model warm-up on a loaded 2-core machine
@@ -44,18 +46,18 @@ class Listener:
         self.tasks: List[JointState] = []
         n = self.node
         # Backlog queues: this Python listener may lag behind the nodes on a busy machine.
-        n.create_subscription(Odometry, rc.ODOM_TOPIC, self._on_odom, rc.STATE_BACKLOG_QOS)
-        n.create_subscription(Imu, rc.IMU_TOPIC, self._on_imu, rc.STATE_BACKLOG_QOS)
+        n.create_subscription(Odometry, rt.ODOM_TOPIC, self._on_odom, rt.STATE_BACKLOG_QOS)
+        n.create_subscription(Imu, rt.IMU_TOPIC, self._on_imu, rt.STATE_BACKLOG_QOS)
         # Relay: states forwarded to RELAY_* topics once ``open_relay`` is called, so a remapped
         # policy only starts answering (and the lock-step flight only starts) once we hear it.
         self.relay_open = False
-        self._relay_odom = n.create_publisher(Odometry, RELAY_ODOM, rc.STATE_QOS)
-        self._relay_imu = n.create_publisher(Imu, RELAY_IMU, rc.STATE_QOS)
-        n.create_subscription(TwistStamped, rc.COMMAND_TOPIC, self.commands.append,
-                              rc.STREAM_BACKLOG_QOS)
-        n.create_subscription(JointState, rc.TASK_STATE_TOPIC, self.tasks.append,
-                              rc.STREAM_BACKLOG_QOS)
-        self.stop_pub = n.create_publisher(Bool, rc.EMERGENCY_STOP_TOPIC, rc.EMERGENCY_STOP_QOS)
+        self._relay_odom = n.create_publisher(Odometry, RELAY_ODOM, rt.STATE_QOS)
+        self._relay_imu = n.create_publisher(Imu, RELAY_IMU, rt.STATE_QOS)
+        n.create_subscription(TwistStamped, rt.COMMAND_TOPIC, self.commands.append,
+                              rt.STREAM_BACKLOG_QOS)
+        n.create_subscription(JointState, rt.TASK_STATE_TOPIC, self.tasks.append,
+                              rt.STREAM_BACKLOG_QOS)
+        self.stop_pub = n.create_publisher(Bool, rt.EMERGENCY_STOP_TOPIC, rt.EMERGENCY_STOP_QOS)
 
     def _on_odom(self, msg: Odometry) -> None:
         self.odom.append(msg)
@@ -151,10 +153,10 @@ def relayed_flight(ros_env, listener, policy_params, bridge_params, params_files
     loses nothing: the flight begins when the relay opens, after everyone has matched."""
     policy = start_node("policy", env=ros_env, params_files=params_files,
                         parameters={"use_sim_time": True, **policy_params},
-                        remappings={rc.ODOM_TOPIC: RELAY_ODOM, rc.IMU_TOPIC: RELAY_IMU})
+                        remappings={rt.ODOM_TOPIC: RELAY_ODOM, rt.IMU_TOPIC: RELAY_IMU})
     bridge = start_node("sim_bridge", env=ros_env, parameters=bridge_params)
     try:
-        listener.wait_for_publishers(policy, (rc.COMMAND_TOPIC, rc.TASK_STATE_TOPIC))
+        listener.wait_for_publishers(policy, (rt.COMMAND_TOPIC, rt.TASK_STATE_TOPIC))
         listener.spin_until(lambda: listener.odom and listener.imu, STARTUP_S, "the bridge's first state")
         listener.open_relay()
     except BaseException:

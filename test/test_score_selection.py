@@ -5,7 +5,7 @@ import math
 import pytest
 
 from headless_helpers import hovering_checkpoint, tiny_suite
-from wm_monitor import score_selection
+from wm_monitor.evaluation import score_selection
 
 
 def test_selection_scores_every_candidate_and_applies_the_rule(tmp_path):

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from wm_monitor.course import SquareCourse
-from wm_monitor.observation import ActionScaling, ObservationLayout
-from wm_monitor.scripted_controller import ControllerParams, ScriptedController, evaluate_completion
+from wm_monitor.task.course import SquareCourse
+from wm_monitor.task.observation import ActionScaling, ObservationLayout
+from wm_monitor.task.scripted_controller import ControllerParams, ScriptedController, evaluate_completion
 
 LAYOUT = ObservationLayout()
 SCALING = ActionScaling(max_body_rate=math.pi)

@@ -14,11 +14,12 @@ from sensor_msgs.msg import Imu
 from trajectory_msgs.msg import JointTrajectory
 
 from sim_bridge.quadcopter import SimConfig
-from wm_monitor import ros_common as rc
+from wm_monitor.ros import conversions as rc
+from wm_monitor.ros import topics as rt
 from wm_monitor.agent import Agent, load_agent, preset
-from wm_monitor.launching import start_node
-from wm_monitor.node_runtime import WorldModelRuntime
-from wm_monitor.observation import ActionScaling, default_layout
+from wm_monitor.tools.launching import start_node
+from wm_monitor.runtime.world_model import WorldModelRuntime
+from wm_monitor.task.observation import ActionScaling, default_layout
 
 from test_policy_node import FLIGHT_MODEL_ENV, STARTUP_S, Listener, flight_model, ns
 
@@ -39,9 +40,9 @@ class PredictionListener(Listener):
         super().__init__(context)
         self.predictions: List[JointTrajectory] = []
         self.paths: List[PathMsg] = []
-        deep = rc.STREAM_BACKLOG_QOS
-        self.node.create_subscription(JointTrajectory, rc.PREDICTION_TOPIC, self.predictions.append, deep)
-        self.node.create_subscription(PathMsg, rc.PREDICTED_PATH_TOPIC, self.paths.append, deep)
+        deep = rt.STREAM_BACKLOG_QOS
+        self.node.create_subscription(JointTrajectory, rt.PREDICTION_TOPIC, self.predictions.append, deep)
+        self.node.create_subscription(PathMsg, rt.PREDICTED_PATH_TOPIC, self.paths.append, deep)
 
     def counts(self) -> dict:
         return {**super().counts(), "predictions": len(self.predictions), "paths": len(self.paths)}
@@ -68,7 +69,7 @@ def fly(ros_env, listener, model: str, steps: int, wm_params: Dict, bridge_param
     wm = start_node("world_model", env=ros_env, parameters={**common, **wm_params}, params_files=params_files[1:])
     procs = [wm]
     try:
-        listener.wait_for_publishers(wm, (rc.PREDICTION_TOPIC, rc.PREDICTED_PATH_TOPIC))
+        listener.wait_for_publishers(wm, (rt.PREDICTION_TOPIC, rt.PREDICTED_PATH_TOPIC))
         procs.append(start_node("sim_bridge", env=ros_env, parameters={"max_steps": steps, **bridge_params}))
         wm.wait_for_log("first state at 0.000 s", STARTUP_S)
         policy = start_node("policy", env=ros_env, parameters=common, params_files=params_files[:1])
@@ -194,7 +195,7 @@ def test_bad_horizon_parameter_exits_naming_it(ros_env, tiny_checkpoint):
 def test_non_finite_state_is_skipped_with_a_warning_and_no_nan_published(ros_env, listener, tiny_checkpoint):
     """This test plays bridge and policy itself: states of a pure-sim flight and their commands,
     one state with a NaN in the IMU."""
-    from wm_monitor.flight_env import FlightEnv
+    from wm_monitor.task.flight_env import FlightEnv
 
     steps, bad_step = 12, 5
     env = FlightEnv()
@@ -209,12 +210,12 @@ def test_non_finite_state_is_skipped_with_a_warning_and_no_nan_published(ros_env
         env.close()
     wm = start_node("world_model", env=ros_env, parameters={"model_path": str(tiny_checkpoint), "horizon": 4})
     node = listener.node
-    odom_pub = node.create_publisher(Odometry, rc.ODOM_TOPIC, rc.STATE_QOS)
-    imu_pub = node.create_publisher(Imu, rc.IMU_TOPIC, rc.STATE_QOS)
-    command_pub = node.create_publisher(TwistStamped, rc.COMMAND_TOPIC, rc.STREAM_QOS)
+    odom_pub = node.create_publisher(Odometry, rt.ODOM_TOPIC, rt.STATE_QOS)
+    imu_pub = node.create_publisher(Imu, rt.IMU_TOPIC, rt.STATE_QOS)
+    command_pub = node.create_publisher(TwistStamped, rt.COMMAND_TOPIC, rt.STREAM_QOS)
     try:
-        listener.wait_for_publishers(wm, (rc.PREDICTION_TOPIC,))
-        listener.spin_until(lambda: node.count_subscribers(rc.COMMAND_TOPIC) > 0, STARTUP_S, "world model subscribed")
+        listener.wait_for_publishers(wm, (rt.PREDICTION_TOPIC,))
+        listener.spin_until(lambda: node.count_subscribers(rt.COMMAND_TOPIC) > 0, STARTUP_S, "world model subscribed")
         for k, state in enumerate(states):
             stamp = rc.stamp_from_nanoseconds(k * DT_NS)
             imu = rc.state_to_imu(state, stamp)

@@ -36,7 +36,7 @@ from wm_monitor.agent.checkpoint import (FORMAT, SCHEMA_VERSION, CheckpointError
 from wm_monitor.agent.fast_rollout import InferenceKernel, weight_tensors, weights_version
 from wm_monitor.agent.presets import ModelConfig
 from wm_monitor.agent.rssm import WorldModel
-from wm_monitor.observation import ACTION_SIZE, ActionScaling, LayoutError, ObservationLayout, finite_vector
+from wm_monitor.task.observation import ACTION_SIZE, ActionScaling, LayoutError, ObservationLayout, finite_vector
 
 DEFAULT_HORIZON = 16
 # encoder input / decoder target: symlog((x - obs_mean) / obs_std), statistics in the weights
@@ -220,7 +220,7 @@ def load_agent(path: str | os.PathLike, expected_layout: Optional[ObservationLay
     threads (1 by default: the nodes share a small CPU); None leaves the settings alone. ``warm_up``
     runs the inference path a few times so that the first control step is not slow.
     """
-    from wm_monitor.observation import default_layout
+    from wm_monitor.task.observation import default_layout
 
     if threads is not None:
         torch.set_num_threads(threads)

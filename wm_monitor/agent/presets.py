@@ -9,7 +9,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Mapping
 
-from wm_monitor.strict_config import strict_dataclass
+from wm_monitor.common.strict_config import strict_dataclass
 
 
 @dataclass(frozen=True)

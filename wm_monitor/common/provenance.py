@@ -1,0 +1,23 @@
+"""Where a result came from: the commit of the source tree (one helper for every tool)."""
+from __future__ import annotations
+
+import subprocess
+from typing import Sequence
+
+from wm_monitor.common.paths import REPO_ROOT
+
+GIT_TIMEOUT_S = 10.0
+
+
+def git_commit(paths: Sequence[str] = ()) -> str:
+    """HEAD of the repository, + '-dirty' when tracked files (under ``paths``, default all)
+    differ from it; 'unknown' outside a git checkout."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO_ROOT, capture_output=True, text=True,
+                              timeout=GIT_TIMEOUT_S, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *paths],
+                               cwd=REPO_ROOT, capture_output=True, text=True, timeout=GIT_TIMEOUT_S,
+                               check=True).stdout.strip()
+        return head + ("-dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"

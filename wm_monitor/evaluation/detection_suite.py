@@ -1,0 +1,391 @@
+"""The detection suite file (config/detection_suite*.yaml) and the detector calibration file.
+
+A suite names the model, the monitor and baseline configs, the calibration flights (used by
+``calibrate``) and the scenarios (used by ``evaluate_detectors``)::
+
+    suite:        {name, model, monitor_config, baselines_config, detector_calibration, grace_s,
+                   workers, figure_horizon}
+    calibration:  {seed_base, flights, holdout_seed_base, holdout_flights, episode_seconds,
+                   false_alarm_target_per_hour}
+    scenarios:    - {name, episodes, seed_base, episode_seconds}                       # nominal
+                  - {name, fault: {type: push, ...}, start, start_jitter_s, magnitude,  # faulty
+                     episodes, seed_base, episode_seconds}
+
+Episode k of a scenario has seed ``seed_base + k``; its fault starts at ``start + u * start_jitter_s``
+with u ~ U(0, 1) drawn from the seed (so faults hit the course at different phases, reproducibly).
+Seeds of the calibration flights, the held-out check and every scenario must not overlap
+(``SuiteError`` otherwise). Paths are relative to the repository root. Errors name the field.
+
+The detector calibration file (JSON, written by ``calibrate``) holds, per detector, the thresholds,
+persistence, score settings, normaliser and the evidence (calibration and held-out false trips),
+plus the fitted linear dynamics model.
+"""
+from __future__ import annotations
+
+import json
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+import yaml
+
+from sim_bridge.faults import FaultSchedule
+from wm_monitor.common.paths import REPO_ROOT, repo_path
+from wm_monitor.monitor.baselines import LinearDynamicsModel
+from wm_monitor.monitor.error_tracker import DecisionConfig, Normaliser
+
+DEFAULT_SUITE = REPO_ROOT / "config" / "detection_suite.yaml"
+QUICK_SUITE = REPO_ROOT / "config" / "detection_suite_quick.yaml"
+LONG_SUITE = REPO_ROOT / "config" / "detection_suite_long.yaml"
+DETECTOR_CALIBRATION_FORMAT = "wm_monitor.detector_calibration"
+DETECTOR_CALIBRATION_VERSION = 1
+# Stream id mixed into the seed for the fault-start jitter (independent of the sim's streams).
+_JITTER_STREAM = 7
+
+
+class SuiteError(ValueError):
+    """A suite file is invalid; the message names the file and the dotted field."""
+
+
+@dataclass(frozen=True)
+class SuiteSettings:
+    """``suite:`` section."""
+
+    name: str = "default"
+    model: str = "models/square_default.pt"
+    monitor_config: str = "config/monitor.yaml"
+    baselines_config: str = "config/baselines.yaml"
+    detector_calibration: str = "config/detector_calibration.json"
+    grace_s: float = 1.0          # a detection may come this long after a fault ended
+    workers: int = 2
+    figure_horizon: int = 16      # which prediction row the paper-style figures plot
+
+
+@dataclass(frozen=True)
+class CalibrationFlights:
+    """``calibration:`` section: nominal flights for calibrate, and held-out ones to check it."""
+
+    seed_base: int = 200_000
+    flights: int = 60
+    holdout_seed_base: int = 300_000
+    holdout_flights: int = 30
+    episode_seconds: float = 60.0
+    false_alarm_target_per_hour: float = 1.0
+
+    @property
+    def seeds(self) -> List[int]:
+        return [self.seed_base + k for k in range(self.flights)]
+
+    @property
+    def holdout_seeds(self) -> List[int]:
+        return [self.holdout_seed_base + k for k in range(self.holdout_flights)]
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """One scenario: a fault (None = nominal) flown ``episodes`` times."""
+
+    name: str
+    episodes: int
+    seed_base: int
+    episode_seconds: float
+    fault: Optional[Dict[str, Any]] = None
+    start: float = 0.0
+    start_jitter_s: float = 0.0
+    magnitude: str = ""
+
+    @property
+    def fault_type(self) -> str:
+        return "nominal" if self.fault is None else str(self.fault["type"])
+
+    @property
+    def seeds(self) -> List[int]:
+        return [self.seed_base + k for k in range(self.episodes)]
+
+    def faults_for(self, seed: int) -> Optional[Tuple[Dict[str, Any], ...]]:
+        """The fault list of the episode with ``seed`` (start jittered from the seed)."""
+        if self.fault is None:
+            return None
+        u = float(np.random.default_rng([int(seed), _JITTER_STREAM]).uniform()) if self.start_jitter_s > 0 else 0.0
+        entry = dict(self.fault)
+        entry["start"] = round(self.start + u * self.start_jitter_s, 6)
+        return (entry,)
+
+
+@dataclass(frozen=True)
+class Suite:
+    """A parsed suite file."""
+
+    settings: SuiteSettings
+    calibration: CalibrationFlights
+    scenarios: Tuple[Scenario, ...]
+    path: str = ""
+
+    @property
+    def nominal(self) -> List[Scenario]:
+        return [s for s in self.scenarios if s.fault is None]
+
+    @property
+    def faulty(self) -> List[Scenario]:
+        return [s for s in self.scenarios if s.fault is not None]
+
+    @property
+    def fault_types(self) -> List[str]:
+        """Fault types in first-appearance order."""
+        out: List[str] = []
+        for s in self.faulty:
+            if s.fault_type not in out:
+                out.append(s.fault_type)
+        return out
+
+    def nominal_hours(self) -> float:
+        return sum(s.episodes * s.episode_seconds for s in self.nominal) / 3600.0
+
+    def evaluation_seeds(self) -> List[int]:
+        return [seed for s in self.scenarios for seed in s.seeds]
+
+
+def _typed(section: Mapping[str, Any], where: str, cls: type) -> Any:
+    """Build dataclass ``cls`` from ``section``, rejecting unknown keys and wrong types."""
+    if not isinstance(section, Mapping):
+        raise SuiteError(f"{where} must be a mapping, got {type(section).__name__}")
+    defaults = cls()
+    known = set(defaults.__dataclass_fields__)
+    unknown = sorted(set(section) - known)
+    if unknown:
+        raise SuiteError(f"{where}: unknown key(s) {unknown}; known {sorted(known)}")
+    kwargs = {}
+    for key, value in section.items():
+        default = getattr(defaults, key)
+        label = f"{where}.{key}"
+        if isinstance(default, bool):
+            ok = isinstance(value, bool)
+        elif isinstance(default, int):
+            ok = isinstance(value, int) and not isinstance(value, bool)
+        elif isinstance(default, float):
+            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+            value = float(value) if ok else value
+        else:
+            ok = isinstance(value, str)
+        if not ok:
+            raise SuiteError(f"{label} must be of type {type(default).__name__}, got {value!r}")
+        kwargs[key] = value
+    return cls(**kwargs)
+
+
+def _scenario(raw: Any, k: int, default_seconds: float) -> Scenario:
+    where = f"scenarios[{k}]"
+    if not isinstance(raw, Mapping):
+        raise SuiteError(f"{where} must be a mapping")
+    allowed = {"name", "episodes", "seed_base", "episode_seconds", "fault", "start", "start_jitter_s", "magnitude"}
+    unknown = sorted(set(raw) - allowed)
+    if unknown:
+        raise SuiteError(f"{where}: unknown key(s) {unknown}; known {sorted(allowed)}")
+    for key in ("name", "episodes", "seed_base"):
+        if key not in raw:
+            raise SuiteError(f"{where}.{key} is required")
+    name = raw["name"]
+    if not isinstance(name, str) or not name:
+        raise SuiteError(f"{where}.name must be a non-empty string")
+    for key in ("episodes", "seed_base"):
+        v = raw[key]
+        if isinstance(v, bool) or not isinstance(v, int) or v < (1 if key == "episodes" else 0):
+            raise SuiteError(f"{where}.{key} must be an int >= {1 if key == 'episodes' else 0}, got {v!r}")
+    floats = {}
+    for key, default in (("episode_seconds", default_seconds), ("start", 0.0), ("start_jitter_s", 0.0)):
+        v = raw.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise SuiteError(f"{where}.{key} must be a finite number >= 0, got {v!r}")
+        floats[key] = float(v)
+    if floats["episode_seconds"] <= 0:
+        raise SuiteError(f"{where}.episode_seconds must be > 0")
+    fault = raw.get("fault")
+    if fault is not None:
+        if not isinstance(fault, Mapping):
+            raise SuiteError(f"{where}.fault must be a mapping (one fault as in config/faults/*.yaml)")
+        if "start" in fault or "end" in fault:
+            raise SuiteError(f"{where}.fault: give the start as {where}.start (and start_jitter_s) and the "
+                             f"length as fault.duration (no fault.start / fault.end)")
+        fault = dict(fault)
+        try:  # the sim's own parser: every fault field checked once, here
+            FaultSchedule.from_config([dict(fault, start=floats["start"])])
+        except ValueError as exc:
+            raise SuiteError(f"{where}.fault: {exc}") from None
+        latest = floats["start"] + floats["start_jitter_s"]
+        if latest >= floats["episode_seconds"]:
+            raise SuiteError(f"{where}: the fault may start at {latest} s, not before the episode ends "
+                             f"({floats['episode_seconds']} s)")
+    elif "start" in raw or "start_jitter_s" in raw:
+        raise SuiteError(f"{where}: start / start_jitter_s given without a fault")
+    magnitude = raw.get("magnitude", "")
+    if not isinstance(magnitude, str):
+        raise SuiteError(f"{where}.magnitude must be a string label")
+    return Scenario(name=name, episodes=raw["episodes"], seed_base=raw["seed_base"], fault=fault,
+                    magnitude=magnitude, **floats)
+
+
+def suite_from_dict(doc: Mapping[str, Any], path: str = "") -> Suite:
+    """Validate a suite document (see module docstring)."""
+    if not isinstance(doc, Mapping):
+        raise SuiteError("top level must be a mapping")
+    unknown = sorted(set(doc) - {"suite", "calibration", "scenarios"})
+    if unknown:
+        raise SuiteError(f"unknown top-level key(s) {unknown}")
+    settings = _typed(doc.get("suite", {}) or {}, "suite", SuiteSettings)
+    if settings.workers < 1:
+        raise SuiteError("suite.workers must be >= 1")
+    if not settings.grace_s >= 0:
+        raise SuiteError("suite.grace_s must be >= 0")
+    if settings.figure_horizon < 1:
+        raise SuiteError("suite.figure_horizon must be >= 1")
+    cal = _typed(doc.get("calibration", {}) or {}, "calibration", CalibrationFlights)
+    if cal.flights < 1 or cal.holdout_flights < 0 or cal.episode_seconds <= 0:
+        raise SuiteError("calibration: flights >= 1, holdout_flights >= 0 and episode_seconds > 0 are required")
+    if cal.false_alarm_target_per_hour < 0:
+        raise SuiteError("calibration.false_alarm_target_per_hour must be >= 0")
+    raw_scen = doc.get("scenarios", []) or []
+    if not isinstance(raw_scen, list):
+        raise SuiteError("scenarios must be a list")
+    scenarios = tuple(_scenario(r, k, cal.episode_seconds) for k, r in enumerate(raw_scen))
+    names = [s.name for s in scenarios]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise SuiteError(f"scenarios: duplicate name(s) {dup}")
+    # Seeds: calibration, held-out check and every scenario are disjoint sets.
+    owners: Dict[int, str] = {}
+    sets = [("calibration (seed_base)", cal.seeds), ("calibration (holdout_seed_base)", cal.holdout_seeds)]
+    sets += [(f"scenario {s.name!r}", s.seeds) for s in scenarios]
+    for label, seeds in sets:
+        for seed in seeds:
+            if seed in owners:
+                raise SuiteError(f"seed {seed} is used by {owners[seed]} and {label}: seed sets must be disjoint")
+            owners[seed] = label
+    return Suite(settings, cal, scenarios, str(path))
+
+
+def load_suite(path: str | os.PathLike) -> Suite:
+    """Read and validate a suite YAML file; SuiteError names the file and field."""
+    p = repo_path(path)
+    try:
+        with open(p, encoding="utf-8") as fh:
+            doc = yaml.safe_load(fh)
+    except OSError as exc:
+        raise SuiteError(f"cannot read {p}: {exc}") from None
+    except yaml.YAMLError as exc:
+        raise SuiteError(f"{p} is not valid YAML: {exc}") from None
+    try:
+        return suite_from_dict(doc, str(p))
+    except SuiteError as exc:
+        raise SuiteError(f"{p}: {exc}") from None
+
+
+# ====================================================================== detector calibration file
+@dataclass(frozen=True)
+class DetectorThresholds:
+    """One detector's calibrated decision and the evidence for it (one entry of the JSON file)."""
+
+    name: str
+    warn_threshold: float
+    error_threshold: float
+    persistence_steps: int
+    normaliser: Optional[Normaliser] = None
+    evidence: Dict[str, Any] = field(default_factory=dict)
+
+    def decision_config(self) -> DecisionConfig:
+        return DecisionConfig(warn_threshold=self.warn_threshold, error_threshold=self.error_threshold,
+                              persistence_steps=self.persistence_steps)
+
+    def to_dict(self) -> Dict[str, Any]:
+        d: Dict[str, Any] = {"warn_threshold": float(self.warn_threshold),
+                             "error_threshold": float(self.error_threshold),
+                             "persistence_steps": int(self.persistence_steps), "evidence": self.evidence}
+        if self.normaliser is not None:
+            nz = self.normaliser
+            d["normaliser"] = {"variables": list(nz.variables), "center": nz.center.tolist(),
+                               "scale": nz.scale.tolist()}
+        return d
+
+    @classmethod
+    def from_dict(cls, name: str, d: Mapping[str, Any], where: str) -> "DetectorThresholds":
+        try:
+            nz = d.get("normaliser")
+            normaliser = None if nz is None else Normaliser(tuple(nz["variables"]), np.asarray(nz["center"]),
+                                                            np.asarray(nz["scale"]))
+            out = cls(name, float(d["warn_threshold"]), float(d["error_threshold"]), int(d["persistence_steps"]),
+                      normaliser, dict(d.get("evidence", {})))
+            out.decision_config()
+            return out
+        except (KeyError, TypeError, ValueError) as exc:
+            raise SuiteError(f"{where}.detectors.{name}: {exc!r}") from None
+
+
+@dataclass(frozen=True)
+class DetectorCalibration:
+    """Contents of config/detector_calibration.json."""
+
+    detectors: Dict[str, DetectorThresholds]
+    linear_model: Optional[LinearDynamicsModel]
+    info: Dict[str, Any] = field(default_factory=dict)
+
+    def save(self, path: str | os.PathLike) -> Path:
+        p = repo_path(path)
+        doc = {"format": DETECTOR_CALIBRATION_FORMAT, "version": DETECTOR_CALIBRATION_VERSION,
+               "info": self.info, "detectors": {k: v.to_dict() for k, v in self.detectors.items()}}
+        if self.linear_model is not None:
+            lm = self.linear_model
+            doc["linear_model"] = {"A": lm.A.tolist(), "B": lm.B.tolist(), "c": lm.c.tolist()}
+        p.parent.mkdir(parents=True, exist_ok=True)
+        tmp = p.with_suffix(p.suffix + ".tmp")
+        tmp.write_text(json.dumps(doc, indent=1) + "\n", encoding="utf-8")
+        os.replace(tmp, p)
+        return p
+
+    @classmethod
+    def load(cls, path: str | os.PathLike) -> "DetectorCalibration":
+        p = repo_path(path)
+        try:
+            doc = json.loads(p.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise SuiteError(f"cannot read detector calibration {p}: {exc} (run `calibrate` first)") from None
+        except json.JSONDecodeError as exc:
+            raise SuiteError(f"{p} is not valid JSON: {exc}") from None
+        if doc.get("format") != DETECTOR_CALIBRATION_FORMAT or doc.get("version") != DETECTOR_CALIBRATION_VERSION:
+            raise SuiteError(f"{p}: format/version must be {DETECTOR_CALIBRATION_FORMAT!r} "
+                             f"{DETECTOR_CALIBRATION_VERSION}, got {doc.get('format')!r} {doc.get('version')!r}")
+        dets = {k: DetectorThresholds.from_dict(k, v, str(p)) for k, v in (doc.get("detectors") or {}).items()}
+        lm = None
+        if doc.get("linear_model") is not None:
+            try:
+                raw = doc["linear_model"]
+                lm = LinearDynamicsModel(np.asarray(raw["A"]), np.asarray(raw["B"]), np.asarray(raw["c"]))
+            except (KeyError, ValueError) as exc:
+                raise SuiteError(f"{p}.linear_model: {exc!r}") from None
+        return cls(dets, lm, dict(doc.get("info", {})))
+
+
+def jsonable(value: Any) -> Any:
+    """numpy scalars / arrays and non-finite floats -> plain JSON values (NaN, inf -> None)."""
+    if isinstance(value, dict):
+        return {str(k): jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    return value
+
+
+def scenario_jobs(scenarios: Sequence[Scenario]) -> List[Any]:
+    """FlightJobs of scenarios, longest flights first (better balance over workers)."""
+    from wm_monitor.evaluation.headless_flight import FlightJob
+
+    jobs = [FlightJob(s.name, k, seed, s.faults_for(seed), s.episode_seconds)
+            for s in scenarios for k, seed in enumerate(s.seeds)]
+    return sorted(jobs, key=lambda j: -j.episode_seconds)

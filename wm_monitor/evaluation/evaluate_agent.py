@@ -1,0 +1,190 @@
+"""``evaluate_agent``: completion rate of the learned policy and world-model accuracy.
+
+    evaluate_agent --model models/square_default.pt --episodes 20 --out runs/eval/square_default.json
+
+Each episode (nominal, no faults, seeds ``seed_base + i``, disjoint from the training and
+validation seeds of ``train``) is flown by the learned actor exactly as deployed: the stateful
+filter and the deterministic actor. Success: every corner within the reach radius, in order, and no
+termination (crash, out of bounds, tilt) over the whole episode.
+
+World-model accuracy on the same episodes, open loop: from every base step t the model imagines
+x̂_{t+1..t+n} with the actor choosing the actions (``Agent.imagine_batch``, no observation after t),
+and the prediction is compared with what then happened:
+
+    mae[k][var]  = mean_t |x̂_{t+k} - x_{t+k}|                        (horizons k, e.g. 1, 4, 16)
+    eq1[var]     = mean_t (1/n) sum_{i=1..n} |x̂_{t+i} - x_{t+i}|     (paper eq. 1 per variable)
+    eq1_mean     = mean over the monitored variables of eq1           (the paper's e_obs, averaged)
+    eq2_mean     = mean_t (1/n) sum_i |r̂_{t+i} - r_{t+i}|              (paper eq. 2)
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+from typing import Any, Callable, Dict, List, Optional, Sequence
+
+import numpy as np
+import torch
+
+from wm_monitor.common.paths import REPO_ROOT, SHIPPED_MODEL
+
+from wm_monitor.agent.agent import Agent, load_agent
+
+EVAL_SEED_BASE = 100_000  # = train.EVAL_SEED_BASE; kept here too so this command needs no trainer
+DEFAULT_HORIZONS = (1, 4, 16)
+DEFAULT_N = 16
+# starts imagined per batched call: bounds memory, one call per ~30 s of flight
+IMAGINE_CHUNK = 1024
+
+
+def fly_episode(agent: Agent, env: Any, seed: int) -> dict:
+    """One deterministic episode; returns observations, rewards, latents and the outcome."""
+    filt = agent.new_filter()
+    obs = env.reset(seed=seed)
+    obs_list, rewards, hs, zs = [obs], [0.0], [], []
+    terminated = truncated = False
+    info: dict = {"progress": {"corners_reached": 0, "completed_square": False},
+                  "termination_reason": None}
+    while not (terminated or truncated):
+        latent = filt.update(obs, env.last_action)
+        hs.append(latent.h[0])
+        zs.append(latent.z[0])
+        obs, reward, terminated, truncated, info = env.step(agent.act(latent))
+        obs_list.append(obs)
+        rewards.append(reward)
+    prog = info["progress"]
+    return {
+        "seed": int(seed),
+        "obs": np.asarray(obs_list, dtype=np.float64),  # (T + 1, O)
+        "reward": np.asarray(rewards, dtype=np.float64),  # (T + 1,), reward[t] on arriving at t
+        "h": torch.stack(hs), "z": torch.stack(zs),  # (T, ...) latent at obs 0..T-1
+        "completed": bool(prog["completed_square"]) and not terminated,
+        "corners": int(prog["corners_reached"]),
+        "termination": info["termination_reason"],
+        "steps": len(hs),
+    }
+
+
+def prediction_errors(agent: Agent, episode: dict, n: int) -> Optional[dict]:
+    """Absolute open-loop errors (B, n, O) and reward errors (B, n) for bases t = 0..T-n."""
+    steps = episode["steps"]
+    bases = steps - n + 1  # base t needs x_{t+n}, which exists for t + n <= T
+    if bases < 1:
+        return None
+    obs_err, rew_err = [], []
+    for lo in range(0, bases, IMAGINE_CHUNK):
+        hi = min(bases, lo + IMAGINE_CHUNK)
+        start_obs = torch.as_tensor(episode["obs"][lo:hi], dtype=torch.float32)
+        pred_obs, pred_rew, _ = agent.imagine_batch(episode["h"][lo:hi], episode["z"][lo:hi], n,
+                                                    start_obs=start_obs)
+        # pred_obs[i-1, k] predicts obs[lo + k + i]
+        idx = np.arange(lo, hi)[:, None] + np.arange(1, n + 1)[None, :]  # (K, n)
+        truth_obs = episode["obs"][idx]  # (K, n, O)
+        truth_rew = episode["reward"][idx]  # (K, n)
+        obs_err.append(np.abs(pred_obs.numpy().transpose(1, 0, 2) - truth_obs))
+        rew_err.append(np.abs(pred_rew.numpy().T - truth_rew))
+    return {"obs": np.concatenate(obs_err), "reward": np.concatenate(rew_err)}
+
+
+def evaluate(agent: Agent, make_env: Callable[[], Any], episodes: int, seed_base: int,
+             horizons: Sequence[int] = DEFAULT_HORIZONS, n: int = DEFAULT_N) -> dict:
+    """Completion rate and world-model accuracy over ``episodes`` seeded episodes."""
+    if episodes < 1:
+        raise ValueError(f"episodes must be >= 1, got {episodes}")
+    bad = [k for k in horizons if not 1 <= k <= n]
+    if bad:
+        raise ValueError(f"horizons {bad} outside 1..n (n = {n})")
+    layout = agent.layout
+    names = list(layout.names)
+    monitored = layout.monitored_indices
+    env = make_env()
+    records: List[dict] = []
+    obs_errs: List[np.ndarray] = []
+    rew_errs: List[np.ndarray] = []
+    start = time.monotonic()
+    try:
+        for i in range(episodes):
+            ep = fly_episode(agent, env, seed_base + i)
+            records.append({k: ep[k] for k in ("seed", "completed", "corners", "termination",
+                                               "steps")})
+            errs = prediction_errors(agent, ep, n)
+            if errs is not None:
+                obs_errs.append(errs["obs"])
+                rew_errs.append(errs["reward"])
+    finally:
+        env.close()
+    result: Dict[str, Any] = {
+        "episodes": episodes, "seed_base": seed_base, "n": n,
+        "completion_rate": float(np.mean([r["completed"] for r in records])),
+        "mean_corners": float(np.mean([r["corners"] for r in records])),
+        "crash_rate": float(np.mean([r["termination"] is not None for r in records])),
+        "per_episode": records,
+        "monitored": [names[i] for i in monitored],
+    }
+    if obs_errs:
+        err = np.concatenate(obs_errs)  # (B, n, O) over all bases of all episodes
+        rew = np.concatenate(rew_errs)  # (B, n)
+        result["bases"] = int(err.shape[0])
+        result["mae"] = {str(k): dict(zip(names, err[:, k - 1].mean(0).round(6).tolist()))
+                         for k in horizons}
+        eq1 = err.mean(1).mean(0)  # (O,): eq. 1 per variable, averaged over base steps
+        result["eq1"] = dict(zip(names, eq1.round(6).tolist()))
+        result["eq1_mean"] = float(eq1[monitored].mean())
+        result["eq1_group"] = {g: float(eq1[layout.slice(g)].mean()) for g in layout.monitored}
+        result["eq2_mean"] = float(rew.mean())
+    result["wall_s"] = round(time.monotonic() - start, 1)
+    return result
+
+
+def format_report(result: dict) -> str:
+    """Human-readable summary of :func:`evaluate`'s result."""
+    lines = [f"completion rate {result['completion_rate']:.3f} over {result['episodes']} episodes "
+             f"(seeds {result['seed_base']}..{result['seed_base'] + result['episodes'] - 1}); "
+             f"mean corners {result['mean_corners']:.1f}; crash rate {result['crash_rate']:.3f}"]
+    if "mae" in result:
+        monitored = result["monitored"]
+        head = "variable".ljust(20) + "".join(f"MAE h={k}".rjust(11) for k in result["mae"]) \
+            + "eq1 n={}".format(result["n"]).rjust(11)
+        lines.append(head)
+        for name in monitored:
+            lines.append(name.ljust(20) + "".join(f"{result['mae'][k][name]:11.4f}"
+                                                  for k in result["mae"])
+                         + f"{result['eq1'][name]:11.4f}")
+        lines.append("eq1 by group: " + ", ".join(f"{g} {v:.4f}"
+                                                  for g, v in result["eq1_group"].items()))
+        lines.append(f"eq1 mean over monitored variables: {result['eq1_mean']:.4f}   "
+                     f"eq2 (reward) mean: {result['eq2_mean']:.4f}   ({result['bases']} base steps)")
+    return "\n".join(lines)
+
+
+def main(argv: Optional[Sequence[str]] = None) -> int:
+    """Console script ``evaluate_agent``."""
+    parser = argparse.ArgumentParser(description="Evaluate a trained agent on nominal episodes.")
+    parser.add_argument("--model", default=str(REPO_ROOT / SHIPPED_MODEL))
+    parser.add_argument("--episodes", type=int, default=20)
+    parser.add_argument("--seed-base", type=int, default=EVAL_SEED_BASE,
+                        help="first episode seed (held out: train uses 1000.., 50000..)")
+    parser.add_argument("--episode-seconds", type=float, default=60.0)
+    parser.add_argument("--horizons", type=int, nargs="+", default=list(DEFAULT_HORIZONS))
+    parser.add_argument("--n", type=int, default=DEFAULT_N, help="eq. 1 horizon")
+    parser.add_argument("--out", help="write the JSON result here")
+    args = parser.parse_args(argv)
+    from wm_monitor.task.flight_env import FlightEnv
+
+    agent = load_agent(args.model)
+    result = evaluate(agent, lambda: FlightEnv(episode_seconds=args.episode_seconds),
+                      args.episodes, args.seed_base, args.horizons, args.n)
+    result["model"] = str(args.model)
+    result["model_provenance"] = agent.provenance
+    print(format_report(result))
+    if args.out:
+        out = Path(args.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        out.write_text(json.dumps(result, indent=2, default=str), encoding="utf-8")
+        print(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,527 @@
+"""Headless flights with the monitor: the node pipeline's classes without DDS (pure logic, no rclpy).
+
+One episode is flown through the same classes the ROS nodes use: ``FlightEnv`` (sim + course +
+observation, with a fault schedule), the agent's stateful filter and actor (policy node), its
+imagination with ``first_action`` = the action actually sent (world-model node), and ``ErrorTracker``
+/ ``Decision`` (monitor node), with the benchmark's baselines fed the very same steps.
+
+Timeline at control step t (ARCHITECTURE.md, "Timeline"), as the nodes see it::
+
+    x_t arrives (odometry of state t, reward r_t received on reaching it)
+      policy:       latent_t = filter.update(x_t, a_{t-1});  a_t = actor(latent_t);  a_t sent
+      world model:  P_t = imagine(latent_t, n, first_action=a_t)   rows = x̂_{t+1} .. x̂_{t+n}
+      monitor:      add_observation(t, x_t, r_t)   (early score of x_t against P_{t-1} .. P_{t-n})
+                    add_prediction(t, P_t)
+    the sim steps with a_t -> x_{t+1}
+
+Two ways to run the world model, with the same result (the imagination does not feed back into the
+flight unless the monitor may stop it):
+
+* ``after_trip="continue"`` (benchmark scoring): the flight goes on after a trip, so the predictions
+  are computed after the flight from the recorded latents in batches (``Agent.imagine_batch``), and
+  the monitor and baselines are then fed step by step in the order above. Much faster on a CPU.
+* ``after_trip="land"`` (the demo's behaviour): imagination and monitor run inside the loop; when
+  the early score trips, ``sim.begin_emergency_landing()`` is called before a_t is applied (the
+  e-stop wins the race with that step's command), and the flight records until touchdown.
+
+All per-step arrays are indexed by state s = 0..T (T control steps flown): a prediction made at base
+s is ``predictions[s]`` and its row i-1 is compared with ``obs[s + i]``.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+
+import numpy as np
+import torch
+
+from sim_bridge.faults import FaultSchedule
+from wm_monitor.monitor.baselines import (AttitudeLimitDetector, BaselineConfig, EarlyScoreDetector,
+                                  LinearDynamicsModel, LinearModelDetector, PaperHorizonDetector,
+                                  StepInput, one_step_detector)
+from wm_monitor.monitor.error_tracker import Decision, DecisionConfig, Normaliser, TrackerConfig
+from wm_monitor.task.flight_env import FlightEnv
+from wm_monitor.task.observation import ObservationLayout
+
+AFTER_TRIP_MODES = ("continue", "land")
+EARLY = "early"
+ONE_STEP = "one_step"
+PAPER = "paper_horizon"
+LINEAR = "linear"
+ATTITUDE = "attitude_limit"
+DETECTORS = (EARLY, ONE_STEP, PAPER, LINEAR, ATTITUDE)
+# Detectors scored like ours (ErrorTracker early score); they take a normaliser and record abs errors.
+TRACKER_DETECTORS = (EARLY, ONE_STEP, LINEAR)
+# Starts per batched imagination call: bounds memory (chunk x n x feat floats).
+DEFAULT_IMAGINE_CHUNK = 512
+
+
+def monitored_variables(layout: ObservationLayout, groups: Sequence[str]) -> Tuple[np.ndarray, Tuple[str, ...]]:
+    """Indices and names of the variables of ``groups`` in ``layout`` (vector order), as the monitor
+    node maps ``monitored_groups`` of config/monitor.yaml."""
+    sub = ObservationLayout(groups=layout.groups, monitored=tuple(groups))
+    return sub.monitored_indices, sub.monitored_names
+
+
+def monitored_group_columns(layout: ObservationLayout, groups: Sequence[str]) -> Dict[str, List[int]]:
+    """Group name -> columns within the monitored variables (for ``detection_metrics.group_errors``)."""
+    cols: Dict[str, List[int]] = {}
+    k = 0
+    for g in layout.groups:
+        if g in groups:
+            cols[g] = list(range(k, k + layout.group_size(g)))
+            k += layout.group_size(g)
+    return cols
+
+
+@dataclass
+class DetectorBank:
+    """Our early-score tracker and the baselines, each fed the same ``StepInput`` per state.
+
+    tracker_config: the monitor's TrackerConfig (config/monitor.yaml). normalisers: per tracker
+    detector (early, one_step, linear); missing or None = raw units, which is how calibration
+    records errors. linear_model: None leaves the linear baseline out (it must be fitted first).
+    detectors: which to run (default all that can run).
+    """
+
+    indices: np.ndarray
+    names: Tuple[str, ...]
+    attitude_index: int
+    tracker_config: TrackerConfig = TrackerConfig()
+    baseline_config: BaselineConfig = BaselineConfig()
+    normalisers: Mapping[str, Optional[Normaliser]] = field(default_factory=dict)
+    linear_model: Optional[LinearDynamicsModel] = None
+    detectors: Optional[Sequence[str]] = None
+
+    def __post_init__(self) -> None:
+        wanted = tuple(self.detectors) if self.detectors is not None else tuple(
+            d for d in DETECTORS if d != LINEAR or self.linear_model is not None)
+        unknown = [d for d in wanted if d not in DETECTORS]
+        if unknown:
+            raise ValueError(f"detectors: unknown {unknown}; known {list(DETECTORS)}")
+        if EARLY not in wanted:
+            raise ValueError("detectors: 'early' (ours) is always run")
+        if LINEAR in wanted and self.linear_model is None:
+            raise ValueError("detectors: 'linear' needs a fitted linear_model")
+        bad = [k for k in self.normalisers if k not in TRACKER_DETECTORS]
+        if bad:
+            raise ValueError(f"normalisers: {bad} take no normaliser (only {list(TRACKER_DETECTORS)})")
+        tc, bc = self.tracker_config, self.baseline_config
+        nz = dict(self.normalisers)
+        made: Dict[str, Any] = {EARLY: EarlyScoreDetector(self.indices, self.names, tc, nz.get(EARLY))}
+        if ONE_STEP in wanted:
+            made[ONE_STEP] = one_step_detector(
+                self.indices, self.names, dataclasses.replace(tc, ema_alpha=bc.one_step.ema_alpha),
+                nz.get(ONE_STEP))
+        if PAPER in wanted:
+            made[PAPER] = PaperHorizonDetector(self.indices, self.names, tc.horizon,
+                                               bc.paper_horizon.ema_alpha, bc.paper_horizon.min_steps_used)
+        if LINEAR in wanted:
+            made[LINEAR] = LinearModelDetector(
+                self.linear_model, self.indices, self.names,
+                dataclasses.replace(tc, ema_alpha=bc.linear_model.ema_alpha), nz.get(LINEAR))
+        if ATTITUDE in wanted:
+            a = bc.attitude_limit
+            made[ATTITUDE] = AttitudeLimitDetector(self.attitude_index, a.roll_limit_deg, a.pitch_limit_deg,
+                                                   a.trigger_time_s)
+        self.bank: Dict[str, Any] = made
+
+    @property
+    def early(self) -> EarlyScoreDetector:
+        return self.bank[EARLY]
+
+    def reset(self) -> None:
+        for det in self.bank.values():
+            det.reset()
+
+    def step(self, inp: StepInput) -> Dict[str, float]:
+        """Feed one state to every detector; returns name -> score (NaN = not judged)."""
+        return {name: float(det.update(inp)) for name, det in self.bank.items()}
+
+
+@dataclass
+class FlightRecord:
+    """Per-state arrays of one headless flight (length T + 1 for states 0..T unless noted).
+
+    time (s); obs (T+1, D); actions (T+1, A): a_s chosen after x_s (NaN at the last state);
+    rewards: r on reaching x_s (NaN at s = 0); predictions (T+1, n, D) / reward_predictions
+    (T+1, n): made at base s (NaN where none); abs_errors (T+1, n, m): ours' StepUpdate.abs_errors
+    (raw, normaliser-independent); early_raw / early_smoothed: ours' score; obs_error /
+    reward_error / horizon_steps_used: paper eq. 1/2 of base s (NaN / 0 when never completed);
+    fault_active: a fault acted during the step that produced x_s (sensor faults: at its report);
+    scores: detector -> (T+1,) score trace; detector_abs_errors: linear baseline's abs errors;
+    trip_step / trip_time: where ours tripped (only with a decision config).
+    """
+
+    seed: int
+    faults: List[Dict[str, Any]]
+    time: np.ndarray
+    obs: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    predictions: np.ndarray
+    reward_predictions: np.ndarray
+    abs_errors: np.ndarray
+    early_raw: np.ndarray
+    early_smoothed: np.ndarray
+    obs_error: np.ndarray
+    reward_error: np.ndarray
+    horizon_steps_used: np.ndarray
+    fault_active: np.ndarray
+    scores: Dict[str, np.ndarray]
+    detector_abs_errors: Dict[str, np.ndarray]
+    termination_reason: Optional[str]
+    corners_reached: int
+    completed_square: bool
+    after_trip: str
+    control_hz: float
+    trip_step: Optional[int] = None
+    trip_time: Optional[float] = None
+    landed: bool = False
+
+    @property
+    def steps(self) -> int:
+        """States recorded (T + 1)."""
+        return int(self.time.size)
+
+    @property
+    def duration_s(self) -> float:
+        return float(self.time[-1] - self.time[0]) if self.time.size > 1 else 0.0
+
+
+def _step_inputs(obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, preds: np.ndarray,
+                 rpreds: np.ndarray, s: int) -> StepInput:
+    has_pred = bool(np.isfinite(preds[s]).any())
+    act = actions[s] if np.all(np.isfinite(actions[s])) else None
+    rew = float(rewards[s]) if np.isfinite(rewards[s]) else None
+    return StepInput(step=s, obs=obs[s], action=act, reward=rew,
+                     obs_pred=preds[s] if has_pred else None,
+                     reward_pred=rpreds[s] if has_pred else None)
+
+
+class _Recorder:
+    """Collects detector outputs per state in the node order."""
+
+    def __init__(self, bank: DetectorBank) -> None:
+        self.bank = bank
+        self.scores: Dict[str, List[float]] = {k: [] for k in bank.bank}
+        self.abs_errors: List[np.ndarray] = []
+        self.linear_abs: List[np.ndarray] = []
+        self.early_raw: List[float] = []
+        self.early_smoothed: List[float] = []
+        self.horizon: Dict[int, Tuple[float, float, int]] = {}
+
+    def feed(self, inp: StepInput) -> Dict[str, float]:
+        out = self.bank.step(inp)
+        for k, v in out.items():
+            self.scores[k].append(v)
+        upd = self.bank.early.last_update
+        self.abs_errors.append(upd.abs_errors.astype(np.float32))
+        self.early_raw.append(upd.score if (upd.accepted and upd.score is not None) else math.nan)
+        self.early_smoothed.append(out[EARLY])
+        for h in upd.horizon:
+            self.horizon[h.base_step] = (h.obs_error, math.nan if h.reward_error is None else h.reward_error,
+                                         h.steps_used)
+        if LINEAR in self.bank.bank:
+            self.linear_abs.append(self.bank.bank[LINEAR].last_update.abs_errors.astype(np.float32))
+        return out
+
+
+def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optional[Sequence[Mapping]] = None,
+        max_steps: Optional[int] = None, after_trip: str = "continue",
+        decision_config: Optional[DecisionConfig] = None, keep_predictions: bool = True,
+        imagine_chunk: int = DEFAULT_IMAGINE_CHUNK) -> FlightRecord:
+    """Fly one episode (seed, fault list as in config/faults/*.yaml) and run the monitor on it.
+
+    ``env`` is reused across flights (its fault schedule is replaced); ``bank`` is reset here.
+    ``decision_config``: ours' calibrated decision; with it the trip step/time are recorded (and
+    ``after_trip="land"`` needs it). ``keep_predictions=False`` drops the (T+1, n, D) predictions
+    from the record (memory) once the monitor has used them.
+    """
+    if after_trip not in AFTER_TRIP_MODES:
+        raise ValueError(f"after_trip must be one of {AFTER_TRIP_MODES}, got {after_trip!r}")
+    if after_trip == "land" and decision_config is None:
+        raise ValueError("after_trip='land' needs a decision_config (the thresholds that stop the flight)")
+    n = bank.tracker_config.horizon
+    schedule = FaultSchedule.from_config(list(faults) if faults else None)
+    env.sim.faults = schedule
+    online = after_trip == "land"
+    filt = agent.new_filter()
+    scaling = env.scaling
+    obs = env.reset(seed=seed)
+    bank.reset()
+    decision = Decision(decision_config) if decision_config is not None else None
+    rec = _Recorder(bank)
+    limit = env.max_steps if max_steps is None else min(int(max_steps), env.max_steps)
+
+    obs_l: List[np.ndarray] = [np.asarray(obs, np.float64)]
+    time_l: List[float] = [float(env.state.time)]
+    rew_l: List[float] = [math.nan]
+    fault_l: List[bool] = [bool(schedule.active(float(env.state.time)))]
+    act_l: List[np.ndarray] = []
+    hs: List[torch.Tensor] = []
+    zs: List[torch.Tensor] = []
+    xs: List[Optional[torch.Tensor]] = []  # latent.obs: what an actor with observation input reads
+    preds_l: List[np.ndarray] = []
+    rpreds_l: List[np.ndarray] = []
+    trip_step: Optional[int] = None
+    trip_time: Optional[float] = None
+    landing = False
+    reason: Optional[str] = None
+    nan_pred, nan_rpred = np.full((n, env.obs_dim), np.nan), np.full(n, np.nan)
+    steps = 0
+    while True:
+        s = len(obs_l) - 1
+        x = obs_l[-1]
+        latent = filt.update(x, env.last_action)              # policy / world-model filter
+        a = agent.act(latent)
+        applied = scaling.to_action(scaling.to_command(a))    # what the bridge flies (clipped)
+        done = steps >= limit or (landing and env.sim.landed)
+        if done:
+            act_l.append(np.full(env.action_dim, np.nan))
+        else:
+            act_l.append(applied)
+        if online:
+            if not done:
+                imag = agent.imagine(latent, n, first_action=applied)
+                preds_l.append(imag.obs.astype(np.float64))
+                rpreds_l.append(imag.reward.astype(np.float64))
+            else:
+                preds_l.append(nan_pred)
+                rpreds_l.append(nan_rpred)
+            rec.feed(StepInput(step=s, obs=x, action=None if done else act_l[-1],
+                               reward=None if math.isnan(rew_l[-1]) else rew_l[-1],
+                               obs_pred=None if done else preds_l[-1],
+                               reward_pred=None if done else rpreds_l[-1]))
+            upd = bank.early.last_update
+            if decision is not None and upd.accepted:
+                v = decision.update(upd.smoothed if upd.smoothed is not None else None, time_l[-1], s)
+                if v.tripped and trip_step is None:
+                    trip_step, trip_time = v.trip_step, v.trip_time
+                    env.sim.begin_emergency_landing()
+                    landing = True
+        else:
+            hs.append(latent.h[0])
+            zs.append(latent.z[0])
+            xs.append(getattr(latent, "obs", None))
+        if done:
+            break
+        obs, reward, terminated, truncated, info = env.step(applied)
+        steps += 1
+        obs_l.append(np.asarray(obs, np.float64))
+        time_l.append(float(info["state"].time))
+        rew_l.append(float(reward))
+        fault_l.append(bool(info["active_faults"]))
+        if terminated or truncated:
+            reason = info["termination_reason"]
+            limit = steps  # record the final state, then stop
+    obs_arr = np.asarray(obs_l)
+    act_arr = np.asarray(act_l)
+    rew_arr = np.asarray(rew_l)
+    T1 = obs_arr.shape[0]
+    if online:
+        preds = np.asarray(preds_l)
+        rpreds = np.asarray(rpreds_l)
+    else:
+        preds, rpreds = _batched_predictions(agent, hs, zs, xs, act_arr, n, imagine_chunk)
+        for s in range(T1):
+            rec.feed(_step_inputs(obs_arr, act_arr, rew_arr, preds, rpreds, s))
+        if decision is not None:
+            for s, sm in enumerate(rec.early_smoothed):
+                v = decision.update(None if not math.isfinite(sm) else sm, time_l[s], s)
+                if v.tripped:
+                    trip_step, trip_time = v.trip_step, v.trip_time
+                    break
+    obs_err = np.full(T1, np.nan)
+    rew_err = np.full(T1, np.nan)
+    used = np.zeros(T1, dtype=np.int64)
+    for b, (oe, re, su) in rec.horizon.items():
+        if 0 <= b < T1:
+            obs_err[b], rew_err[b], used[b] = oe, re, su
+    return FlightRecord(
+        seed=int(seed), faults=schedule.to_config(), time=np.asarray(time_l), obs=obs_arr, actions=act_arr,
+        rewards=rew_arr,
+        predictions=preds if keep_predictions else np.empty((0, n, env.obs_dim)),
+        reward_predictions=rpreds if keep_predictions else np.empty((0, n)),
+        abs_errors=np.asarray(rec.abs_errors), early_raw=np.asarray(rec.early_raw, np.float64),
+        early_smoothed=np.asarray(rec.early_smoothed, np.float64), obs_error=obs_err, reward_error=rew_err,
+        horizon_steps_used=used, fault_active=np.asarray(fault_l, bool),
+        scores={k: np.asarray(v, np.float64) for k, v in rec.scores.items()},
+        detector_abs_errors={LINEAR: np.asarray(rec.linear_abs)} if rec.linear_abs else {},
+        termination_reason=reason, corners_reached=int(env.course.corners_reached),
+        completed_square=bool(env.course.completed_square) and reason is None, after_trip=after_trip,
+        control_hz=float(env.sim_config.control_hz),
+        trip_step=trip_step, trip_time=trip_time, landed=bool(env.sim.landed))
+
+
+def _batched_predictions(agent: Any, hs: List[torch.Tensor], zs: List[torch.Tensor],
+                         xs: List[Optional[torch.Tensor]], actions: np.ndarray, n: int, chunk: int
+                         ) -> Tuple[np.ndarray, np.ndarray]:
+    """Predictions of every base s with a known action, from its recorded latent, in batches.
+
+    Same computation as ``Agent.imagine(latent_s, n, first_action=a_s)`` per step (deterministic:
+    actor mean, prior argmax), batched over bases.
+    """
+    T1 = actions.shape[0]
+    obs_dim = agent.obs_dim
+    preds = np.full((T1, n, obs_dim), np.nan)
+    rpreds = np.full((T1, n), np.nan)
+    bases = np.flatnonzero(np.all(np.isfinite(actions), axis=1))
+    if bases.size == 0:
+        return preds, rpreds
+    h = torch.stack([hs[b] for b in bases])
+    z = torch.stack([zs[b] for b in bases])
+    first = torch.as_tensor(actions[bases], dtype=torch.float32).clamp(-1.0, 1.0)
+    # the start observations, as Agent.imagine passes latent.obs (None: the filter keeps none)
+    x0 = torch.cat([xs[b] for b in bases]) if all(xs[b] is not None for b in bases) else None
+    for lo in range(0, bases.size, chunk):
+        hi = min(bases.size, lo + chunk)
+        extra = () if x0 is None else (x0[lo:hi],)
+        obs, rew, _ = agent.imagine_batch(h[lo:hi], z[lo:hi], n, first[lo:hi], *extra)
+        preds[bases[lo:hi]] = obs.numpy().transpose(1, 0, 2)   # (n, K, D) -> (K, n, D)
+        rpreds[bases[lo:hi]] = rew.numpy().T                   # (n, K) -> (K, n)
+    return preds, rpreds
+
+
+def replay_errors(detector: EarlyScoreDetector, obs: np.ndarray, actions: np.ndarray,
+                  rewards: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
+    """Feed a recorded flight to a detector that needs no world model (the linear baseline), in
+    node order; returns (abs_errors (T+1, n, m), score (T+1,)). actions: NaN rows = none chosen."""
+    detector.reset()
+    errs, scores = [], []
+    nan_rewards = np.full(obs.shape[0], np.nan) if rewards is None else rewards
+    no_pred = np.full((obs.shape[0], detector.tracker.horizon, obs.shape[1]), np.nan)
+    no_rpred = np.full((obs.shape[0], detector.tracker.horizon), np.nan)
+    for s in range(obs.shape[0]):
+        scores.append(detector.update(_step_inputs(obs, actions, nan_rewards, no_pred, no_rpred, s)))
+        errs.append(detector.last_update.abs_errors.astype(np.float32))
+    return np.asarray(errs), np.asarray(scores, np.float64)
+
+
+# ====================================================================== parallel flights
+@dataclass(frozen=True)
+class FlightJob:
+    """One flight to fly: scenario key, episode index, seed, fault list (None = nominal), length."""
+
+    key: str
+    index: int
+    seed: int
+    faults: Optional[Tuple[Mapping[str, Any], ...]]
+    episode_seconds: float
+
+
+@dataclass(frozen=True)
+class WorkerSetup:
+    """What every worker process builds once: the agent, the monitor and the baselines (picklable)."""
+
+    model: str
+    monitored_groups: Tuple[str, ...]
+    tracker_config: TrackerConfig = TrackerConfig()
+    baseline_config: BaselineConfig = BaselineConfig()
+    normalisers: Mapping[str, Optional[Normaliser]] = field(default_factory=dict)
+    linear_model: Optional[LinearDynamicsModel] = None
+    detectors: Optional[Tuple[str, ...]] = None
+    decision_config: Optional[DecisionConfig] = None
+    after_trip: str = "continue"
+    options: Mapping[str, Any] = field(default_factory=dict)  # for the caller's reduce_fn
+
+
+class _Worker:
+    """Per-process state: agent, one env per episode length, the detector bank."""
+
+    def __init__(self, setup: WorkerSetup) -> None:
+        from wm_monitor.agent.agent import load_agent
+
+        torch.set_num_threads(1)  # two workers share a 2-core machine
+        self.setup = setup
+        self.agent = load_agent(setup.model, threads=1)
+        layout = self.agent.layout
+        idx, names = monitored_variables(layout, setup.monitored_groups)
+        self.layout = layout
+        self.bank = DetectorBank(idx, names, layout.slice("attitude").start, setup.tracker_config,
+                                 setup.baseline_config, dict(setup.normalisers), setup.linear_model,
+                                 setup.detectors)
+        self.envs: Dict[float, FlightEnv] = {}
+
+    def env(self, seconds: float) -> FlightEnv:
+        if seconds not in self.envs:
+            self.envs[seconds] = FlightEnv(episode_seconds=seconds)
+        return self.envs[seconds]
+
+    def fly(self, job: FlightJob) -> FlightRecord:
+        return fly(self.agent, self.env(job.episode_seconds), job.seed, self.bank,
+                   faults=list(job.faults) if job.faults else None, after_trip=self.setup.after_trip,
+                   decision_config=self.setup.decision_config)
+
+    def close(self) -> None:
+        for env in self.envs.values():
+            env.close()
+        self.envs.clear()
+
+
+_WORKER: Optional[_Worker] = None
+
+
+def _init_worker(setup: WorkerSetup) -> None:
+    global _WORKER
+    _WORKER = _Worker(setup)
+
+
+def _run_job(args: Tuple[FlightJob, Any]) -> Any:
+    job, reduce_fn = args
+    assert _WORKER is not None, "worker not initialised"
+    return reduce_fn(_WORKER.fly(job), job, _WORKER)
+
+
+def progress_printer(started: float, verbose: bool = True) -> Any:
+    """A ``run_flights`` progress callback printing about every 10 % (``started``: time.monotonic())."""
+
+    def progress(done: int, total: int) -> None:
+        if verbose and (done == total or done % max(1, total // 10) == 0):
+            print(f"  flown {done}/{total} ({time.monotonic() - started:.0f} s)", flush=True)
+
+    return progress
+
+
+def run_flights(setup: WorkerSetup, jobs: Sequence[FlightJob], reduce_fn: Any, workers: int = 2,
+                progress: Optional[Any] = None) -> List[Any]:
+    """Fly ``jobs`` and return ``reduce_fn(record, job, worker)`` for each, in job order.
+
+    ``reduce_fn`` must be a module-level function (it is pickled to the workers); it should shrink
+    the record to what the caller needs. ``worker`` has ``agent``, ``layout``, ``bank`` and
+    ``setup`` (``setup.options`` carries the caller's settings). ``workers`` <= 1 runs in this process. ``progress`` is
+    called with (done, total) after each flight.
+    """
+    if workers < 1:
+        raise ValueError(f"workers must be >= 1, got {workers}")
+    results: List[Any] = [None] * len(jobs)
+    if workers == 1 or len(jobs) <= 1:
+        worker = _Worker(setup)
+        try:
+            for k, job in enumerate(jobs):
+                results[k] = reduce_fn(worker.fly(job), job, worker)
+                if progress:
+                    progress(k + 1, len(jobs))
+        finally:
+            worker.close()
+        return results
+    import multiprocessing as mp
+
+    # spawn: a fresh interpreter per worker (pybullet and torch are not fork-friendly).
+    ctx = mp.get_context("spawn")
+    with ctx.Pool(processes=workers, initializer=_init_worker, initargs=(setup,)) as pool:
+        done = 0
+        for k, res in pool.imap_unordered(_indexed_job, [(k, job, reduce_fn) for k, job in enumerate(jobs)]):
+            results[k] = res
+            done += 1
+            if progress:
+                progress(done, len(jobs))
+    return results
+
+
+def _indexed_job(args: Tuple[int, FlightJob, Any]) -> Tuple[int, Any]:
+    k, job, reduce_fn = args
+    return k, _run_job((job, reduce_fn))

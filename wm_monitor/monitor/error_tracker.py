@@ -1,0 +1,667 @@
+"""World-model prediction errors and the stop decision (pure logic, no rclpy).
+
+Two scores are computed from the same stream of predictions and observations:
+
+* **Horizon errors** (paper eq. 1 and 2): for base step t,
+  ``e_obs_t = 1/n sum_{i=1..n} |x̂_{t+i} - x_{t+i}|`` (averaged over the monitored variables) and
+  ``e_rew_t`` likewise. They are known only once state t+n has arrived, and are emitted then with
+  their base step t.
+* **Early score**: when state x_s arrives it is compared at once with every earlier prediction that
+  covered s (made at bases s-1, ..., s-n). Each absolute error is normalised by nominal statistics for
+  its (horizon, variable) cell, so every variable counts in units of its own nominal error (as an
+  EKF innovation gate divides by the innovation's standard deviation); the normalised errors are
+  averaged over the available predictions per variable and combined over variables.
+
+**The early score drives the stop.** The paper's score for base t needs x_{t+n}: with n = 16 at
+30 Hz it is 16 steps = 0.53 s late before any smoothing or persistence, which alone exceeds the
+0.5 s budget from fault to stop. The early score uses the same predictions but judges each state the
+step it arrives, so a fault shows within a step or two. The horizon errors are still emitted (for the
+paper's plots and the paper baseline).
+
+Timeline at control step t (see docs/ARCHITECTURE.md, prediction contract)::
+
+    step:        t-2      t-1       t        t+1
+    state:       x_{t-2}  x_{t-1}   x_t ---> add_observation(t): early score of x_t against the
+                                              predictions made at t-1, t-2, ..., t-n
+    prediction:  P_{t-2}  P_{t-1}   P_t ---> add_prediction(t): rows for t+1 .. t+n
+    horizon:     add_observation(t) also completes e_obs_{t-n} (prediction P_{t-n} is then fully seen)
+
+The decision (`Decision`) turns the smoothed early score into OK / WARN / ERROR / STALE with a
+persistence of k consecutive steps and a latched trip. Time is always passed in; nothing here reads a
+clock.
+"""
+from __future__ import annotations
+
+import enum
+import math
+from dataclasses import dataclass, field
+from typing import Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+COMBINE_METHODS = ("mean", "max")
+
+
+class MonitorState(enum.IntEnum):
+    """Monitor verdict. Values equal diagnostic_msgs/DiagnosticStatus levels (OK=0 .. STALE=3)."""
+
+    OK = 0
+    WARN = 1
+    ERROR = 2
+    STALE = 3
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    """Settings of the error tracker (YAML: ``monitor.ros__parameters.score``).
+
+    horizon: prediction length n (rows of each prediction).
+    ema_alpha: weight of the newest early score in the exponential moving average (1 = no smoothing).
+    combine: how per-variable normalised errors are combined: "mean" or "max" over variables.
+    min_predictions: fewest predictions that must cover a state for it to be judged (else STALE).
+    max_prediction_age: the early score of a state uses the predictions made at most this many steps
+        before it (rows 1..k); 0 = all n. 1 is the one-step baseline. Chosen on development flights
+        (``python -m wm_monitor.evaluation.score_selection``): the freshest predictions separate faulty from
+        nominal states best, older ones add nominal spread more than signal.
+    warmup_steps: states after the first one (of a flight, or after reset) that are not judged: the
+        start of a flight (take-off, a filter's recurrent state settling) is not what nominal
+        statistics describe, and judging it gave false trips at step 1 on sim flights.
+    """
+
+    horizon: int = 16
+    ema_alpha: float = 0.3
+    combine: str = "mean"
+    min_predictions: int = 1
+    max_prediction_age: int = 0
+    warmup_steps: int = 16
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.horizon, int) or self.horizon < 1:
+            raise ValueError(f"horizon must be an int >= 1, got {self.horizon!r}")
+        if not (0.0 < float(self.ema_alpha) <= 1.0):
+            raise ValueError(f"ema_alpha must be in (0, 1], got {self.ema_alpha!r}")
+        if self.combine not in COMBINE_METHODS:
+            raise ValueError(f"combine must be one of {COMBINE_METHODS}, got {self.combine!r}")
+        if not isinstance(self.min_predictions, int) or not (1 <= self.min_predictions <= self.horizon):
+            raise ValueError(
+                f"min_predictions must be an int in [1, horizon={self.horizon}], got {self.min_predictions!r}")
+        if isinstance(self.warmup_steps, bool) or not isinstance(self.warmup_steps, int) or self.warmup_steps < 0:
+            raise ValueError(f"warmup_steps must be an int >= 0, got {self.warmup_steps!r}")
+        k = self.max_prediction_age
+        if isinstance(k, bool) or not isinstance(k, int) or not (0 <= k <= self.horizon):
+            raise ValueError(f"max_prediction_age must be an int in [0, horizon={self.horizon}] "
+                             f"(0 = all), got {k!r}")
+        if k and self.min_predictions > k:
+            raise ValueError(f"min_predictions={self.min_predictions} exceeds max_prediction_age={k}")
+
+    def horizon_mask(self) -> np.ndarray:
+        """Boolean (n,) mask of the prediction rows that enter the early score."""
+        mask = np.ones(self.horizon, dtype=bool)
+        if self.max_prediction_age:
+            mask[self.max_prediction_age:] = False
+        return mask
+
+
+@dataclass(frozen=True, eq=False)
+class Normaliser:
+    """Nominal statistics of the absolute early error, per (horizon row, variable) or per variable.
+
+    ``center`` and ``scale`` have shape (n, m) or (m,); z = (|err| - center) / scale.
+    """
+
+    variables: Tuple[str, ...]
+    center: np.ndarray
+    scale: np.ndarray
+
+    def __post_init__(self) -> None:
+        names = tuple(str(v) for v in self.variables)
+        if not names or len(set(names)) != len(names):
+            raise ValueError(f"normaliser.variables must be distinct non-empty names, got {self.variables!r}")
+        center = np.array(self.center, dtype=np.float64)
+        scale = np.array(self.scale, dtype=np.float64)
+        for label, arr in (("center", center), ("scale", scale)):
+            if arr.ndim not in (1, 2) or arr.shape[-1] != len(names):
+                raise ValueError(
+                    f"normaliser.{label} must have shape (m,) or (n, m) with m={len(names)}, got {arr.shape}")
+            if not np.all(np.isfinite(arr)):
+                raise ValueError(f"normaliser.{label} has non-finite entries")
+        if center.shape != scale.shape:
+            raise ValueError(f"normaliser.center {center.shape} and scale {scale.shape} differ in shape")
+        if np.any(scale <= 0.0):
+            bad = np.argwhere(scale <= 0.0)[0]
+            raise ValueError(f"normaliser.scale must be > 0; entry {tuple(int(b) for b in bad)} is {scale[tuple(bad)]}")
+        center.setflags(write=False)
+        scale.setflags(write=False)
+        object.__setattr__(self, "variables", names)
+        object.__setattr__(self, "center", center)
+        object.__setattr__(self, "scale", scale)
+
+    def __eq__(self, other: object) -> bool:
+        if not isinstance(other, Normaliser):
+            return NotImplemented
+        return (self.variables == other.variables and np.array_equal(self.center, other.center)
+                and np.array_equal(self.scale, other.scale))
+
+    __hash__ = None  # type: ignore[assignment]  # equality by value of mutable-typed arrays
+
+    @property
+    def horizon(self) -> Optional[int]:
+        """Rows n if the statistics are per horizon row, else None."""
+        return int(self.center.shape[0]) if self.center.ndim == 2 else None
+
+    def normalise(self, abs_err: np.ndarray) -> np.ndarray:
+        """(n, m) absolute errors -> (n, m) errors in units of nominal scale (NaN stays NaN)."""
+        return (abs_err - self.center) / self.scale
+
+    @staticmethod
+    def identity(variables: Sequence[str]) -> "Normaliser":
+        """center 0, scale 1: the score is the raw mean absolute error (the paper's units)."""
+        m = len(variables)
+        return Normaliser(tuple(variables), np.zeros(m), np.ones(m))
+
+
+def _nanmean_rows(values: np.ndarray, axis: int) -> np.ndarray:
+    """NaN-ignoring mean that returns NaN (no warning) where nothing is finite."""
+    finite = np.isfinite(values)
+    count = finite.sum(axis=axis)
+    total = np.where(finite, values, 0.0).sum(axis=axis)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def early_score(abs_err: np.ndarray, normaliser: Normaliser, config: TrackerConfig) -> Tuple[
+        Optional[float], np.ndarray, int]:
+    """Early score of one arriving state from its (n, m) absolute error matrix.
+
+    Row i-1 holds |x̂ - x| of the prediction made i steps before (NaN: no such prediction, or the
+    value was non-finite). Returns (score or None, per-variable normalised score (m,), number of
+    predictions used). None when fewer than ``config.min_predictions`` predictions are usable.
+    The same function serves the online tracker and offline re-scoring in calibration.
+    """
+    err = np.where(config.horizon_mask()[:, None], abs_err, np.nan)
+    used = int(np.any(np.isfinite(err), axis=1).sum())
+    z = normaliser.normalise(err)
+    per_var = _nanmean_rows(z, axis=0)
+    if used < config.min_predictions or not np.any(np.isfinite(per_var)):
+        return None, per_var, used
+    finite = per_var[np.isfinite(per_var)]
+    score = float(finite.mean()) if config.combine == "mean" else float(finite.max())
+    return score, per_var, used
+
+
+class ExponentialSmoother:
+    """EMA y <- alpha x + (1 - alpha) y; a missing value (None) leaves y unchanged."""
+
+    def __init__(self, alpha: float) -> None:
+        if not (0.0 < float(alpha) <= 1.0):
+            raise ValueError(f"ema_alpha must be in (0, 1], got {alpha!r}")
+        self.alpha = float(alpha)
+        self.value: Optional[float] = None
+
+    def update(self, x: Optional[float]) -> Optional[float]:
+        """Feed one value (None or non-finite: skipped); returns the smoothed value."""
+        if x is None or not math.isfinite(x):
+            return self.value
+        self.value = x if self.value is None else self.alpha * x + (1.0 - self.alpha) * self.value
+        return self.value
+
+    def reset(self) -> None:
+        self.value = None
+
+
+def smooth_trace(raw: np.ndarray, alpha: float) -> np.ndarray:
+    """Offline EMA of a score trace exactly as online: NaN steps keep the last value (NaN before any)."""
+    ema = ExponentialSmoother(alpha)
+    out = np.full(len(raw), np.nan)
+    for k, x in enumerate(np.asarray(raw, dtype=np.float64)):
+        y = ema.update(float(x) if np.isfinite(x) else None)
+        if y is not None and np.isfinite(x):
+            out[k] = y
+    return out
+
+
+@dataclass(frozen=True)
+class HorizonError:
+    """Paper eq. 1/2 for one base step, emitted when state base_step + n has arrived (or was passed).
+
+    obs_error is the mean over monitored variables of per_variable; steps_used < n when states were
+    lost or non-finite. reward_error is None when no reward pair was usable.
+    """
+
+    base_step: int
+    obs_error: float
+    reward_error: Optional[float]
+    per_variable: np.ndarray
+    steps_used: int
+
+
+@dataclass(frozen=True)
+class StepUpdate:
+    """What one add_observation produced.
+
+    accepted: False for duplicate or too-old states (nothing else is then meaningful).
+    score: raw early score (None: not judged, e.g. no prediction covers this step).
+    smoothed: EMA of the early score after this step (None when this step was not judged).
+    abs_errors: (n, m) |x̂ - x| of the predictions made 1..n steps before (NaN where none).
+    per_variable_error: (m,) mean absolute early error per variable (raw units).
+    per_variable_score: (m,) normalised early score per variable.
+    reward_error: mean |r̂ - r| over the covering predictions (None if none).
+    horizon: paper horizon errors completed by this state.
+    """
+
+    step: int
+    accepted: bool
+    score: Optional[float]
+    smoothed: Optional[float]
+    n_predictions: int
+    abs_errors: np.ndarray
+    per_variable_error: np.ndarray
+    per_variable_score: np.ndarray
+    reward_error: Optional[float]
+    horizon: Tuple[HorizonError, ...]
+
+
+@dataclass
+class TrackerCounters:
+    """Counts of everything unusual the tracker saw (reported on diagnostics)."""
+
+    observations: int = 0
+    predictions: int = 0
+    duplicate_observations: int = 0
+    duplicate_predictions: int = 0
+    out_of_order_observations: int = 0
+    dropped_old_observations: int = 0
+    dropped_old_predictions: int = 0
+    late_predictions: int = 0
+    missed_steps: int = 0
+    uncovered_steps: int = 0
+    nonfinite_observation_values: int = 0
+    nonfinite_prediction_values: int = 0
+    nonfinite_reward_values: int = 0
+    empty_horizon_errors: int = 0
+    warmup_steps: int = 0
+
+    def as_dict(self) -> Dict[str, int]:
+        return dict(self.__dict__)
+
+
+@dataclass
+class _Pending:
+    """One stored prediction and its running horizon-error sums."""
+
+    obs: np.ndarray            # (n, m) predicted monitored variables
+    reward: Optional[np.ndarray]  # (n,) or None
+    err_sum: np.ndarray        # (m,)
+    err_count: np.ndarray      # (m,)
+    rew_sum: float = 0.0
+    rew_count: int = 0
+    steps_seen: set = field(default_factory=set)
+
+
+class ErrorTracker:
+    """Pairs predictions with arriving states; computes early and horizon errors. Bounded memory.
+
+    Args:
+        monitored_indices: indices into the observation vector that enter the error (12 by contract).
+        names: one name per monitored index (default "x<index>").
+        config: TrackerConfig (horizon, smoothing, combine ...).
+        normaliser: per-variable nominal statistics; None = identity (raw mean absolute error).
+
+    Call ``add_observation(t, ...)`` when state t arrives, then ``add_prediction(t, ...)`` for the
+    prediction made at base t. Call ``reset()`` at a new flight (step numbers restart).
+    """
+
+    def __init__(self, monitored_indices: Sequence[int], names: Optional[Sequence[str]] = None,
+                 config: TrackerConfig = TrackerConfig(), normaliser: Optional[Normaliser] = None) -> None:
+        idx = np.asarray(list(monitored_indices), dtype=np.int64)
+        if idx.ndim != 1 or idx.size == 0 or np.any(idx < 0) or len(set(idx.tolist())) != idx.size:
+            raise ValueError(f"monitored_indices must be distinct non-negative ints, got {monitored_indices!r}")
+        self.indices = idx
+        self.names: Tuple[str, ...] = tuple(names) if names is not None else tuple(f"x{i}" for i in idx)
+        if len(self.names) != idx.size:
+            raise ValueError(f"names has {len(self.names)} entries for {idx.size} monitored_indices")
+        self.config = config
+        self.normaliser = normaliser if normaliser is not None else Normaliser.identity(self.names)
+        if self.normaliser.variables != self.names:
+            raise ValueError(
+                f"normaliser.variables {self.normaliser.variables} differ from monitored names {self.names}")
+        if self.normaliser.horizon is not None and self.normaliser.horizon != config.horizon:
+            raise ValueError(
+                f"normaliser has {self.normaliser.horizon} horizon rows, tracker horizon is {config.horizon}")
+        self.counters = TrackerCounters()
+        self._smoother = ExponentialSmoother(config.ema_alpha)
+        self.reset()
+
+    @property
+    def horizon(self) -> int:
+        return self.config.horizon
+
+    @property
+    def smoothed(self) -> Optional[float]:
+        """Current EMA of the early score (None before the first judged state)."""
+        return self._smoother.value
+
+    @property
+    def last_step(self) -> Optional[int]:
+        """Newest state step accepted (None before any)."""
+        return self._last_obs_step
+
+    def reset(self) -> None:
+        """Forget predictions, states and smoothing (counters are kept; see counters)."""
+        self._pending: Dict[int, _Pending] = {}
+        self._obs_ring: Dict[int, Tuple[np.ndarray, Optional[float]]] = {}
+        self._last_obs_step: Optional[int] = None
+        self._first_obs_step: Optional[int] = None
+        self._obs_dim: Optional[int] = None
+        self._emitted_on_evict: List[HorizonError] = []  # finalised by eviction, reported with the next state
+        self._smoother.reset()
+
+    # ------------------------------------------------------------------ input checks
+    def _check_dim(self, field_name: str, dim: int) -> None:
+        if dim <= int(self.indices.max()):
+            raise ValueError(f"{field_name} has {dim} columns; monitored index {int(self.indices.max())} needs more")
+        if self._obs_dim is None:
+            self._obs_dim = dim
+        elif dim != self._obs_dim:
+            raise ValueError(f"{field_name} has {dim} columns, earlier messages had {self._obs_dim}")
+
+    @staticmethod
+    def _check_step(step: int) -> int:
+        if isinstance(step, bool) or not isinstance(step, (int, np.integer)):
+            raise ValueError(f"step must be an int, got {step!r}")
+        return int(step)
+
+    # ------------------------------------------------------------------ predictions
+    def add_prediction(self, step: int, obs_pred: np.ndarray, reward_pred: Optional[np.ndarray] = None) -> None:
+        """Store the prediction made at base ``step`` for steps step+1 .. step+n.
+
+        obs_pred: (n, D) raw units; reward_pred: (n,) or None. Non-finite values are kept as
+        missing (counted). Duplicates of a stored base are ignored (counted); predictions too old
+        to cover any state still to come are back-filled against stored states and finalised.
+        """
+        step = self._check_step(step)
+        pred = np.asarray(obs_pred, dtype=np.float64)
+        n = self.horizon
+        if pred.ndim != 2 or pred.shape[0] != n:
+            raise ValueError(f"obs_pred must have shape ({n}, D), got {pred.shape}")
+        self._check_dim("obs_pred", pred.shape[1])
+        rew = None
+        if reward_pred is not None:
+            rew = np.asarray(reward_pred, dtype=np.float64).reshape(-1)
+            if rew.shape != (n,):
+                raise ValueError(f"reward_pred must have shape ({n},), got {np.shape(reward_pred)}")
+            bad_r = ~np.isfinite(rew)
+            if bad_r.any():
+                self.counters.nonfinite_reward_values += int(bad_r.sum())
+                rew = np.where(bad_r, np.nan, rew)
+        self.counters.predictions += 1
+        if step in self._pending:
+            self.counters.duplicate_predictions += 1
+            return
+        last = self._last_obs_step
+        if last is not None and step + n <= last - n:
+            # Covers nothing still stored or to come: it can never be compared.
+            self.counters.dropped_old_predictions += 1
+            return
+        monitored = pred[:, self.indices]
+        bad = ~np.isfinite(monitored)
+        if bad.any():
+            self.counters.nonfinite_prediction_values += int(bad.sum())
+            monitored = np.where(bad, np.nan, monitored)
+        m = self.indices.size
+        entry = _Pending(obs=monitored, reward=rew, err_sum=np.zeros(m), err_count=np.zeros(m, dtype=np.int64))
+        self._pending[step] = entry
+        if last is not None and step < last:
+            self.counters.late_predictions += 1
+            for s, (x, r) in self._obs_ring.items():
+                if step < s <= step + n:
+                    self._accumulate(step, entry, s, x, r)
+        # Keep at most n predictions: older ones cannot cover the next state.
+        while len(self._pending) > n:
+            oldest = min(self._pending)
+            self._finalise(oldest, self._emitted_on_evict)
+
+    # ------------------------------------------------------------------ observations
+    def add_observation(self, step: int, obs: np.ndarray, reward: Optional[float] = None) -> StepUpdate:
+        """Judge state ``step`` against the predictions covering it; complete horizon errors.
+
+        obs: (D,) raw observation. reward: the reward received on reaching this state, or None.
+        """
+        step = self._check_step(step)
+        x_full = np.asarray(obs, dtype=np.float64).reshape(-1)
+        self._check_dim("obs", x_full.shape[0])
+        x = x_full[self.indices].copy()
+        bad = ~np.isfinite(x)
+        n, m = self.horizon, self.indices.size
+        nan_nm = np.full((n, m), np.nan)
+        nan_m = np.full(m, np.nan)
+        self.counters.observations += 1
+        if bad.any():
+            self.counters.nonfinite_observation_values += int(bad.sum())
+            x[bad] = np.nan
+        r: Optional[float] = None
+        if reward is not None:
+            r = float(reward)
+            if not math.isfinite(r):
+                self.counters.nonfinite_reward_values += 1
+                r = None
+        last = self._last_obs_step
+        if step in self._obs_ring or (last is not None and step == last):
+            self.counters.duplicate_observations += 1
+            return StepUpdate(step, False, None, None, 0, nan_nm, nan_m, nan_m, None, ())
+        if last is not None and step < last:
+            if step <= last - n:
+                self.counters.dropped_old_observations += 1
+                return StepUpdate(step, False, None, None, 0, nan_nm, nan_m, nan_m, None, ())
+            # Late but still useful for horizon errors; the early verdict for it has passed.
+            self.counters.out_of_order_observations += 1
+            self._store_obs(step, x, r)
+            for b, entry in self._pending.items():
+                if b < step <= b + n:
+                    self._accumulate(b, entry, step, x, r)
+            return StepUpdate(step, False, None, None, 0, nan_nm, nan_m, nan_m, None, ())
+        if last is not None and step > last + 1:
+            self.counters.missed_steps += step - last - 1
+        self._last_obs_step = step
+        if self._first_obs_step is None:
+            self._first_obs_step = step
+        self._store_obs(step, x, r)
+
+        abs_err = nan_nm.copy()
+        rew_errs: List[float] = []
+        for b, entry in self._pending.items():
+            i = step - b
+            if 1 <= i <= n:
+                abs_err[i - 1] = np.abs(entry.obs[i - 1] - x)
+                if r is not None and entry.reward is not None and np.isfinite(entry.reward[i - 1]):
+                    rew_errs.append(abs(float(entry.reward[i - 1]) - r))
+                self._accumulate(b, entry, step, x, r)
+        score, per_var_score, used = early_score(abs_err, self.normaliser, self.config)
+        if step - self._first_obs_step < self.config.warmup_steps:
+            score = None  # warming up: errors are computed and returned, but not judged
+            self.counters.warmup_steps += 1
+        elif score is None:
+            self.counters.uncovered_steps += 1
+        smoothed = None if score is None else self._smoother.update(score)
+        horizon: List[HorizonError] = list(self._emitted_on_evict)
+        self._emitted_on_evict = []
+        for b in sorted(b for b in self._pending if b + n <= step):
+            self._finalise(b, horizon)
+        return StepUpdate(
+            step=step, accepted=True, score=score, smoothed=smoothed, n_predictions=used,
+            abs_errors=abs_err, per_variable_error=_nanmean_rows(abs_err, axis=0),
+            per_variable_score=per_var_score,
+            reward_error=float(np.mean(rew_errs)) if rew_errs else None,
+            horizon=tuple(horizon))
+
+    # ------------------------------------------------------------------ internals
+    def _store_obs(self, step: int, x: np.ndarray, r: Optional[float]) -> None:
+        self._obs_ring[step] = (x, r)
+        newest = self._last_obs_step if self._last_obs_step is not None else step
+        for s in [s for s in self._obs_ring if s <= newest - self.horizon]:
+            del self._obs_ring[s]
+
+    def _accumulate(self, base: int, entry: _Pending, s: int, x: np.ndarray, r: Optional[float]) -> None:
+        if s in entry.steps_seen:
+            return
+        entry.steps_seen.add(s)
+        e = np.abs(entry.obs[s - base - 1] - x)
+        ok = np.isfinite(e)
+        entry.err_sum += np.where(ok, e, 0.0)
+        entry.err_count += ok
+        if r is not None and entry.reward is not None and np.isfinite(entry.reward[s - base - 1]):
+            entry.rew_sum += abs(float(entry.reward[s - base - 1]) - r)
+            entry.rew_count += 1
+
+    def _finalise(self, base: int, out: List[HorizonError]) -> None:
+        entry = self._pending.pop(base)
+        if not entry.err_count.any():
+            self.counters.empty_horizon_errors += 1
+            return
+        with np.errstate(invalid="ignore", divide="ignore"):
+            per_var = np.where(entry.err_count > 0, entry.err_sum / np.maximum(entry.err_count, 1), np.nan)
+        out.append(HorizonError(
+            base_step=base, obs_error=float(np.nanmean(per_var)),
+            reward_error=entry.rew_sum / entry.rew_count if entry.rew_count else None,
+            per_variable=per_var, steps_used=len(entry.steps_seen)))
+
+
+# ====================================================================== decision
+@dataclass(frozen=True)
+class DecisionConfig:
+    """Thresholds and timing of the stop decision (YAML: ``monitor.ros__parameters.decision``).
+
+    warn_threshold / error_threshold: on the smoothed score; exceeded when score > threshold.
+    persistence_steps: consecutive judged steps above error_threshold needed to trip.
+    state_timeout_s: with no state for longer than this, the verdict is STALE.
+    latch: a trip stays ERROR until reset().
+    """
+
+    warn_threshold: float
+    error_threshold: float
+    persistence_steps: int = 3
+    state_timeout_s: float = 0.2
+    latch: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("warn_threshold", "error_threshold", "state_timeout_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"decision.{name} must be a finite number, got {v!r}")
+        if self.warn_threshold > self.error_threshold:
+            raise ValueError(
+                f"decision.warn_threshold {self.warn_threshold} exceeds error_threshold {self.error_threshold}")
+        if isinstance(self.persistence_steps, bool) or not isinstance(self.persistence_steps, int) \
+                or self.persistence_steps < 1:
+            raise ValueError(f"decision.persistence_steps must be an int >= 1, got {self.persistence_steps!r}")
+        if self.state_timeout_s <= 0:
+            raise ValueError(f"decision.state_timeout_s must be > 0, got {self.state_timeout_s!r}")
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """The decision's output: state, whether the stop has tripped, and why."""
+
+    state: MonitorState
+    tripped: bool
+    score: Optional[float]
+    consecutive_over: int
+    reason: str
+    trip_step: Optional[int] = None
+    trip_time: Optional[float] = None
+
+
+class Decision:
+    """OK / WARN / ERROR / STALE from the smoothed score, persistence and a state timeout.
+
+    ``update(score, now, step)`` once per accepted state (score None = could not judge: STALE);
+    ``poll(now)`` from a timer, which turns STALE when no state arrived within state_timeout_s.
+    WARN shows at once when score > warn_threshold, or while a trip is building up. Judged steps
+    above error_threshold count towards persistence; a judged step below resets the count; STALE
+    steps neither count nor reset it (they are no evidence either way). A monitor that cannot judge
+    says STALE, never OK; a latched trip stays ERROR over everything.
+    """
+
+    def __init__(self, config: DecisionConfig) -> None:
+        self.config = config
+        self.reset()
+
+    def reset(self) -> None:
+        """Clear the trip and all history (a new flight)."""
+        self._over = 0
+        self._tripped = False
+        self._trip_step: Optional[int] = None
+        self._trip_time: Optional[float] = None
+        self._last_time: Optional[float] = None
+        self._verdict = Verdict(MonitorState.STALE, False, None, 0, "no state yet")
+
+    @property
+    def tripped(self) -> bool:
+        return self._tripped
+
+    def update(self, score: Optional[float], now: float, step: Optional[int] = None) -> Verdict:
+        """Judge one state. ``now``: its time in seconds (message stamp or node clock)."""
+        if not math.isfinite(now):
+            raise ValueError(f"now must be finite, got {now!r}")
+        self._last_time = now
+        cfg = self.config
+        if score is not None and not math.isfinite(score):
+            score = None
+        if score is not None:
+            self._over = self._over + 1 if score > cfg.error_threshold else 0
+            if not self._tripped and self._over >= cfg.persistence_steps:
+                self._tripped = True
+                self._trip_step, self._trip_time = step, now
+            elif self._tripped and not cfg.latch and self._over == 0:
+                # Unlatched: the trip clears on the first judged step back below error_threshold.
+                self._tripped = False
+        if self._tripped:
+            state, reason = MonitorState.ERROR, (
+                f"tripped: score above {cfg.error_threshold:g} for {cfg.persistence_steps} steps")
+        elif score is None:
+            state, reason = MonitorState.STALE, "no prediction covers this state"
+        elif score > cfg.warn_threshold or self._over > 0:
+            state, reason = MonitorState.WARN, f"score {score:.3g} above warn {cfg.warn_threshold:g}"
+        else:
+            state, reason = MonitorState.OK, f"score {score:.3g}"
+        self._verdict = Verdict(state, self._tripped, score, self._over, reason, self._trip_step, self._trip_time)
+        return self._verdict
+
+    def poll(self, now: float) -> Verdict:
+        """Current verdict at time ``now``; STALE when states stopped arriving (unless tripped)."""
+        v = self._verdict
+        if v.tripped:
+            return v
+        if self._last_time is None:
+            return Verdict(MonitorState.STALE, False, None, 0, "no state yet")
+        age = now - self._last_time
+        if age > self.config.state_timeout_s:
+            return Verdict(MonitorState.STALE, v.tripped, v.score, v.consecutive_over,
+                           f"no state for {age:.3g} s (timeout {self.config.state_timeout_s:g} s)",
+                           v.trip_step, v.trip_time)
+        return v
+
+
+def score_error_trace(abs_errors: np.ndarray, normaliser: Normaliser, config: TrackerConfig,
+                      steps: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
+    """Offline re-scoring of recorded early errors, identical to the online tracker.
+
+    abs_errors: (T, n, m) = StepUpdate.abs_errors of T accepted states. steps: their step numbers
+    (StepUpdate.step), which place the warm-up when steps were lost; default 0..T-1. Returns
+    (raw (T,), smoothed (T,)) with NaN where a state was not judged. Used by calibration (fit the
+    normaliser on raw errors, then score with it) and by the detection benchmark.
+    """
+    errs = np.asarray(abs_errors, dtype=np.float64)
+    if errs.ndim != 3 or errs.shape[1] != config.horizon:
+        raise ValueError(f"abs_errors must have shape (T, {config.horizon}, m), got {errs.shape}")
+    steps_arr = np.arange(errs.shape[0]) if steps is None else np.asarray(steps, dtype=np.int64)
+    if steps_arr.shape != (errs.shape[0],):
+        raise ValueError(f"steps must have shape ({errs.shape[0]},), got {steps_arr.shape}")
+    raw = np.full(errs.shape[0], np.nan)
+    for k in range(errs.shape[0]):
+        if steps_arr[k] - steps_arr[0] < config.warmup_steps:
+            continue
+        score, _, _ = early_score(errs[k], normaliser, config)
+        if score is not None:
+            raw[k] = score
+    return raw, smooth_trace(raw, config.ema_alpha)

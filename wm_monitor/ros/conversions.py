@@ -1,0 +1,251 @@
+"""Every conversion between ROS messages and the arrays of the pure code (both ends of each
+wire format in one place).
+
+Command mapping (geometry_msgs/TwistStamped on ``command``, as the Crazyflie ROS stack sends
+attitude-rate setpoints): ``twist.angular.{x,y,z}`` = roll, pitch, yaw rate in rad/s, body FLU;
+``twist.linear.z`` = normalised collective thrust in [0, 1] (PyFlyt QuadX mode 0);
+``twist.linear.x`` and ``twist.linear.y`` are unused and must be 0 (a sender using another
+convention, e.g. roll/pitch angles in linear.y/x, is rejected rather than misread);
+``header.stamp`` = the stamp of the state the command answers; ``header.frame_id`` = base_link.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Sequence, Tuple
+
+import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from sensor_msgs.msg import Imu
+
+from wm_monitor.common.geometry import rotation_matrix
+from wm_monitor.common.units import NANOSECONDS_PER_SECOND
+from wm_monitor.ros.topics import BASE_FRAME, ODOM_FRAME
+
+COMMAND_SIZE = 4
+
+
+class CommandError(ValueError):
+    """A command message that must not reach the physics; the message names the field."""
+
+
+# ----------------------------------------------------------------------------------------- stamps
+def stamp_from_seconds(seconds: float) -> TimeMsg:
+    """Time since reset (s) -> ``builtin_interfaces/Time``, rounded to the nanosecond."""
+    if not math.isfinite(seconds) or seconds < 0.0:
+        raise ValueError(f"stamp seconds must be finite and >= 0, got {seconds}")
+    return stamp_from_nanoseconds(int(round(seconds * NANOSECONDS_PER_SECOND)))
+
+
+def stamp_from_nanoseconds(nanoseconds: int) -> TimeMsg:
+    """Integer nanoseconds -> ``builtin_interfaces/Time``."""
+    sec, nanosec = divmod(int(nanoseconds), NANOSECONDS_PER_SECOND)
+    return TimeMsg(sec=sec, nanosec=nanosec)
+
+
+def stamp_to_nanoseconds(stamp: TimeMsg) -> int:
+    """``builtin_interfaces/Time`` -> integer nanoseconds (exact, for stamp matching)."""
+    return int(stamp.sec) * NANOSECONDS_PER_SECOND + int(stamp.nanosec)
+
+
+def stamp_to_seconds(stamp: TimeMsg) -> float:
+    """``builtin_interfaces/Time`` -> float seconds."""
+    return stamp_to_nanoseconds(stamp) / NANOSECONDS_PER_SECOND
+
+
+# ------------------------------------------------------------------------------------ covariance
+@dataclass(frozen=True)
+class StateCovariance:
+    """Diagonal covariances published with the state (the sim reports ground truth, so they are
+    small but not zero: zero reads as "unknown" to some consumers, e.g. robot_localization).
+
+    Attributes:
+        pose: x, y, z (m^2), roll, pitch, yaw (rad^2) of the Odometry pose.
+        twist: vx, vy, vz ((m/s)^2), wx, wy, wz ((rad/s)^2) of the Odometry twist.
+        imu_orientation, imu_angular_velocity, imu_linear_acceleration: 3 diagonal entries each.
+    """
+
+    pose: Tuple[float, ...] = (1e-6,) * 6
+    twist: Tuple[float, ...] = (1e-6,) * 6
+    imu_orientation: Tuple[float, ...] = (1e-6,) * 3
+    imu_angular_velocity: Tuple[float, ...] = (1e-6,) * 3
+    imu_linear_acceleration: Tuple[float, ...] = (1e-4,) * 3
+
+    def __post_init__(self) -> None:
+        sizes = {"pose": 6, "twist": 6, "imu_orientation": 3, "imu_angular_velocity": 3,
+                 "imu_linear_acceleration": 3}
+        for name, size in sizes.items():
+            values = tuple(float(v) for v in getattr(self, name))
+            if len(values) != size:
+                raise ValueError(f"StateCovariance.{name} needs {size} values, got {len(values)}")
+            if not all(math.isfinite(v) and v >= 0.0 for v in values):
+                raise ValueError(f"StateCovariance.{name} must be finite and >= 0, got {values}")
+            object.__setattr__(self, name, values)
+
+
+def _diagonal(values: Sequence[float]) -> list:
+    n = len(values)
+    out = [0.0] * (n * n)
+    for i, v in enumerate(values):
+        out[i * n + i] = float(v)
+    return out
+
+
+# ------------------------------------------------------------------------- state <-> messages
+def state_to_odometry(
+    state: Any,
+    stamp: TimeMsg,
+    covariance: StateCovariance = StateCovariance(),
+    frame_id: str = ODOM_FRAME,
+    child_frame_id: str = BASE_FRAME,
+) -> Odometry:
+    """``VehicleState`` -> Odometry: pose in ``frame_id`` (world), twist in ``child_frame_id``
+    (body), as REP-105 has it for nav_msgs/Odometry."""
+    msg = Odometry()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    p = np.asarray(state.position, dtype=np.float64)
+    q = np.asarray(state.orientation, dtype=np.float64)
+    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = (float(v) for v in p)
+    o = msg.pose.pose.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in q)
+    v_body = rotation_matrix(q).T @ np.asarray(state.linear_velocity, dtype=np.float64)
+    lin = msg.twist.twist.linear
+    lin.x, lin.y, lin.z = (float(v) for v in v_body)
+    ang = msg.twist.twist.angular
+    ang.x, ang.y, ang.z = (float(v) for v in np.asarray(state.angular_velocity, dtype=np.float64))
+    msg.pose.covariance = _diagonal(covariance.pose)
+    msg.twist.covariance = _diagonal(covariance.twist)
+    return msg
+
+
+def state_to_imu(
+    state: Any,
+    stamp: TimeMsg,
+    covariance: StateCovariance = StateCovariance(),
+    frame_id: str = BASE_FRAME,
+) -> Imu:
+    """``VehicleState`` -> Imu in the body frame; ``linear_acceleration`` is the specific force
+    (what an accelerometer reads, +g up at rest, REP-145)."""
+    msg = Imu()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    o = msg.orientation
+    o.x, o.y, o.z, o.w = (float(v) for v in np.asarray(state.orientation, dtype=np.float64))
+    w = msg.angular_velocity
+    w.x, w.y, w.z = (float(v) for v in np.asarray(state.angular_velocity, dtype=np.float64))
+    f = msg.linear_acceleration
+    f.x, f.y, f.z = (float(v) for v in np.asarray(state.specific_force, dtype=np.float64))
+    msg.orientation_covariance = _diagonal(covariance.imu_orientation)
+    msg.angular_velocity_covariance = _diagonal(covariance.imu_angular_velocity)
+    msg.linear_acceleration_covariance = _diagonal(covariance.imu_linear_acceleration)
+    return msg
+
+
+@dataclass(frozen=True)
+class MessageState:
+    """The vehicle state as received over ROS (odometry + IMU), in the units and frames of
+    ``VehicleState``; duck-types it for ``ObservationLayout.build``.
+
+    Attributes:
+        time: header stamp of the odometry, s.
+        position, linear_velocity (world), linear_acceleration (world, kinematic: a = R f + g),
+        angular_velocity (body), specific_force (body): (3,) float64; orientation: (4,) xyzw.
+    """
+
+    time: float
+    position: np.ndarray
+    orientation: np.ndarray
+    linear_velocity: np.ndarray
+    linear_acceleration: np.ndarray
+    angular_velocity: np.ndarray
+    specific_force: np.ndarray
+
+
+def state_from_messages(odom: Odometry, imu: Imu, gravity: float) -> MessageState:
+    """Odometry + Imu of the same step -> ``MessageState``.
+
+    Args:
+        gravity: nominal gravitational acceleration magnitude (m/s^2, ``SimConfig.gravity``), to
+            turn the IMU's specific force back into kinematic acceleration: a = R f + (0, 0, -g).
+            (Under a gravity fault the true g differs, and so does the reconstructed acceleration,
+            as it would on a real vehicle.)
+
+    Raises:
+        ValueError if the two stamps differ (they must describe the same step).
+    """
+    if stamp_to_nanoseconds(odom.header.stamp) != stamp_to_nanoseconds(imu.header.stamp):
+        raise ValueError(
+            f"odometry stamp {stamp_to_seconds(odom.header.stamp)} and imu stamp "
+            f"{stamp_to_seconds(imu.header.stamp)} differ; pair messages of the same step"
+        )
+    p = odom.pose.pose.position
+    o = odom.pose.pose.orientation
+    q = np.array([o.x, o.y, o.z, o.w], dtype=np.float64)
+    r = rotation_matrix(q)
+    lin = odom.twist.twist.linear
+    ang = odom.twist.twist.angular
+    f_msg = imu.linear_acceleration
+    specific_force = np.array([f_msg.x, f_msg.y, f_msg.z], dtype=np.float64)
+    return MessageState(
+        time=stamp_to_seconds(odom.header.stamp),
+        position=np.array([p.x, p.y, p.z], dtype=np.float64),
+        orientation=q,
+        linear_velocity=r @ np.array([lin.x, lin.y, lin.z], dtype=np.float64),
+        linear_acceleration=r @ specific_force + np.array([0.0, 0.0, -float(gravity)]),
+        angular_velocity=np.array([ang.x, ang.y, ang.z], dtype=np.float64),
+        specific_force=specific_force,
+    )
+
+
+def observation_from_messages(
+    layout: Any, odom: Odometry, imu: Imu, last_action: Sequence[float], course: Any,
+    gravity: float,
+) -> np.ndarray:
+    """THE observation vector from messages (one function for policy, world model, monitor):
+    ``layout.build`` of ``state_from_messages(odom, imu, gravity)``, ``last_action`` ((4,) in
+    [-1, 1]) and ``course`` (``current_waypoint``, ``next_waypoint``)."""
+    return layout.build(state_from_messages(odom, imu, gravity), last_action, course)
+
+
+# -------------------------------------------------------------------- command <-> messages
+def command_to_twist(command: Sequence[float], stamp: TimeMsg, frame_id: str = BASE_FRAME) -> TwistStamped:
+    """Command (roll rate, pitch rate, yaw rate rad/s, thrust [0, 1]) -> TwistStamped."""
+    c = np.asarray(command, dtype=np.float64)
+    if c.shape != (COMMAND_SIZE,):
+        raise ValueError(f"command must have shape ({COMMAND_SIZE},), got {c.shape}")
+    msg = TwistStamped()
+    msg.header.stamp = stamp
+    msg.header.frame_id = frame_id
+    msg.twist.angular.x, msg.twist.angular.y, msg.twist.angular.z = (float(v) for v in c[:3])
+    msg.twist.linear.z = float(c[3])
+    return msg
+
+
+def twist_to_command(msg: TwistStamped) -> np.ndarray:
+    """TwistStamped -> command (4,) float64 in the order of ``command_to_twist``.
+
+    Raises:
+        CommandError naming the field if any used field is non-finite or linear.x/.y is not 0.
+        (Range limits are the sim's: ``SimConfig``.)
+    """
+    t = msg.twist
+    fields = (
+        ("twist.angular.x", t.angular.x),
+        ("twist.angular.y", t.angular.y),
+        ("twist.angular.z", t.angular.z),
+        ("twist.linear.z", t.linear.z),
+    )
+    for name, value in fields + (("twist.linear.x", t.linear.x), ("twist.linear.y", t.linear.y)):
+        if not math.isfinite(value):
+            raise CommandError(f"command {name} is not finite: {value}")
+    for name, value in (("twist.linear.x", t.linear.x), ("twist.linear.y", t.linear.y)):
+        if value != 0.0:
+            raise CommandError(
+                f"command {name} = {value} but is unused and must be 0 "
+                "(rates go in twist.angular, normalised thrust in twist.linear.z)"
+            )
+    return np.array([v for _, v in fields], dtype=np.float64)

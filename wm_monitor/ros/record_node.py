@@ -1,0 +1,112 @@
+"""ROS node `record`: writes every topic (or a chosen list) to an MCAP bag, like `ros2 bag record`.
+
+Glue only: topic discovery, QoS matching and raw (already CDR-serialised) subscriptions; the file
+format lives in `wm_monitor.ros.mcap_writer`. QoS is matched to the publishers as rosbag2 does, so a latched
+(TRANSIENT_LOCAL) topic such as /emergency_stop is recorded even if it was published before we joined,
+and a BEST_EFFORT publisher is not missed by a RELIABLE subscription.
+"""
+from __future__ import annotations
+
+from typing import Dict, List
+
+import rclpy
+from rclpy.clock import Clock, ClockType
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+from wm_monitor.ros.mcap_writer import McapRecorder, RecordingError, message_class
+
+# Topics every node has that carry nothing about the flight.
+IGNORED_TOPICS = frozenset({"/parameter_events", "/rosout"})
+RECORD_DEPTH = 100
+
+
+class RecorderNode(Node):
+    """Subscribes raw to discovered topics and appends every message to the bag."""
+
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        self.declare_parameter("output", "flight.mcap", _desc("MCAP file to write"))
+        self.declare_parameter(
+            "topics", [""], _desc("topics to record; empty list or [''] records every topic")
+        )
+        self.declare_parameter("discovery_period", 0.2, _desc("seconds between topic discovery passes"))
+        output = self.get_parameter("output").value
+        self._wanted: List[str] = [t for t in self.get_parameter("topics").value if t]
+        self._recorder = McapRecorder(output)
+        self._recorded: Dict[str, object] = {}
+        self._system_clock = Clock(clock_type=ClockType.SYSTEM_TIME)
+        # Discovery runs on the steady clock: with use_sim_time a ROS-time timer would wait for a /clock
+        # that may only start once every subscriber (this one included) is there.
+        self.create_timer(float(self.get_parameter("discovery_period").value), self._discover,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self.get_logger().info(f"recording {'all topics' if not self._wanted else self._wanted} to {output}")
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded or topic in IGNORED_TOPICS:
+                continue
+            if self._wanted and topic not in self._wanted:
+                continue
+            publishers = self.get_publishers_info_by_topic(topic)
+            if not publishers:
+                continue  # wait until a publisher exists so that its QoS can be matched
+            datatype = types[0]
+            try:
+                cls = message_class(datatype)
+                self._recorder.add_topic(topic, datatype)
+            except RecordingError as exc:
+                self.get_logger().warning(f"cannot record {topic} ({datatype}): {exc}")
+                self._recorded[topic] = None  # don't retry every pass
+                continue
+            qos = _matching_qos([p.qos_profile for p in publishers])
+            self._recorded[topic] = self.create_subscription(
+                cls, topic, lambda data, t=topic: self._write(t, data), qos, raw=True
+            )
+            self.get_logger().info(f"recording {topic} [{datatype}]")
+
+    def _write(self, topic: str, data: bytes) -> None:
+        # Log time is receive time on the system clock, as rosbag2 does; flight time is in the stamps.
+        self._recorder.write(topic, data, self._system_clock.now().nanoseconds)
+
+    def close(self) -> None:
+        self._recorder.close()
+        self.get_logger().info(
+            f"wrote {self._recorder.message_count} messages on {len(self._recorder.topics)} topics "
+            f"to {self._recorder.path}"
+        )
+
+
+def _matching_qos(offered: list) -> QoSProfile:
+    reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
+    latched = all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offered)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=RECORD_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+def _desc(text: str):
+    from rcl_interfaces.msg import ParameterDescriptor
+
+    return ParameterDescriptor(description=text)
+
+
+def main(args: list = None) -> None:
+    rclpy.init(args=args)
+    node = RecorderNode()
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.close()  # the bag is only valid once its summary is written
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,94 @@
+"""Topic names and QoS profiles of the node suite (defined once; both ends of every topic use them).
+
+Topic names are relative (``"odom"``), so a node in the root namespace uses ``/odom`` and a
+namespaced or remapped node follows its namespace; only ``/clock`` is absolute, as ROS requires.
+
+QoS, and why:
+
+    profile        reliability  durability       depth  topics
+    STATE_QOS      RELIABLE     TRANSIENT_LOCAL  10     odom, imu, sim/fault_state (per-step sim output)
+    STREAM_QOS     RELIABLE     VOLATILE         10     command, the node-suite streams
+    LATCHED_QOS    RELIABLE     TRANSIENT_LOCAL  1      emergency_stop, sim/landed
+    CLOCK_QOS      RELIABLE     VOLATILE         1      /clock (rclpy's TimeSource reads BEST_EFFORT, compatible)
+
+The vehicle state is TRANSIENT_LOCAL because the lock-step bridge publishes the first state once
+and then waits for the command that answers it: a policy that subscribes late still receives it
+(from the writer's history) instead of deadlocking. A subscriber may use VOLATILE (no history);
+it may not ask for TRANSIENT_LOCAL from a VOLATILE publisher (incompatible, nothing arrives), so
+publishers of these topics use these profiles too.
+"""
+from __future__ import annotations
+
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+# ---------------------------------------------------------------------------------------- topics
+ODOM_TOPIC = "odom"
+IMU_TOPIC = "imu"
+COMMAND_TOPIC = "command"
+CLOCK_TOPIC = "/clock"
+EMERGENCY_STOP_TOPIC = "emergency_stop"
+FAULT_STATE_TOPIC = "sim/fault_state"
+LANDED_TOPIC = "sim/landed"
+DIAGNOSTICS_TOPIC = "/diagnostics"  # absolute, as diagnostic_aggregator expects
+TASK_STATE_TOPIC = "policy/task_state"
+PREDICTION_TOPIC = "world_model/prediction"
+PREDICTED_PATH_TOPIC = "world_model/predicted_path"
+ANOMALY_SCORE_TOPIC = "anomaly_score"
+MONITOR_ERRORS_TOPIC = "monitor/errors"
+MONITOR_RESET_SERVICE = "monitor/reset"
+
+ODOM_FRAME = "odom"
+BASE_FRAME = "base_link"
+
+# ------------------------------------------------------------------------------------------- QoS
+STREAM_DEPTH = 10
+"""History per stream: room for a subscriber that is a few steps behind in real-time mode."""
+
+STATE_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=STREAM_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=STREAM_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+EMERGENCY_STOP_QOS = LATCHED_QOS
+"""Both ends of ``emergency_stop`` must use this: a stop sent before the handler started still
+reaches it (a VOLATILE end on either side silently loses it)."""
+CLOCK_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+DIAGNOSTICS_QOS = STREAM_QOS
+
+BACKLOG_DEPTH = 100
+"""Reader-side history of a node outside the lock-step loop (the monitor): the bridge waits for the
+command and the prediction, never for it, so a monitor stalled for a few hundred ms (a busy core)
+must find the states it missed queued, not overwritten (depth 10 lost 9 states after a 70 ms stall
+in a lock-step flight). ~3 s at 30 Hz; the monitor catches up at ~0.3 ms per state."""
+STATE_BACKLOG_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=BACKLOG_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+"""Subscriber side of ``odom`` / ``imu`` for such a node (compatible with STATE_QOS writers)."""
+STREAM_BACKLOG_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=BACKLOG_DEPTH,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+"""Subscriber side of the node-suite streams (predictions, task state) for such a node."""

@@ -1,0 +1,77 @@
+"""Parameters of the ``policy`` and ``world_model`` nodes as dataclasses (pure; names = ROS names)."""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+from sim_bridge.quadcopter import SimConfig
+
+
+def _check_positive(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and not isinstance(value, bool)
+            and math.isfinite(value) and value > 0):
+        raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
+
+
+@dataclass(frozen=True)
+class PolicyNodeConfig:
+    """Parameters of the ``policy`` node (config/policy.yaml); names = ROS parameter names.
+
+    Attributes:
+        model_path: checkpoint file; empty = the shipped model (share/wm_monitor/models).
+        course_file: YAML with a ``course`` section; empty = the package's config/course.yaml.
+        gravity: nominal g (m/s^2) to turn the IMU's specific force into world acceleration.
+        pairing_depth: odometry / IMU messages kept per topic while waiting for their partner.
+    """
+
+    model_path: str = ""
+    course_file: str = ""
+    gravity: float = SimConfig.gravity
+    pairing_depth: int = 10
+
+    def __post_init__(self) -> None:
+        _check_common(self)
+
+
+@dataclass(frozen=True)
+class WorldModelNodeConfig:
+    """Parameters of the ``world_model`` node (config/world_model.yaml).
+
+    Attributes:
+        model_path, course_file, gravity, pairing_depth: as :class:`PolicyNodeConfig`.
+        horizon: predicted steps n per base step (paper: 16).
+        control_hz: control rate; the prediction's time_from_start of row i is (i + 1) / control_hz.
+        command_wait_s: wall seconds to wait for the command stamped t after state t before
+            predicting with the actor's own action instead (counted). The next state ends the
+            wait too. Why wall time: in lock-step, sim time stands still while the command is late.
+        publish_path: also publish the predicted positions as nav_msgs/Path (RViz).
+    """
+
+    model_path: str = ""
+    course_file: str = ""
+    gravity: float = SimConfig.gravity
+    pairing_depth: int = 10
+    horizon: int = 16
+    control_hz: float = float(SimConfig.control_hz)
+    command_wait_s: float = 0.05
+    publish_path: bool = True
+
+    def __post_init__(self) -> None:
+        _check_common(self)
+        if not isinstance(self.horizon, int) or isinstance(self.horizon, bool) or self.horizon < 1:
+            raise ValueError(f"horizon: must be an integer >= 1, got {self.horizon!r}")
+        _check_positive("control_hz", self.control_hz)
+        _check_positive("command_wait_s", self.command_wait_s)
+        if not isinstance(self.publish_path, bool):
+            raise ValueError(f"publish_path: must be a bool, got {self.publish_path!r}")
+
+
+def _check_common(cfg: Any) -> None:
+    for name in ("model_path", "course_file"):
+        if not isinstance(getattr(cfg, name), str):
+            raise ValueError(f"{name}: must be a string, got {getattr(cfg, name)!r}")
+    _check_positive("gravity", cfg.gravity)
+    depth = cfg.pairing_depth
+    if not isinstance(depth, int) or isinstance(depth, bool) or depth < 1:
+        raise ValueError(f"pairing_depth: must be an integer >= 1, got {depth!r}")

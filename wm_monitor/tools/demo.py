@@ -1,0 +1,283 @@
+"""The README's main job: a demo flight with an injected fault, on the shipped model.
+
+    make demo                     # = python -m wm_monitor.tools.demo (after set-up)
+    ros2 run wm_monitor demo --faults <schedule.yaml> --duration 20 --real-time
+
+Starts `record`, `monitor`, `world_model`, `policy` and `sim_bridge` as separate processes, found
+through the ament index exactly as `ros2 run` finds them, on one ROS domain. The drone flies the square
+on the shipped model; the paper's push hits it at step 240 (8 s). This process only watches, like any
+e-stop handler would: it prints when the fault began, when the monitor's emergency stop fired and when
+the drone had landed, then stops the nodes, closes the MCAP bag (every topic) and draws the paper's
+figure from the bag. Exit status 0 only if the stop fired after the fault began and the drone landed.
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Dict, List, Optional
+
+from wm_monitor.tools import launching
+
+NODE_ORDER = ("record", "monitor", "world_model", "policy", "sim_bridge")
+"""Start order: the recorder first (it must see everything), the bridge last (its first state is
+latched, so nodes that start later still get it, but nothing should miss the start)."""
+ODOM_LISTENERS = ("record", "monitor", "world_model", "policy", "demo watcher")
+"""Subscribers of /odom the bridge waits for before its first state (its start gate)."""
+WALL_TIMEOUT_S = 600.0
+LOCK_STEP_TIMEOUT_S = 3.0
+"""Wall seconds the lock-step bridge waits for a command / prediction before its fallback."""
+LANDED_GRACE_S = 1.0
+"""Wall seconds the recorder keeps going after touchdown (the last states and diagnostics)."""
+
+
+@dataclass
+class Timeline:
+    """What the watcher saw, in sim seconds (flight clock) and steps."""
+
+    control_hz: float = 30.0
+    sim_time: float = 0.0
+    fault_onset: Optional[float] = None
+    fault_names: List[str] = field(default_factory=list)
+    stop_time: Optional[float] = None
+    trip_reason: str = ""
+    landed_time: Optional[float] = None
+    last_score: Optional[float] = None
+    max_score: float = 0.0
+
+    def step(self, seconds: float) -> int:
+        return int(round(seconds * self.control_hz))
+
+
+def _share(*parts: str) -> str:
+    from ament_index_python.packages import get_package_share_directory
+
+    return os.path.join(get_package_share_directory(launching.PACKAGE), *parts)
+
+
+def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
+    parser = argparse.ArgumentParser(prog="demo", description=__doc__.split("\n")[0])
+    parser.add_argument("--model", default=None, help="checkpoint (default: the shipped models/square_default.pt)")
+    parser.add_argument("--faults", default=None, help="fault schedule YAML (default: config/faults/push_paper.yaml)")
+    parser.add_argument("--duration", type=float, default=20.0, help="sim seconds to fly if no stop fires")
+    parser.add_argument("--out", default="runs/demo", help="folder for the bag, logs and figure")
+    parser.add_argument("--domain-id", type=int, default=None,
+                        help="ROS_DOMAIN_ID (default: $ROS_DOMAIN_ID, else a free one in 1..100 that no "
+                             "test or other demo on this machine holds)")
+    parser.add_argument("--real-time", action="store_true", help="step on a wall timer instead of lock-step")
+    parser.add_argument("--no-plot", action="store_true", help="skip the figure")
+    return parser.parse_args(argv)
+
+
+def _node_parameters(args: argparse.Namespace, model: str, faults: str, bag: str) -> Dict[str, dict]:
+    sim_time = {"use_sim_time": True}
+    return {
+        "record": {"output": bag},
+        "monitor": dict(sim_time),
+        "world_model": {"model_path": model, **sim_time},
+        "policy": {"model_path": model, **sim_time},
+        # Lock-step waits for the world model's prediction too, so the monitor judges every step.
+        "sim_bridge": {"fault_schedule_file": faults, "lock_step": not args.real_time,
+                       "sync_prediction_topic": "" if args.real_time else "world_model/prediction",
+                       "min_subscribers": len(ODOM_LISTENERS),
+                       # a stall of a node on a loaded machine must not turn into a hover fallback
+                       "command_timeout_s": LOCK_STEP_TIMEOUT_S},
+    }
+
+
+def _params_files(name: str) -> List[str]:
+    config = {"record": None, "monitor": "monitor.yaml", "world_model": "world_model.yaml",
+              "policy": "policy.yaml", "sim_bridge": "sim_bridge.yaml"}[name]
+    if config is None:
+        return []
+    path = _share("config", config)
+    return [path] if os.path.isfile(path) else []
+
+
+class Watcher:
+    """An in-process rclpy node that listens like an e-stop handler and fills a Timeline."""
+
+    def __init__(self, timeline: Timeline) -> None:
+        import rclpy
+        from diagnostic_msgs.msg import DiagnosticArray
+        from nav_msgs.msg import Odometry
+        from rclpy.node import Node
+        from std_msgs.msg import Bool, Float32
+
+        from wm_monitor.ros import conversions as rc
+        from wm_monitor.ros import topics as rt
+
+        self._rc = rc
+        self.timeline = timeline
+        self.node = Node("demo_watcher")
+        self.node.create_subscription(Odometry, rt.ODOM_TOPIC, self._on_odom, rt.STREAM_QOS)
+        self.node.create_subscription(DiagnosticArray, rt.FAULT_STATE_TOPIC, self._on_faults, rt.STREAM_QOS)
+        self.node.create_subscription(Bool, rt.EMERGENCY_STOP_TOPIC, self._on_stop, rt.EMERGENCY_STOP_QOS)
+        self.node.create_subscription(Bool, rt.LANDED_TOPIC, self._on_landed, rt.LATCHED_QOS)
+        self.node.create_subscription(Float32, rt.ANOMALY_SCORE_TOPIC, self._on_score, rt.STREAM_QOS)
+        self.node.create_subscription(DiagnosticArray, rt.DIAGNOSTICS_TOPIC, self._on_diagnostics, rt.DIAGNOSTICS_QOS)
+        self._rclpy = rclpy
+
+    def spin_once(self, timeout_s: float = 0.05) -> None:
+        self._rclpy.spin_once(self.node, timeout_sec=timeout_s)
+
+    def _on_odom(self, msg) -> None:
+        self.timeline.sim_time = max(self.timeline.sim_time, self._rc.stamp_to_seconds(msg.header.stamp))
+
+    def _on_faults(self, msg) -> None:
+        if self.timeline.fault_onset is not None or not msg.status:
+            return
+        active = [kv.value for kv in msg.status[0].values if kv.key == "active" and kv.value]
+        if active:
+            # The state stamped t reports the faults active during the step that ended at t; the
+            # onset is the scheduled start (per-fault statuses carry it), else the step's start.
+            names = active[0].split(",")
+            starts = [float(kv.value) for st in msg.status[1:] if st.name.rsplit("/", 1)[-1] in names
+                      for kv in st.values if kv.key == "start"]
+            step_start = self._rc.stamp_to_seconds(msg.header.stamp) - 1.0 / self.timeline.control_hz
+            self.timeline.fault_onset = min(starts) if starts else step_start
+            self.timeline.fault_names = names
+            print(f"[{self.timeline.fault_onset:7.3f} s] fault {', '.join(self.timeline.fault_names)} began "
+                  f"(step {self.timeline.step(self.timeline.fault_onset)})", flush=True)
+
+    def _on_stop(self, msg) -> None:
+        if msg.data and self.timeline.stop_time is None:
+            # The Bool has no stamp: take the newest state seen; the monitor's own trip stamp (on
+            # /diagnostics, just after) replaces it when it arrives.
+            self.timeline.stop_time = self.timeline.sim_time
+            print(f"[{self.timeline.stop_time:7.3f} s] EMERGENCY STOP received from the monitor (time of the "
+                  f"newest state seen here; the monitor's trip stamp is in the summary)", flush=True)
+
+    def _on_landed(self, msg) -> None:
+        if msg.data and self.timeline.landed_time is None:
+            self.timeline.landed_time = self.timeline.sim_time
+            print(f"[{self.timeline.landed_time:7.3f} s] landed", flush=True)
+
+    def _on_score(self, msg) -> None:
+        self.timeline.last_score = float(msg.data)
+        self.timeline.max_score = max(self.timeline.max_score, float(msg.data))
+
+    def _on_diagnostics(self, msg) -> None:
+        for status in msg.status:
+            values = {kv.key: kv.value for kv in status.values}
+            if values.get("tripped") == "true" and values.get("trip_reason") and not self.timeline.trip_reason:
+                self.timeline.trip_reason = values["trip_reason"]
+                try:
+                    self.timeline.stop_time = float(values["trip_time"])
+                except (KeyError, ValueError):
+                    pass
+
+    def close(self) -> None:
+        self.node.destroy_node()
+
+
+def run(args: argparse.Namespace) -> int:
+    explicit = args.domain_id if args.domain_id is not None else os.environ.get("ROS_DOMAIN_ID")
+    if explicit not in (None, ""):
+        return fly(args, int(explicit))
+    with launching.reserve_domain_id(random.randrange(len(launching.DOMAIN_IDS))) as domain:
+        return fly(args, domain)
+
+
+def fly(args: argparse.Namespace, domain: int) -> int:
+    """The demo flight on ROS domain ``domain``."""
+    out = Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
+    out.mkdir(parents=True, exist_ok=True)
+    model = os.path.abspath(args.model) if args.model else _share("models", "square_default.pt")
+    faults = os.path.abspath(args.faults) if args.faults else _share("config", "faults", "push_paper.yaml")
+    for label, path in (("model", model), ("fault schedule", faults)):
+        if not os.path.isfile(path):
+            print(f"demo: {label} {path} does not exist", file=sys.stderr)
+            return 2
+    env = {"ROS_DOMAIN_ID": str(domain),
+           "ROS_AUTOMATIC_DISCOVERY_RANGE": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")}
+    os.environ.update(env)  # the watcher joins the same domain
+    bag = str(out / "flight.mcap")
+    print(f"wm_monitor demo: ROS_DOMAIN_ID={domain}, model {model}, faults {faults}\n"
+          f"  watch it live: ROS_DOMAIN_ID={domain} ros2 topic echo /anomaly_score", flush=True)
+
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+
+    rclpy.init()
+    timeline = Timeline()
+    watcher = Watcher(timeline)
+    nodes: Dict[str, launching.NodeProcess] = {}
+    parameters = _node_parameters(args, model, faults, bag)
+    status = 1
+    try:
+        for name in NODE_ORDER:
+            nodes[name] = launching.start_node(
+                name, params_files=_params_files(name), parameters=parameters[name], env=env,
+                log_path=out / f"{name}.log")
+        deadline = time.monotonic() + WALL_TIMEOUT_S
+        while time.monotonic() < deadline:
+            watcher.spin_once()
+            dead = [n for n, p in nodes.items() if not p.running]
+            if dead:
+                print(f"demo: node(s) {dead} exited early; see their logs in {out}", file=sys.stderr)
+                for name in dead:
+                    print(f"--- {name}.log (tail)\n{nodes[name].read_log()[-1500:]}", file=sys.stderr)
+                break
+            if timeline.landed_time is not None:
+                grace_end = time.monotonic() + LANDED_GRACE_S
+                while time.monotonic() < grace_end:
+                    watcher.spin_once()
+                break
+            if timeline.stop_time is None and timeline.sim_time >= args.duration:
+                break
+        else:
+            print(f"demo: wall-clock limit of {WALL_TIMEOUT_S:.0f} s reached", file=sys.stderr)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        print("demo: interrupted; stopping the nodes", file=sys.stderr)
+    finally:
+        for name in reversed(NODE_ORDER):  # the recorder last: it closes the bag with everything in it
+            if name in nodes:
+                nodes[name].stop()
+        watcher.close()
+        rclpy.try_shutdown()
+    status = _summary(timeline, args)
+    if os.path.isfile(bag):
+        print(f"bag:    {bag}")
+        if not args.no_plot:
+            from wm_monitor.tools import plot_flight
+
+            png = str(out / "flight.png")
+            title = f"wm_monitor demo: {', '.join(timeline.fault_names) or 'no fault'} ({os.path.basename(faults)})"
+            if plot_flight.main([bag, "--out", png, "--title", title]) != 0:
+                status = status or 1
+    return status
+
+
+def _summary(tl: Timeline, args: argparse.Namespace) -> int:
+    print("--- summary")
+    if tl.fault_onset is None:
+        print("fault:  none became active")
+    else:
+        print(f"fault:  {', '.join(tl.fault_names)} began at t = {tl.fault_onset:.3f} s (step {tl.step(tl.fault_onset)})")
+    if tl.stop_time is None:
+        print(f"stop:   did NOT fire within {args.duration:.0f} s (max /anomaly_score {tl.max_score:.3f})")
+    else:
+        delay = "" if tl.fault_onset is None else f", {tl.stop_time - tl.fault_onset:+.3f} s after the fault began"
+        print(f"stop:   fired at t = {tl.stop_time:.3f} s (step {tl.step(tl.stop_time)}){delay}"
+              + (f" [{tl.trip_reason}]" if tl.trip_reason else ""))
+    print("landed: " + ("yes, at t = %.3f s" % tl.landed_time if tl.landed_time is not None else "NO"))
+    ok = (tl.fault_onset is not None and tl.stop_time is not None and tl.stop_time >= tl.fault_onset
+          and tl.landed_time is not None)
+    return 0 if ok else 1
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    try:
+        return run(_parse(argv))
+    except launching.LaunchError as exc:
+        print(f"demo: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())
