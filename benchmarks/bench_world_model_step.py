@@ -50,7 +50,8 @@ from wm_monitor.runtime.node_configs import WorldModelNodeConfig  # noqa: E402
 from wm_monitor.runtime.world_model import WorldModelRuntime  # noqa: E402
 from wm_monitor.task.observation import ActionScaling, default_layout  # noqa: E402
 from wm_monitor.task.scripted_controller import ControllerParams, make_controller  # noqa: E402
-from wm_monitor.ros.world_model_node import path_message, prediction_message  # noqa: E402
+from wm_monitor.ros.wire_formats import prediction_message  # noqa: E402
+from wm_monitor.ros.world_model_node import path_message  # noqa: E402
 
 from machine_jitter import describe, describe_stalls, fixed_work_percentiles, stalls  # noqa: E402
 
@@ -126,7 +127,7 @@ def main() -> int:
         runtime.add_command(stamp, command)
         prediction = runtime.predict()
         t2 = time.perf_counter()
-        prediction_message(prediction, names, odom.header.stamp, rt.ODOM_FRAME, dt_ns)
+        prediction_message(prediction.obs, prediction.reward, names, odom.header.stamp, rt.ODOM_FRAME, dt_ns)
         path_message(prediction, pos_slice, att_slice, stamp, rt.ODOM_FRAME, dt_ns)
         t3 = time.perf_counter()
         if skipped is not None or prediction is None:

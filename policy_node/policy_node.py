@@ -24,34 +24,21 @@ from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.ros.node_main import run_node
 from wm_monitor.ros.node_params import declare_config
+from wm_monitor.ros.wire_formats import task_state_message
 from wm_monitor.common.paths import resolve_model_path
 from wm_monitor.runtime.node_configs import PolicyNodeConfig
 from wm_monitor.runtime.policy import PolicyRuntime
 from wm_monitor.runtime.stamps import StampPairer
-from wm_monitor.runtime.task import TaskStep, resolve_course_config
+from wm_monitor.runtime.task import resolve_course_config
 
 NODE_NAME = "policy"
 WARN_THROTTLE_S = 1.0
-TASK_STATE_NAMES = ("reward", "waypoint_1.x", "waypoint_1.y", "waypoint_1.z",
-                    "waypoint_2.x", "waypoint_2.y", "waypoint_2.z", "corners_reached")
-"""Names of ``policy/task_state`` (JointState.position carries the values)."""
-
 DESCRIPTIONS: Dict[str, str] = {
     "model_path": "agent checkpoint (.pt); empty: the shipped share/wm_monitor/models/square_default.pt",
     "course_file": "YAML with the 'course' section (same as training); empty: share/wm_monitor/config/course.yaml",
     "gravity": "nominal g (m/s^2): world acceleration = R * imu specific force - g",
     "pairing_depth": "odometry / imu messages buffered per topic while waiting for the same-stamp partner",
 }
-
-
-def task_state_message(stamp: Any, task: TaskStep) -> JointState:
-    """``policy/task_state`` of one step (names ``TASK_STATE_NAMES``)."""
-    msg = JointState()
-    msg.header.stamp = stamp
-    msg.name = list(TASK_STATE_NAMES)
-    values = [task.reward, *task.waypoint_1, *task.waypoint_2, task.corners_reached]
-    msg.position = [float(v) for v in values]
-    return msg
 
 
 def pose_arrays(odom: Odometry) -> tuple:

@@ -34,11 +34,15 @@ NUM_MOTORS = 4
 SENSOR_FIELDS = (
     "position",
     "linear_velocity",
-    "linear_acceleration",
     "angular_velocity",
     "specific_force",
 )
-"""``VehicleState`` fields a sensor fault may corrupt (all 3-vectors)."""
+"""``VehicleState`` fields a sensor fault may corrupt (all 3-vectors): those odometry and the IMU
+report. The kinematic ``linear_acceleration`` is not among them: no sensor reports it (every
+observer rebuilds it from the specific force), so a fault on it would change nothing anyone sees;
+an accelerometer fault is a fault on ``specific_force``."""
+UNREPORTED_FIELDS = {"linear_acceleration": "specific_force"}
+"""Fields no sensor reports -> the reported field to corrupt instead (named in the error)."""
 
 TIME_EPS = 1e-9
 """Slack [s] in window comparisons, so ``k / physics_hz`` round-off never shifts a sub-step."""
@@ -304,6 +308,11 @@ class Sensor(Fault):
 
     @classmethod
     def parse_params(cls, fields: _Fields) -> Dict[str, Any]:
+        raw_field = fields.raw.get("field")
+        if isinstance(raw_field, str) and raw_field in UNREPORTED_FIELDS:
+            fields.used.add("field")
+            raise fields.error("field", f"{raw_field!r} is not reported by odometry or the IMU, so a fault on "
+                               f"it is invisible; corrupt {UNREPORTED_FIELDS[raw_field]!r} instead")
         target = fields.choice("field", SENSOR_FIELDS)
         bias = fields.vector3("bias", required=False)
         noise_std: Optional[np.ndarray] = None

@@ -6,6 +6,7 @@ import pytest
 from geometry_msgs.msg import TwistStamped
 from rclpy.qos import DurabilityPolicy, ReliabilityPolicy
 
+from wm_monitor.common.geometry import rotation_matrix
 from wm_monitor.ros import conversions as rc
 
 from wm_monitor.ros import topics as rt
@@ -25,7 +26,7 @@ class FakeState:
         self.linear_velocity = np.array([1.0, 0.0, 0.5])  # world: east
         self.angular_velocity = np.array([0.1, -0.2, 0.3])
         self.linear_acceleration = np.array([0.2, -0.1, 0.4])
-        rot = rc.rotation_matrix(yaw)
+        rot = rotation_matrix(yaw)
         self.specific_force = rot.T @ (self.linear_acceleration - np.array([0, 0, -G]))
         self.time = 1.0 / 30 * 7
 

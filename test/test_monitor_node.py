@@ -26,6 +26,9 @@ from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
 from sim_bridge.quadcopter import SimConfig
 from wm_monitor.ros import monitor_node as mn
+from wm_monitor.ros import wire_formats as wf
+from wm_monitor.runtime import monitor as rm
+from wm_monitor.runtime.stamps import step_from_stamp
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.monitor.calibration import Calibration
@@ -92,7 +95,7 @@ def stamp(step: int):
 def prediction(base: int, joint_names=None, points: int = N) -> JointTrajectory:
     msg = JointTrajectory()
     msg.header.stamp = stamp(base)
-    msg.joint_names = list(joint_names or (LAYOUT.names + (mn.REWARD_NAME,)))
+    msg.joint_names = list(joint_names or (LAYOUT.names + (wf.REWARD_NAME,)))
     for i in range(1, points + 1):
         values = list(observation(base + i)) + [true_reward(base + i)]
         d = rc.stamp_from_seconds(i * DT)
@@ -181,7 +184,7 @@ class FakeFlight:
             self.odom_pub.publish(rc.state_to_odometry(s, stamp(k)))
             if predict:
                 self.pred_pub.publish(prediction(k))
-            task = JointState(name=[mn.REWARD_NAME], position=[true_reward(k)])
+            task = JointState(name=[wf.REWARD_NAME], position=[true_reward(k)])
             task.header.stamp = stamp(k)
             self.task_pub.publish(task)
             self.step += 1
@@ -241,10 +244,10 @@ def test_nominal_flight_is_ok_scores_reach_a_listener_and_stale_when_inputs_stop
         rows = {rc.stamp_to_nanoseconds(m.header.stamp): dict(zip(m.name, m.position)) for m in flight.errors}
         assert sorted(rows) == [rc.stamp_to_nanoseconds(stamp(b)) for b in range(last_base + 1)]
         row = rows[rc.stamp_to_nanoseconds(stamp(last_base))]
-        assert row[mn.ERRORS_OBS] < 1e-5 and row[mn.ERRORS_REWARD] < 1e-9
-        assert row[mn.ERRORS_STEPS_USED] == N and row[mn.ERRORS_N_PREDICTIONS] == N
-        assert row[mn.ERRORS_SMOOTHED] < 1e-5 and row[mn.ERRORS_OBS_PREFIX + "velocity.z"] < 1e-5
-        assert math.isnan(rows[0][mn.ERRORS_EARLY]), "state 0 is in the warm-up: not judged"
+        assert row[wf.ERRORS_OBS] < 1e-5 and row[wf.ERRORS_REWARD] < 1e-9
+        assert row[wf.ERRORS_STEPS_USED] == N and row[wf.ERRORS_N_PREDICTIONS] == N
+        assert row[wf.ERRORS_SMOOTHED] < 1e-5 and row[wf.ERRORS_OBS_PREFIX + "velocity.z"] < 1e-5
+        assert math.isnan(rows[0][wf.ERRORS_EARLY]), "state 0 is in the warm-up: not judged"
 
         # Predictions stop, states go on: once the last prediction no longer covers a state -> STALE.
         flight.fly(N + 4, predict=False)
@@ -344,7 +347,7 @@ def test_a_file_written_by_calibrate_is_accepted_and_its_control_rate_enforced(r
 
 # ------------------------------------------------------------------------------- pure helpers
 def test_node_defaults_agree_with_the_sim_and_file_parameters_cover_the_calibration():
-    cfg = mn.MonitorNodeConfig()
+    cfg = rm.MonitorNodeConfig()
     assert cfg.control_hz == SimConfig().control_hz and cfg.gravity == SimConfig().gravity
     cal = calibration()
 
@@ -356,13 +359,13 @@ def test_node_defaults_agree_with_the_sim_and_file_parameters_cover_the_calibrat
 
 
 def test_step_from_stamp_and_prediction_decoder_by_name():
-    cfg = mn.MonitorNodeConfig()
+    cfg = rm.MonitorNodeConfig()
     for k in (0, 1, 240, 10 ** 6):
-        assert mn.step_from_stamp(rc.stamp_to_nanoseconds(stamp(k)), cfg) == k
-    assert mn.step_from_stamp(int(0.5 * DT * 1e9), cfg) is None, "half a period off the grid"
-    layout = mn.monitor_layout(["angular_velocity", "position", "velocity", "acceleration"])
+        assert step_from_stamp(rc.stamp_to_nanoseconds(stamp(k)), cfg.period_ns, cfg.stamp_tolerance) == k
+    assert step_from_stamp(int(0.5 * DT * 1e9), cfg.period_ns, cfg.stamp_tolerance) is None, "half a period off the grid"
+    layout = rm.monitor_layout(["angular_velocity", "position", "velocity", "acceleration"])
     assert layout.monitored_names == ObservationLayout().monitored_names, "standard order, not the file's"
-    decoder = mn.PredictionDecoder(layout.monitored_names, N, cfg)
+    decoder = wf.PredictionDecoder(layout.monitored_names, N, cfg.period_ns, cfg.stamp_tolerance)
     msg = prediction(5)
     perm = np.random.default_rng(0).permutation(len(msg.joint_names))
     shuffled = JointTrajectory(header=msg.header, joint_names=[msg.joint_names[i] for i in perm])
@@ -373,11 +376,11 @@ def test_step_from_stamp_and_prediction_decoder_by_name():
     expected = np.array([observation(5 + i)[ObservationLayout().monitored_indices] for i in range(1, N + 1)])
     np.testing.assert_array_equal(obs, expected)
     np.testing.assert_array_equal(reward, [true_reward(5 + i) for i in range(1, N + 1)])
-    with pytest.raises(mn.PredictionError, match="points has 3"):
+    with pytest.raises(wf.PredictionError, match="points has 3"):
         decoder.decode(prediction(5, points=3))
     bad = prediction(5)
     bad.points[2].time_from_start = Duration(sec=1)
-    with pytest.raises(mn.PredictionError, match=r"points\[2\].time_from_start"):
+    with pytest.raises(wf.PredictionError, match=r"points\[2\].time_from_start"):
         decoder.decode(bad)
     with pytest.raises(ValueError, match="cannot be checked from odom"):
-        mn.monitor_layout(["position", "last_action"])
+        rm.monitor_layout(["position", "last_action"])

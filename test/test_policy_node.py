@@ -24,7 +24,7 @@ from wm_monitor.tools.launching import start_node
 from wm_monitor.common.paths import default_model_path
 from wm_monitor.runtime.policy import PolicyRuntime
 from wm_monitor.task.observation import ActionScaling, default_layout
-from policy_node.policy_node import TASK_STATE_NAMES
+from wm_monitor.ros.wire_formats import TASK_STATE_NAMES
 
 STARTUP_S = 25.0  # python + torch imports and model warm-up on a loaded 2-core machine
 GRAVITY = SimConfig().gravity

@@ -20,7 +20,8 @@ from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu
 
-from wm_monitor.common.geometry import rotation_matrix
+from wm_monitor.task.sensed_state import (ImuReading, OdometryReading, SensedState, readings_from_vehicle,
+                                         sensed_state)
 from wm_monitor.common.units import NANOSECONDS_PER_SECOND
 from wm_monitor.ros.topics import BASE_FRAME, ODOM_FRAME
 
@@ -94,85 +95,82 @@ def _diagonal(values: Sequence[float]) -> list:
 
 
 # ------------------------------------------------------------------------- state <-> messages
-def state_to_odometry(
-    state: Any,
-    stamp: TimeMsg,
-    covariance: StateCovariance = StateCovariance(),
-    frame_id: str = ODOM_FRAME,
-    child_frame_id: str = BASE_FRAME,
-) -> Odometry:
-    """``VehicleState`` -> Odometry: pose in ``frame_id`` (world), twist in ``child_frame_id``
+def _xyz(v: Any) -> np.ndarray:
+    return np.array([v.x, v.y, v.z], dtype=np.float64)
+
+
+def _xyzw(q: Any) -> np.ndarray:
+    return np.array([q.x, q.y, q.z, q.w], dtype=np.float64)
+
+
+def _set_xyz(dst: Any, values: np.ndarray) -> None:
+    dst.x, dst.y, dst.z = (float(v) for v in values)
+
+
+def _set_xyzw(dst: Any, values: np.ndarray) -> None:
+    dst.x, dst.y, dst.z, dst.w = (float(v) for v in values)
+
+
+def odometry_message(reading: OdometryReading, stamp: TimeMsg, covariance: StateCovariance = StateCovariance(),
+                     frame_id: str = ODOM_FRAME, child_frame_id: str = BASE_FRAME) -> Odometry:
+    """``OdometryReading`` -> Odometry: pose in ``frame_id`` (world), twist in ``child_frame_id``
     (body), as REP-105 has it for nav_msgs/Odometry."""
     msg = Odometry()
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
     msg.child_frame_id = child_frame_id
-    p = np.asarray(state.position, dtype=np.float64)
-    q = np.asarray(state.orientation, dtype=np.float64)
-    msg.pose.pose.position.x, msg.pose.pose.position.y, msg.pose.pose.position.z = (float(v) for v in p)
-    o = msg.pose.pose.orientation
-    o.x, o.y, o.z, o.w = (float(v) for v in q)
-    v_body = rotation_matrix(q).T @ np.asarray(state.linear_velocity, dtype=np.float64)
-    lin = msg.twist.twist.linear
-    lin.x, lin.y, lin.z = (float(v) for v in v_body)
-    ang = msg.twist.twist.angular
-    ang.x, ang.y, ang.z = (float(v) for v in np.asarray(state.angular_velocity, dtype=np.float64))
+    _set_xyz(msg.pose.pose.position, reading.position)
+    _set_xyzw(msg.pose.pose.orientation, reading.orientation)
+    _set_xyz(msg.twist.twist.linear, reading.body_velocity)
+    _set_xyz(msg.twist.twist.angular, reading.angular_velocity)
     msg.pose.covariance = _diagonal(covariance.pose)
     msg.twist.covariance = _diagonal(covariance.twist)
     return msg
 
 
-def state_to_imu(
-    state: Any,
-    stamp: TimeMsg,
-    covariance: StateCovariance = StateCovariance(),
-    frame_id: str = BASE_FRAME,
-) -> Imu:
-    """``VehicleState`` -> Imu in the body frame; ``linear_acceleration`` is the specific force
+def imu_message(reading: ImuReading, stamp: TimeMsg, covariance: StateCovariance = StateCovariance(),
+                frame_id: str = BASE_FRAME) -> Imu:
+    """``ImuReading`` -> Imu in the body frame; ``linear_acceleration`` is the specific force
     (what an accelerometer reads, +g up at rest, REP-145)."""
     msg = Imu()
     msg.header.stamp = stamp
     msg.header.frame_id = frame_id
-    o = msg.orientation
-    o.x, o.y, o.z, o.w = (float(v) for v in np.asarray(state.orientation, dtype=np.float64))
-    w = msg.angular_velocity
-    w.x, w.y, w.z = (float(v) for v in np.asarray(state.angular_velocity, dtype=np.float64))
-    f = msg.linear_acceleration
-    f.x, f.y, f.z = (float(v) for v in np.asarray(state.specific_force, dtype=np.float64))
+    _set_xyzw(msg.orientation, reading.orientation)
+    _set_xyz(msg.angular_velocity, reading.angular_velocity)
+    _set_xyz(msg.linear_acceleration, reading.specific_force)
     msg.orientation_covariance = _diagonal(covariance.imu_orientation)
     msg.angular_velocity_covariance = _diagonal(covariance.imu_angular_velocity)
     msg.linear_acceleration_covariance = _diagonal(covariance.imu_linear_acceleration)
     return msg
 
 
-@dataclass(frozen=True)
-class MessageState:
-    """The vehicle state as received over ROS (odometry + IMU), in the units and frames of
-    ``VehicleState``; duck-types it for ``ObservationLayout.build``.
-
-    Attributes:
-        time: header stamp of the odometry, s.
-        position, linear_velocity (world), linear_acceleration (world, kinematic: a = R f + g),
-        angular_velocity (body), specific_force (body): (3,) float64; orientation: (4,) xyzw.
-    """
-
-    time: float
-    position: np.ndarray
-    orientation: np.ndarray
-    linear_velocity: np.ndarray
-    linear_acceleration: np.ndarray
-    angular_velocity: np.ndarray
-    specific_force: np.ndarray
+def odometry_reading(msg: Odometry) -> OdometryReading:
+    """Odometry -> ``OdometryReading`` (an exact copy of the fields; no check of their values)."""
+    return OdometryReading(position=_xyz(msg.pose.pose.position), orientation=_xyzw(msg.pose.pose.orientation),
+                           body_velocity=_xyz(msg.twist.twist.linear), angular_velocity=_xyz(msg.twist.twist.angular))
 
 
-def state_from_messages(odom: Odometry, imu: Imu, gravity: float) -> MessageState:
-    """Odometry + Imu of the same step -> ``MessageState``.
+def imu_reading(msg: Imu) -> ImuReading:
+    """Imu -> ``ImuReading`` (an exact copy of the fields)."""
+    return ImuReading(orientation=_xyzw(msg.orientation), angular_velocity=_xyz(msg.angular_velocity),
+                      specific_force=_xyz(msg.linear_acceleration))
 
-    Args:
-        gravity: nominal gravitational acceleration magnitude (m/s^2, ``SimConfig.gravity``), to
-            turn the IMU's specific force back into kinematic acceleration: a = R f + (0, 0, -g).
-            (Under a gravity fault the true g differs, and so does the reconstructed acceleration,
-            as it would on a real vehicle.)
+
+def state_to_odometry(state: Any, stamp: TimeMsg, covariance: StateCovariance = StateCovariance(),
+                      frame_id: str = ODOM_FRAME, child_frame_id: str = BASE_FRAME) -> Odometry:
+    """``VehicleState`` -> Odometry (through ``readings_from_vehicle``, as every path does)."""
+    return odometry_message(readings_from_vehicle(state)[0], stamp, covariance, frame_id, child_frame_id)
+
+
+def state_to_imu(state: Any, stamp: TimeMsg, covariance: StateCovariance = StateCovariance(),
+                 frame_id: str = BASE_FRAME) -> Imu:
+    """``VehicleState`` -> Imu (through ``readings_from_vehicle``)."""
+    return imu_message(readings_from_vehicle(state)[1], stamp, covariance, frame_id)
+
+
+def state_from_messages(odom: Odometry, imu: Imu, gravity: float) -> SensedState:
+    """Odometry + Imu of the same step -> ``SensedState`` (``task.sensed_state.sensed_state``;
+    ``gravity``: the nominal g that rebuilds acceleration from the specific force).
 
     Raises:
         ValueError if the two stamps differ (they must describe the same step).
@@ -182,23 +180,7 @@ def state_from_messages(odom: Odometry, imu: Imu, gravity: float) -> MessageStat
             f"odometry stamp {stamp_to_seconds(odom.header.stamp)} and imu stamp "
             f"{stamp_to_seconds(imu.header.stamp)} differ; pair messages of the same step"
         )
-    p = odom.pose.pose.position
-    o = odom.pose.pose.orientation
-    q = np.array([o.x, o.y, o.z, o.w], dtype=np.float64)
-    r = rotation_matrix(q)
-    lin = odom.twist.twist.linear
-    ang = odom.twist.twist.angular
-    f_msg = imu.linear_acceleration
-    specific_force = np.array([f_msg.x, f_msg.y, f_msg.z], dtype=np.float64)
-    return MessageState(
-        time=stamp_to_seconds(odom.header.stamp),
-        position=np.array([p.x, p.y, p.z], dtype=np.float64),
-        orientation=q,
-        linear_velocity=r @ np.array([lin.x, lin.y, lin.z], dtype=np.float64),
-        linear_acceleration=r @ specific_force + np.array([0.0, 0.0, -float(gravity)]),
-        angular_velocity=np.array([ang.x, ang.y, ang.z], dtype=np.float64),
-        specific_force=specific_force,
-    )
+    return sensed_state(odometry_reading(odom), imu_reading(imu), gravity, stamp_to_seconds(odom.header.stamp))
 
 
 def observation_from_messages(

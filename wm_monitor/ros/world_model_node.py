@@ -22,19 +22,19 @@ import time
 from typing import Any, Dict, Optional
 
 import numpy as np
-from builtin_interfaces.msg import Duration
 from geometry_msgs.msg import PoseStamped, TwistStamped
 from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
-from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
+from trajectory_msgs.msg import JointTrajectory
 
 from wm_monitor.ros import conversions as rc
 
 from wm_monitor.ros import topics as rt
 from wm_monitor.ros.node_main import run_node
 from wm_monitor.ros.node_params import declare_config
+from wm_monitor.ros.wire_formats import prediction_message
 from wm_monitor.common.paths import resolve_model_path
 from wm_monitor.runtime.node_configs import WorldModelNodeConfig
 from wm_monitor.runtime.stamps import StampPairer
@@ -43,7 +43,6 @@ from wm_monitor.runtime.world_model import Prediction, WorldModelRuntime
 
 NODE_NAME = "world_model"
 WARN_THROTTLE_S = 1.0
-REWARD_NAME = "reward"
 SUMMARY_PERIOD_S = 10.0
 """Wall seconds between the counter summaries in the log (debugging a flight from its log)."""
 
@@ -57,26 +56,6 @@ DESCRIPTIONS: Dict[str, str] = {
     "command_wait_s": "wall s to wait for the command stamped t before predicting with the actor's action (counted)",
     "publish_path": "also publish world_model/predicted_path (nav_msgs/Path) for RViz",
 }
-
-
-def duration_from_nanoseconds(nanoseconds: int) -> Duration:
-    """Integer nanoseconds -> ``builtin_interfaces/Duration``."""
-    sec, nanosec = divmod(int(nanoseconds), rc.NANOSECONDS_PER_SECOND)
-    return Duration(sec=sec, nanosec=nanosec)
-
-
-def prediction_message(prediction: Prediction, names: tuple, stamp: Any, frame_id: str,
-                       dt_ns: int) -> JointTrajectory:
-    """``world_model/prediction`` of one base step (layout in the module docstring)."""
-    msg = JointTrajectory()
-    msg.header.stamp = stamp
-    msg.header.frame_id = frame_id
-    msg.joint_names = list(names) + [REWARD_NAME]
-    values = np.concatenate([prediction.obs, prediction.reward[:, None]], axis=1).astype(np.float64)
-    msg.points = [JointTrajectoryPoint(positions=row.tolist(),
-                                       time_from_start=duration_from_nanoseconds((i + 1) * dt_ns))
-                  for i, row in enumerate(values)]
-    return msg
 
 
 def path_message(prediction: Prediction, position_slice: slice, attitude_slice: Optional[slice],
@@ -234,7 +213,7 @@ class WorldModelNode(Node):
             return
         frame = self._pending_frame
         stamp = rc.stamp_from_nanoseconds(prediction.stamp)
-        self._prediction_pub.publish(prediction_message(prediction, self._names, stamp, frame, self._dt_ns))
+        self._prediction_pub.publish(prediction_message(prediction.obs, prediction.reward, self._names, stamp, frame, self._dt_ns))
         if self._path_pub is not None:
             self._path_pub.publish(path_message(prediction, self._position, self._attitude,
                                                 prediction.stamp, frame, self._dt_ns))

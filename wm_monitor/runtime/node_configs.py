@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from sim_bridge.quadcopter import SimConfig
+from wm_monitor.runtime.stamps import DEFAULT_PAIRING_DEPTH
 
 
 def _check_positive(name: str, value: float) -> None:
@@ -28,7 +29,7 @@ class PolicyNodeConfig:
     model_path: str = ""
     course_file: str = ""
     gravity: float = SimConfig.gravity
-    pairing_depth: int = 10
+    pairing_depth: int = DEFAULT_PAIRING_DEPTH
 
     def __post_init__(self) -> None:
         _check_common(self)
@@ -51,7 +52,7 @@ class WorldModelNodeConfig:
     model_path: str = ""
     course_file: str = ""
     gravity: float = SimConfig.gravity
-    pairing_depth: int = 10
+    pairing_depth: int = DEFAULT_PAIRING_DEPTH
     horizon: int = 16
     control_hz: float = float(SimConfig.control_hz)
     command_wait_s: float = 0.05

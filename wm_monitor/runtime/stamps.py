@@ -5,8 +5,9 @@ from collections import OrderedDict
 from dataclasses import dataclass
 from typing import Any, Generic, Optional, Tuple, TypeVar
 
-from wm_monitor.runtime.node_configs import PolicyNodeConfig
 
+DEFAULT_PAIRING_DEPTH = 10
+"""Messages kept per stream while waiting for a partner (a few steps of real-time slack)."""
 A = TypeVar("A")
 B = TypeVar("B")
 
@@ -27,7 +28,7 @@ class StampPairer(Generic[A, B]):
     counted; each buffer also keeps at most ``depth`` messages.
     """
 
-    def __init__(self, depth: int = PolicyNodeConfig.pairing_depth) -> None:
+    def __init__(self, depth: int = DEFAULT_PAIRING_DEPTH) -> None:
         if depth < 1:
             raise ValueError(f"pairing depth must be >= 1, got {depth}")
         self.depth = depth
@@ -98,3 +99,12 @@ class StepCounters:
     commands_bad: int = 0
     predictions: int = 0
     predictions_non_finite: int = 0
+
+
+def step_from_stamp(stamp_ns: int, period_ns: float, tolerance: float) -> Optional[int]:
+    """Step index of a stamp (ns since reset): ``round(stamp / period)``; None if it is negative or
+    off the step grid by more than ``tolerance`` periods."""
+    step = int(round(stamp_ns / period_ns))
+    if step < 0 or abs(stamp_ns - step * period_ns) > tolerance * period_ns:
+        return None
+    return step

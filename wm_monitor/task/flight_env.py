@@ -8,7 +8,12 @@ Step timeline (one control step at ``control_hz``)::
         r_t  = course.update(state_{t+1}.position)  (- termination_penalty if term)
         term = course.termination(state_{t+1}) is not None
         trunc = (t + 1 == max_steps) and not term
-        obs_{t+1} = layout.build(state_{t+1}, a_t, course)   # waypoints after this step's update
+        obs_{t+1} = layout.build(sensed(state_{t+1}), a_t, course)   # waypoints after this step's update
+
+The observation is built from what the vehicle's odometry + IMU carry (``task.sensed_state``), the
+same function the ROS nodes apply to the messages: acceleration is rebuilt from the IMU's specific
+force with the nominal g, so an accelerometer fault or a gravity change reaches the agent and the
+monitor exactly as it does over ROS.
 
 The course and termination use the *reported* state (what the agent sees), so a sensor fault can
 make the reward and termination wrong: the same as on a real vehicle.
@@ -23,6 +28,7 @@ import numpy as np
 from sim_bridge.quadcopter import QuadcopterSim, SimConfig, VehicleState
 from wm_monitor.task.course import CourseConfig, SquareCourse, TerminationReason, load_course_yaml
 from wm_monitor.task.observation import ACTION_SIZE, OBS_DTYPE, ActionScaling, ObservationLayout
+from wm_monitor.task.sensed_state import SensedState, sensed_from_vehicle
 
 DEFAULT_EPISODE_SECONDS = 60.0
 
@@ -78,6 +84,13 @@ class FlightEnv:
         return ACTION_SIZE
 
     @property
+    def sensed(self) -> SensedState:
+        """The current state as its odometry + IMU messages carry it (what every observer sees)."""
+        if self.state is None:
+            raise RuntimeError("FlightEnv.sensed before reset()")
+        return sensed_from_vehicle(self.state, self.sim_config.gravity)
+
+    @property
     def dt(self) -> float:
         """Control period (s)."""
         return 1.0 / float(self.sim_config.control_hz)
@@ -89,7 +102,7 @@ class FlightEnv:
         self.steps = 0
         self.last_action = np.zeros(ACTION_SIZE, dtype=np.float64)
         self._done = False
-        return self.layout.build(self.state, self.last_action, self.course)
+        return self.layout.build(self.sensed, self.last_action, self.course)
 
     def step(self, action: Sequence[float]) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
         """Apply a normalised action in [-1, 1]^4 for one control step.
@@ -116,7 +129,7 @@ class FlightEnv:
         truncated = (not terminated) and self.steps >= self.max_steps
         self._done = terminated or truncated
         self.last_action = action_arr
-        obs = self.layout.build(self.state, action_arr, self.course)
+        obs = self.layout.build(self.sensed, action_arr, self.course)
         info = {
             "state": self.state,
             "progress": self.course.progress(),

@@ -1,0 +1,524 @@
+"""What the ``monitor`` node does per message (pure logic, no rclpy): fed readings, predictions and
+rewards with their stamps, it judges each state, decides the stop and assembles the error rows.
+
+The node (``ros/monitor_node.py``) only converts messages, calls this and publishes; the headless
+flights of the benchmark and calibration call the very same methods in the same order, so what the
+benchmark scores is what the node runs.
+
+**Which score drives the stop, and why.** The *early score*, smoothed: when state x_s arrives it is
+compared at once with the stored predictions that covered s and are at most
+``score.max_prediction_age`` steps old (bases s-1 .. s-k; k = 2 in the shipped config, chosen on
+development flights by ``evaluation.score_selection``), each absolute error normalised per (horizon
+row, variable) by nominal statistics from the calibration, averaged per variable, combined over
+variables, then smoothed by an EMA (``monitor.error_tracker``). ``Decision`` compares it with the
+calibrated thresholds (k consecutive judged steps above ``decision.error_threshold`` trip a latched
+stop). The paper's errors (eq. 1 observation, eq. 2 reward) of base t need x_{t+n}: n steps late,
+they are assembled into :class:`ErrorRow` s for ``/monitor/errors``.
+
+Timeline at control step s (lock-step bridge; the stamps, not arrival order, pair messages)::
+
+    bridge:       odometry(s), imu(s)  ->  waits for the command stamped s
+    monitor:      add_odometry / add_imu -> paired -> x_s -> early score of x_s against
+                  P_{s-1} .. P_{s-n} -> verdict (stop first), then flush_rows()
+    world model:  P_s (prediction of s+1 .. s+n, stamp s) -> add_prediction: stored for later states
+    policy:       task state(s) (reward r_s) -> add_reward: eq. 2 of earlier predictions
+
+If the world model lags, P_{s-1} may arrive after x_s: x_s is then judged against P_{s-2} .. P_{s-n}
+(``n_predictions`` < n), and P_{s-1} is back-filled for the horizon errors; the judgement is still
+per step in sim time, never waiting for a slow node. A prediction whose base state has not arrived
+yet is held until it has (the tracker expects state t before prediction t).
+
+Step index: ``round(stamp / control period)`` (sim time, 0 at reset). A counter would pair every
+later prediction with the wrong state after one lost message; the stamp stays right through losses
+(counted as missed steps). Stamps off the step grid by more than ``stamp_tolerance`` periods are
+rejected and counted. A step older than the newest by more than the horizon starts a new flight:
+the trackers are reset (a latched stop stays latched).
+
+STALE: ``Decision`` says STALE when a state is not judged (warm-up, no prediction covers it) and,
+from :meth:`MonitorRuntime.poll`, when no state arrived within ``decision.state_timeout_s`` of
+node-clock time, or within ``wall_state_timeout_s`` of wall time (a dead bridge also stops sim
+time, which alone would freeze the verdict). A latched trip stays ERROR through STALE.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Dict, List, Optional, Sequence, Tuple
+
+import numpy as np
+
+from wm_monitor.common.units import NANOSECONDS_PER_SECOND
+from wm_monitor.monitor.calibration import MonitorParams
+from wm_monitor.monitor.error_tracker import (Decision, ErrorTracker, HorizonError, MonitorState, StepUpdate,
+                                              TrackerConfig, Verdict)
+from wm_monitor.runtime.stamps import StampPairer, step_from_stamp
+from wm_monitor.task.observation import DEFAULT_GROUPS, ObservationLayout
+from wm_monitor.task.sensed_state import ImuReading, OdometryReading, sensed_state
+
+STATE_GROUPS = ("position", "velocity", "acceleration", "angular_velocity", "attitude")
+"""Observation groups that odometry + IMU alone determine: the only ones the monitor can check."""
+REWARD_VARIABLE = "reward"
+"""The reward tracker's one variable (eq. 2 uses a tracker over a 1-variable "observation")."""
+
+
+@dataclass(frozen=True)
+class MonitorNodeConfig:
+    """Node-only parameters (not in config/monitor.yaml; ROS parameters of the same names).
+
+    control_hz: control steps per sim second; step = round(stamp * control_hz). Default =
+        ``SimConfig.control_hz`` (not imported: that pulls in pybullet; a test checks they agree).
+        Must equal ``calibration.control_hz`` when the file is calibrated.
+    gravity: nominal g (m/s^2) to turn the IMU's specific force into acceleration, as
+        ``task.sensed_state.sensed_state`` wants. Default = ``SimConfig.gravity`` (test-checked).
+    poll_period_s: wall seconds between polls of the decision (STALE); a change of level is
+        published at once.
+    diagnostics_period_s: wall seconds between /diagnostics heartbeats (a full status costs the
+        publisher and every subscriber ~0.2 ms and more; at 10 Hz it measurably hurt latency).
+    wall_state_timeout_s: wall seconds without a state after which the monitor says STALE even when
+        sim time stands still (a dead bridge stops /clock); <= 0 disables.
+    stamp_tolerance: largest distance of a stamp from the step grid, in control periods.
+    reward_grace_steps: steps a /monitor/errors row waits after state t+n for eq. 2 of base t (the
+        reward of t+n comes from the policy, after the state) before it goes out with NaN.
+    clock_mismatch_warn_s: warn once if state stamps and the node clock differ by more than this
+        (sim stamps on a wall-clock node: use_sim_time is off).
+    pairing_depth: odometry / IMU halves held per topic while waiting for the partner: the reader
+        backlog (after a stall one topic's queue may be served well ahead of the other's).
+    """
+
+    control_hz: float = 30.0
+    gravity: float = 9.81
+    poll_period_s: float = 0.1
+    diagnostics_period_s: float = 1.0
+    wall_state_timeout_s: float = 1.0
+    stamp_tolerance: float = 0.25
+    reward_grace_steps: int = 1
+    clock_mismatch_warn_s: float = 1.0
+    pairing_depth: int = 100
+
+    def __post_init__(self) -> None:
+        for name in ("control_hz", "gravity", "poll_period_s", "diagnostics_period_s", "stamp_tolerance",
+                     "clock_mismatch_warn_s"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+            object.__setattr__(self, name, float(v))
+        v = self.wall_state_timeout_s
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ValueError(f"wall_state_timeout_s must be a finite number, got {v!r}")
+        object.__setattr__(self, "wall_state_timeout_s", float(v))
+        if self.stamp_tolerance >= 0.5:
+            raise ValueError(f"stamp_tolerance must be < 0.5 control periods, got {self.stamp_tolerance!r}")
+        for name, low in (("reward_grace_steps", 0), ("pairing_depth", 1)):
+            r = getattr(self, name)
+            if isinstance(r, bool) or not isinstance(r, int) or r < low:
+                raise ValueError(f"{name} must be an int >= {low}, got {r!r}")
+
+    @property
+    def period_ns(self) -> float:
+        return NANOSECONDS_PER_SECOND / self.control_hz
+
+
+def monitor_layout(monitored_groups: Sequence[str]) -> ObservationLayout:
+    """The monitor's own observation layout: only the monitored groups, in the standard vector
+    order, so its ``monitored_names`` equal the agent layout's (and the calibrated normaliser's)."""
+    stray = [g for g in monitored_groups if g not in STATE_GROUPS]
+    if stray:
+        raise ValueError(
+            f"monitored_groups: {stray} cannot be checked from odom + imu; choose from {list(STATE_GROUPS)}")
+    groups = tuple(g for g in DEFAULT_GROUPS if g in monitored_groups)
+    return ObservationLayout(groups=groups, monitored=groups)
+
+
+@dataclass
+class MonitorCounters:
+    """Input problems and outputs the runtime counts (the trackers count the rest)."""
+
+    states: int = 0
+    scores_published: int = 0  # judged states: the node publishes each one's score
+    invalid_states: int = 0
+    off_grid_stamps: int = 0
+    unpaired_dropped: int = 0
+    predictions: int = 0
+    rejected_predictions: int = 0
+    held_predictions_dropped: int = 0
+    task_states: int = 0
+    rejected_task_states: int = 0
+    new_flights: int = 0
+    error_rows_published: int = 0
+    error_rows_dropped: int = 0
+    trips: int = 0
+    resets: int = 0
+
+
+@dataclass(frozen=True)
+class LogEvent:
+    """Something the node should log. ``kind`` groups events for throttling (a broken sender floods)."""
+
+    level: str  # "info" | "warning" | "error"
+    kind: str
+    text: str
+
+
+@dataclass(frozen=True)
+class ErrorRow:
+    """What ``/monitor/errors`` says about base step t (NaN = not available).
+
+    obs_error / reward_error / steps_used: paper eq. 1 / eq. 2 of base t and the states that entered
+    eq. 1; early_score / smoothed / n_predictions: the early score of state t, its EMA after t (what
+    drove the stop) and how many predictions covered t; obs_per_variable: eq. 1 per variable;
+    early_per_variable: mean |error| of state t per variable over its predictions.
+    """
+
+    base_step: int
+    stamp_ns: int
+    obs_error: float
+    reward_error: float
+    steps_used: int
+    early_score: float
+    smoothed: float
+    n_predictions: float
+    obs_per_variable: np.ndarray
+    early_per_variable: np.ndarray
+
+
+@dataclass(frozen=True)
+class StateResult:
+    """Outcome of one state.
+
+    step: its step index (None: the stamp was off the grid, or the state invalid). update: the
+    tracker's ``StepUpdate`` (None when not added). verdict: the decision after it (None when the
+    state was not judged at all: duplicate, too old, invalid). score: the smoothed early score to
+    publish (None: not judged). stop: True when the stop must be published now (first judged state
+    of a trip), False when an unlatched trip cleared, None otherwise. logs: for the node's log.
+    """
+
+    step: Optional[int]
+    update: Optional[StepUpdate] = None
+    verdict: Optional[Verdict] = None
+    score: Optional[float] = None
+    stop: Optional[bool] = None
+    logs: Tuple[LogEvent, ...] = ()
+
+
+@dataclass
+class _RowParts:
+    """A row of ``/monitor/errors`` being filled as its parts become known."""
+
+    horizon: Optional[HorizonError] = None
+    reward_error: Optional[float] = None
+    reward_done: bool = False
+
+
+class MonitorRuntime:
+    """The monitor's per-step logic: pairing, observation, trackers, decision, error rows.
+
+    Args:
+        params: config/monitor.yaml, validated (``monitor.calibration.load_monitor_params``).
+        config: the node-only settings (control rate, gravity, stamp tolerance, ...).
+    """
+
+    def __init__(self, params: MonitorParams, config: MonitorNodeConfig = MonitorNodeConfig()) -> None:
+        if params.calibration is not None and not math.isclose(params.calibration.control_hz, config.control_hz):
+            raise ValueError(
+                f"control_hz: {config.control_hz:g} differs from calibration.control_hz "
+                f"{params.calibration.control_hz:g} the thresholds were calibrated at")
+        self.params = params
+        self.config = config
+        self.layout = monitor_layout(params.monitored_groups)
+        self.names: Tuple[str, ...] = self.layout.monitored_names
+        self.horizon = params.tracker.horizon
+        try:
+            self.tracker = ErrorTracker(self.layout.monitored_indices, self.names, params.tracker, params.normaliser)
+        except ValueError as exc:
+            raise ValueError(f"normaliser: {exc}") from None
+        # Rewards arrive on their own topic, after the state (the policy computes them): a second
+        # tracker over the 1-variable "observation" reward gives eq. 2 without delaying the state.
+        self.reward_tracker = ErrorTracker([0], (REWARD_VARIABLE,), TrackerConfig(horizon=self.horizon, warmup_steps=0))
+        self.decision = Decision(params.decision)
+        self.counters = MonitorCounters()
+        self.pairer: StampPairer[OdometryReading, ImuReading] = StampPairer(config.pairing_depth)
+        self.trip_reason = ""
+        self._stop_published = False
+        self._held: Dict[int, np.ndarray] = {}
+        self._held_rewards: Dict[int, np.ndarray] = {}
+        self._stamps: Dict[int, int] = {}
+        self._early: Dict[int, StepUpdate] = {}
+        self._rows: Dict[int, _RowParts] = {}
+        self.newest_step: Optional[int] = None
+        self.last_prediction_step: Optional[int] = None
+        self.last_reward_step: Optional[int] = None
+        self.last_update: Optional[StepUpdate] = None
+        self._last_state_wall: Optional[float] = None
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def tripped(self) -> bool:
+        return self.decision.tripped
+
+    @property
+    def calibrated(self) -> bool:
+        return self.params.calibration is not None
+
+    def step_of(self, stamp_ns: int, what: str) -> Tuple[Optional[int], Tuple[LogEvent, ...]]:
+        """Step index of a stamp, or None (counted) with the event to log."""
+        step = step_from_stamp(stamp_ns, self.config.period_ns, self.config.stamp_tolerance)
+        if step is not None:
+            return step, ()
+        self.counters.off_grid_stamps += 1
+        return None, (LogEvent("warning", "off_grid", (
+            f"{what} stamp {stamp_ns / 1e9:.6f} s is off the {self.config.control_hz:g} Hz step grid "
+            f"(#{self.counters.off_grid_stamps}); dropped")),)
+
+    # ------------------------------------------------------------------ states
+    def add_odometry(self, stamp_ns: int, reading: OdometryReading, wall_s: float) -> Optional[StateResult]:
+        """One half of a state; judges the state when its IMU half is already here."""
+        return self._paired(self.pairer.add_first(stamp_ns, reading), wall_s)
+
+    def add_imu(self, stamp_ns: int, reading: ImuReading, wall_s: float) -> Optional[StateResult]:
+        """The other half of a state (either may come first: DDS does not order across topics)."""
+        return self._paired(self.pairer.add_second(stamp_ns, reading), wall_s)
+
+    def _paired(self, pair: Optional[Tuple[int, OdometryReading, ImuReading]], wall_s: float) -> Optional[StateResult]:
+        self.counters.unpaired_dropped = self.pairer.counters.unmatched
+        if pair is None:
+            return None
+        return self.add_state(pair[0], pair[1], pair[2], wall_s)
+
+    def add_state(self, stamp_ns: int, odom: OdometryReading, imu: ImuReading, wall_s: float) -> StateResult:
+        """Judge one state (odometry + IMU of the same stamp). ``wall_s``: wall-clock now, for the
+        wall-time STALE check only. Call :meth:`flush_rows` after publishing the outcome."""
+        self.counters.states += 1
+        step, logs = self.step_of(stamp_ns, "state")
+        if step is None:
+            return StateResult(None, logs=logs)
+        try:
+            sensed = sensed_state(odom, imu, self.config.gravity, stamp_ns / 1e9)
+            obs = self.layout.build(sensed, None, None)
+        except ValueError as exc:
+            self.counters.invalid_states += 1
+            return StateResult(None, logs=(LogEvent(
+                "warning", "invalid_state", f"invalid state at step {step} (#{self.counters.invalid_states}): {exc}"),))
+        events: List[LogEvent] = []
+        self._last_state_wall = wall_s
+        if self.newest_step is not None and step < self.newest_step - self.horizon:
+            events.append(self._new_flight(step))
+        if self.newest_step is None:
+            events.append(LogEvent("info", "first_state", f"first state of the flight: step {step} "
+                                   f"(stamp {stamp_ns / 1e9:.3f} s)"))
+        elif step > self.newest_step + 1:
+            events.append(LogEvent("warning", "missed_states",
+                                   f"states {self.newest_step + 1} .. {step - 1} never arrived (now step {step})"))
+        upd = self.tracker.add_observation(step, obs)
+        self._release(self.tracker, self._held)
+        if not upd.accepted:
+            return StateResult(step, update=upd, logs=tuple(events))
+        verdict = self.decision.update(upd.smoothed, stamp_ns / 1e9, step)
+        stop = self._stop_change(verdict)
+        if stop:
+            events.append(LogEvent("error", "trip", f"EMERGENCY STOP: {self.trip_reason}"))
+        self.counters.scores_published += upd.score is not None
+        self.newest_step = step
+        self.last_update = upd
+        self._stamps[step] = stamp_ns
+        self._early[step] = upd
+        for h in upd.horizon:
+            self._rows.setdefault(h.base_step, _RowParts()).horizon = h
+        score = upd.smoothed if upd.score is not None else None
+        return StateResult(step, update=upd, verdict=verdict, score=score, stop=stop, logs=tuple(events))
+
+    def _stop_change(self, verdict: Verdict) -> Optional[bool]:
+        if verdict.tripped and not self._stop_published:
+            self._stop_published = True
+            self.counters.trips += 1
+            d = self.params.decision
+            self.trip_reason = (
+                f"smoothed early score {verdict.score:.3g} above {d.error_threshold:g} for "
+                f"{d.persistence_steps} steps; tripped at step {verdict.trip_step} "
+                f"(stamp {verdict.trip_time:.3f} s)")
+            return True
+        if not verdict.tripped and self._stop_published:  # only without latch: the decision cleared
+            self._stop_published = False
+            self.trip_reason = ""
+            return False
+        return None
+
+    def _new_flight(self, step: int) -> LogEvent:
+        """Stamps jumped back by more than the horizon: a new flight (the bridge restarted)."""
+        self.counters.new_flights += 1
+        event = LogEvent("warning", "new_flight", (
+            f"state step {step} is far older than step {self.newest_step}: new flight, trackers reset"
+            + (" (the latched stop stays until reset)" if self.decision.tripped else "")))
+        self.tracker.reset()
+        self.reward_tracker.reset()
+        if not self.decision.tripped:
+            self.decision.reset()
+        for store in (self._early, self._stamps, self._rows, self._held, self._held_rewards):
+            store.clear()
+        self.pairer.clear()
+        self.newest_step = None
+        self.last_prediction_step = None
+        self.last_reward_step = None
+        return event
+
+    # ------------------------------------------------------------------ predictions and rewards
+    def add_prediction(self, stamp_ns: int, obs_pred: np.ndarray,
+                       reward_pred: Optional[np.ndarray]) -> Tuple[LogEvent, ...]:
+        """The world model's prediction of base ``stamp``: ``obs_pred`` (n, m) in the order of
+        :attr:`names`, ``reward_pred`` (n,) or None. Returns events to log."""
+        self.counters.predictions += 1
+        step, logs = self.step_of(stamp_ns, "prediction")
+        if step is None:
+            return logs
+        self.last_prediction_step = step
+        events = list(self._add_prediction(self.tracker, self._held, step, obs_pred))
+        if reward_pred is not None:
+            events += self._add_prediction(self.reward_tracker, self._held_rewards, step,
+                                           np.asarray(reward_pred, np.float64)[:, None])
+        return tuple(events)
+
+    def reject_prediction(self, stamp_ns: int, reason: Any) -> Tuple[LogEvent, ...]:
+        """A prediction the decoder refused (counted, with the event to log)."""
+        self.counters.predictions += 1
+        return self._rejected(stamp_ns / 1e9, reason)
+
+    def _rejected(self, stamp_s: float, reason: Any) -> Tuple[LogEvent, ...]:
+        self.counters.rejected_predictions += 1
+        return (LogEvent("warning", "rejected_prediction", (
+            f"rejected prediction stamped {stamp_s:.3f} s (#{self.counters.rejected_predictions}): {reason}")),)
+
+    def _add_prediction(self, tracker: ErrorTracker, held: Dict[int, np.ndarray], step: int,
+                        pred: np.ndarray) -> Tuple[LogEvent, ...]:
+        """Prediction of base ``step`` into ``tracker`` now, or once state ``step`` is in."""
+        last = tracker.last_step
+        if last is None or step > last:
+            held[step] = pred
+            while len(held) > self.horizon:
+                del held[min(held)]
+                self.counters.held_predictions_dropped += 1
+            return ()
+        try:
+            tracker.add_prediction(step, pred)
+        except ValueError as exc:  # a shape the tracker refuses
+            return self._rejected(step * self.config.period_ns / 1e9, exc)
+        return ()
+
+    def _release(self, tracker: ErrorTracker, held: Dict[int, np.ndarray]) -> None:
+        """Hand the held predictions whose base state has now been added to ``tracker``."""
+        last = tracker.last_step
+        if last is None:
+            return
+        for base in sorted(b for b in held if b <= last):
+            self._add_prediction(tracker, held, base, held.pop(base))
+
+    def add_reward(self, stamp_ns: int, reward: float) -> Tuple[LogEvent, ...]:
+        """The reward r_t received on reaching state t (task state of the policy)."""
+        self.counters.task_states += 1
+        step, logs = self.step_of(stamp_ns, "task state")
+        if step is None:
+            return logs
+        upd = self.reward_tracker.add_observation(step, np.array([reward], dtype=np.float64))
+        self._release(self.reward_tracker, self._held_rewards)
+        self.last_reward_step = step
+        for h in upd.horizon:
+            row = self._rows.setdefault(h.base_step, _RowParts())
+            row.reward_error, row.reward_done = h.obs_error, True
+        return ()
+
+    def reject_task_state(self, stamp_ns: int, reason: str) -> Tuple[LogEvent, ...]:
+        """A task state without a usable reward (counted)."""
+        self.counters.task_states += 1
+        self.counters.rejected_task_states += 1
+        return (LogEvent("warning", "rejected_task_state", (
+            f"task state stamped {stamp_ns / 1e9:.3f} s: {reason} (#{self.counters.rejected_task_states})")),)
+
+    # ------------------------------------------------------------------ error rows
+    def flush_rows(self) -> List[ErrorRow]:
+        """Rows of ``/monitor/errors`` that are complete now: eq. 1 known and eq. 2 known, or
+        ``reward_grace_steps`` waited for it."""
+        out: List[ErrorRow] = []
+        newest = self.newest_step
+        for base in sorted(self._rows):
+            parts = self._rows[base]
+            if parts.horizon is None:
+                continue
+            waited = newest is not None and newest >= base + self.horizon + self.config.reward_grace_steps
+            if parts.reward_done or waited:
+                out.append(self._row(base, parts))
+                del self._rows[base]
+        while len(self._rows) > 2 * self.horizon:  # e.g. rewards for states never seen
+            del self._rows[min(self._rows)]
+            self.counters.error_rows_dropped += 1
+        if newest is not None:
+            for old in [s for s in self._early if s < newest - 2 * self.horizon]:
+                del self._early[old]
+                self._stamps.pop(old, None)
+        self.counters.error_rows_published += len(out)
+        return out
+
+    def _row(self, base: int, parts: _RowParts) -> ErrorRow:
+        h = parts.horizon
+        early = self._early.get(base)
+        nan = math.nan
+        m = len(self.names)
+        stamp_ns = self._stamps.get(base, int(round(base * self.config.period_ns)))
+        return ErrorRow(
+            base_step=base, stamp_ns=stamp_ns, obs_error=h.obs_error,
+            reward_error=nan if parts.reward_error is None else parts.reward_error, steps_used=h.steps_used,
+            early_score=nan if early is None or early.score is None else early.score,
+            smoothed=nan if early is None or early.smoothed is None else early.smoothed,
+            n_predictions=nan if early is None else float(early.n_predictions),
+            obs_per_variable=np.asarray(h.per_variable, np.float64),
+            early_per_variable=np.full(m, nan) if early is None else early.per_variable_error)
+
+    # ------------------------------------------------------------------ reset, poll, report
+    def reset(self, now_s: float) -> Tuple[bool, str]:
+        """Clear a latched trip (``monitor/reset``). Returns (was tripped, message)."""
+        was = self.decision.tripped
+        trip_step = self.decision.poll(now_s).trip_step
+        self.decision.reset()
+        self.counters.resets += 1
+        self._stop_published = False
+        self.trip_reason = ""
+        return was, (f"cleared the stop latched at step {trip_step}" if was else "was not tripped")
+
+    def poll(self, now_s: float, wall_s: float) -> Verdict:
+        """The decision at node-clock ``now_s``, STALE also when no state came for
+        ``wall_state_timeout_s`` of wall time (``wall_s``)."""
+        verdict = self.decision.poll(now_s)
+        wall_limit = self.config.wall_state_timeout_s
+        if (wall_limit > 0 and not verdict.tripped and self._last_state_wall is not None
+                and verdict.state is not MonitorState.STALE):
+            age = wall_s - self._last_state_wall
+            if age > wall_limit:
+                verdict = dataclasses.replace(
+                    verdict, state=MonitorState.STALE,
+                    reason=f"no state for {age:.3g} s of wall time (limit {wall_limit:g} s)")
+        return verdict
+
+    def report(self, verdict: Verdict) -> List[Tuple[str, Any]]:
+        """Key/value pairs of the diagnostics status (formatting is the node's)."""
+        d = self.params.decision
+        upd = self.last_update
+        values: List[Tuple[str, Any]] = [
+            ("state", verdict.state.name), ("score", verdict.score),
+            ("raw_score", None if upd is None else upd.score),
+            ("consecutive_over", verdict.consecutive_over), ("tripped", verdict.tripped),
+            ("trip_step", verdict.trip_step), ("trip_time", verdict.trip_time), ("trip_reason", self.trip_reason),
+            ("warn_threshold", d.warn_threshold), ("error_threshold", d.error_threshold),
+            ("persistence_steps", d.persistence_steps), ("calibrated", self.calibrated),
+            ("last_state_step", self.newest_step), ("last_prediction_step", self.last_prediction_step),
+            ("last_reward_step", self.last_reward_step),
+            ("n_predictions", None if upd is None else upd.n_predictions),
+        ]
+        if upd is not None:
+            values += [(f"score.{n}", float(v)) for n, v in zip(self.names, upd.per_variable_score)]
+            values += [(f"error.{n}", float(v)) for n, v in zip(self.names, upd.per_variable_error)]
+        values += list(dataclasses.asdict(self.counters).items())
+        values += [(f"tracker.{k}", v) for k, v in self.tracker.counters.as_dict().items()]
+        values += [(f"reward_tracker.{k}", v) for k, v in self.reward_tracker.counters.as_dict().items()]
+        return values
+
+
+__all__ = ["ErrorRow", "LogEvent", "MonitorCounters", "MonitorNodeConfig", "MonitorRuntime", "REWARD_VARIABLE", "STATE_GROUPS",
+           "StateResult", "monitor_layout"]
