@@ -40,11 +40,11 @@ def main() -> None:
     env = FlightEnv(episode_seconds=args.seconds)
     idx, names = monitored_variables(agent.layout, GROUPS)
     att = agent.layout.slice("attitude").start
-    warm = fly(agent, env, 0, DetectorBank(idx, names, att, TrackerConfig()))
+    warm = fly(agent, env, 0, DetectorBank(idx, names, att, TrackerConfig(), agent_names=agent.layout.names))
     lin = LinearDynamicsModel.fit([(warm.obs, warm.actions[:-1])])
     rows = []
-    for label, bank in (("monitor + all baselines", DetectorBank(idx, names, att, TrackerConfig(), linear_model=lin)),
-                        ("monitor only", DetectorBank(idx, names, att, TrackerConfig(), detectors=("early",)))):
+    for label, bank in (("monitor + all baselines", DetectorBank(idx, names, att, TrackerConfig(), linear_model=lin, agent_names=agent.layout.names)),
+                        ("monitor only", DetectorBank(idx, names, att, TrackerConfig(), detectors=("early",), agent_names=agent.layout.names))):
         steps, wall = 0, 0.0
         for k in range(args.flights):
             t0 = time.perf_counter()

@@ -42,7 +42,8 @@ def env():
 
 def _bank(agent, **kw):
     idx, names = monitored_variables(agent.layout, GROUPS)
-    return DetectorBank(idx, names, agent.layout.slice("attitude").start, kw.pop("tracker_config", TC), **kw)
+    return DetectorBank(idx, names, agent.layout.slice("attitude").start, kw.pop("tracker_config", TC),
+                        agent_names=agent.layout.names, **kw)
 
 
 @pytest.fixture(scope="module")

@@ -1,9 +1,12 @@
-"""Headless flights with the monitor: the node pipeline's classes without DDS (pure logic, no rclpy).
+"""Headless flights with the monitor: the node runtimes without DDS (pure logic, no rclpy).
 
-One episode is flown through the same classes the ROS nodes use: ``FlightEnv`` (sim + course +
-observation, with a fault schedule), the agent's stateful filter and actor (policy node), its
-imagination with ``first_action`` = the action actually sent (world-model node), and ``ErrorTracker``
-/ ``Decision`` (monitor node), with the benchmark's baselines fed the very same steps.
+One episode is flown through the runtimes the ROS nodes run: ``FlightEnv`` (sim + fault schedule),
+each state turned into what its odometry + IMU messages carry (``task.sensed_state``, the same
+function the nodes apply to the messages), ``PolicyRuntime`` (the policy node: course, observation,
+filter, actor), the world model's imagination with ``first_action`` = the action actually sent, and
+``MonitorRuntime`` (the monitor node: pairing-free states, predictions, rewards, decision), with the
+benchmark's baselines fed the very same steps. test/test_one_timeline.py flies a seed through the DDS
+nodes and here and checks the per-step scores agree.
 
 Timeline at control step t (ARCHITECTURE.md, "Timeline"), as the nodes see it::
 
@@ -20,9 +23,10 @@ flight unless the monitor may stop it):
 * ``after_trip="continue"`` (benchmark scoring): the flight goes on after a trip, so the predictions
   are computed after the flight from the recorded latents in batches (``Agent.imagine_batch``), and
   the monitor and baselines are then fed step by step in the order above. Much faster on a CPU.
-* ``after_trip="land"`` (the demo's behaviour): imagination and monitor run inside the loop; when
-  the early score trips, ``sim.begin_emergency_landing()`` is called before a_t is applied (the
-  e-stop wins the race with that step's command), and the flight records until touchdown.
+* ``after_trip="land"`` (the demo's behaviour): ``WorldModelRuntime`` (the world-model node, with
+  its own filter) and the monitor run inside the loop; when the early score trips,
+  ``sim.begin_emergency_landing()`` is called before a_t is applied (the e-stop wins the race with
+  that step's command), and the flight records until touchdown.
 
 All per-step arrays are indexed by state s = 0..T (T control steps flown): a prediction made at base
 s is ``predictions[s]`` and its row i-1 is compared with ``obs[s + i]``.
@@ -31,6 +35,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
@@ -39,12 +44,18 @@ import numpy as np
 import torch
 
 from sim_bridge.faults import FaultSchedule
+from wm_monitor.common.units import NANOSECONDS_PER_SECOND
 from wm_monitor.monitor.baselines import (AttitudeLimitDetector, BaselineConfig, EarlyScoreDetector,
-                                  LinearDynamicsModel, LinearModelDetector, PaperHorizonDetector,
-                                  StepInput, one_step_detector)
-from wm_monitor.monitor.error_tracker import Decision, DecisionConfig, Normaliser, TrackerConfig
+                                          LinearDynamicsModel, LinearModelDetector, PaperHorizonDetector,
+                                          StepInput, one_step_detector)
+from wm_monitor.monitor.calibration import MonitorParams
+from wm_monitor.monitor.error_tracker import DecisionConfig, Normaliser, StepUpdate, TrackerConfig
+from wm_monitor.runtime.monitor import ErrorRow, MonitorNodeConfig, MonitorRuntime, monitor_layout
+from wm_monitor.runtime.policy import PolicyRuntime
+from wm_monitor.runtime.world_model import WorldModelRuntime
 from wm_monitor.task.flight_env import FlightEnv
 from wm_monitor.task.observation import ObservationLayout
+from wm_monitor.task.sensed_state import ImuReading, OdometryReading, readings_from_vehicle, sensed_state
 
 AFTER_TRIP_MODES = ("continue", "land")
 EARLY = "early"
@@ -57,6 +68,9 @@ DETECTORS = (EARLY, ONE_STEP, PAPER, LINEAR, ATTITUDE)
 TRACKER_DETECTORS = (EARLY, ONE_STEP, LINEAR)
 # Starts per batched imagination call: bounds memory (chunk x n x feat floats).
 DEFAULT_IMAGINE_CHUNK = 512
+RECORD_ONLY = DecisionConfig(sys.float_info.max, sys.float_info.max)
+"""The decision of a flight flown without one (calibration records errors before any threshold
+exists): thresholds no score can exceed, so the monitor judges and records but never trips."""
 
 
 def monitored_variables(layout: ObservationLayout, groups: Sequence[str]) -> Tuple[np.ndarray, Tuple[str, ...]]:
@@ -77,14 +91,61 @@ def monitored_group_columns(layout: ObservationLayout, groups: Sequence[str]) ->
     return cols
 
 
+def monitored_groups_of(names: Sequence[str]) -> Tuple[str, ...]:
+    """The groups of monitored variable names (``position.x`` -> ``position``), in order."""
+    return tuple(dict.fromkeys(n.split(".")[0] for n in names))
+
+
+class MonitorDetector:
+    """Ours: the monitor node's ``MonitorRuntime``, fed one flight step at a time as the node is:
+    the state (its odometry + IMU readings), then the prediction made at it, then its reward."""
+
+    name = EARLY
+
+    def __init__(self, names: Sequence[str], agent_names: Sequence[str], tracker_config: TrackerConfig,
+                 normaliser: Optional[Normaliser], control_hz: float, gravity: float) -> None:
+        groups = monitored_groups_of(names)
+        if monitor_layout(groups).monitored_names != tuple(names):
+            raise ValueError(f"monitored names {tuple(names)} are not whole groups in layout order")
+        self._params = MonitorParams(tracker=tracker_config, decision=RECORD_ONLY, monitored_groups=groups,
+                                     normaliser=normaliser)
+        self._config = MonitorNodeConfig(control_hz=float(control_hz), gravity=float(gravity))
+        # columns of the monitored names in the world model's prediction (the decoder maps by name too)
+        self._columns = np.array([list(agent_names).index(n) for n in names], dtype=np.int64)
+        self.reset()
+
+    def reset(self, decision: Optional[DecisionConfig] = None) -> None:
+        """A new flight; ``decision``: the thresholds that may stop it (None: record only)."""
+        params = dataclasses.replace(self._params, decision=decision or RECORD_ONLY)
+        self.runtime = MonitorRuntime(params, self._config)
+        self.last_update: Optional[StepUpdate] = None
+        self.rows: List[ErrorRow] = []
+
+    def stamp_ns(self, step: int) -> int:
+        return int(round(step * NANOSECONDS_PER_SECOND / self._config.control_hz))
+
+    def update(self, inp: StepInput) -> float:
+        stamp = self.stamp_ns(inp.step)
+        result = self.runtime.add_state(stamp, inp.odometry, inp.imu, wall_s=0.0)
+        self.last_update = result.update
+        if inp.obs_pred is not None:
+            reward_pred = None if inp.reward_pred is None else np.asarray(inp.reward_pred, np.float64)
+            self.runtime.add_prediction(stamp, np.asarray(inp.obs_pred, np.float64)[:, self._columns], reward_pred)
+        if inp.reward is not None:
+            self.runtime.add_reward(stamp, inp.reward)
+        self.rows += self.runtime.flush_rows()
+        return result.score if result.score is not None else math.nan
+
+
 @dataclass
 class DetectorBank:
     """Our early-score tracker and the baselines, each fed the same ``StepInput`` per state.
 
-    tracker_config: the monitor's TrackerConfig (config/monitor.yaml). normalisers: per tracker
-    detector (early, one_step, linear); missing or None = raw units, which is how calibration
-    records errors. linear_model: None leaves the linear baseline out (it must be fitted first).
-    detectors: which to run (default all that can run).
+    agent_names: the agent layout's variable names (the prediction's columns). tracker_config: the
+    monitor's TrackerConfig (config/monitor.yaml). normalisers: per tracker detector (early,
+    one_step, linear); missing or None = raw units, which is how calibration records errors.
+    linear_model: None leaves the linear baseline out (it must be fitted first). detectors: which to
+    run (default all that can run). control_hz, gravity: the monitor node's (stamps, acceleration).
     """
 
     indices: np.ndarray
@@ -95,8 +156,13 @@ class DetectorBank:
     normalisers: Mapping[str, Optional[Normaliser]] = field(default_factory=dict)
     linear_model: Optional[LinearDynamicsModel] = None
     detectors: Optional[Sequence[str]] = None
+    agent_names: Optional[Sequence[str]] = None
+    control_hz: float = MonitorNodeConfig.control_hz
+    gravity: float = MonitorNodeConfig.gravity
 
     def __post_init__(self) -> None:
+        if self.agent_names is None:
+            raise ValueError("agent_names: the agent layout's variable names are needed (prediction columns)")
         wanted = tuple(self.detectors) if self.detectors is not None else tuple(
             d for d in DETECTORS if d != LINEAR or self.linear_model is not None)
         unknown = [d for d in wanted if d not in DETECTORS]
@@ -111,7 +177,8 @@ class DetectorBank:
             raise ValueError(f"normalisers: {bad} take no normaliser (only {list(TRACKER_DETECTORS)})")
         tc, bc = self.tracker_config, self.baseline_config
         nz = dict(self.normalisers)
-        made: Dict[str, Any] = {EARLY: EarlyScoreDetector(self.indices, self.names, tc, nz.get(EARLY))}
+        made: Dict[str, Any] = {EARLY: MonitorDetector(self.names, self.agent_names, tc, nz.get(EARLY),
+                                                       self.control_hz, self.gravity)}
         if ONE_STEP in wanted:
             made[ONE_STEP] = one_step_detector(
                 self.indices, self.names, dataclasses.replace(tc, ema_alpha=bc.one_step.ema_alpha),
@@ -130,12 +197,13 @@ class DetectorBank:
         self.bank: Dict[str, Any] = made
 
     @property
-    def early(self) -> EarlyScoreDetector:
+    def early(self) -> MonitorDetector:
         return self.bank[EARLY]
 
-    def reset(self) -> None:
-        for det in self.bank.values():
-            det.reset()
+    def reset(self, decision: Optional[DecisionConfig] = None) -> None:
+        """A new flight; ``decision``: the thresholds that may stop it (None: ours records only)."""
+        for name, det in self.bank.items():
+            det.reset(decision) if name == EARLY else det.reset()
 
     def step(self, inp: StepInput) -> Dict[str, float]:
         """Feed one state to every detector; returns name -> score (NaN = not judged)."""
@@ -193,13 +261,15 @@ class FlightRecord:
 
 
 def _step_inputs(obs: np.ndarray, actions: np.ndarray, rewards: np.ndarray, preds: np.ndarray,
-                 rpreds: np.ndarray, s: int) -> StepInput:
+                 rpreds: np.ndarray, s: int, readings: Optional[Sequence[Tuple[OdometryReading, ImuReading]]] = None
+                 ) -> StepInput:
     has_pred = bool(np.isfinite(preds[s]).any())
     act = actions[s] if np.all(np.isfinite(actions[s])) else None
     rew = float(rewards[s]) if np.isfinite(rewards[s]) else None
+    odom, imu = readings[s] if readings is not None else (None, None)
     return StepInput(step=s, obs=obs[s], action=act, reward=rew,
                      obs_pred=preds[s] if has_pred else None,
-                     reward_pred=rpreds[s] if has_pred else None)
+                     reward_pred=rpreds[s] if has_pred else None, odometry=odom, imu=imu)
 
 
 class _Recorder:
@@ -222,11 +292,16 @@ class _Recorder:
         self.abs_errors.append(upd.abs_errors.astype(np.float32))
         self.early_raw.append(upd.score if (upd.accepted and upd.score is not None) else math.nan)
         self.early_smoothed.append(out[EARLY])
-        for h in upd.horizon:
-            self.horizon[h.base_step] = (h.obs_error, math.nan if h.reward_error is None else h.reward_error,
-                                         h.steps_used)
         if LINEAR in self.bank.bank:
             self.linear_abs.append(self.bank.bank[LINEAR].last_update.abs_errors.astype(np.float32))
+        return out
+
+    def horizon_errors(self) -> Dict[int, Tuple[float, float, int]]:
+        """Base step -> (eq. 1, eq. 2, states used): the monitor's error rows, and the bases whose
+        row is still waiting for its reward error when the flight ended (eq. 2 then NaN)."""
+        out = {r.base_step: (r.obs_error, r.reward_error, r.steps_used) for r in self.bank.early.rows}
+        for h in self.bank.early.runtime.pending_horizon_errors():
+            out.setdefault(h.base_step, (h.obs_error, math.nan, h.steps_used))
         return out
 
 
@@ -249,71 +324,68 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
     schedule = FaultSchedule.from_config(list(faults) if faults else None)
     env.sim.faults = schedule
     online = after_trip == "land"
-    filt = agent.new_filter()
-    scaling = env.scaling
-    obs = env.reset(seed=seed)
-    bank.reset()
-    decision = Decision(decision_config) if decision_config is not None else None
+    gravity = env.sim_config.gravity
+    policy = PolicyRuntime(agent, env.course.config)
+    world_model = WorldModelRuntime(agent, env.course.config, horizon=n) if online else None
+    env.reset(seed=seed)
+    bank.reset(decision_config)
+    monitor = bank.early.runtime
+    stamp_ns = bank.early.stamp_ns
     rec = _Recorder(bank)
     limit = env.max_steps if max_steps is None else min(int(max_steps), env.max_steps)
 
-    obs_l: List[np.ndarray] = [np.asarray(obs, np.float64)]
-    time_l: List[float] = [float(env.state.time)]
-    rew_l: List[float] = [math.nan]
+    obs_l: List[np.ndarray] = []
+    time_l: List[float] = []
+    rew_l: List[float] = []
     fault_l: List[bool] = [bool(schedule.active(float(env.state.time)))]
+    readings_l: List[Tuple[OdometryReading, ImuReading]] = []
     act_l: List[np.ndarray] = []
-    hs: List[torch.Tensor] = []
-    zs: List[torch.Tensor] = []
-    xs: List[Optional[torch.Tensor]] = []  # latent.obs: what an actor with observation input reads
+    latents: List[Any] = []
     preds_l: List[np.ndarray] = []
     rpreds_l: List[np.ndarray] = []
-    trip_step: Optional[int] = None
-    trip_time: Optional[float] = None
     landing = False
     reason: Optional[str] = None
     nan_pred, nan_rpred = np.full((n, env.obs_dim), np.nan), np.full(n, np.nan)
     steps = 0
     while True:
-        s = len(obs_l) - 1
-        x = obs_l[-1]
-        latent = filt.update(x, env.last_action)              # policy / world-model filter
-        a = agent.act(latent)
-        applied = scaling.to_action(scaling.to_command(a))    # what the bridge flies (clipped)
+        s = len(obs_l)
+        odom, imu = readings_from_vehicle(env.state)     # what the bridge publishes
+        sensed = sensed_state(odom, imu, gravity, float(env.state.time))
+        readings_l.append((odom, imu))
+        time_l.append(sensed.time)
+
+        def observe(last_action: np.ndarray, course: Any) -> np.ndarray:
+            return env.layout.build(sensed, last_action, course)
+
         done = steps >= limit or (landing and env.sim.landed)
-        if done:
-            act_l.append(np.full(env.action_dim, np.nan))
-        else:
-            act_l.append(applied)
+        step = policy.step(stamp_ns(s), sensed.position, sensed.orientation, observe)   # policy node
+        if step.skipped is not None or step.action is None:
+            raise RuntimeError(f"policy runtime skipped state {s}: {step.skipped}")
+        obs_l.append(np.asarray(step.obs, np.float64))
+        rew_l.append(math.nan if step.task.first else step.task.reward)
+        applied = env.scaling.to_action(step.command)                # what the bridge flies (clipped)
+        act_l.append(np.full(env.action_dim, np.nan) if done else applied)
         if online:
+            pred = None
             if not done:
-                imag = agent.imagine(latent, n, first_action=applied)
-                preds_l.append(imag.obs.astype(np.float64))
-                rpreds_l.append(imag.reward.astype(np.float64))
-            else:
-                preds_l.append(nan_pred)
-                rpreds_l.append(nan_rpred)
-            rec.feed(StepInput(step=s, obs=x, action=None if done else act_l[-1],
+                world_model.observe(stamp_ns(s), sensed.position, sensed.orientation, observe)
+                world_model.add_command(stamp_ns(s), step.command)
+                pred = world_model.predict()
+            preds_l.append(nan_pred if pred is None else pred.obs.astype(np.float64))
+            rpreds_l.append(nan_rpred if pred is None else pred.reward.astype(np.float64))
+            rec.feed(StepInput(step=s, obs=obs_l[-1], action=None if done else applied,
                                reward=None if math.isnan(rew_l[-1]) else rew_l[-1],
-                               obs_pred=None if done else preds_l[-1],
-                               reward_pred=None if done else rpreds_l[-1]))
-            upd = bank.early.last_update
-            if decision is not None and upd.accepted:
-                v = decision.update(upd.smoothed if upd.smoothed is not None else None, time_l[-1], s)
-                if v.tripped and trip_step is None:
-                    trip_step, trip_time = v.trip_step, v.trip_time
-                    env.sim.begin_emergency_landing()
-                    landing = True
+                               obs_pred=None if pred is None else preds_l[-1],
+                               reward_pred=None if pred is None else rpreds_l[-1], odometry=odom, imu=imu))
+            if monitor.tripped and not landing:
+                env.sim.begin_emergency_landing()
+                landing = True
         else:
-            hs.append(latent.h[0])
-            zs.append(latent.z[0])
-            xs.append(getattr(latent, "obs", None))
+            latents.append(step.latent)
         if done:
             break
-        obs, reward, terminated, truncated, info = env.step(applied)
+        _, _, terminated, truncated, info = env.step(applied)
         steps += 1
-        obs_l.append(np.asarray(obs, np.float64))
-        time_l.append(float(info["state"].time))
-        rew_l.append(float(reward))
         fault_l.append(bool(info["active_faults"]))
         if terminated or truncated:
             reason = info["termination_reason"]
@@ -326,19 +398,16 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
         preds = np.asarray(preds_l)
         rpreds = np.asarray(rpreds_l)
     else:
-        preds, rpreds = _batched_predictions(agent, hs, zs, xs, act_arr, n, imagine_chunk)
+        preds, rpreds = _batched_predictions(agent, latents, act_arr, n, imagine_chunk)
         for s in range(T1):
-            rec.feed(_step_inputs(obs_arr, act_arr, rew_arr, preds, rpreds, s))
-        if decision is not None:
-            for s, sm in enumerate(rec.early_smoothed):
-                v = decision.update(None if not math.isfinite(sm) else sm, time_l[s], s)
-                if v.tripped:
-                    trip_step, trip_time = v.trip_step, v.trip_time
-                    break
+            rec.feed(_step_inputs(obs_arr, act_arr, rew_arr, preds, rpreds, s, readings_l))
+    verdict_trip = monitor.decision.poll(time_l[-1]) if decision_config is not None else None
+    trip_step = verdict_trip.trip_step if verdict_trip is not None and verdict_trip.tripped else None
+    trip_time = verdict_trip.trip_time if trip_step is not None else None
     obs_err = np.full(T1, np.nan)
     rew_err = np.full(T1, np.nan)
     used = np.zeros(T1, dtype=np.int64)
-    for b, (oe, re, su) in rec.horizon.items():
+    for b, (oe, re, su) in rec.horizon_errors().items():
         if 0 <= b < T1:
             obs_err[b], rew_err[b], used[b] = oe, re, su
     return FlightRecord(
@@ -357,13 +426,13 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
         trip_step=trip_step, trip_time=trip_time, landed=bool(env.sim.landed))
 
 
-def _batched_predictions(agent: Any, hs: List[torch.Tensor], zs: List[torch.Tensor],
-                         xs: List[Optional[torch.Tensor]], actions: np.ndarray, n: int, chunk: int
+def _batched_predictions(agent: Any, latents: List[Any], actions: np.ndarray, n: int, chunk: int
                          ) -> Tuple[np.ndarray, np.ndarray]:
-    """Predictions of every base s with a known action, from its recorded latent, in batches.
+    """Predictions of every base s with a known action, from its filtered latent, in batches.
 
-    Same computation as ``Agent.imagine(latent_s, n, first_action=a_s)`` per step (deterministic:
-    actor mean, prior argmax), batched over bases.
+    Same computation as ``Agent.imagine(latent_s, n, first_action=a_s)`` per step, i.e. what
+    ``WorldModelRuntime.predict`` does (deterministic: actor mean, prior argmax), batched over bases;
+    test_headless_flight checks the two agree.
     """
     T1 = actions.shape[0]
     obs_dim = agent.obs_dim
@@ -372,11 +441,12 @@ def _batched_predictions(agent: Any, hs: List[torch.Tensor], zs: List[torch.Tens
     bases = np.flatnonzero(np.all(np.isfinite(actions), axis=1))
     if bases.size == 0:
         return preds, rpreds
-    h = torch.stack([hs[b] for b in bases])
-    z = torch.stack([zs[b] for b in bases])
+    h = torch.stack([latents[b].h[0] for b in bases])
+    z = torch.stack([latents[b].z[0] for b in bases])
     first = torch.as_tensor(actions[bases], dtype=torch.float32).clamp(-1.0, 1.0)
     # the start observations, as Agent.imagine passes latent.obs (None: the filter keeps none)
-    x0 = torch.cat([xs[b] for b in bases]) if all(xs[b] is not None for b in bases) else None
+    xs = [getattr(latents[b], "obs", None) for b in bases]
+    x0 = torch.cat(xs) if all(x is not None for x in xs) else None
     for lo in range(0, bases.size, chunk):
         hi = min(bases.size, lo + chunk)
         extra = () if x0 is None else (x0[lo:hi],)
@@ -443,7 +513,7 @@ class _Worker:
         self.layout = layout
         self.bank = DetectorBank(idx, names, layout.slice("attitude").start, setup.tracker_config,
                                  setup.baseline_config, dict(setup.normalisers), setup.linear_model,
-                                 setup.detectors)
+                                 setup.detectors, agent_names=layout.names)
         self.envs: Dict[float, FlightEnv] = {}
 
     def env(self, seconds: float) -> FlightEnv:

@@ -26,7 +26,8 @@ import numpy as np
 import yaml
 
 from wm_monitor.monitor.error_tracker import (DecisionConfig, ErrorTracker, ExponentialSmoother, Normaliser,
-                                      StepUpdate, TrackerConfig)
+                                              StepUpdate, TrackerConfig)
+from wm_monitor.task.sensed_state import ImuReading, OdometryReading
 
 QUATERNION_SIZE = 4
 # Rounding guard: 0.3 s * 30 Hz is 9.000000000000002 in floating point, and must give 9 intervals.
@@ -39,7 +40,9 @@ class StepInput:
 
     obs: state x_t (D,). action: a_t in [-1, 1] chosen after x_t (None if unknown).
     reward: reward received on reaching x_t. obs_pred / reward_pred: the world model's prediction
-    made at base t for t+1..t+n (None when the detector needs none or none was made).
+    made at base t for t+1..t+n (None when the detector needs none or none was made). odometry /
+    imu: what the state's messages carried (``task.sensed_state``), for ours, which rebuilds its
+    observation from them as the monitor node does.
     """
 
     step: int
@@ -48,6 +51,8 @@ class StepInput:
     reward: Optional[float] = None
     obs_pred: Optional[np.ndarray] = None
     reward_pred: Optional[np.ndarray] = None
+    odometry: Optional[OdometryReading] = None
+    imu: Optional[ImuReading] = None
 
 
 class EarlyScoreDetector:

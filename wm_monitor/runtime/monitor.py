@@ -456,6 +456,10 @@ class MonitorRuntime:
         self.counters.error_rows_published += len(out)
         return out
 
+    def pending_horizon_errors(self) -> List[HorizonError]:
+        """Eq. 1 of the bases whose row still waits for its reward error (end of a recording)."""
+        return [parts.horizon for _, parts in sorted(self._rows.items()) if parts.horizon is not None]
+
     def _row(self, base: int, parts: _RowParts) -> ErrorRow:
         h = parts.horizon
         early = self._early.get(base)

@@ -41,7 +41,8 @@ class PolicyStep:
 
     ``skipped`` is None when the step ran; else why it was not (``duplicate``, or the ValueError
     message of a non-finite input). ``task`` is set whenever the course could be updated;
-    ``action`` / ``command`` when an action was chosen (not after an emergency stop).
+    ``action`` / ``command`` when an action was chosen (not after an emergency stop), with the
+    observation ``obs`` and filtered ``latent`` it was chosen from.
     """
 
     stamp: int
@@ -50,6 +51,8 @@ class PolicyStep:
     task: Optional[TaskStep] = None
     action: Optional[np.ndarray] = None
     command: Optional[np.ndarray] = None
+    obs: Optional[np.ndarray] = None
+    latent: Any = None
 
 
 class PolicyRuntime:
@@ -105,4 +108,5 @@ class PolicyRuntime:
         action = np.asarray(self.agent.act(latent), np.float64)
         command = self.agent.action_scaling.to_command(action)
         self.last_action = action
-        return PolicyStep(stamp, restarted=restarted, task=task, action=action, command=command)
+        return PolicyStep(stamp, restarted=restarted, task=task, action=action, command=command, obs=obs,
+                          latent=latent)
