@@ -384,7 +384,7 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
             latents.append(step.latent)
         if done:
             break
-        _, _, terminated, truncated, info = env.step(applied)
+        _, _, terminated, truncated, info = env.step_command(step.command)  # as the bridge flies it
         steps += 1
         fault_l.append(bool(info["active_faults"]))
         if terminated or truncated:

@@ -115,9 +115,14 @@ class FlightEnv:
             RuntimeError: stepping a finished (or never reset) episode.
             ValueError: a non-finite or out-of-range action (names the element).
         """
+        return self.step_command(self.scaling.to_command(action))
+
+    def step_command(self, command: Sequence[float]) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
+        """As :meth:`step`, with the sim command itself (rates rad/s, thrust), as a vehicle bridge
+        receives it: flown bit for bit, as the ROS bridge flies a received command."""
         if self._done:
             raise RuntimeError("FlightEnv.step called on a finished episode: call reset() first")
-        command = self.scaling.to_command(action)
+        command = np.asarray(command, dtype=np.float64)
         action_arr = self.scaling.to_action(command)  # the clipped action actually applied
         self.state = self.sim.step(command)
         self.steps += 1
