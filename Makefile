@@ -8,9 +8,10 @@ STAMP := $(VENV)/.requirements-installed
 # Sources whose change needs a colcon rebuild (entry points, data files); code is symlink-installed.
 BUILD_INPUTS := setup.py setup.cfg package.xml $(shell find config launch models -type f 2>/dev/null)
 BUILD_STAMP := install/wm_monitor/share/wm_monitor/package.xml
-# The venv is the underlay (what /opt/ros/jazzy is on a stock install): message packages' share/ and
-# ament index live there, so it goes on AMENT_PREFIX_PATH before our install/ overlay is sourced.
-RUN := export AMENT_PREFIX_PATH="$(CURDIR)/$(VENV)$${AMENT_PREFIX_PATH:+:$$AMENT_PREFIX_PATH}" && source install/setup.bash &&
+# activate.bash (also for users' shells): the venv active and as the underlay (what /opt/ros/jazzy is
+# on a stock install: message packages' share/ and ament index live there), the install/ overlay
+# sourced on top, and the package's executables (install/wm_monitor/lib/wm_monitor) on PATH.
+RUN := source ./activate.bash &&
 
 .PHONY: venv build demo test bench clean
 
@@ -31,11 +32,11 @@ $(BUILD_STAMP): $(STAMP) $(BUILD_INPUTS)
 
 # The main job: the demo flight with an injected fault, on the shipped model.
 demo: build
-	$(RUN) source $(VENV)/bin/activate && $(PY) -m wm_monitor.tools.demo $(DEMO_ARGS)
+	$(RUN) $(PY) -m wm_monitor.tools.demo $(DEMO_ARGS)
 
 # The tests. Each test run gets its own ROS_DOMAIN_ID range (see test/conftest.py).
 test: build
-	$(RUN) source $(VENV)/bin/activate && $(PY) -m pytest test $(PYTEST_ARGS)
+	$(RUN) $(PY) -m pytest test $(PYTEST_ARGS)
 
 clean:
 	rm -rf build install log

@@ -23,8 +23,8 @@ from any process: a period with a stall longer than 15 ms cannot meet the target
 The monitor judges state s against predictions made before s, so the world model's own inference
 for step s is not on this path, but it runs on the same core at the same moment and competes.
 
-    make build && source install/setup.bash
-    .venv/bin/python benchmarks/bench_monitor_latency.py [--seconds 20] [--cpu 0] [--only alone] [--nice -10]
+    make build && source activate.bash
+    python benchmarks/bench_monitor_latency.py [--seconds 20] [--cpu 0] [--only alone] [--nice -10]
 """
 from __future__ import annotations
 

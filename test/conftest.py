@@ -2,7 +2,7 @@
 
 - ``built_workspace`` (session): runs ``make build`` once if the colcon install is missing or out of
   date, and, when the tests were not started from a sourced shell (plain ``pytest``), sources
-  ``install/setup.bash`` on top of the venv underlay exactly as the Makefile's ``test`` target does.
+  ``activate.bash`` (install/ on top of the venv underlay) exactly as the Makefile's ``test`` target does.
 - ``ros_domain_id``: a ROS_DOMAIN_ID in 1..100 that no other test, here or in another pytest run on
   this machine, holds at the same time (an flock'ed file per id), so concurrent runs never cross-talk.
 - ``ros_env``: environment for node processes (domain id, localhost-only discovery).
@@ -21,7 +21,6 @@ from typing import Dict, Iterator
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-VENV = REPO / ".venv"
 INSTALL = REPO / "install"
 PACKAGE = "wm_monitor"
 BUILD_LOCK = Path(tempfile.gettempdir()) / "wm_monitor_colcon_build.lock"
@@ -40,11 +39,9 @@ def _package_found() -> bool:
 
 
 def _sourced_environment() -> Dict[str, str]:
-    """The environment after the Makefile's ``RUN`` prefix (venv underlay + install overlay)."""
-    script = (
-        f'export AMENT_PREFIX_PATH="{VENV}${{AMENT_PREFIX_PATH:+:$AMENT_PREFIX_PATH}}" && '
-        f'source "{INSTALL}/setup.bash" && env -0'
-    )
+    """The environment after the Makefile's ``RUN`` prefix, ``source activate.bash`` (venv underlay +
+    install overlay + the package's executables on PATH)."""
+    script = f'source "{REPO}/activate.bash" && env -0'
     out = subprocess.run(["bash", "-c", script], check=True, capture_output=True, cwd=REPO).stdout
     pairs = (item.split("=", 1) for item in out.decode().split("\0") if "=" in item)
     return {k: v for k, v in pairs}

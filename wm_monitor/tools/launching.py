@@ -68,7 +68,7 @@ def reserve_domain_id(seed: int = 0):
 
 def _not_built_hint(package: str) -> str:
     return (
-        f"build and source it first: `make build && source install/setup.bash` "
+        f"build and source it first: `make build && source activate.bash` "
         f"(AMENT_PREFIX_PATH={os.environ.get('AMENT_PREFIX_PATH', '<unset>')!r})"
     )
 
