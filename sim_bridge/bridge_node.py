@@ -36,7 +36,7 @@ from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
 from sim_bridge.faults import FaultConfigError, FaultSchedule  # noqa: E402
 from sim_bridge.quadcopter import QuadcopterSim, SimConfig, VehicleState  # noqa: E402
-from sim_bridge.stepping import BridgeConfig, CommandArbiter, Verdict  # noqa: E402
+from sim_bridge.stepping import BridgeConfig, CommandArbiter, CommandOutcome  # noqa: E402
 from wm_monitor.ros import conversions as rc  # noqa: E402
 from wm_monitor.ros import topics as rt  # noqa: E402
 from wm_monitor.ros.node_main import run_node  # noqa: E402
@@ -227,24 +227,24 @@ class SimBridgeNode(Node):
         verdict = self._arbiter.submit(stamp, command, self._wall_s(), error)
         self.get_logger().debug(f"command stamp {stamp} ns: {verdict.value}")
         counters = self._arbiter.counters
-        if verdict is Verdict.REJECTED:
+        if verdict is CommandOutcome.REJECTED:
             self.get_logger().warning(
                 f"rejected command #{counters.rejected} (stamp {stamp / 1e9:.3f} s): {self._arbiter.last_error}",
                 throttle_duration_sec=WARN_THROTTLE_S,
             )
-        elif verdict is Verdict.STALE:
+        elif verdict is CommandOutcome.STALE:
             expected = self._arbiter.expected_stamp
             self.get_logger().warning(
                 f"dropped stale command #{counters.stale}: stamp {stamp / 1e9:.3f} s, waiting for "
                 f"{'none' if expected is None else f'{expected / 1e9:.3f} s'}",
                 throttle_duration_sec=WARN_THROTTLE_S,
             )
-        elif verdict is Verdict.IGNORED:
+        elif verdict is CommandOutcome.IGNORED:
             self.get_logger().info(
                 f"ignoring commands after the emergency stop ({counters.ignored_after_stop} so far)",
                 throttle_duration_sec=WARN_THROTTLE_S,
             )
-        elif verdict is Verdict.ACCEPTED and self._cfg.lock_step and not self._stopped:
+        elif verdict is CommandOutcome.ACCEPTED and self._cfg.lock_step and not self._stopped:
             if self._sync and self._timeout_timer is not None and self._timeout_timer.is_canceled():
                 self._timeout_timer.reset()  # the wait for the prediction is bounded from the first command on
             self._advance_when_synced()

@@ -37,7 +37,7 @@ class TimeoutFallback(str, enum.Enum):
     HOLD_LAST = "hold_last"
 
 
-class Verdict(enum.Enum):
+class CommandOutcome(enum.Enum):
     """What happened to one offered command."""
 
     ACCEPTED = "accepted"
@@ -183,14 +183,14 @@ class CommandArbiter:
         self._pending = None
 
     def submit(self, stamp_ns: int, command: Optional[np.ndarray], wall_time: float,
-               error: str = "") -> Verdict:
+               error: str = "") -> CommandOutcome:
         """Offer a command received at ``wall_time`` (s). ``command`` None with ``error`` set: the
         message could not be converted (the reason is kept in ``last_error``)."""
         c = self.counters
         c.received += 1
         if self.stopped:
             c.ignored_after_stop += 1
-            return Verdict.IGNORED
+            return CommandOutcome.IGNORED
         if command is None:
             return self._reject(error or "malformed command")
         try:
@@ -201,22 +201,22 @@ class CommandArbiter:
         if self._config.lock_step:
             if self._expected is None or stamp_ns != self._expected or self._pending is not None:
                 c.stale += 1
-                return Verdict.STALE
+                return CommandOutcome.STALE
             self._pending = valid
         else:
             if self._newest_stamp is not None and stamp_ns < self._newest_stamp:
                 c.stale += 1
-                return Verdict.STALE
+                return CommandOutcome.STALE
             self._newest_stamp = stamp_ns
             self._newest_wall = wall_time
             self._last = valid
         c.accepted += 1
-        return Verdict.ACCEPTED
+        return CommandOutcome.ACCEPTED
 
-    def _reject(self, reason: str) -> Verdict:
+    def _reject(self, reason: str) -> CommandOutcome:
         self.counters.rejected += 1
         self.last_error = reason
-        return Verdict.REJECTED
+        return CommandOutcome.REJECTED
 
     # ------------------------------------------------------------------ output
     def consume(self) -> np.ndarray:
@@ -249,4 +249,4 @@ class CommandArbiter:
         return self.fallback()
 
 
-__all__ = ["BridgeConfig", "CommandArbiter", "CommandCounters", "TimeoutFallback", "Verdict"]
+__all__ = ["BridgeConfig", "CommandArbiter", "CommandCounters", "CommandOutcome", "TimeoutFallback"]

@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from sim_bridge.stepping import BridgeConfig, CommandArbiter, TimeoutFallback, Verdict
+from sim_bridge.stepping import BridgeConfig, CommandArbiter, TimeoutFallback, CommandOutcome
 
 HOVER = np.array([0.0, 0.0, 0.0, 0.3])
 
@@ -23,10 +23,10 @@ def arbiter(**cfg):
 def test_lock_step_accepts_only_the_expected_stamp():
     a = arbiter()
     a.expect(100)
-    assert a.submit(99, np.array([0, 0, 0, 0.5]), 0.0) is Verdict.STALE
-    assert a.submit(101, np.array([0, 0, 0, 0.5]), 0.0) is Verdict.STALE
-    assert a.submit(100, np.array([0, 0, 0, 0.6]), 0.0) is Verdict.ACCEPTED
-    assert a.submit(100, np.array([0, 0, 0, 0.7]), 0.0) is Verdict.STALE  # first answer wins
+    assert a.submit(99, np.array([0, 0, 0, 0.5]), 0.0) is CommandOutcome.STALE
+    assert a.submit(101, np.array([0, 0, 0, 0.5]), 0.0) is CommandOutcome.STALE
+    assert a.submit(100, np.array([0, 0, 0, 0.6]), 0.0) is CommandOutcome.ACCEPTED
+    assert a.submit(100, np.array([0, 0, 0, 0.7]), 0.0) is CommandOutcome.STALE  # first answer wins
     np.testing.assert_array_equal(a.consume(), [0, 0, 0, 0.6])
     assert a.expected_stamp is None
     assert (a.counters.received, a.counters.accepted, a.counters.stale) == (4, 1, 3)
@@ -37,12 +37,12 @@ def test_lock_step_accepts_only_the_expected_stamp():
 def test_invalid_commands_are_rejected_with_the_reason():
     a = arbiter()
     a.expect(0)
-    assert a.submit(0, np.array([np.nan, 0, 0, 0.5]), 0.0) is Verdict.REJECTED
+    assert a.submit(0, np.array([np.nan, 0, 0, 0.5]), 0.0) is CommandOutcome.REJECTED
     assert "roll_rate" in a.last_error
-    assert a.submit(0, None, 0.0, error="twist.linear.x unused") is Verdict.REJECTED
-    assert a.submit(0, np.array([0, 0, 0, 1.5]), 0.0) is Verdict.REJECTED
+    assert a.submit(0, None, 0.0, error="twist.linear.x unused") is CommandOutcome.REJECTED
+    assert a.submit(0, np.array([0, 0, 0, 1.5]), 0.0) is CommandOutcome.REJECTED
     assert a.counters.rejected == 3 and a.pending is None
-    assert a.submit(0, np.array([0, 0, 0, 0.5]), 0.0) is Verdict.ACCEPTED
+    assert a.submit(0, np.array([0, 0, 0, 0.5]), 0.0) is CommandOutcome.ACCEPTED
 
 
 @pytest.mark.parametrize("fallback,expected", [("hover", HOVER), ("hold_last", [0.1, 0, 0, 0.5])])
@@ -60,8 +60,8 @@ def test_after_emergency_stop_everything_is_ignored():
     a = arbiter()
     a.expect(0)
     a.emergency_stop()
-    assert a.submit(0, np.array([0, 0, 0, 0.5]), 0.0) is Verdict.IGNORED
-    assert a.submit(0, np.array([np.nan, 0, 0, 0.5]), 0.0) is Verdict.IGNORED
+    assert a.submit(0, np.array([0, 0, 0, 0.5]), 0.0) is CommandOutcome.IGNORED
+    assert a.submit(0, np.array([np.nan, 0, 0, 0.5]), 0.0) is CommandOutcome.IGNORED
     assert a.counters.ignored_after_stop == 2 and a.counters.rejected == 0
 
 
@@ -69,8 +69,8 @@ def test_real_time_uses_the_newest_fresh_command():
     a = arbiter(lock_step=False, command_timeout_s=0.5)
     np.testing.assert_array_equal(a.command_at(0.0), HOVER)
     assert a.counters.timeouts == 1
-    assert a.submit(10, np.array([0, 0, 0, 0.4]), wall_time=1.0) is Verdict.ACCEPTED
-    assert a.submit(5, np.array([0, 0, 0, 0.9]), wall_time=1.1) is Verdict.STALE
+    assert a.submit(10, np.array([0, 0, 0, 0.4]), wall_time=1.0) is CommandOutcome.ACCEPTED
+    assert a.submit(5, np.array([0, 0, 0, 0.9]), wall_time=1.1) is CommandOutcome.STALE
     np.testing.assert_array_equal(a.command_at(1.4), [0, 0, 0, 0.4])
     np.testing.assert_array_equal(a.command_at(1.6), HOVER)  # too old
     assert a.counters.timeouts == 2

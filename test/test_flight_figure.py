@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from wm_monitor.evaluation.flight_figure import FlightTrace, aligned_predictions, draw_flight_figure
+from wm_monitor.evaluation.flight_figure import FlightFigureData, aligned_predictions, draw_flight_figure
 
 
 def test_aligned_predictions_pick_the_step_horizon_ahead():
@@ -20,7 +20,7 @@ def test_aligned_predictions_pick_the_step_horizon_ahead():
 def test_figure_written_and_shapes_checked(tmp_path):
     t = np.arange(50) / 30.0
     meas = np.stack([np.sin(t), np.cos(t)], axis=1)
-    trace = FlightTrace(time=t, names=["a", "b"], measured=meas, predicted=meas + 0.1,
+    trace = FlightFigureData(time=t, names=["a", "b"], measured=meas, predicted=meas + 0.1,
                         obs_error=np.abs(np.sin(t)), fault_intervals=[(0.8, 0.9)], stop_time=1.0)
     out = draw_flight_figure(trace, str(tmp_path / "f.png"), variables=["b"])
     with open(out, "rb") as handle:
@@ -28,4 +28,4 @@ def test_figure_written_and_shapes_checked(tmp_path):
     with pytest.raises(ValueError, match="unknown variables"):
         draw_flight_figure(trace, str(tmp_path / "g.png"), variables=["c"])
     with pytest.raises(ValueError, match="predicted"):
-        FlightTrace(time=t, names=["a", "b"], measured=meas, predicted=meas[:, :1])
+        FlightFigureData(time=t, names=["a", "b"], measured=meas, predicted=meas[:, :1])

@@ -342,7 +342,7 @@ def draw_delays(metrics: Mapping[str, Any], suite: Suite, path: Path) -> Path:
 def draw_flight_figures(flights: Sequence[Mapping[str, Any]], metrics: Mapping[str, Any],
                         decisions: Mapping[str, DecisionConfig], tracker_alpha: float, folder: Path) -> List[Path]:
     """One paper-style figure per fault type: the first episode of its largest-magnitude scenario."""
-    from wm_monitor.evaluation.flight_figure import FlightTrace as FigureTrace, draw_flight_figure
+    from wm_monitor.evaluation.flight_figure import FlightFigureData, draw_flight_figure
 
     out = []
     for ft, info in metrics["fault_types"].items():
@@ -359,7 +359,7 @@ def draw_flight_figures(flights: Sequence[Mapping[str, Any]], metrics: Mapping[s
             if end is None and fault.get("duration") is not None:
                 end = fault["start"] + fault["duration"]
             intervals.append((fault["start"], end))
-        trace = FigureTrace(
+        trace = FlightFigureData(
             time=f["time"], names=fig["names"], measured=np.asarray(fig["measured"], np.float64),
             predicted=np.asarray(fig["predicted"], np.float64),
             obs_error=smooth_trace(np.asarray(fig["obs_error"]), tracker_alpha),

@@ -17,7 +17,7 @@ STOP_COLOUR = "black"
 
 
 @dataclass
-class FlightTrace:
+class FlightFigureData:
     """Everything the figure shows, on one time axis (seconds)."""
 
     time: np.ndarray  # (T,)
@@ -45,7 +45,7 @@ class FlightTrace:
 
 
 def draw_flight_figure(
-    trace: FlightTrace, path: str, variables: Optional[Sequence[str]] = None, title: str = ""
+    trace: FlightFigureData, path: str, variables: Optional[Sequence[str]] = None, title: str = ""
 ) -> str:
     """Draw the figure to ``path`` (PNG); ``variables`` picks the state rows (default: all)."""
     import matplotlib

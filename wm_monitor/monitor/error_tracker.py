@@ -286,7 +286,7 @@ class TrackerCounters:
 
 
 @dataclass
-class _Pending:
+class _StoredPrediction:
     """One stored prediction and its running horizon-error sums."""
 
     obs: np.ndarray            # (n, m) predicted monitored variables
@@ -348,7 +348,7 @@ class ErrorTracker:
 
     def reset(self) -> None:
         """Forget predictions, states and smoothing (counters are kept; see counters)."""
-        self._pending: Dict[int, _Pending] = {}
+        self._pending: Dict[int, _StoredPrediction] = {}
         self._obs_ring: Dict[int, Tuple[np.ndarray, Optional[float]]] = {}
         self._last_obs_step: Optional[int] = None
         self._first_obs_step: Optional[int] = None
@@ -409,7 +409,7 @@ class ErrorTracker:
             self.counters.nonfinite_prediction_values += int(bad.sum())
             monitored = np.where(bad, np.nan, monitored)
         m = self.indices.size
-        entry = _Pending(obs=monitored, reward=rew, err_sum=np.zeros(m), err_count=np.zeros(m, dtype=np.int64))
+        entry = _StoredPrediction(obs=monitored, reward=rew, err_sum=np.zeros(m), err_count=np.zeros(m, dtype=np.int64))
         self._pending[step] = entry
         if last is not None and step < last:
             self.counters.late_predictions += 1
@@ -501,7 +501,7 @@ class ErrorTracker:
         for s in [s for s in self._obs_ring if s <= newest - self.horizon]:
             del self._obs_ring[s]
 
-    def _accumulate(self, base: int, entry: _Pending, s: int, x: np.ndarray, r: Optional[float]) -> None:
+    def _accumulate(self, base: int, entry: _StoredPrediction, s: int, x: np.ndarray, r: Optional[float]) -> None:
         if s in entry.steps_seen:
             return
         entry.steps_seen.add(s)

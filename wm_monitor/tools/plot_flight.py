@@ -19,7 +19,7 @@ import numpy as np
 from wm_monitor.ros import conversions as rc
 
 from wm_monitor.ros import topics as rt
-from wm_monitor.evaluation.flight_figure import FlightTrace, aligned_predictions, draw_flight_figure
+from wm_monitor.evaluation.flight_figure import FlightFigureData, aligned_predictions, draw_flight_figure
 from wm_monitor.task.observation import ObservationLayout
 
 MONITORED_GROUPS = ("position", "velocity", "acceleration", "angular_velocity")
@@ -164,8 +164,8 @@ def _intervals(steps: Sequence[int]) -> List[Tuple[int, int]]:
     return runs
 
 
-def flight_trace(flight: RecordedFlight, horizon: int) -> FlightTrace:
-    """A `FlightTrace` on a dense step axis from the first to the last measured step."""
+def flight_trace(flight: RecordedFlight, horizon: int) -> FlightFigureData:
+    """A `FlightFigureData` on a dense step axis from the first to the last measured step."""
     first, last = int(flight.steps.min()), int(flight.steps.max())
     count = last - first + 1
     measured = np.full((count, len(flight.names)), np.nan)
@@ -182,7 +182,7 @@ def flight_trace(flight: RecordedFlight, horizon: int) -> FlightTrace:
         return out
 
     dt = 1.0 / flight.control_hz
-    return FlightTrace(
+    return FlightFigureData(
         time=(np.arange(count) + first) * dt,
         names=flight.names,
         measured=measured,
