@@ -34,6 +34,7 @@ from PyFlyt.core import Aviary
 from PyFlyt.core.drones import QuadX
 
 from sim_bridge.faults import NUM_MOTORS, FaultSchedule, PhysicsEffects
+from wm_monitor.common.geometry import rotation_matrix
 
 COMMAND_NAMES = ("roll_rate", "pitch_rate", "yaw_rate", "thrust")
 """Elements of a command (PyFlyt QuadX mode 0), in order."""
@@ -161,18 +162,6 @@ class _HookedQuadX(QuadX):
     def update_physics(self) -> None:
         self._physics_hook(self)
         super().update_physics()
-
-
-def _rotation(quaternion: Sequence[float]) -> np.ndarray:
-    """Body -> world rotation matrix of an (x, y, z, w) quaternion."""
-    x, y, z, w = quaternion
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
 
 
 class QuadcopterSim:
@@ -474,7 +463,7 @@ class QuadcopterSim:
         position, orientation = aviary.getBasePositionAndOrientation(self._drone.Id)
         velocity = self._world_velocity()
         orientation = np.array(orientation, dtype=np.float64)
-        rotation = _rotation(orientation)
+        rotation = rotation_matrix(orientation)
         acceleration = velocity_change * self.config.control_hz
         gravity = np.array([0.0, 0.0, -self._gravity])
         fields = {

@@ -7,7 +7,7 @@ import pytest
 
 from wm_monitor.monitor.baselines import (AttitudeLimitDetector, BaselineConfig, EarlyScoreDetector, LinearDynamicsModel,
                                   LinearModelDetector, PaperHorizonDetector, StepInput, baseline_config_from_dict,
-                                  load_baseline_config, one_step_detector, roll_pitch, run_detector)
+                                  load_baseline_config, one_step_detector, run_detector)
 from wm_monitor.monitor.calibration import CalibrationConfig, calibrate_thresholds
 from wm_monitor.monitor.error_tracker import Decision, DecisionConfig, TrackerConfig
 
@@ -103,14 +103,6 @@ def quat_about(axis, angle):
     q[axis] = math.sin(angle / 2)
     q[3] = math.cos(angle / 2)
     return q
-
-
-def test_roll_pitch_from_quaternion():
-    r, p = roll_pitch(quat_about(0, math.radians(30)))
-    assert r == pytest.approx(math.radians(30)) and p == pytest.approx(0.0, abs=1e-12)
-    r, p = roll_pitch(2.0 * quat_about(1, math.radians(-45)))   # not unit: normalised first
-    assert p == pytest.approx(math.radians(-45)) and r == pytest.approx(0.0, abs=1e-12)
-    assert math.isnan(roll_pitch(np.zeros(4))[0])
 
 
 def test_attitude_limit_trips_after_the_trigger_time():

@@ -9,7 +9,6 @@ from wm_monitor.task.course import (
     SquareCourse,
     TerminationReason,
     load_course_config,
-    tilt_angle,
 )
 
 LEVEL = (0.0, 0.0, 0.0, 1.0)
@@ -106,14 +105,6 @@ def test_termination_reasons():
     assert course.termination([0.0, 0.0, 1.0], tilted) is TerminationReason.EXCESSIVE_TILT
     slight = (0.0, math.sin(0.45), 0.0, math.cos(0.45))
     assert course.termination([0.0, 0.0, 1.0], slight) is None
-
-
-def test_tilt_angle_by_hand():
-    assert tilt_angle(LEVEL) == pytest.approx(0.0)
-    # Pure yaw does not tilt.
-    assert tilt_angle((0.0, 0.0, math.sin(0.7), math.cos(0.7))) == pytest.approx(0.0, abs=1e-12)
-    assert tilt_angle((math.sin(0.3), 0.0, 0.0, math.cos(0.3))) == pytest.approx(0.6)
-    assert tilt_angle((1.0, 0.0, 0.0, 0.0)) == pytest.approx(math.pi)  # upside down
 
 
 @pytest.mark.parametrize(

@@ -25,6 +25,7 @@ from typing import Any, Iterable, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 import yaml
 
+from wm_monitor.common.geometry import roll_pitch
 from wm_monitor.monitor.error_tracker import (DecisionConfig, ErrorTracker, ExponentialSmoother, Normaliser,
                                       StepUpdate, TrackerConfig)
 
@@ -197,18 +198,6 @@ class LinearModelDetector(EarlyScoreDetector):
         if inp.action is None or not np.all(np.isfinite(x)):
             return None, None
         return self.model.rollout(x, np.asarray(inp.action, float), self.tracker.horizon), None
-
-
-def roll_pitch(q_xyzw: np.ndarray) -> Tuple[float, float]:
-    """Roll and pitch (rad, ZYX Euler) of a body-to-world quaternion (x, y, z, w)."""
-    q = np.asarray(q_xyzw, float)
-    norm = float(np.linalg.norm(q))
-    if not math.isfinite(norm) or norm == 0.0:
-        return math.nan, math.nan
-    x, y, z, w = q / norm
-    roll = math.atan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y))
-    pitch = math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-    return roll, pitch
 
 
 class AttitudeLimitDetector:

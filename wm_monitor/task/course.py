@@ -29,6 +29,7 @@ from typing import Any, Mapping, Optional, Sequence, Tuple
 import numpy as np
 import yaml
 
+from wm_monitor.common.geometry import tilt_angle
 from wm_monitor.common.paths import COURSE_FILE, REPO_ROOT
 
 from wm_monitor.task.observation import finite_vector
@@ -154,19 +155,6 @@ def load_course_config(path: Optional[Path] = None) -> CourseConfig:
     if "course" not in data:
         raise ValueError(f"{path or default_config_path()}: missing section 'course'")
     return CourseConfig.from_dict(data["course"])
-
-
-def tilt_angle(orientation: Sequence[float]) -> float:
-    """Angle (rad) between body z and world z for a unit quaternion (x, y, z, w).
-
-    The world-z component of the rotated body z axis is R[2, 2] = 1 - 2 (x^2 + y^2).
-    """
-    x, y, z, w = (float(v) for v in orientation)
-    norm_sq = x * x + y * y + z * z + w * w
-    if not math.isfinite(norm_sq) or norm_sq <= 0.0:
-        raise ValueError(f"orientation must be a finite non-zero quaternion, got {orientation}")
-    cos_tilt = 1.0 - 2.0 * (x * x + y * y) / norm_sq
-    return math.acos(max(-1.0, min(1.0, cos_tilt)))
 
 
 class SquareCourse:

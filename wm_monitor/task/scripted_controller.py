@@ -28,6 +28,7 @@ from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 
+from wm_monitor.common.geometry import rotation_matrix
 from wm_monitor.task.observation import ACTION_SIZE, ActionScaling, ObservationLayout
 from wm_monitor.common.strict_config import strict_dataclass
 
@@ -116,18 +117,6 @@ def _smooth_norm_limit(vec: np.ndarray, limit: float) -> np.ndarray:
     return vec * (limit * math.tanh(norm / limit) / norm)
 
 
-def _rotation(q: np.ndarray) -> np.ndarray:
-    """Body -> world rotation of a quaternion (x, y, z, w), normalised first."""
-    x, y, z, w = q / np.linalg.norm(q)
-    return np.array(
-        [
-            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-        ]
-    )
-
-
 class ScriptedController:
     """Policy ``obs -> action in [-1, 1]^4`` flying towards ``waypoint_1`` of the observation.
 
@@ -196,7 +185,7 @@ class ScriptedController:
         f[2] = max(f[2], p.gravity - p.max_accel_z - p.max_integral_z, 1e-3)
         f[:2] = _smooth_norm_limit(f[:2], f[2] * math.tan(p.max_tilt))
 
-        rot = _rotation(quat)
+        rot = rotation_matrix(quat)
         z_body = rot[:, 2]
         z_des = f / np.linalg.norm(f)
 
