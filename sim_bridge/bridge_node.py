@@ -11,9 +11,9 @@ from __future__ import annotations
 
 import os
 
-# Before PyFlyt is imported: run its numba-decorated PID and motor code as plain Python. Measured
-# on this machine: start-up 2 s -> 0.1 s and no 4 s JIT compile in the first step, for ~0.5 ms more
-# per step (1.45 ms, at 30 Hz); trajectories are bit-identical (500 steps incl. a landing, compared).
+# Before PyFlyt is imported: run its numba-decorated PID and motor code as plain Python, so the node
+# starts without compiling them (no JIT compile in the first step either), for a slower step; the
+# trajectories are the same (test_bridge_node.py). Timings: docs/ARCHITECTURE.md, "ROS interface".
 # An explicit NUMBA_DISABLE_JIT=0 in the environment keeps the JIT.
 os.environ.setdefault("NUMBA_DISABLE_JIT", "1")
 

@@ -1,11 +1,11 @@
 """Deterministic single-core inference (filter step, actor, n-step imagination) in numpy.
 
 The ROS nodes run filter + 16-step imagination + decode every control step (30 Hz) on one core,
-with a batch of one. At that size the cost is per-operation overhead and weight traffic, not FLOPs:
-a TorchScript version of this code spent ~4 ms per 16-step rollout, most of it in dispatch around 1x256
-matrix-vector products, and missed the 5 ms p99 step target. The same arithmetic in numpy, with
-fewer operations, takes 3.3 ms instead of 3.9 ms (p50, bare rollout, idle core; the node's step:
-``benchmarks/bench_world_model_step.py``):
+with a batch of one. At that size the cost is per-operation overhead (framework dispatch around
+1xN matrix-vector products) and weight traffic, not FLOPs, so this module does the same arithmetic
+as the torch modules in plain numpy, with fewer operations (timings, against the TorchScript version
+it replaced, and the commands that measure them: docs/ARCHITECTURE.md, "Policy and world-model
+nodes", Cost):
 
 * LayerNorm's mean subtraction is folded into the preceding weights (centre each weight column
   over the outputs: ``W x + b - mean(W x + b) = (W - mean_rows W) x + (b - mean b)``);

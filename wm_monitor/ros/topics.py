@@ -75,9 +75,9 @@ DIAGNOSTICS_QOS = STREAM_QOS
 
 BACKLOG_DEPTH = 100
 """Reader-side history of a node outside the lock-step loop (the monitor): the bridge waits for the
-command and the prediction, never for it, so a monitor stalled for a few hundred ms (a busy core)
-must find the states it missed queued, not overwritten (depth 10 lost 9 states after a 70 ms stall
-in a lock-step flight). ~3 s at 30 Hz; the monitor catches up at ~0.3 ms per state."""
+command and the prediction, never for it, so a monitor stalled for a while (a busy core) must find
+the states it missed queued, not overwritten. 100 messages = 3.3 s at 30 Hz (why depth 10 was too
+short: docs/ARCHITECTURE.md, "Monitor node")."""
 STATE_BACKLOG_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=BACKLOG_DEPTH,
