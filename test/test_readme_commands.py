@@ -271,7 +271,7 @@ def test_parser_sees_commands_and_skips_output_and_code():
         ["make", "test", "PYTEST_ARGS=-k x"], ["source", "b"]]
 
 
-def test_check_fails_for_a_renamed_module_or_a_removed_script():
+def test_check_fails_for_a_renamed_module_or_a_removed_script(built_workspace):
     scripts, targets = {"train": "wm_monitor.tools.train:main"}, {"demo"}
     assert check_part(["calibrate", "--suite", "config/detection_suite.yaml"], False, scripts, targets).problems
     assert check_part(["train", "--config", "config/no_such.yaml"], False, scripts, targets).problems
