@@ -1,33 +1,134 @@
-"""Strict configs: a dataclass built from a YAML mapping, rejecting unknown keys (typos) and wrong
-basic types, naming the section and key (one helper for every config of the package)."""
+"""Strict configs: the one reader of YAML mappings for every config of the package.
+
+It rejects unknown keys (typos) and wrong basic types, naming the section and key, e.g.
+``unknown key(s) in config section 'model': ['detr']; known keys: [...]`` or
+``suite.grace_s must be a number, got 'soon'``. Each reader passes its own ``error`` class (a
+``ValueError`` subclass such as ``CalibrationError``) so callers keep catching what they did.
+"""
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Mapping
+import math
+import typing
+from typing import Any, Collection, Dict, Mapping, Optional, Type
+
+ErrorType = Type[Exception]
 
 
-def strict_dataclass(cls: type, data: Mapping[str, Any], section: str) -> Any:
-    """Build dataclass ``cls`` from ``data``, rejecting unknown keys and wrong basic types."""
+class _Required:
+    """Marker: the key has no default and must be given."""
+
+    def __repr__(self) -> str:
+        return "REQUIRED"
+
+
+REQUIRED: Any = _Required()
+
+
+def require_mapping(data: Any, where: str, error: ErrorType = ValueError) -> Mapping[str, Any]:
+    """``data`` itself, or ``error`` naming ``where`` when it is not a mapping."""
     if not isinstance(data, Mapping):
-        raise ValueError(f"config section {section!r} must be a mapping, got {type(data).__name__}")
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(fields))
+        raise error(f"config section {where!r} must be a mapping, got {type(data).__name__}")
+    return data
+
+
+def reject_unknown(data: Mapping[str, Any], known: Collection[str], where: str, *, what: str = "key",
+                   error: ErrorType = ValueError) -> None:
+    """Raise ``error`` listing the keys of ``data`` not in ``known`` (``where`` says which mapping)."""
+    unknown = sorted(set(data) - set(known), key=str)
     if unknown:
-        raise ValueError(f"unknown key(s) in config section {section!r}: {unknown}; "
-                         f"known keys: {sorted(fields)}")
+        raise error(f"unknown {what}(s) in {where}: {unknown}; known {what}s: {sorted(known)}")
+
+
+def read_value(value: Any, kind: type, label: str, *, item: Optional[type] = None, finite: bool = False,
+               error: ErrorType = ValueError) -> Any:
+    """``value`` checked to be of ``kind`` (bool, int, float, str, list, tuple or dict), or ``error``.
+
+    int is accepted for float (YAML writes ``1`` for ``1.0``) and converted; bool is never a number.
+    A list or tuple (either is accepted for both) has every element checked as ``item`` when given.
+    ``finite`` also rejects NaN and infinite numbers.
+    """
+    if kind is bool:
+        if not isinstance(value, bool):
+            raise error(f"{label} must be a bool, got {value!r}")
+        return value
+    if kind in (int, float):
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise error(f"{label} must be a number, got {value!r}")
+        if kind is int and not isinstance(value, int):
+            raise error(f"{label} must be an integer, got {value!r}")
+        if finite and not math.isfinite(value):
+            raise error(f"{label} must be a finite number, got {value!r}")
+        return float(value) if kind is float else value
+    if kind is str:
+        if not isinstance(value, str):
+            raise error(f"{label} must be a string, got {value!r}")
+        return value
+    if kind in (list, tuple):
+        if not isinstance(value, (list, tuple)):
+            raise error(f"{label} must be a list, got {value!r}")
+        if item is not None:
+            value = [read_value(v, item, f"{label}[{k}]", finite=finite, error=error) for k, v in enumerate(value)]
+        return kind(value)
+    if kind is dict:
+        return dict(require_mapping(value, label, error))
+    raise TypeError(f"read_value: unsupported kind {kind!r} for {label}")
+
+
+def read_key(data: Mapping[str, Any], key: str, kind: type, where: str, default: Any = REQUIRED, *,
+             item: Optional[type] = None, finite: bool = False, error: ErrorType = ValueError) -> Any:
+    """``data[key]`` checked as :func:`read_value`; ``default`` when absent (``error`` if REQUIRED)."""
+    label = f"{where}.{key}" if where else key
+    if key not in data:
+        if default is REQUIRED:
+            raise error(f"missing field {label!r}")
+        return default
+    return read_value(data[key], kind, label, item=item, finite=finite, error=error)
+
+
+_BASIC = (bool, int, float, str)
+
+
+def _field_kind(cls: type, f: dataclasses.Field, hints: Dict[str, Any]) -> Optional[type]:
+    """The basic type a field's value must have, or None when it is not checked here.
+
+    Taken from the default (so ``x: float = 1`` reads as float) or, for ``Optional[X] = None``,
+    from the annotation; other fields (tuples, mappings) are left to the dataclass's own checks.
+    """
+    if f.default is not dataclasses.MISSING and isinstance(f.default, _BASIC):
+        return type(f.default)
+    hint = hints.get(f.name)
+    if typing.get_origin(hint) is typing.Union:
+        basic = [a for a in typing.get_args(hint) if a in _BASIC]
+        return basic[0] if len(basic) == 1 else None
+    return hint if hint in _BASIC else None
+
+
+def strict_dataclass(cls: type, data: Mapping[str, Any], section: str, *, finite: bool = False,
+                     error: ErrorType = ValueError) -> Any:
+    """Build dataclass ``cls`` from ``data``, rejecting unknown keys and wrong basic types.
+
+    A field without a default must be given. ``None`` is accepted where the default is ``None``.
+    """
+    require_mapping(data, section, error)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    reject_unknown(data, fields, f"config section {section!r}", error=error)
+    try:
+        hints = typing.get_type_hints(cls)
+    except (NameError, TypeError):  # an annotation that does not resolve: check defaults only
+        hints = {}
     kwargs = {}
-    for key, value in data.items():
-        default = getattr(cls, key, None) if fields[key].default is not dataclasses.MISSING else None
-        if isinstance(default, bool) and not isinstance(value, bool):
-            raise ValueError(f"{section}.{key} must be a bool, got {value!r}")
-        if isinstance(default, (int, float)) and not isinstance(default, bool):
-            if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ValueError(f"{section}.{key} must be a number, got {value!r}")
-            value = type(default)(value) if isinstance(default, float) else value
-            if isinstance(default, int) and not isinstance(value, int):
-                raise ValueError(f"{section}.{key} must be an integer, got {value!r}")
-        kwargs[key] = value
+    for name, f in fields.items():
+        if name not in data:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                raise error(f"missing field {section + '.' + name!r}")
+            continue
+        value = data[name]
+        kind = _field_kind(cls, f, hints)
+        if kind is not None and not (value is None and f.default is None):
+            value = read_value(value, kind, f"{section}.{name}", finite=finite, error=error)
+        kwargs[name] = value
     return cls(**kwargs)
 
 
-__all__ = ["strict_dataclass"]
+__all__ = ["REQUIRED", "read_key", "read_value", "reject_unknown", "require_mapping", "strict_dataclass"]
