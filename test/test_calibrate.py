@@ -7,7 +7,7 @@ import pytest
 
 from headless_helpers import FLIGHT_S, hovering_checkpoint, tiny_suite
 from wm_monitor.tools import calibrate
-from wm_monitor.monitor.calibration import Calibration, load_monitor_params
+from wm_monitor.monitor.params import Calibration, load_monitor_params
 from wm_monitor.evaluation.detection_suite import DetectorCalibration, SuiteError, load_suite
 from wm_monitor.monitor.error_tracker import score_error_trace
 

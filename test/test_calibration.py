@@ -7,9 +7,10 @@ import numpy as np
 import pytest
 import yaml
 
-from wm_monitor.monitor.calibration import (Calibration, CalibrationConfig, CalibrationError, calibrate_from_traces,
-                                    calibrate_thresholds, false_trip_stats, fit_normaliser, load_monitor_params,
-                                    persistent_peak, poisson_upper_bound, tail_threshold)
+from wm_monitor.monitor.calibration import (CalibrationConfig, calibrate_from_traces, calibrate_thresholds,
+                                            false_trip_stats, fit_normaliser, persistent_peak, poisson_upper_bound,
+                                            tail_threshold)
+from wm_monitor.monitor.params import Calibration, CalibrationError, load_monitor_params
 from wm_monitor.monitor.error_tracker import Decision, TrackerConfig, smooth_trace
 
 HZ = 30.0

@@ -31,7 +31,7 @@ from std_msgs.msg import Bool, Float32
 from sim_bridge.faults import FaultSchedule
 from sim_bridge.quadcopter import SimConfig
 from wm_monitor.ros import monitor_node as mn
-from wm_monitor.monitor.calibration import load_monitor_params
+from wm_monitor.monitor.params import load_monitor_params
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.tools.launching import NodeProcess, start_node

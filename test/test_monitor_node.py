@@ -28,7 +28,7 @@ from sim_bridge.quadcopter import SimConfig
 from wm_monitor.ros import monitor_node as mn
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
-from wm_monitor.monitor.calibration import Calibration
+from wm_monitor.monitor.params import Calibration
 from wm_monitor.monitor.error_tracker import Normaliser
 from wm_monitor.tools.launching import start_node
 from wm_monitor.task.observation import ObservationLayout

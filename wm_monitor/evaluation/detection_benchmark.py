@@ -34,7 +34,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from wm_monitor.monitor.calibration import CalibrationError, load_monitor_params
+from wm_monitor.monitor.params import CalibrationError, load_monitor_params
 from wm_monitor.evaluation.detection_metrics import (FlightTrace, auroc, fault_windows, group_errors, group_rise,
                                           paired_bootstrap_auroc, summarise)
 from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, DetectorCalibration,

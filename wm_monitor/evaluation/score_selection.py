@@ -33,7 +33,8 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 import numpy as np
 
 from wm_monitor.monitor.baselines import LinearDynamicsModel, LinearModelDetector, load_baseline_config
-from wm_monitor.monitor.calibration import fit_normaliser, load_monitor_params
+from wm_monitor.monitor.calibration import fit_normaliser
+from wm_monitor.monitor.params import load_monitor_params
 from wm_monitor.evaluation.detection_benchmark import negatives_positives
 from wm_monitor.evaluation.detection_metrics import FlightTrace, auroc
 from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, Suite, jsonable, load_suite,

@@ -13,36 +13,30 @@ Two steps, both from recorded traces of nominal (fault-free) flights:
    upper bound is reported too: with H flight-hours and no trip it is about 3/H at 95 %, so a target
    below that cannot be *verified* with that much data (``target_verified`` says so).
 
-``calibrate_from_traces`` runs both and returns a ``Calibration``, which saves to and loads from the
-ROS parameter file config/monitor.yaml (``monitor: ros__parameters: ...``). The calibration command
+``calibrate_from_traces`` runs both and returns a ``Calibration`` (see params.py), which saves to and
+loads from the ROS parameter file config/monitor.yaml (``monitor: ros__parameters: ...``). The calibration command
 (flying the episodes) is wired to the agent elsewhere; the threshold machinery is shared by every
 detector of the benchmark (see baselines.py).
 """
 from __future__ import annotations
 
 import math
-import os
-import tempfile
-from dataclasses import dataclass, field
-from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
+from dataclasses import dataclass
+from typing import List, Optional, Sequence, Tuple
 
 import numpy as np
-import yaml
 
-from wm_monitor.monitor.error_tracker import (DecisionConfig, Normaliser, TrackerConfig,
-                                      score_error_trace)
+from wm_monitor.common.units import SECONDS_PER_HOUR
+from wm_monitor.monitor.error_tracker import Normaliser, TrackerConfig, score_error_trace
+# The record and the file format live in params.py; re-exported because calibrate_from_traces
+# returns a Calibration and its callers catch CalibrationError from here.
+from wm_monitor.monitor.params import Calibration, CalibrationError
+# Temporary: monitor_node.py still imports these from here (it is being rewritten; then drop this).
+from wm_monitor.monitor.params import MonitorParams, monitor_params_from_dict  # noqa: F401
 
-SCHEMA_VERSION = 1
-NODE_NAME = "monitor"
-PARAMS_KEY = "ros__parameters"
 NORMALISER_METHODS = ("median_mad", "mean_std")
 # 1.4826 * MAD estimates the standard deviation of a normal distribution.
 MAD_TO_STD = 1.4826
-from wm_monitor.common.units import SECONDS_PER_HOUR
-
-
-class CalibrationError(ValueError):
-    """A calibration file or input is invalid; the message names the field."""
 
 
 @dataclass(frozen=True)
@@ -321,191 +315,6 @@ def calibrate_thresholds(score_traces: Sequence[np.ndarray], persistence_steps: 
                            target_verified=chosen.rate_upper_per_hour <= target, tail=tail)
 
 
-# ====================================================================== the Calibration record
-@dataclass(frozen=True)
-class Calibration:
-    """A calibration: thresholds, the settings they hold for, and the evidence behind them.
-
-    score names the detector the thresholds belong to ("early" drives the monitor's stop).
-    normaliser is None for detectors scored in raw units.
-    """
-
-    warn_threshold: float
-    error_threshold: float
-    persistence_steps: int
-    ema_alpha: float
-    combine: str
-    horizon: int
-    control_hz: float
-    false_alarm_target_per_hour: float
-    warn_exceedance: float
-    error_exceedance: float
-    n_flights: int
-    flight_hours: float
-    seeds: Tuple[int, ...]
-    false_trips: int
-    false_trip_rate_per_hour: float
-    false_trip_rate_upper_per_hour: float
-    confidence: float
-    target_verified: bool
-    score: str = "early"
-    normaliser: Optional[Normaliser] = None
-    warmup_steps: int = 0
-    max_prediction_age: int = 0
-    schema_version: int = SCHEMA_VERSION
-
-    def __post_init__(self) -> None:
-        # Reuse the config classes' checks so a loaded file fails with the same clear messages.
-        try:
-            self.decision_config()
-            self.tracker_config()
-        except ValueError as exc:
-            raise CalibrationError(str(exc)) from exc
-        if self.n_flights < 1 or len(self.seeds) != self.n_flights:
-            raise CalibrationError(
-                f"calibration.seeds must list one seed per flight: {len(self.seeds)} seeds, "
-                f"n_flights={self.n_flights}")
-        if self.normaliser is not None and self.normaliser.horizon not in (None, self.horizon):
-            raise CalibrationError(
-                f"normaliser.rows={self.normaliser.horizon} differs from horizon={self.horizon}")
-        if self.schema_version != SCHEMA_VERSION:
-            raise CalibrationError(
-                f"calibration.schema_version {self.schema_version} is not supported (expected {SCHEMA_VERSION})")
-
-    def decision_config(self, state_timeout_s: Optional[float] = None) -> DecisionConfig:
-        """The DecisionConfig these thresholds were calibrated for."""
-        kwargs: Dict[str, Any] = {}
-        if state_timeout_s is not None:
-            kwargs["state_timeout_s"] = state_timeout_s
-        return DecisionConfig(warn_threshold=self.warn_threshold, error_threshold=self.error_threshold,
-                              persistence_steps=self.persistence_steps, **kwargs)
-
-    def tracker_config(self, **overrides: Any) -> TrackerConfig:
-        """The TrackerConfig (horizon, smoothing, combine) the scores were computed with."""
-        kwargs = dict(horizon=self.horizon, ema_alpha=self.ema_alpha, combine=self.combine,
-                      warmup_steps=self.warmup_steps, max_prediction_age=self.max_prediction_age)
-        kwargs.update(overrides)
-        return TrackerConfig(**kwargs)
-
-    # ---------------------------------------------------------------- YAML (ROS params)
-    def to_params(self) -> Dict[str, Any]:
-        """Nested dict of the parameters it sets under ``monitor.ros__parameters``."""
-        params: Dict[str, Any] = {
-            "horizon": self.horizon,
-            "score": {"ema_alpha": float(self.ema_alpha), "combine": self.combine,
-                      "warmup_steps": int(self.warmup_steps),
-                      "max_prediction_age": int(self.max_prediction_age)},
-            "decision": {"warn_threshold": float(self.warn_threshold),
-                         "error_threshold": float(self.error_threshold),
-                         "persistence_steps": int(self.persistence_steps)},
-            "calibration": {
-                "calibrated": True, "schema_version": self.schema_version, "score": self.score,
-                "control_hz": float(self.control_hz),
-                "false_alarm_target_per_hour": float(self.false_alarm_target_per_hour),
-                "warn_exceedance": float(self.warn_exceedance),
-                "error_exceedance": float(self.error_exceedance),
-                "n_flights": int(self.n_flights), "flight_hours": float(self.flight_hours),
-                "seeds": [int(s) for s in self.seeds], "false_trips": int(self.false_trips),
-                "false_trip_rate_per_hour": float(self.false_trip_rate_per_hour),
-                "false_trip_rate_upper_per_hour": float(self.false_trip_rate_upper_per_hour),
-                "confidence": float(self.confidence), "target_verified": bool(self.target_verified),
-            },
-        }
-        if self.normaliser is not None:
-            nz = self.normaliser
-            # ROS parameters hold flat arrays only: (n, m) is stored row-major with its row count.
-            params["normaliser"] = {
-                "variables": list(nz.variables), "rows": int(nz.horizon or 0),
-                "center": [float(v) for v in nz.center.reshape(-1)],
-                "scale": [float(v) for v in nz.scale.reshape(-1)],
-            }
-        return params
-
-    @classmethod
-    def from_params(cls, params: Mapping[str, Any]) -> "Calibration":
-        """Inverse of to_params; accepts nested or dotted ("decision.warn_threshold") keys."""
-        p = unflatten(params)
-        cal = _section(p, "calibration")
-        if not _get(cal, "calibration", "calibrated", bool):
-            raise CalibrationError("calibration.calibrated is false: this file holds no calibration")
-        dec = _section(p, "decision")
-        sc = _section(p, "score")
-        _reject_unknown(cal, "calibration", {
-            "calibrated", "schema_version", "score", "control_hz", "false_alarm_target_per_hour",
-            "warn_exceedance", "error_exceedance", "n_flights", "flight_hours", "seeds", "false_trips",
-            "false_trip_rate_per_hour", "false_trip_rate_upper_per_hour", "confidence", "target_verified"})
-        normaliser = None
-        if "normaliser" in p:
-            normaliser = normaliser_from_params(_section(p, "normaliser"))
-        seeds = _get(cal, "calibration", "seeds", list)
-        if not all(isinstance(s, int) and not isinstance(s, bool) for s in seeds):
-            raise CalibrationError(f"calibration.seeds must be a list of ints, got {seeds!r}")
-        return cls(
-            warn_threshold=_get(dec, "decision", "warn_threshold", float),
-            error_threshold=_get(dec, "decision", "error_threshold", float),
-            persistence_steps=_get(dec, "decision", "persistence_steps", int),
-            ema_alpha=_get(sc, "score", "ema_alpha", float),
-            combine=_get(sc, "score", "combine", str),
-            warmup_steps=_get(sc, "score", "warmup_steps", int),
-            max_prediction_age=_get(sc, "score", "max_prediction_age", int, default=0),
-            horizon=_get(p, "", "horizon", int),
-            control_hz=_get(cal, "calibration", "control_hz", float),
-            false_alarm_target_per_hour=_get(cal, "calibration", "false_alarm_target_per_hour", float),
-            warn_exceedance=_get(cal, "calibration", "warn_exceedance", float),
-            error_exceedance=_get(cal, "calibration", "error_exceedance", float),
-            n_flights=_get(cal, "calibration", "n_flights", int),
-            flight_hours=_get(cal, "calibration", "flight_hours", float),
-            seeds=tuple(seeds),
-            false_trips=_get(cal, "calibration", "false_trips", int),
-            false_trip_rate_per_hour=_get(cal, "calibration", "false_trip_rate_per_hour", float),
-            false_trip_rate_upper_per_hour=_get(cal, "calibration", "false_trip_rate_upper_per_hour", float),
-            confidence=_get(cal, "calibration", "confidence", float),
-            target_verified=_get(cal, "calibration", "target_verified", bool),
-            score=_get(cal, "calibration", "score", str),
-            normaliser=normaliser,
-            schema_version=_get(cal, "calibration", "schema_version", int),
-        )
-
-    def save(self, path: str, node: str = NODE_NAME) -> None:
-        """Write into a ROS params YAML file, keeping every other key already there.
-
-        Written to a temporary file and renamed, so a reader never sees half a file. (PyYAML keeps
-        no comments: document parameters in docs/ARCHITECTURE.md, not in the file.)
-        """
-        doc: Dict[str, Any] = {}
-        if os.path.exists(path):
-            doc = _read_yaml(path)
-        params = doc.setdefault(node, {}).setdefault(PARAMS_KEY, {})
-        if not isinstance(params, dict):
-            raise CalibrationError(f"{path}: {node}.{PARAMS_KEY} is not a mapping")
-        _deep_update(params, self.to_params())
-        if self.normaliser is None:
-            params.pop("normaliser", None)
-        folder = os.path.dirname(os.path.abspath(path))
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=".monitor-", suffix=".yaml")
-        try:
-            with os.fdopen(fd, "w") as fh:
-                yaml.safe_dump(doc, fh, sort_keys=False, default_flow_style=None)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-
-    @classmethod
-    def load(cls, path: str, node: str = NODE_NAME) -> "Calibration":
-        """Read the calibration of ``node`` from a ROS params YAML file (CalibrationError if invalid)."""
-        doc = _read_yaml(path)
-        try:
-            params = doc[node][PARAMS_KEY]
-        except (KeyError, TypeError):
-            raise CalibrationError(f"{path}: no '{node}: {PARAMS_KEY}:' section") from None
-        try:
-            return cls.from_params(params)
-        except CalibrationError as exc:
-            raise CalibrationError(f"{path}: {exc}") from exc
-
-
 def calibrate_from_traces(error_traces: Sequence[np.ndarray], variables: Sequence[str], seeds: Sequence[int],
                           control_hz: float, tracker_config: TrackerConfig = TrackerConfig(),
                           persistence_steps: int = 3,
@@ -551,175 +360,3 @@ def calibration_record(th: ThresholdResult, config: CalibrationConfig, tracker_c
         false_trips=st.tripped_flights, false_trip_rate_per_hour=st.rate_per_hour,
         false_trip_rate_upper_per_hour=st.rate_upper_per_hour, confidence=config.confidence,
         target_verified=th.target_verified, score=score, normaliser=normaliser)
-
-
-# ====================================================================== monitor.yaml
-MONITOR_KEYS = {"horizon", "monitored_groups", "score", "decision", "calibration", "normaliser"}
-SCORE_KEYS = {"ema_alpha", "combine", "min_predictions", "warmup_steps", "max_prediction_age"}
-DECISION_KEYS = {"warn_threshold", "error_threshold", "persistence_steps", "state_timeout_s", "latch"}
-
-
-@dataclass(frozen=True)
-class MonitorParams:
-    """Everything the monitor node reads from config/monitor.yaml, validated."""
-
-    tracker: TrackerConfig
-    decision: DecisionConfig
-    monitored_groups: Tuple[str, ...]
-    normaliser: Optional[Normaliser] = None
-    calibration: Optional[Calibration] = None
-    extra: Dict[str, Any] = field(default_factory=dict)
-
-
-def monitor_params_from_dict(params: Mapping[str, Any], strict: bool = True) -> MonitorParams:
-    """Validate ``monitor.ros__parameters`` (nested or dotted keys). Unknown keys raise when strict;
-    otherwise they are returned in ``extra`` (e.g. topic names the node adds)."""
-    p = unflatten(params)
-    unknown = set(p) - MONITOR_KEYS
-    if unknown and strict:
-        raise CalibrationError(f"unknown monitor parameter(s): {sorted(unknown)}")
-    sc = _section(p, "score")
-    dec = _section(p, "decision")
-    _reject_unknown(sc, "score", SCORE_KEYS)
-    _reject_unknown(dec, "decision", DECISION_KEYS)
-    groups = _get(p, "", "monitored_groups", list)
-    if not groups or not all(isinstance(g, str) for g in groups):
-        raise CalibrationError(f"monitored_groups must be a non-empty list of names, got {groups!r}")
-    try:
-        tracker = TrackerConfig(
-            horizon=_get(p, "", "horizon", int), ema_alpha=_get(sc, "score", "ema_alpha", float),
-            combine=_get(sc, "score", "combine", str),
-            min_predictions=_get(sc, "score", "min_predictions", int, default=1),
-            warmup_steps=_get(sc, "score", "warmup_steps", int, default=TrackerConfig().warmup_steps),
-            max_prediction_age=_get(sc, "score", "max_prediction_age", int, default=0))
-        decision = DecisionConfig(
-            warn_threshold=_get(dec, "decision", "warn_threshold", float),
-            error_threshold=_get(dec, "decision", "error_threshold", float),
-            persistence_steps=_get(dec, "decision", "persistence_steps", int),
-            state_timeout_s=_get(dec, "decision", "state_timeout_s", float),
-            latch=_get(dec, "decision", "latch", bool, default=True))
-    except CalibrationError:
-        raise
-    except ValueError as exc:
-        raise CalibrationError(str(exc)) from exc
-    calibration = None
-    cal = p.get("calibration", {})
-    if isinstance(cal, dict) and cal.get("calibrated", False):
-        calibration = Calibration.from_params(p)
-    normaliser = normaliser_from_params(_section(p, "normaliser")) if "normaliser" in p else None
-    if normaliser is not None and normaliser.horizon not in (None, tracker.horizon):
-        raise CalibrationError(f"normaliser.rows={normaliser.horizon} differs from horizon={tracker.horizon}")
-    return MonitorParams(tracker, decision, tuple(groups), normaliser, calibration,
-                         {k: p[k] for k in unknown})
-
-
-def load_monitor_params(path: str, node: str = NODE_NAME, strict: bool = True) -> MonitorParams:
-    """Read and validate config/monitor.yaml; CalibrationError names the file and field."""
-    doc = _read_yaml(path)
-    try:
-        params = doc[node][PARAMS_KEY]
-    except (KeyError, TypeError):
-        raise CalibrationError(f"{path}: no '{node}: {PARAMS_KEY}:' section") from None
-    try:
-        return monitor_params_from_dict(params, strict=strict)
-    except CalibrationError as exc:
-        raise CalibrationError(f"{path}: {exc}") from exc
-
-
-def normaliser_from_params(nz: Mapping[str, Any]) -> Normaliser:
-    """Normaliser from its flat ROS-parameter form (variables, rows, center, scale)."""
-    _reject_unknown(nz, "normaliser", {"variables", "rows", "center", "scale"})
-    names = _get(nz, "normaliser", "variables", list)
-    rows = _get(nz, "normaliser", "rows", int)
-    center = np.asarray(_get(nz, "normaliser", "center", list), dtype=np.float64)
-    scale = np.asarray(_get(nz, "normaliser", "scale", list), dtype=np.float64)
-    m = len(names)
-    expected = (rows if rows > 0 else 1) * m
-    for label, arr in (("center", center), ("scale", scale)):
-        if arr.size != expected:
-            raise CalibrationError(
-                f"normaliser.{label} has {arr.size} values; rows={rows} x {m} variables needs {expected}")
-    if rows > 0:
-        center, scale = center.reshape(rows, m), scale.reshape(rows, m)
-    try:
-        return Normaliser(tuple(names), center, scale)
-    except ValueError as exc:
-        raise CalibrationError(str(exc)) from exc
-
-
-# ====================================================================== helpers
-def unflatten(params: Mapping[str, Any]) -> Dict[str, Any]:
-    """{"a.b": 1} -> {"a": {"b": 1}} (rclpy's get_parameters_by_prefix gives dotted names)."""
-    out: Dict[str, Any] = {}
-    for key, value in params.items():
-        if isinstance(value, Mapping):
-            value = unflatten(value)
-        parts = str(key).split(".")
-        node = out
-        for part in parts[:-1]:
-            node = node.setdefault(part, {})
-            if not isinstance(node, dict):
-                raise CalibrationError(f"parameter {key!r} conflicts with a value at {part!r}")
-        if isinstance(value, dict) and isinstance(node.get(parts[-1]), dict):
-            _deep_update(node[parts[-1]], value)
-        else:
-            node[parts[-1]] = value
-    return out
-
-
-def _deep_update(dst: Dict[str, Any], src: Mapping[str, Any]) -> None:
-    for k, v in src.items():
-        if isinstance(v, Mapping) and isinstance(dst.get(k), dict):
-            _deep_update(dst[k], v)
-        else:
-            dst[k] = v
-
-
-def _read_yaml(path: str) -> Dict[str, Any]:
-    try:
-        with open(path) as fh:
-            doc = yaml.safe_load(fh)
-    except OSError as exc:
-        raise CalibrationError(f"cannot read {path}: {exc}") from exc
-    except yaml.YAMLError as exc:
-        raise CalibrationError(f"{path} is not valid YAML: {exc}") from exc
-    if not isinstance(doc, dict):
-        raise CalibrationError(f"{path}: top level must be a mapping")
-    return doc
-
-
-def _section(p: Mapping[str, Any], name: str) -> Dict[str, Any]:
-    if name not in p:
-        raise CalibrationError(f"missing section {name!r}")
-    sec = p[name]
-    if not isinstance(sec, dict):
-        raise CalibrationError(f"{name} must be a mapping, got {type(sec).__name__}")
-    return sec
-
-
-def _reject_unknown(sec: Mapping[str, Any], name: str, allowed: set) -> None:
-    unknown = set(sec) - allowed
-    if unknown:
-        raise CalibrationError(f"unknown key(s) in {name}: {sorted(unknown)}")
-
-
-_MISSING = object()
-
-
-def _get(sec: Mapping[str, Any], where: str, key: str, kind: type, default: Any = _MISSING) -> Any:
-    """Typed read of sec[key]; the error names the dotted field. int is accepted for float."""
-    label = f"{where}.{key}" if where else key
-    if key not in sec:
-        if default is _MISSING:
-            raise CalibrationError(f"missing field {label!r}")
-        return default
-    v = sec[key]
-    if kind is float:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise CalibrationError(f"{label} must be a number, got {v!r}")
-        return float(v)
-    if kind is int and (isinstance(v, bool) or not isinstance(v, int)):
-        raise CalibrationError(f"{label} must be an integer, got {v!r}")
-    if not isinstance(v, kind):
-        raise CalibrationError(f"{label} must be of type {kind.__name__}, got {v!r}")
-    return v

@@ -36,9 +36,9 @@ from wm_monitor.common.units import SECONDS_PER_HOUR
 
 from wm_monitor.monitor.baselines import (AttitudeLimitDetector, LinearDynamicsModel, LinearModelDetector,
                                   load_baseline_config)
-from wm_monitor.monitor.calibration import (Calibration, CalibrationConfig, ThresholdResult, calibrate_from_traces,
-                                    calibrate_thresholds, false_trip_stats, load_monitor_params,
-                                    persistent_peak, tail_threshold)
+from wm_monitor.monitor.calibration import (CalibrationConfig, ThresholdResult, calibrate_from_traces,
+                                            calibrate_thresholds, false_trip_stats, persistent_peak, tail_threshold)
+from wm_monitor.monitor.params import Calibration, load_monitor_params
 from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, DetectorCalibration, DetectorThresholds, Suite,
                                         jsonable, load_suite, repo_path)
 from wm_monitor.monitor.error_tracker import TrackerConfig, score_error_trace
