@@ -60,9 +60,9 @@ def test_bad_suites_name_the_field(change, message):
 
 
 def test_bad_sections_name_the_field():
-    with pytest.raises(SuiteError, match=r"suite\.workers must be of type int"):
+    with pytest.raises(SuiteError, match=r"suite\.workers must be a number"):
         suite_from_dict({"suite": {"workers": "two"}})
-    with pytest.raises(SuiteError, match=r"calibration: unknown key"):
+    with pytest.raises(SuiteError, match=r"unknown key\(s\) in config section 'calibration'"):
         suite_from_dict({"calibration": {"flight": 3}})
 
 

@@ -85,4 +85,4 @@ def preset(name: str, **overrides: Any) -> ModelConfig:
     return ModelConfig.from_dict(merged)
 
 
-__all__ = ["ModelConfig", "PRESETS", "preset", "strict_dataclass"]
+__all__ = ["ModelConfig", "PRESETS", "preset"]

@@ -25,7 +25,7 @@ from __future__ import annotations
 import json
 import math
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -34,6 +34,7 @@ import yaml
 
 from sim_bridge.faults import FaultSchedule
 from wm_monitor.common.paths import REPO_ROOT, repo_path
+from wm_monitor.common.strict_config import read_key, reject_unknown, require_mapping, strict_dataclass
 from wm_monitor.monitor.baselines import LinearDynamicsModel
 from wm_monitor.monitor.error_tracker import DecisionConfig, Normaliser
 
@@ -148,58 +149,26 @@ class Suite:
         return [seed for s in self.scenarios for seed in s.seeds]
 
 
-def _typed(section: Mapping[str, Any], where: str, cls: type) -> Any:
-    """Build dataclass ``cls`` from ``section``, rejecting unknown keys and wrong types."""
-    if not isinstance(section, Mapping):
-        raise SuiteError(f"{where} must be a mapping, got {type(section).__name__}")
-    defaults = cls()
-    known = set(defaults.__dataclass_fields__)
-    unknown = sorted(set(section) - known)
-    if unknown:
-        raise SuiteError(f"{where}: unknown key(s) {unknown}; known {sorted(known)}")
-    kwargs = {}
-    for key, value in section.items():
-        default = getattr(defaults, key)
-        label = f"{where}.{key}"
-        if isinstance(default, bool):
-            ok = isinstance(value, bool)
-        elif isinstance(default, int):
-            ok = isinstance(value, int) and not isinstance(value, bool)
-        elif isinstance(default, float):
-            ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-            value = float(value) if ok else value
-        else:
-            ok = isinstance(value, str)
-        if not ok:
-            raise SuiteError(f"{label} must be of type {type(default).__name__}, got {value!r}")
-        kwargs[key] = value
-    return cls(**kwargs)
+# A scenario's keys are Scenario's fields (its seeds are derived from them).
+SCENARIO_KEYS = tuple(f.name for f in fields(Scenario))
 
 
 def _scenario(raw: Any, k: int, default_seconds: float) -> Scenario:
     where = f"scenarios[{k}]"
-    if not isinstance(raw, Mapping):
-        raise SuiteError(f"{where} must be a mapping")
-    allowed = {"name", "episodes", "seed_base", "episode_seconds", "fault", "start", "start_jitter_s", "magnitude"}
-    unknown = sorted(set(raw) - allowed)
-    if unknown:
-        raise SuiteError(f"{where}: unknown key(s) {unknown}; known {sorted(allowed)}")
-    for key in ("name", "episodes", "seed_base"):
-        if key not in raw:
-            raise SuiteError(f"{where}.{key} is required")
-    name = raw["name"]
-    if not isinstance(name, str) or not name:
+    require_mapping(raw, where, SuiteError)
+    reject_unknown(raw, SCENARIO_KEYS, f"config section {where!r}", error=SuiteError)
+    name = read_key(raw, "name", str, where, error=SuiteError)
+    if not name:
         raise SuiteError(f"{where}.name must be a non-empty string")
-    for key in ("episodes", "seed_base"):
-        v = raw[key]
-        if isinstance(v, bool) or not isinstance(v, int) or v < (1 if key == "episodes" else 0):
-            raise SuiteError(f"{where}.{key} must be an int >= {1 if key == 'episodes' else 0}, got {v!r}")
+    counts = {key: read_key(raw, key, int, where, error=SuiteError) for key in ("episodes", "seed_base")}
+    for key, low in (("episodes", 1), ("seed_base", 0)):
+        if counts[key] < low:
+            raise SuiteError(f"{where}.{key} must be an int >= {low}, got {counts[key]!r}")
     floats = {}
     for key, default in (("episode_seconds", default_seconds), ("start", 0.0), ("start_jitter_s", 0.0)):
-        v = raw.get(key, default)
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
-            raise SuiteError(f"{where}.{key} must be a finite number >= 0, got {v!r}")
-        floats[key] = float(v)
+        floats[key] = read_key(raw, key, float, where, default, finite=True, error=SuiteError)
+        if floats[key] < 0:
+            raise SuiteError(f"{where}.{key} must be a finite number >= 0, got {floats[key]!r}")
     if floats["episode_seconds"] <= 0:
         raise SuiteError(f"{where}.episode_seconds must be > 0")
     fault = raw.get("fault")
@@ -220,28 +189,23 @@ def _scenario(raw: Any, k: int, default_seconds: float) -> Scenario:
                              f"({floats['episode_seconds']} s)")
     elif "start" in raw or "start_jitter_s" in raw:
         raise SuiteError(f"{where}: start / start_jitter_s given without a fault")
-    magnitude = raw.get("magnitude", "")
-    if not isinstance(magnitude, str):
-        raise SuiteError(f"{where}.magnitude must be a string label")
-    return Scenario(name=name, episodes=raw["episodes"], seed_base=raw["seed_base"], fault=fault,
-                    magnitude=magnitude, **floats)
+    magnitude = read_key(raw, "magnitude", str, where, "", error=SuiteError)
+    return Scenario(name=name, fault=fault, magnitude=magnitude, **counts, **floats)
 
 
 def suite_from_dict(doc: Mapping[str, Any], path: str = "") -> Suite:
     """Validate a suite document (see module docstring)."""
-    if not isinstance(doc, Mapping):
-        raise SuiteError("top level must be a mapping")
-    unknown = sorted(set(doc) - {"suite", "calibration", "scenarios"})
-    if unknown:
-        raise SuiteError(f"unknown top-level key(s) {unknown}")
-    settings = _typed(doc.get("suite", {}) or {}, "suite", SuiteSettings)
+    require_mapping(doc, "top level", SuiteError)
+    reject_unknown(doc, ("suite", "calibration", "scenarios"), "the suite's top level", error=SuiteError)
+    settings = strict_dataclass(SuiteSettings, doc.get("suite", {}) or {}, "suite", finite=True, error=SuiteError)
     if settings.workers < 1:
         raise SuiteError("suite.workers must be >= 1")
     if not settings.grace_s >= 0:
         raise SuiteError("suite.grace_s must be >= 0")
     if settings.figure_horizon < 1:
         raise SuiteError("suite.figure_horizon must be >= 1")
-    cal = _typed(doc.get("calibration", {}) or {}, "calibration", CalibrationFlights)
+    cal = strict_dataclass(CalibrationFlights, doc.get("calibration", {}) or {}, "calibration", finite=True,
+                           error=SuiteError)
     if cal.flights < 1 or cal.holdout_flights < 0 or cal.episode_seconds <= 0:
         raise SuiteError("calibration: flights >= 1, holdout_flights >= 0 and episode_seconds > 0 are required")
     if cal.false_alarm_target_per_hour < 0:

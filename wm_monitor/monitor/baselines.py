@@ -25,6 +25,7 @@ from typing import Any, Iterable, List, Mapping, Optional, Sequence, Tuple
 import numpy as np
 import yaml
 
+from wm_monitor.common.strict_config import reject_unknown, require_mapping, strict_dataclass
 from wm_monitor.monitor.error_tracker import (DecisionConfig, ErrorTracker, ExponentialSmoother, Normaliser,
                                       StepUpdate, TrackerConfig)
 
@@ -295,38 +296,12 @@ class BaselineConfig:
     attitude_limit: AttitudeLimitConfig = AttitudeLimitConfig()
 
 
-def _build(cls: type, section: str, values: Mapping[str, Any]) -> Any:
-    if not isinstance(values, Mapping):
-        raise ValueError(f"{section} must be a mapping")
-    known = {f.name: f for f in fields(cls)}
-    unknown = set(values) - set(known)
-    if unknown:
-        raise ValueError(f"unknown key(s) in {section}: {sorted(unknown)}")
-    kwargs = {}
-    for key, v in values.items():
-        default = getattr(cls(), key)
-        if v is None and default is None:
-            kwargs[key] = None
-            continue
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ValueError(f"{section}.{key} must be a number, got {v!r}")
-        if isinstance(default, int) and not isinstance(default, bool):
-            if not isinstance(v, int):
-                raise ValueError(f"{section}.{key} must be an integer, got {v!r}")
-            kwargs[key] = int(v)
-        else:
-            kwargs[key] = float(v)
-    return cls(**kwargs)
-
-
 def baseline_config_from_dict(doc: Mapping[str, Any]) -> BaselineConfig:
-    sections = {f.name: f.type for f in fields(BaselineConfig)}
-    unknown = set(doc) - set(sections)
-    if unknown:
-        raise ValueError(f"unknown section(s) in baselines config: {sorted(unknown)}")
-    classes = {"paper_horizon": PaperHorizonConfig, "one_step": OneStepConfig,
-               "linear_model": LinearModelConfig, "attitude_limit": AttitudeLimitConfig}
-    return BaselineConfig(**{k: _build(classes[k], k, v or {}) for k, v in doc.items()})
+    """Validate config/baselines.yaml's mapping: one section per detector, each strict."""
+    require_mapping(doc, "baselines config")
+    sections = {f.name: f.default for f in fields(BaselineConfig)}
+    reject_unknown(doc, sections, "baselines config", what="section")
+    return BaselineConfig(**{k: strict_dataclass(type(sections[k]), v or {}, k) for k, v in doc.items()})
 
 
 def load_baseline_config(path: str) -> BaselineConfig:

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 from typing import Any, Dict, Mapping, Sequence, Tuple
 
 import numpy as np
-from wm_monitor.common.strict_config import strict_dataclass
+from wm_monitor.common.strict_config import reject_unknown, strict_dataclass
 
 SCHEMA_VERSION = 1
 
@@ -211,9 +211,7 @@ class ObservationLayout:
         missing = sorted(required - set(data))
         if missing:
             raise LayoutError(f"observation layout is missing key(s) {missing}")
-        unknown = sorted(set(data) - allowed)
-        if unknown:
-            raise LayoutError(f"observation layout has unknown key(s) {unknown}")
+        reject_unknown(data, allowed, "observation layout", error=LayoutError)
         if data["schema_version"] != SCHEMA_VERSION:
             raise LayoutError(
                 f"observation layout schema_version {data['schema_version']!r} is not supported "

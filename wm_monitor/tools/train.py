@@ -41,7 +41,8 @@ import yaml
 from wm_monitor.agent.actor_critic import actor_input
 from wm_monitor.agent.agent import Agent
 from wm_monitor.agent.checkpoint import save_checkpoint
-from wm_monitor.agent.presets import ModelConfig, preset, strict_dataclass
+from wm_monitor.agent.presets import ModelConfig, preset
+from wm_monitor.common.strict_config import reject_unknown, strict_dataclass
 from wm_monitor.agent.replay import ReplayBuffer
 from wm_monitor.common.paths import REPO_ROOT
 from wm_monitor.common.provenance import git_commit
@@ -148,9 +149,7 @@ def load_config(path: str | os.PathLike) -> TrainConfig:
         data = yaml.safe_load(stream)
     if not isinstance(data, dict) or "train" not in data:
         raise ValueError(f"{path}: expected a top-level 'train' mapping")
-    extra = sorted(set(data) - {"train"})
-    if extra:
-        raise ValueError(f"{path}: unknown top-level key(s) {extra}")
+    reject_unknown(data, ("train",), f"{path} (top level)")
     return TrainConfig.from_dict(data["train"] or {})
 
 
