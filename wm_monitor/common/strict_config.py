@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import types
 import typing
 from typing import Any, Collection, Dict, Mapping, Optional, Type
 
@@ -98,7 +99,7 @@ def _field_kind(cls: type, f: dataclasses.Field, hints: Dict[str, Any]) -> Optio
     if f.default is not dataclasses.MISSING and isinstance(f.default, _BASIC):
         return type(f.default)
     hint = hints.get(f.name)
-    if typing.get_origin(hint) is typing.Union:
+    if typing.get_origin(hint) in (typing.Union, types.UnionType):  # Optional[X] or X | None
         basic = [a for a in typing.get_args(hint) if a in _BASIC]
         return basic[0] if len(basic) == 1 else None
     return hint if hint in _BASIC else None
