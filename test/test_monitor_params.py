@@ -54,7 +54,7 @@ def test_file_parameters_cover_every_key_the_reader_accepts():
 
 def test_dotted_and_nested_read_the_same():
     nested = shipped_params()
-    flat = {name: value for name, value in zip(dotted(nested), _leaves(nested))}
+    flat = dict(zip(dotted(nested), _leaves(nested)))
     assert mp.monitor_params_from_dict(flat) == mp.monitor_params_from_dict(nested)
 
 
@@ -146,3 +146,18 @@ def test_readers_raise_the_callers_error_class():
         read_key({}, "k", int, "s", REQUIRED, error=MyError)
     assert read_key({}, "k", int, "s", 7) == 7
     assert read_key({"k": [1, 2]}, "k", tuple, "s", item=float) == (1.0, 2.0)
+
+
+def test_declare_monitor_params_declares_every_key_once_and_reads_what_the_node_got():
+    given = dict(zip(dotted(shipped_params()), _leaves(shipped_params())))
+    declared = []
+
+    def declare(name, default, description):  # what rclpy does: the file's value, else the default
+        declared.append(name)
+        return given.get(name, default)
+
+    assert mp.declare_monitor_params(declare) == mp.load_monitor_params(SHIPPED)
+    assert declared == [p.name for p in mp.PARAMETERS]
+    given["decision.error_threshold"] = "high"
+    with pytest.raises(mp.CalibrationError, match="parameters: decision.error_threshold must be a number"):
+        mp.declare_monitor_params(declare)

@@ -8,7 +8,8 @@ description); everything else is derived from that table:
   dotted mapping into :class:`MonitorParams` (unknown keys and wrong types raise, naming the key);
 * :class:`Calibration` ``.to_params`` / ``.from_params`` / ``.save`` / ``.load``: the calibration
   record written by ``calibrate`` and read back;
-* :func:`file_parameters`: dotted name -> (default or None, description), what the node declares.
+* :func:`file_parameters`: dotted name -> (default or None, description), what the node declares;
+  :func:`declare_monitor_params` declares them through the node's declarer and reads the values.
 
 Defaults are those of ``TrackerConfig`` / ``DecisionConfig`` (what the node has always declared);
 thresholds, the calibration record and the normaliser have none. The record's keys
@@ -21,7 +22,7 @@ import dataclasses
 import os
 import tempfile
 from dataclasses import dataclass, field
-from typing import Any, Dict, List, Mapping, Optional, Tuple
+from typing import Any, Callable, Dict, List, Mapping, Optional, Tuple
 
 import numpy as np
 import yaml
@@ -418,6 +419,21 @@ def monitor_params_to_params(mp: MonitorParams) -> Dict[str, Any]:
     return params
 
 
+def declare_monitor_params(declare: Callable[[str, Any, str], Any]) -> MonitorParams:
+    """Declare every file parameter through ``declare(name, default, description)`` (the node's
+    ROS declarer, which returns the value or None when neither default nor file gives one) and
+    validate what comes back; CalibrationError names the key."""
+    given = {}
+    for name, (default, description) in file_parameters().items():
+        value = declare(name, default, description)
+        if value is not None:
+            given[name] = value
+    try:
+        return monitor_params_from_dict(given, strict=True)
+    except CalibrationError as exc:
+        raise CalibrationError(f"parameters: {exc} (pass config/monitor.yaml with --params-file)") from None
+
+
 def load_monitor_params(path: str, node: str = NODE_NAME, strict: bool = True) -> MonitorParams:
     """Read and validate config/monitor.yaml; CalibrationError names the file and field."""
     return _from_file(path, node, lambda params: monitor_params_from_dict(params, strict=strict))
@@ -450,6 +466,7 @@ def _from_file(path: str, node: str, parse: Any) -> Any:
         raise CalibrationError(f"{path}: {exc}") from exc
 
 
-__all__ = ["PARAMETERS", "Calibration", "CalibrationError", "MonitorParams", "Param", "file_parameters",
+__all__ = ["PARAMETERS", "Calibration", "CalibrationError", "MonitorParams", "Param", "declare_monitor_params",
+           "file_parameters",
            "load_monitor_params", "monitor_params_from_dict", "monitor_params_to_params",
            "normaliser_from_params", "normaliser_to_params", "unflatten"]
