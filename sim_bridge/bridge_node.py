@@ -24,7 +24,6 @@ import numpy as np  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from geometry_msgs.msg import TwistStamped  # noqa: E402
 from nav_msgs.msg import Odometry  # noqa: E402
-from rcl_interfaces.msg import ParameterDescriptor  # noqa: E402
 from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.executors import ExternalShutdownException  # noqa: E402
 from rclpy.logging import get_logger  # noqa: E402
@@ -40,6 +39,7 @@ from sim_bridge.stepping import BridgeConfig, CommandArbiter, Verdict  # noqa: E
 from wm_monitor.ros import conversions as rc  # noqa: E402
 from wm_monitor.ros import topics as rt  # noqa: E402
 from wm_monitor.ros.node_main import run_node  # noqa: E402
+from wm_monitor.ros.node_params import declare_config, declare_parameter  # noqa: E402
 
 NODE_NAME = "sim_bridge"
 COVARIANCE_PREFIX = "covariance."
@@ -88,22 +88,6 @@ DESCRIPTIONS: Dict[str, str] = {
 }
 
 
-def _ros_value(value: Any) -> Any:
-    """A dataclass default in the form rclpy declares (tuples -> lists of floats)."""
-    if isinstance(value, tuple):
-        return [float(v) for v in value]
-    return value
-
-
-def _from_ros(value: Any, default: Any) -> Any:
-    """A parameter value back in the type of the dataclass field."""
-    if isinstance(default, tuple):
-        return tuple(float(v) for v in value)
-    if isinstance(default, float) and isinstance(value, int) and not isinstance(value, bool):
-        return float(value)
-    return value
-
-
 class SimBridgeNode(Node):
     """Glue between ``QuadcopterSim`` + ``CommandArbiter`` and ROS topics."""
 
@@ -111,9 +95,9 @@ class SimBridgeNode(Node):
         super().__init__(NODE_NAME)
         if self.get_parameter("use_sim_time").value:
             raise ValueError("use_sim_time: must be false for sim_bridge, which publishes /clock itself")
-        sim_cfg = self._declare_dataclass(SimConfig, "")
-        self._cfg = self._declare_dataclass(BridgeConfig, "")
-        self._covariance = self._declare_dataclass(rc.StateCovariance, COVARIANCE_PREFIX)
+        sim_cfg = declare_config(self, SimConfig, DESCRIPTIONS)
+        self._cfg = declare_config(self, BridgeConfig, DESCRIPTIONS)
+        self._covariance = declare_config(self, rc.StateCovariance, DESCRIPTIONS, COVARIANCE_PREFIX)
         self._odom_frame = self._declare("odom_frame_id", rt.ODOM_FRAME)
         self._base_frame = self._declare("base_frame_id", rt.BASE_FRAME)
 
@@ -194,28 +178,7 @@ class SimBridgeNode(Node):
 
     # ------------------------------------------------------------------ parameters
     def _declare(self, name: str, default: Any) -> Any:
-        # dynamic_typing: "10" for a float parameter is fine; the dataclass checks types and names
-        # the field. read_only: the sim is built once, a change at run time would not apply.
-        descriptor = ParameterDescriptor(
-            description=DESCRIPTIONS.get(name, name), read_only=True, dynamic_typing=True
-        )
-        return self.declare_parameter(name, default, descriptor).value
-
-    def _declare_dataclass(self, cls: type, prefix: str) -> Any:
-        """Declare one parameter per field (default = the dataclass default); build ``cls``.
-        Errors from ``cls`` validation name the field, which is the parameter name."""
-        values = {}
-        for f in dataclasses.fields(cls):
-            default = f.default
-            value = self._declare(prefix + f.name, _ros_value(default))
-            values[f.name] = _from_ros(value, default)
-        try:
-            return cls(**values)
-        except ValueError as exc:
-            message = str(exc)
-            own = f"{cls.__name__}."  # "SimConfig.seed: ..." -> "parameter seed: ..."
-            message = message[len(own):] if message.startswith(own) else message
-            raise ValueError(f"parameter {prefix}{message}") from None
+        return declare_parameter(self, name, default, DESCRIPTIONS.get(name, name))
 
     # ------------------------------------------------------------------ commands
     def _on_command(self, msg: TwistStamped) -> None:

@@ -16,6 +16,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from wm_monitor.ros.mcap_writer import McapRecorder, RecordingError, message_class
+from wm_monitor.ros.node_params import declare_parameter
 
 # Topics every node has that carry nothing about the flight.
 IGNORED_TOPICS = frozenset({"/parameter_events", "/rosout"})
@@ -27,19 +28,16 @@ class RecorderNode(Node):
 
     def __init__(self) -> None:
         super().__init__("recorder")
-        self.declare_parameter("output", "flight.mcap", _desc("MCAP file to write"))
-        self.declare_parameter(
-            "topics", [""], _desc("topics to record; empty list or [''] records every topic")
-        )
-        self.declare_parameter("discovery_period", 0.2, _desc("seconds between topic discovery passes"))
-        output = self.get_parameter("output").value
-        self._wanted: List[str] = [t for t in self.get_parameter("topics").value if t]
+        output = declare_parameter(self, "output", "flight.mcap", "MCAP file to write")
+        topics = declare_parameter(self, "topics", [""], "topics to record; empty list or [''] records every topic")
+        period = declare_parameter(self, "discovery_period", 0.2, "seconds between topic discovery passes")
+        self._wanted: List[str] = [t for t in topics if t]
         self._recorder = McapRecorder(output)
         self._recorded: Dict[str, object] = {}
         self._system_clock = Clock(clock_type=ClockType.SYSTEM_TIME)
         # Discovery runs on the steady clock: with use_sim_time a ROS-time timer would wait for a /clock
         # that may only start once every subscriber (this one included) is there.
-        self.create_timer(float(self.get_parameter("discovery_period").value), self._discover,
+        self.create_timer(float(period), self._discover,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.get_logger().info(f"recording {'all topics' if not self._wanted else self._wanted} to {output}")
 
@@ -87,12 +85,6 @@ def _matching_qos(offered: list) -> QoSProfile:
         reliability=ReliabilityPolicy.RELIABLE if reliable else ReliabilityPolicy.BEST_EFFORT,
         durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
     )
-
-
-def _desc(text: str):
-    from rcl_interfaces.msg import ParameterDescriptor
-
-    return ParameterDescriptor(description=text)
 
 
 def main(args: list = None) -> None:
