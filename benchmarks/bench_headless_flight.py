@@ -17,7 +17,6 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 sys.path.insert(0, REPO)
 
-import numpy as np  # noqa: E402
 
 from wm_monitor.agent.agent import load_agent  # noqa: E402
 from wm_monitor.monitor.baselines import LinearDynamicsModel  # noqa: E402

@@ -31,7 +31,7 @@ from wm_monitor.runtime import monitor as rm
 from wm_monitor.runtime.stamps import step_from_stamp
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
-from wm_monitor.monitor.calibration import Calibration
+from wm_monitor.monitor.params import Calibration
 from wm_monitor.monitor.error_tracker import Normaliser
 from wm_monitor.tools.launching import start_node
 from wm_monitor.task.observation import ObservationLayout

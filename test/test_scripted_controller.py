@@ -1,11 +1,9 @@
 """Scripted controller: pure-function checks by hand, and closed-loop square completion in the sim."""
-import dataclasses
 import math
 
 import numpy as np
 import pytest
 
-from wm_monitor.task.course import SquareCourse
 from wm_monitor.task.observation import ActionScaling, ObservationLayout
 from wm_monitor.task.scripted_controller import ControllerParams, ScriptedController, evaluate_completion
 

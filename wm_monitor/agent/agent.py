@@ -30,7 +30,7 @@ import numpy as np
 import torch
 from threadpoolctl import threadpool_limits
 
-from wm_monitor.agent.actor_critic import ActorCritic, actor_input, imagine as imagine_rollout
+from wm_monitor.agent.actor_critic import ActorCritic, imagine as imagine_rollout
 from wm_monitor.agent.checkpoint import (FORMAT, SCHEMA_VERSION, CheckpointError,
                                          check_state_dict, read_checkpoint, save_checkpoint)
 from wm_monitor.agent.fast_rollout import InferenceKernel, weight_tensors, weights_version
