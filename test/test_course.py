@@ -98,6 +98,10 @@ def test_termination_reasons():
     assert course.termination([0.0, 0.0, 1.0], LEVEL) is None
     assert course.termination([0.0, 0.0, 1.0], LEVEL, collided=True) is TerminationReason.CRASH
     assert course.termination([0.0, 0.0, 0.1], LEVEL) is TerminationReason.CRASH
+    # an emergency landing goes below min_altitude on purpose: only a collision is a crash then
+    assert course.termination([0.0, 0.0, 0.1], LEVEL, landing=True) is None
+    assert course.termination([0.0, 0.0, 0.1], LEVEL, collided=True, landing=True) is TerminationReason.CRASH
+    assert course.termination([2.1, 0.0, 0.1], LEVEL, landing=True) is TerminationReason.OUT_OF_BOUNDS
     assert course.termination([2.1, 0.0, 1.0], LEVEL) is TerminationReason.OUT_OF_BOUNDS
     assert course.termination([0.0, -2.1, 1.0], LEVEL) is TerminationReason.OUT_OF_BOUNDS
     assert course.termination([0.0, 0.0, 3.1], LEVEL) is TerminationReason.OUT_OF_BOUNDS

@@ -262,15 +262,18 @@ class SquareCourse:
         return float(reward)
 
     def termination(
-        self, position: Sequence[float], orientation: Sequence[float], collided: bool = False
+        self, position: Sequence[float], orientation: Sequence[float], collided: bool = False,
+        landing: bool = False,
     ) -> Optional[TerminationReason]:
         """The reason the episode must end in this state, or ``None`` to go on.
 
         Checked in order crash, out of bounds, tilt: a crash is the most specific explanation.
+        ``landing``: an emergency landing is under way, so being below ``min_altitude`` is the way
+        down, not a crash; only ``collided`` (the sim's hard touchdown or any other contact) is.
         """
         cfg = self.config
         pos = finite_vector(position, 3, "position")
-        if collided or pos[2] < cfg.min_altitude:
+        if collided or (pos[2] < cfg.min_altitude and not landing):
             return TerminationReason.CRASH
         offset = np.abs(pos[:2] - np.asarray(cfg.origin))
         if np.any(offset > cfg.bound_horizontal) or pos[2] > cfg.max_altitude:

@@ -20,7 +20,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
-from sim_bridge.quadcopter import QuadcopterSim, SimConfig, VehicleState
+from sim_bridge.quadcopter import LandingPhase, QuadcopterSim, SimConfig, VehicleState
 from wm_monitor.task.course import CourseConfig, SquareCourse, TerminationReason, load_course_yaml
 from wm_monitor.task.observation import ACTION_SIZE, OBS_DTYPE, ActionScaling, ObservationLayout
 
@@ -109,7 +109,11 @@ class FlightEnv:
         self.state = self.sim.step(command)
         self.steps += 1
         reward = self.course.update(self.state.position)
-        reason = self.course.termination(self.state.position, self.state.orientation, bool(self.state.collided))
+        # during an emergency landing the sim judges the touchdown (hard = collided); the course's
+        # minimum altitude would otherwise end the landing as a "crash" just before the ground
+        landing = self.sim.landing_phase is not LandingPhase.FLYING
+        reason = self.course.termination(self.state.position, self.state.orientation, bool(self.state.collided),
+                                         landing=landing)
         terminated = reason is not None
         if terminated:
             reward -= self.course.config.termination_penalty
