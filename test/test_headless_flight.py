@@ -9,9 +9,11 @@ import pytest
 
 from headless_helpers import hovering_checkpoint
 from sim_bridge.faults import FaultSchedule
+from sim_bridge.quadcopter import SimConfig
 from wm_monitor.agent.agent import load_agent
 from wm_monitor.monitor.baselines import LinearDynamicsModel
 from wm_monitor.monitor.error_tracker import DecisionConfig, TrackerConfig
+from wm_monitor.task.course import CourseConfig
 from wm_monitor.task.flight_env import FlightEnv
 from wm_monitor.evaluation.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, DetectorBank, FlightJob,
                                         WorkerSetup, fly, monitored_group_columns, monitored_variables,
@@ -137,11 +139,19 @@ def test_land_mode_trips_then_lands(agent):
         env.close()
     # warm-up states 0..3, then 3 judged states over the threshold (4, 5, 6): trips at state 6
     assert rec.trip_step == 6 and rec.trip_time == pytest.approx(6 / 30)
-    # descends at the landing rate; FlightEnv's course ends the episode as "crash" below its
-    # min_altitude (0.15 m) just before touchdown, unless the sim reports the landing first
-    assert rec.landed or rec.termination_reason == "crash"
-    assert rec.steps < 8 * 30 + 1 and rec.obs[-1, 2] < 0.2
-    assert np.all(np.diff(rec.obs[rec.trip_step + 40:, 2]) < 0)  # after the hold: going down
+    # A real landing: the sim touched down (motors off) and the flight ended there, not on a
+    # termination. A touchdown faster than landing_max_touchdown_speed is a collision, which the
+    # course turns into "crash"; below the course's min_altitude is no crash while landing.
+    assert rec.landed
+    assert rec.termination_reason is None
+    assert rec.steps < 8 * 30 + 1 and np.isnan(rec.actions[-1]).all()  # stopped at touchdown, early
+    # on the ground: far below min_altitude (0.15 m), where a flight cut off before touchdown stops
+    assert rec.obs[-1, 2] < 0.5 * CourseConfig().min_altitude
+    # the way down at the setpoint's descent rate: the last airborne state's speed is gentle
+    vel = agent.layout.slice("velocity")
+    touchdown_speed = np.linalg.norm(rec.obs[-2, vel])
+    assert touchdown_speed < 2 * SimConfig().landing_descent_rate < SimConfig().landing_max_touchdown_speed
+    assert np.all(np.diff(rec.obs[rec.trip_step + 40:-1, 2]) < 0)  # after the 1-s hold: going down
 
 
 def test_decision_in_continue_mode_records_the_trip_and_flies_on(agent, env):
