@@ -82,8 +82,13 @@ def test_thresholds_meet_the_target_on_calibration_flights():
     # A lenient target keeps the quantile threshold and accepts the excursion's trip.
     loose = calibrate_thresholds(flights, 3, HZ, CalibrationConfig(false_alarm_target_per_hour=100.0))
     assert loose.error_threshold == pytest.approx(np.quantile(np.concatenate(flights), 0.999))
-    assert loose.stats.tripped_flights >= 1
-    assert loose.stats.rate_per_hour <= 100.0
+    # 0.1 % of 18 000 steps is 18: the quantile sits at the ramp's 19th-highest value (j = 41 of
+    # 0..59, above every N(0, 1) sample), so the ramp exceeds it from j = 42 and the 3rd step in a
+    # row, j = 44 (step 444), trips; no noise flight has 3 steps in a row that high.
+    assert loose.error_threshold == pytest.approx(4.0 + 4.0 * 41 / 59, abs=4.0 / 59)
+    assert loose.stats.trip_steps == tuple(444 if k == 3 else None for k in range(20))
+    # exposure: 19 whole flights + steps 0..444 of the tripped one
+    assert loose.stats.rate_per_hour == pytest.approx(1 / ((19 * 900 + 445) / HZ / 3600))
 
 
 def test_calibrate_from_traces_end_to_end_and_yaml_round_trip(tmp_path):
@@ -111,15 +116,14 @@ def test_calibrate_from_traces_end_to_end_and_yaml_round_trip(tmp_path):
 
 
 def test_shipped_monitor_yaml_is_valid_and_self_consistent():
-    """The shipped file loads strictly; calibrated, it carries its record and a normaliser over the
-    monitored variables (`calibrate` wrote it); uncalibrated, neither."""
+    """The shipped file loads strictly and is calibrated: it carries its record and a normaliser over
+    the monitored variables (`calibrate` wrote it)."""
     path = os.path.join(REPO, "config", "monitor.yaml")
     params = load_monitor_params(path)
     assert params.tracker.horizon == 16
-    if params.calibration is None:
-        assert params.normaliser is None
-        return
+    assert params.calibration is not None, "config/monitor.yaml is shipped calibrated"
     cal = Calibration.load(path)
+    assert params.calibration == cal and cal.score == "early"
     assert cal.n_flights == len(cal.seeds) > 0 and cal.flight_hours > 0
     assert params.decision.error_threshold == cal.error_threshold >= cal.warn_threshold
     assert params.normaliser is not None and len(params.normaliser.variables) == 12
@@ -227,9 +231,53 @@ def test_tail_fit_extrapolates_exponential_peaks_to_a_rate_below_the_data():
     target = 0.01
     expected = 2.0 + beta_true * math.log(flights / hours / target)
     assert tail.threshold_for(target) == pytest.approx(expected, abs=0.3)
-    assert tail.rate_per_hour(tail.threshold_for(target)) == pytest.approx(target)
     assert tail_threshold(peaks[:20], hours, cfg) is None  # 6 tail flights < min_tail_flights
     assert tail_threshold(peaks, hours, CalibrationConfig(tail_fraction=0.0)) is None
+
+
+# 40 peaks by construction: 30 below the tail (0.0, 0.1, .., 2.9) and 10 in it, 2.9 + (0.1, .., 0.9, 2.5)
+# (a skewed tail: its mean excess 0.7 is not its median 0.55)
+KNOWN_PEAKS = np.concatenate([0.1 * np.arange(30), 2.9 + 0.1 * np.array([1, 2, 3, 4, 5, 6, 7, 8, 9, 25])])
+KNOWN_TAIL = CalibrationConfig(tail_fraction=0.25, min_tail_flights=10)  # 0.25 * 40 = 10 flights
+
+
+def test_tail_fit_known_answer():
+    # u = the largest peak below the tail = 2.9; excesses 0.1..0.9, 2.5: mean (MLE of beta) = 0.7
+    tail = tail_threshold(np.random.default_rng(0).permutation(KNOWN_PEAKS), 2.0, KNOWN_TAIL)
+    assert (tail.u, tail.n_over, tail.hours) == (pytest.approx(2.9), 10, 2.0)
+    assert tail.beta == pytest.approx(0.7)
+    # rate(θ) = 10 flights / 2 h * exp(-(θ - 2.9) / 0.7)
+    assert tail.rate_per_hour(2.9) == pytest.approx(5.0)
+    assert tail.rate_per_hour(2.9 + 0.7) == pytest.approx(5.0 / math.e)
+    assert tail.threshold_for(0.5) == pytest.approx(2.9 + 0.7 * math.log(10))   # 10x below 5/h: 4.5118
+    assert tail.threshold_for(0.5) == pytest.approx(4.51181, abs=1e-5)
+    assert tail.threshold_for(50.0) == pytest.approx(2.9)  # never below u
+    assert tail.threshold_for(0.0) == math.inf
+    assert tail_threshold(KNOWN_PEAKS[:39], 2.0, KNOWN_TAIL) is None  # floor(0.25 * 39) = 9 < 10
+
+
+def test_thresholds_from_constructed_peaks():
+    # one 3-step plateau per flight at its peak (persistence 3: the persistent peak is the plateau),
+    # 40 flights x 900 steps at 30 Hz = 1/3 flight-hour, tail rate at u: 10 / (1/3 h) = 30 per hour
+    traces = []
+    for v in KNOWN_PEAKS:
+        t = np.zeros(900)
+        t[500:503] = v
+        traces.append(t)
+    kw = dict(false_alarm_target_per_hour=0.3, warn_exceedance=0.01, error_exceedance=0.001)
+    # empirically one trip in 1/3 h is 3/h > 0.3/h: ERROR rises to the highest peak, 5.4 (> is strict)
+    empirical = calibrate_thresholds(traces, 3, HZ, CalibrationConfig(tail_fraction=0.0, **kw))
+    assert empirical.error_threshold == pytest.approx(5.4) and empirical.stats.tripped_flights == 0
+    assert empirical.warn_threshold == 0.0  # 99 % of the steps are 0 (only 120 of 36 000 are not)
+    # the tail says 0.3/h is 100x below 30/h: θ = 2.9 + 0.7 ln 100 = 6.1236, above every peak
+    with_tail = calibrate_thresholds(traces, 3, HZ, CalibrationConfig(tail_fraction=0.25, min_tail_flights=10, **kw))
+    assert with_tail.error_threshold == pytest.approx(2.9 + 0.7 * math.log(100))
+    assert with_tail.error_threshold == pytest.approx(6.12362, abs=1e-5)
+    assert with_tail.stats.tripped_flights == 0
+    assert with_tail.stats.exposure_hours == pytest.approx(1 / 3)
+    # upper bound after 0 trips at 95 %: -ln(0.05) = 2.9957 trips in 1/3 h = 8.987/h > 0.3: not verified
+    assert with_tail.stats.rate_upper_per_hour == pytest.approx(3 * 2.995732, rel=1e-5)
+    assert not with_tail.target_verified
 
 
 def test_thresholds_rise_to_the_tail_extrapolation_for_a_budget_below_the_data():
@@ -242,4 +290,5 @@ def test_thresholds_rise_to_the_tail_extrapolation_for_a_budget_below_the_data()
     assert empirical.tail is None and with_tail.tail is not None
     assert with_tail.error_threshold > empirical.error_threshold  # beyond the highest calibration peak
     assert with_tail.stats.tripped_flights == 0
-    assert with_tail.tail.rate_per_hour(with_tail.error_threshold) == pytest.approx(0.1)
+    # 120 flights x 1800 steps at 30 Hz = 2 h; the tail is floor(0.3 * 120) = 36 flights
+    assert (with_tail.tail.hours, with_tail.tail.n_over) == (pytest.approx(2.0), 36)
