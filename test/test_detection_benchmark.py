@@ -13,8 +13,9 @@ from sim_bridge.faults import Fault
 from wm_monitor.tools import calibrate
 from wm_monitor.evaluation import detection_benchmark as db
 from wm_monitor.evaluation.detection_metrics import auroc
-from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, SuiteError, load_suite,
+from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, DetectorCalibration, LONG_SUITE, QUICK_SUITE, SuiteError, load_suite,
                                         suite_from_dict)
+from wm_monitor.monitor.calibration import load_monitor_params
 from wm_monitor.monitor.error_tracker import DecisionConfig
 
 SIM_FAULT_TYPES = set(Fault._registry)  # every fault type the sim registers
@@ -107,6 +108,9 @@ def test_score_flights_detection_delay_false_alarms_auroc():
     paper = m["scenarios"]["push"]["detectors"][db.PAPER]
     assert paper["detected"] == 3 and paper["delay_median_s"] == pytest.approx(18 / 30)
     assert m["scenarios"]["push"]["detectors"][db.LINEAR]["detected"] == 0
+    # 30 fault-active steps, 29 of them bumped by +5 (N(0, 0.1) noise: above every negative), the
+    # first not: AUROC = 29/30 + (1/30) * P(noise > noise) lies in [29/30, 1]
+    assert 29 / 30 <= ours["auroc"] <= 1.0
     assert ours["auroc"] > 0.9 > m["scenarios"]["push"]["detectors"][db.LINEAR]["auroc"]
     assert m["overall"][db.EARLY]["false_stops_in_nominal_flights"] == 0
     assert m["overall"][db.EARLY]["nominal_flights"] == 2
@@ -147,10 +151,19 @@ def test_evaluate_detectors_on_a_tiny_suite(tmp_path):
     assert set(push) == set(db.REPORTED)
     for det, v in push.items():
         assert v["faulty_flights"] == 2, det
-        assert v["auroc"] is None or 0.0 <= v["auroc"] <= 1.0
+        # both classes present (push-active steps after the warm-up; nominal steps): defined
+        assert isinstance(v["auroc"], float) and 0.0 <= v["auroc"] <= 1.0, (det, v["auroc"])
     assert doc["info"]["git_commit"] and doc["info"]["command"].startswith("evaluate_detectors")
     assert doc["info"]["flights"] == 3
-    assert doc["thresholds"]["early"]["error_threshold"] is not None
+    # the thresholds used are those calibrate wrote for this suite (its 2 calibration flights)
+    mon = load_monitor_params(yaml.safe_load(suite.read_text())["suite"]["monitor_config"])
+    assert mon.calibration.seeds == (200000, 200001)
+    early = doc["thresholds"]["early"]
+    assert (early["warn_threshold"], early["error_threshold"]) == (mon.decision.warn_threshold,
+                                                                   mon.decision.error_threshold)
+    det_cal = DetectorCalibration.load(str(tmp_path / "detectors.json"))
+    for det in db.REPORTED[1:]:
+        assert doc["thresholds"][det]["error_threshold"] == det_cal.detectors[det].error_threshold, det
     assert any(t["target"].startswith("push") for t in doc["targets"])
     md = (tmp_path / "out" / "tiny.md").read_text()
     assert "| ours (early score) |" in md and "## Targets" in md
