@@ -170,6 +170,30 @@ def test_shipped_model_one_step_prediction_is_close(ros_env, listener):
     # evaluate_agent reports (a run-6 checkpoint at 14:25 had a median of 5 cm at 2 cm per step).
     assert np.median(errors) < ONE_STEP_MEDIAN_M and errors.max() < ONE_STEP_MAX_M, (np.median(errors), errors.max())
 
+    # The bounds above also pass a prediction of "stay where you are" (one step is ~2 cm). At the
+    # last horizon point (n steps, ~0.5 s: ~0.3 m of flight) that hold-position predictor's error is
+    # the distance flown: the model must be well below it (at most half) and point where the
+    # vehicle went (median cosine of predicted vs actual displacement > 0.9, i.e. within ~25 deg),
+    # which a zero-motion prediction fails (no displacement to point with).
+    n = len(listener.predictions[0].points)
+    model_err, hold_err, cosines = [], [], []
+    for msg in listener.predictions:
+        s = step_of(msg.header.stamp)
+        if s + n not in odom:
+            continue
+        q, p = odom[s].pose.pose.position, odom[s + n].pose.pose.position
+        now, later = np.array([q.x, q.y, q.z]), np.array([p.x, p.y, p.z])
+        predicted = np.array(msg.points[n - 1].positions)[pos]
+        model_err.append(np.linalg.norm(predicted - later))
+        hold_err.append(np.linalg.norm(later - now))
+        d_pred, d_true = predicted - now, later - now
+        cosines.append(d_pred @ d_true / max(np.linalg.norm(d_pred) * np.linalg.norm(d_true), 1e-12))
+    assert len(model_err) == steps + 1 - n
+    print(f"{n}-step position error: median {np.median(model_err):.4f} m; hold-position "
+          f"{np.median(hold_err):.4f} m; displacement cosine median {np.median(cosines):.3f}")
+    assert np.median(model_err) < 0.5 * np.median(hold_err), (np.median(model_err), np.median(hold_err))
+    assert np.median(cosines) > 0.9, np.median(cosines)
+
 
 @pytest.mark.parametrize("problem", ["missing", "corrupt"])
 def test_bad_model_path_exits_non_zero_naming_the_file(ros_env, tmp_path, problem):
