@@ -15,7 +15,7 @@ from wm_monitor.evaluation import detection_benchmark as db
 from wm_monitor.evaluation.detection_metrics import auroc
 from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, DetectorCalibration, LONG_SUITE, QUICK_SUITE, SuiteError, load_suite,
                                         suite_from_dict)
-from wm_monitor.monitor.calibration import load_monitor_params
+from wm_monitor.monitor.params import load_monitor_params
 from wm_monitor.monitor.error_tracker import DecisionConfig
 
 SIM_FAULT_TYPES = set(Fault._registry)  # every fault type the sim registers

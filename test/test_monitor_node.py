@@ -31,7 +31,7 @@ from wm_monitor.runtime import monitor as rm
 from wm_monitor.runtime.stamps import step_from_stamp
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
-from wm_monitor.monitor.params import Calibration
+from wm_monitor.monitor.params import Calibration, file_parameters
 from wm_monitor.monitor.error_tracker import Normaliser
 from wm_monitor.tools.launching import start_node
 from wm_monitor.task.observation import ObservationLayout
@@ -355,7 +355,7 @@ def test_node_defaults_agree_with_the_sim_and_file_parameters_cover_the_calibrat
         for k, v in d.items():
             yield from dotted(v, f"{prefix}{k}.") if isinstance(v, dict) else [prefix + k]
 
-    assert set(dotted(cal.to_params())) <= set(mn.FILE_PARAMETERS), "every key calibrate writes is declared"
+    assert set(dotted(cal.to_params())) <= set(file_parameters()), "every key calibrate writes is declared"
 
 
 def test_step_from_stamp_and_prediction_decoder_by_name():

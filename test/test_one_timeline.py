@@ -32,7 +32,7 @@ from sensor_msgs.msg import JointState
 from sim_bridge.quadcopter import SimConfig
 from wm_monitor.agent.agent import load_agent
 from wm_monitor.evaluation.headless_flight import DetectorBank, fly, monitored_variables
-from wm_monitor.monitor.calibration import load_monitor_params
+from wm_monitor.monitor.params import load_monitor_params
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.ros.wire_formats import ERRORS_EARLY, ERRORS_SMOOTHED, errors_from_message

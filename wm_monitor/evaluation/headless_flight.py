@@ -48,7 +48,7 @@ from wm_monitor.common.units import NANOSECONDS_PER_SECOND
 from wm_monitor.monitor.baselines import (AttitudeLimitDetector, BaselineConfig, EarlyScoreDetector,
                                           LinearDynamicsModel, LinearModelDetector, PaperHorizonDetector,
                                           StepInput, one_step_detector)
-from wm_monitor.monitor.calibration import MonitorParams
+from wm_monitor.monitor.params import MonitorParams
 from wm_monitor.monitor.error_tracker import DecisionConfig, Normaliser, StepUpdate, TrackerConfig
 from wm_monitor.runtime.monitor import ErrorRow, MonitorNodeConfig, MonitorRuntime, monitor_layout
 from wm_monitor.runtime.policy import PolicyRuntime

@@ -31,8 +31,6 @@ from wm_monitor.monitor.error_tracker import Normaliser, TrackerConfig, score_er
 # The record and the file format live in params.py; re-exported because calibrate_from_traces
 # returns a Calibration and its callers catch CalibrationError from here.
 from wm_monitor.monitor.params import Calibration, CalibrationError
-# Temporary: monitor_node.py still imports these from here (it is being rewritten; then drop this).
-from wm_monitor.monitor.params import MonitorParams, monitor_params_from_dict  # noqa: F401
 
 NORMALISER_METHODS = ("median_mad", "mean_std")
 # 1.4826 * MAD estimates the standard deviation of a normal distribution.

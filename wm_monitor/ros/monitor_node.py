@@ -20,13 +20,12 @@ node-only ``MonitorNodeConfig`` fields. Contract: docs/ARCHITECTURE.md, "Monitor
 """
 from __future__ import annotations
 
-import dataclasses
+import functools
 import time
 from typing import Any, Dict, Iterable, List, Optional, Tuple
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from nav_msgs.msg import Odometry
-from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
@@ -34,15 +33,15 @@ from std_msgs.msg import Bool, Float32
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
-from wm_monitor.monitor.calibration import CalibrationError, MonitorParams, monitor_params_from_dict
-from wm_monitor.monitor.error_tracker import DecisionConfig, MonitorState, TrackerConfig, Verdict
+from wm_monitor.monitor.error_tracker import MonitorState, Verdict
+from wm_monitor.monitor.params import declare_monitor_params
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.ros.node_main import run_node
+from wm_monitor.ros.node_params import declare_config, declare_parameter
 from wm_monitor.ros.wire_formats import (PredictionDecoder, PredictionError, WireFormatError, errors_message,
                                          reward_from_task_state)
 from wm_monitor.runtime.monitor import LogEvent, MonitorNodeConfig, MonitorRuntime, StateResult
-from wm_monitor.task.observation import DEFAULT_MONITORED
 
 NODE_NAME = "monitor"
 WARN_THROTTLE_S = 1.0
@@ -67,38 +66,6 @@ NODE_DESCRIPTIONS: Dict[str, str] = {
     "pairing_depth": "odometry / imu halves held per topic while waiting for the same-stamp partner",
 }
 
-# config/monitor.yaml parameters: name -> (default or None when the file must give it, description).
-# Defaults are the dataclass defaults; thresholds, calibration and normaliser come from the file.
-_TRACKER = TrackerConfig()
-_DECISION_DEFAULTS = {f.name: f.default for f in dataclasses.fields(DecisionConfig)}
-FILE_PARAMETERS: Dict[str, Tuple[Any, str]] = {
-    "horizon": (_TRACKER.horizon, "prediction steps n compared per base step (points used per prediction)"),
-    "monitored_groups": (list(DEFAULT_MONITORED), "observation groups that enter the error (from odom + imu)"),
-    "score.ema_alpha": (_TRACKER.ema_alpha, "EMA weight of the newest early score"),
-    "score.combine": (_TRACKER.combine, "combine per-variable scores: mean or max"),
-    "score.min_predictions": (_TRACKER.min_predictions, "fewest covering predictions to judge a state"),
-    "score.warmup_steps": (_TRACKER.warmup_steps, "states after the first of a flight that are not judged"),
-    "score.max_prediction_age": (_TRACKER.max_prediction_age,
-                                 "early score uses predictions made at most this many steps before (0 = all n)"),
-    "decision.warn_threshold": (None, "WARN when the smoothed score exceeds this (calibrated)"),
-    "decision.error_threshold": (None, "steps above this count towards the trip (calibrated)"),
-    "decision.persistence_steps": (_DECISION_DEFAULTS["persistence_steps"],
-                                   "consecutive judged steps above error_threshold that trip the stop"),
-    "decision.state_timeout_s": (_DECISION_DEFAULTS["state_timeout_s"],
-                                 "node-clock s without a state before STALE"),
-    "decision.latch": (_DECISION_DEFAULTS["latch"], "a trip stays until monitor/reset"),
-    "calibration.calibrated": (False, "true when the thresholds and normaliser come from calibrate"),
-}
-for _key in ("schema_version", "score", "control_hz", "false_alarm_target_per_hour", "warn_exceedance",
-             "error_exceedance", "n_flights", "flight_hours", "seeds", "false_trips",
-             "false_trip_rate_per_hour", "false_trip_rate_upper_per_hour", "confidence", "target_verified"):
-    FILE_PARAMETERS["calibration." + _key] = (None, f"calibration record: {_key} (written by calibrate)")
-for _key, _what in (("variables", "variable names"), ("rows", "horizon rows (0: per variable only)"),
-                    ("center", "nominal |error| centre, (rows, m) row-major"),
-                    ("scale", "nominal |error| scale, (rows, m) row-major")):
-    FILE_PARAMETERS["normaliser." + _key] = (None, f"early-score normaliser: {_what} (written by calibrate)")
-
-
 def _fmt(v: Any) -> str:
     if v is None:
         return "none"
@@ -114,8 +81,8 @@ class MonitorNode(Node):
 
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
-        self._cfg = self._declare_node_config()
-        self.params = self._declare_file_parameters()
+        self._cfg: MonitorNodeConfig = declare_config(self, MonitorNodeConfig, NODE_DESCRIPTIONS)
+        self.params = declare_monitor_params(functools.partial(declare_parameter, self))  # CalibrationError names the key
         try:
             self.runtime = MonitorRuntime(self.params, self._cfg)
         except ValueError as exc:
@@ -157,36 +124,6 @@ class MonitorNode(Node):
         if not rtm.calibrated:
             self.get_logger().warning(
                 "config/monitor.yaml is not calibrated: thresholds are placeholders in raw units; run `calibrate`")
-
-    # ------------------------------------------------------------------ parameters
-    def _declare(self, name: str, default: Any, description: str) -> Any:
-        # read_only: the trackers are built once. dynamic_typing: "1" for a float is fine, and
-        # parameters without a default take the file's type; the loaders check types by field.
-        descriptor = ParameterDescriptor(description=description, read_only=True, dynamic_typing=True)
-        return self.declare_parameter(name, default, descriptor).value
-
-    def _declare_node_config(self) -> MonitorNodeConfig:
-        values = {}
-        for f in dataclasses.fields(MonitorNodeConfig):
-            value = self._declare(f.name, f.default, NODE_DESCRIPTIONS[f.name])
-            if isinstance(f.default, float) and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-            values[f.name] = value
-        try:
-            return MonitorNodeConfig(**values)
-        except ValueError as exc:
-            raise ValueError(f"parameter {exc}") from None
-
-    def _declare_file_parameters(self) -> MonitorParams:
-        given = {}
-        for name, (default, description) in FILE_PARAMETERS.items():
-            value = self._declare(name, default, description)
-            if value is not None:
-                given[name] = value
-        try:
-            return monitor_params_from_dict(given, strict=True)
-        except CalibrationError as exc:
-            raise ValueError(f"parameters: {exc} (pass config/monitor.yaml with --params-file)") from None
 
     # ------------------------------------------------------------------ inputs
     def _on_odom(self, msg: Odometry) -> None:

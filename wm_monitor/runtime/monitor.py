@@ -49,7 +49,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from wm_monitor.common.units import NANOSECONDS_PER_SECOND
-from wm_monitor.monitor.calibration import MonitorParams
+from wm_monitor.monitor.params import MonitorParams
 from wm_monitor.monitor.error_tracker import (Decision, ErrorTracker, HorizonError, MonitorState, StepUpdate,
                                               TrackerConfig, Verdict)
 from wm_monitor.runtime.stamps import StampPairer, step_from_stamp
