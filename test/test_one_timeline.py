@@ -12,7 +12,8 @@ Pass rules, fixed before the first run: the flight (odometry positions vs the he
 observation's) agrees to 1e-5 m (the observation is float32); the smoothed early score (what drives
 the stop) of every judged state agrees to rtol 1e-3 + atol 1e-3 (the node imagines with the numpy
 kernel, one start at a time, the benchmark batches starts in torch: float32 rounding differs);
-the same states are judged.
+the same states are judged; each fault moves the score by more than 100 x that tolerance (else the
+comparison would show nothing).
 """
 from __future__ import annotations
 
@@ -53,6 +54,7 @@ FLIGHT_TIMEOUT_S = 120.0
 LOCK_STEP_TIMEOUT_S = 3.0
 FLIGHT_TOL_M = 1e-5
 SCORE_RTOL, SCORE_ATOL = 1e-3, 1e-3
+FAULT_EFFECT_MIN = 100 * SCORE_ATOL  # a fault's effect on the score, far above the tolerance
 
 SENSOR_FAULTS = {
     "nominal": None,
@@ -212,11 +214,16 @@ def test_nodes_and_headless_fly_and_score_the_same(name, node_flights, headless)
     judged = np.isfinite(node_raw)
     assert judged.sum() >= STEPS - 2 * 16 - 2, "the nodes judged (nearly) every state after the warm-up"
     np.testing.assert_array_equal(judged, np.isfinite(record.early_raw[bases]), err_msg="same states judged")
+    print(f"{name}: {judged.sum()} judged states; max |position diff| {np.abs(node_pos - position).max():.2e} m, "
+          f"max |score diff| {np.abs(node_smoothed[judged] - record.early_smoothed[bases][judged]).max():.2e}")
     np.testing.assert_allclose(node_smoothed[judged], record.early_smoothed[bases][judged],
                                rtol=SCORE_RTOL, atol=SCORE_ATOL, err_msg=f"{name}: scores differ")
     if name != "nominal":
+        # The fault must move the score by far more than the tolerance, or the test compares nothing:
+        # the same seed without the fault is the same flight up to the onset.
+        nominal = node_flights["nominal"][1]
         onset = int(round(ONSET_S * CONTROL_HZ))
-        after = [b for b in bases if b > onset + 2]
-        assert max(rows[b][ERRORS_SMOOTHED] for b in after) > 2 * max(
-            rows[b][ERRORS_SMOOTHED] for b in bases if b < onset and math.isfinite(rows[b][ERRORS_SMOOTHED])), (
-            f"the {name} fault must show in the score on both paths (else the test compares nothing)")
+        effect = max(abs(rows[b][ERRORS_SMOOTHED] - nominal[b][ERRORS_SMOOTHED]) for b in bases
+                     if b > onset and b in nominal and math.isfinite(nominal[b][ERRORS_SMOOTHED]))
+        print(f"{name}: the fault moved the smoothed score by up to {effect:.3g}")
+        assert effect > FAULT_EFFECT_MIN, f"the {name} fault moved the score by only {effect:.3g}"
