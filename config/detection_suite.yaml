@@ -4,6 +4,8 @@
 # start + u * start_jitter_s, u ~ U(0, 1) from the seed, so faults hit different phases of the course.
 # Magnitudes were chosen from physics before any run (not tuned on these seeds). For each fault type
 # the scenario listed LAST is its larger magnitude (the one the targets and the flight figure use).
+# Scenario seeds are 6x0000.. since the observation fix of 2026-12-16 (the nodes' and the benchmark's
+# observation made one): the earlier 4x0000.. seeds scored the earlier design and are development data.
 suite:
   name: default
   model: models/square_default.pt
@@ -26,7 +28,7 @@ calibration:
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.1   # stated budget; 2 h of data cannot verify it (evaluate_detectors --long measures it)
 scenarios:
-  - {name: nominal, episodes: 60, seed_base: 400000, episode_seconds: 60.0}   # 1 nominal flight-hour
+  - {name: nominal, episodes: 60, seed_base: 600000, episode_seconds: 60.0}   # 1 nominal flight-hour
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -34,7 +36,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 410000
+    seed_base: 610000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -42,7 +44,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 411000
+    seed_base: 611000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.03N
@@ -51,7 +53,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 420000
+    seed_base: 620000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -59,7 +61,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 421000
+    seed_base: 621000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.8
@@ -68,7 +70,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 430000
+    seed_base: 630000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -76,7 +78,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 431000
+    seed_base: 631000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.2
@@ -85,7 +87,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 440000
+    seed_base: 640000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -93,7 +95,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 441000
+    seed_base: 641000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.2
@@ -102,7 +104,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 450000
+    seed_base: 650000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -110,7 +112,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 451000
+    seed_base: 651000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.2
@@ -119,7 +121,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 460000
+    seed_base: 660000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -127,5 +129,5 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 461000
+    seed_base: 661000
     episode_seconds: 16.0

@@ -1,6 +1,8 @@
 # Long variant of config/detection_suite.yaml (evaluate_detectors --long): 10 nominal flight-hours and
 # 40 episodes per fault scenario (same faults and magnitudes). Not run in CI: hours of CPU on 2 cores.
 # Calibrating on it (calibrate --suite config/detection_suite_long.yaml) flies 5 + 2.5 nominal hours.
+# Scenario seeds are 8x0000.. since the observation fix of 2026-12-16; the earlier 5x0000.. seeds are
+# development data now.
 suite:
   name: long
   model: models/square_default.pt
@@ -18,7 +20,7 @@ calibration:
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.1
 scenarios:
-  - {name: nominal, episodes: 600, seed_base: 500000, episode_seconds: 60.0}  # 10 nominal flight-hours
+  - {name: nominal, episodes: 600, seed_base: 800000, episode_seconds: 60.0}  # 10 nominal flight-hours
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -26,7 +28,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 510000
+    seed_base: 810000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -34,7 +36,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 511000
+    seed_base: 811000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.03N
@@ -43,7 +45,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 520000
+    seed_base: 820000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -51,7 +53,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 521000
+    seed_base: 821000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.8
@@ -60,7 +62,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 530000
+    seed_base: 830000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -68,7 +70,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 531000
+    seed_base: 831000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.2
@@ -77,7 +79,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 540000
+    seed_base: 840000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -85,7 +87,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 541000
+    seed_base: 841000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.2
@@ -94,7 +96,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 550000
+    seed_base: 850000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -102,7 +104,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 551000
+    seed_base: 851000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.2
@@ -111,7 +113,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 560000
+    seed_base: 860000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -119,5 +121,5 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 561000
+    seed_base: 861000
     episode_seconds: 16.0

@@ -44,7 +44,7 @@ from wm_monitor.evaluation.headless_flight import (EARLY, FlightJob, FlightRecor
                                         progress_printer, replay_errors, run_flights)
 
 CANDIDATE_AGES = (1, 2, 4, 8, 16)
-DEV_SEED_OFFSET = 500000  # default suite 4x0000.. -> 9x0000..; quick uses 7x, long 5x
+DEV_SEED_OFFSET = 500000  # default suite 6x0000.. -> 11x0000..; quick uses 7x, long 8x
 
 
 def _reduce(record: FlightRecord, job: FlightJob, worker: Any) -> Dict[str, Any]:
