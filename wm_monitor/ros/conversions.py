@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Sequence, Tuple
+from typing import Any, Iterable, Sequence, Tuple
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from sensor_msgs.msg import Imu
@@ -231,3 +232,29 @@ def twist_to_command(msg: TwistStamped) -> np.ndarray:
                 "(rates go in twist.angular, normalised thrust in twist.linear.z)"
             )
     return np.array([v for _, v in fields], dtype=np.float64)
+
+
+# ---------------------------------------------------------------------------- diagnostics
+def diagnostic_value(v: Any) -> str:
+    """A diagnostics value as text: ``none``, ``true``/``false``, floats exact (repr: trip_time is
+    compared with stamps), else ``str``."""
+    if v is None:
+        return "none"
+    if isinstance(v, bool):
+        return str(v).lower()
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def diagnostics_message(name: str, level: int, message: str, values: Iterable[Tuple[str, Any]],
+                        stamp: TimeMsg) -> DiagnosticArray:
+    """One ``DiagnosticStatus`` (``level``: OK=0 .. STALE=3, as ``MonitorState``'s values) in an array;
+    ``hardware_id`` is the name up to its first ':' (the node)."""
+    levels = (DiagnosticStatus.OK, DiagnosticStatus.WARN, DiagnosticStatus.ERROR, DiagnosticStatus.STALE)
+    status = DiagnosticStatus(level=levels[int(level)], name=name, message=message,
+                              hardware_id=name.split(":")[0],
+                              values=[KeyValue(key=k, value=diagnostic_value(v)) for k, v in values])
+    msg = DiagnosticArray(status=[status])
+    msg.header.stamp = stamp
+    return msg

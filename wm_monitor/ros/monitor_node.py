@@ -22,9 +22,9 @@ from __future__ import annotations
 
 import functools
 import time
-from typing import Any, Dict, Iterable, List, Optional, Tuple
+from typing import Any, Iterable, Optional
 
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
@@ -37,44 +37,14 @@ from wm_monitor.monitor.error_tracker import MonitorState, Verdict
 from wm_monitor.monitor.params import declare_monitor_params
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
-from wm_monitor.ros.node_main import run_node
+from wm_monitor.ros.node_main import EventLogger, run_node
 from wm_monitor.ros.node_params import declare_config, declare_parameter
 from wm_monitor.ros.wire_formats import (PredictionDecoder, PredictionError, WireFormatError, errors_message,
                                          reward_from_task_state)
-from wm_monitor.runtime.monitor import LogEvent, MonitorNodeConfig, MonitorRuntime, StateResult
+from wm_monitor.runtime.monitor import NODE_DESCRIPTIONS, LogEvent, MonitorNodeConfig, MonitorRuntime, StateResult
 
 NODE_NAME = "monitor"
-WARN_THROTTLE_S = 1.0
-"""At most one log line per second per kind of input problem (a broken sender floods)."""
 DIAG_NAME_SUFFIX = ": world-model prediction error"
-DIAG_LEVELS = {
-    MonitorState.OK: DiagnosticStatus.OK,
-    MonitorState.WARN: DiagnosticStatus.WARN,
-    MonitorState.ERROR: DiagnosticStatus.ERROR,
-    MonitorState.STALE: DiagnosticStatus.STALE,
-}
-
-NODE_DESCRIPTIONS: Dict[str, str] = {
-    "control_hz": "control steps per sim second; step index = round(stamp * control_hz)",
-    "gravity": "nominal g (m/s^2): world acceleration = R * imu specific force - g",
-    "poll_period_s": "wall s between decision polls (STALE); a change of level is published at once",
-    "diagnostics_period_s": "wall s between /diagnostics heartbeats",
-    "wall_state_timeout_s": "wall s without a state before STALE even if sim time stands still; <= 0: off",
-    "stamp_tolerance": "largest distance of a stamp from the step grid (control periods)",
-    "reward_grace_steps": "steps a /monitor/errors row waits for the reward error after state t+n",
-    "clock_mismatch_warn_s": "warn once when state stamps and node clock differ by more (use_sim_time off?)",
-    "pairing_depth": "odometry / imu halves held per topic while waiting for the same-stamp partner",
-}
-
-def _fmt(v: Any) -> str:
-    if v is None:
-        return "none"
-    if isinstance(v, bool):
-        return str(v).lower()
-    if isinstance(v, float):
-        return repr(v)  # exact: trip_time is compared with stamps
-    return str(v)
-
 
 class MonitorNode(Node):
     """Parameters, QoS, message conversions and timers around ``MonitorRuntime``."""
@@ -83,16 +53,12 @@ class MonitorNode(Node):
         super().__init__(NODE_NAME)
         self._cfg: MonitorNodeConfig = declare_config(self, MonitorNodeConfig, NODE_DESCRIPTIONS)
         self.params = declare_monitor_params(functools.partial(declare_parameter, self))  # CalibrationError names the key
-        try:
-            self.runtime = MonitorRuntime(self.params, self._cfg)
-        except ValueError as exc:
-            raise ValueError(f"parameter {exc}") from None
+        self.runtime = MonitorRuntime(self.params, self._cfg)  # ValueError names the parameter
         rtm = self.runtime
         self.decoder = PredictionDecoder(rtm.names, rtm.horizon, self._cfg.period_ns, self._cfg.stamp_tolerance)
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
         self._last_level: Optional[MonitorState] = None
-        self._last_logged: Dict[str, float] = {}
-        self._clock_warned = False
+        self._events = EventLogger(self.get_logger())
         self._busy_s = 0.0  # CPU-side time in the state callback (profiling, for diagnostics)
         self._busy_max_s = 0.0
 
@@ -115,12 +81,7 @@ class MonitorNode(Node):
         self.create_timer(self._cfg.diagnostics_period_s, self._on_heartbeat, clock=self._wall)
 
         self._stop_pub.publish(Bool(data=False))  # "alive, not tripped" for late handlers
-        d = self.params.decision
-        self.get_logger().info(
-            f"monitoring {len(rtm.names)} variables ({', '.join(rtm.layout.groups)}), horizon {rtm.horizon}, "
-            f"thresholds warn {d.warn_threshold:g} / error {d.error_threshold:g} x {d.persistence_steps} steps, "
-            f"{'calibrated' if rtm.calibrated else 'UNCALIBRATED (raw-unit placeholders)'}, "
-            f"{self._cfg.control_hz:g} Hz")
+        self.get_logger().info(rtm.describe())
         if not rtm.calibrated:
             self.get_logger().warning(
                 "config/monitor.yaml is not calibrated: thresholds are placeholders in raw units; run `calibrate`")
@@ -151,7 +112,7 @@ class MonitorNode(Node):
         self._log(result.logs)
         self._publish_rows()
         if result.verdict is not None:
-            self._check_clock(result.update.step * self._cfg.period_ns / rc.NANOSECONDS_PER_SECOND)
+            self._log(self.runtime.check_clock(self._now_s(), result.stamp_ns))
             if result.verdict.state != self._last_level:
                 self._publish_diagnostics(result.verdict)
 
@@ -189,20 +150,7 @@ class MonitorNode(Node):
             self._errors_pub.publish(errors_message(row, self.runtime.names))
 
     def _log(self, events: Iterable[LogEvent]) -> None:
-        """Log the runtime's events, each kind at most once per WARN_THROTTLE_S (errors always)."""
-        for event in events:
-            now = self._wall_s()
-            if event.level == "warning":
-                if now - self._last_logged.get(event.kind, -WARN_THROTTLE_S) < WARN_THROTTLE_S:
-                    continue
-                self._last_logged[event.kind] = now
-            # One call site per severity: rclpy keys a log call's severity to its source line.
-            if event.level == "error":
-                self.get_logger().error(event.text)
-            elif event.level == "warning":
-                self.get_logger().warning(event.text)
-            else:
-                self.get_logger().info(event.text)
+        self._events.log(events, self._wall_s())
 
     def _on_poll(self) -> None:
         verdict = self._polled()
@@ -218,17 +166,10 @@ class MonitorNode(Node):
     def _publish_diagnostics(self, verdict: Verdict) -> None:
         self._last_level = verdict.state
         states = max(self.runtime.counters.states, 1)
-        values: List[Tuple[str, Any]] = self.runtime.report(verdict) + [
-            ("state_callback_ms_mean", 1e3 * self._busy_s / states),
-            ("state_callback_ms_max", 1e3 * self._busy_max_s),
-        ]
-        status = DiagnosticStatus(
-            level=DIAG_LEVELS[verdict.state], name=self.get_name() + DIAG_NAME_SUFFIX,
-            message=verdict.reason, hardware_id=self.get_name(),
-            values=[KeyValue(key=k, value=_fmt(v)) for k, v in values])
-        msg = DiagnosticArray(status=[status])
-        msg.header.stamp = self.get_clock().now().to_msg()
-        self._diag_pub.publish(msg)
+        values = self.runtime.report(verdict) + [("state_callback_ms_mean", 1e3 * self._busy_s / states),
+                                                 ("state_callback_ms_max", 1e3 * self._busy_max_s)]
+        self._diag_pub.publish(rc.diagnostics_message(
+            self.get_name() + DIAG_NAME_SUFFIX, verdict.state, verdict.reason, values, self.get_clock().now().to_msg()))
 
     # ------------------------------------------------------------------ clocks
     def _now_s(self) -> float:
@@ -236,16 +177,6 @@ class MonitorNode(Node):
 
     def _wall_s(self) -> float:
         return self._wall.now().nanoseconds / rc.NANOSECONDS_PER_SECOND
-
-    def _check_clock(self, stamp_s: float) -> None:
-        if self._clock_warned:
-            return
-        gap = abs(self._now_s() - stamp_s)
-        if gap > self._cfg.clock_mismatch_warn_s:
-            self._clock_warned = True
-            self.get_logger().warning(
-                f"state stamps are {gap:.3g} s from this node's clock: STALE timing needs them on one "
-                "clock (run with use_sim_time:=true when the bridge publishes /clock)")
 
 
 def main(args: Optional[list] = None) -> None:

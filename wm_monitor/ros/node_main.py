@@ -8,7 +8,7 @@ fatal log line naming the problem and exit status 2, instead of a traceback.
 """
 from __future__ import annotations
 
-from typing import Callable, Optional, Sequence, Tuple, Type
+from typing import Any, Callable, Dict, Iterable, Optional, Sequence, Tuple, Type
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
@@ -16,6 +16,8 @@ from rclpy.logging import get_logger
 from rclpy.node import Node
 
 STARTUP_ERROR_STATUS = 2
+WARN_THROTTLE_S = 1.0
+"""At most one warning per second per kind of input problem (a broken sender floods)."""
 
 
 def one_line(exc: BaseException) -> str:
@@ -45,3 +47,27 @@ def run_node(
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+
+
+class EventLogger:
+    """Logs a runtime's ``LogEvent`` s (level, kind, text) on a node's logger, each kind of warning at
+    most once per ``throttle_s`` of the caller's clock; errors and infos always."""
+
+    def __init__(self, logger: Any, throttle_s: float = WARN_THROTTLE_S) -> None:
+        self.logger = logger
+        self.throttle_s = throttle_s
+        self._last: Dict[str, float] = {}
+
+    def log(self, events: Iterable[Any], now_s: float) -> None:
+        for event in events:
+            if event.level == "warning":
+                if now_s - self._last.get(event.kind, -self.throttle_s) < self.throttle_s:
+                    continue
+                self._last[event.kind] = now_s
+            # One call site per severity: rclpy ties a log call's severity to its source line.
+            if event.level == "error":
+                self.logger.error(event.text)
+            elif event.level == "warning":
+                self.logger.warning(event.text)
+            else:
+                self.logger.info(event.text)

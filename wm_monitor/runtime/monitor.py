@@ -119,6 +119,19 @@ class MonitorNodeConfig:
         return NANOSECONDS_PER_SECOND / self.control_hz
 
 
+NODE_DESCRIPTIONS: Dict[str, str] = {  # ROS parameter descriptions of the fields above
+    "control_hz": "control steps per sim second; step index = round(stamp * control_hz)",
+    "gravity": "nominal g (m/s^2): world acceleration = R * imu specific force - g",
+    "poll_period_s": "wall s between decision polls (STALE); a change of level is published at once",
+    "diagnostics_period_s": "wall s between /diagnostics heartbeats",
+    "wall_state_timeout_s": "wall s without a state before STALE even if sim time stands still; <= 0: off",
+    "stamp_tolerance": "largest distance of a stamp from the step grid (control periods)",
+    "reward_grace_steps": "steps a /monitor/errors row waits for the reward error after state t+n",
+    "clock_mismatch_warn_s": "warn once when state stamps and node clock differ by more (use_sim_time off?)",
+    "pairing_depth": "odometry / imu halves held per topic while waiting for the same-stamp partner",
+}
+
+
 def monitor_layout(monitored_groups: Sequence[str]) -> ObservationLayout:
     """The monitor's own observation layout: only the monitored groups, in the standard vector
     order, so its ``monitored_names`` equal the agent layout's (and the calibrated normaliser's)."""
@@ -186,7 +199,8 @@ class ErrorRow:
 class StateResult:
     """Outcome of one state.
 
-    step: its step index (None: the stamp was off the grid, or the state invalid). update: the
+    step: its step index (None: the stamp was off the grid, or the state invalid); stamp_ns: its
+    stamp. update: the
     tracker's ``StepUpdate`` (None when not added). verdict: the decision after it (None when the
     state was not judged at all: duplicate, too old, invalid). score: the smoothed early score to
     publish (None: not judged). stop: True when the stop must be published now (first judged state
@@ -194,6 +208,7 @@ class StateResult:
     """
 
     step: Optional[int]
+    stamp_ns: int = 0
     update: Optional[StepUpdate] = None
     verdict: Optional[Verdict] = None
     score: Optional[float] = None
@@ -221,7 +236,7 @@ class MonitorRuntime:
     def __init__(self, params: MonitorParams, config: MonitorNodeConfig = MonitorNodeConfig()) -> None:
         if params.calibration is not None and not math.isclose(params.calibration.control_hz, config.control_hz):
             raise ValueError(
-                f"control_hz: {config.control_hz:g} differs from calibration.control_hz "
+                f"parameter control_hz: {config.control_hz:g} differs from calibration.control_hz "
                 f"{params.calibration.control_hz:g} the thresholds were calibrated at")
         self.params = params
         self.config = config
@@ -231,7 +246,7 @@ class MonitorRuntime:
         try:
             self.tracker = ErrorTracker(self.layout.monitored_indices, self.names, params.tracker, params.normaliser)
         except ValueError as exc:
-            raise ValueError(f"normaliser: {exc}") from None
+            raise ValueError(f"parameter normaliser: {exc}") from None
         # Rewards arrive on their own topic, after the state (the policy computes them): a second
         # tracker over the 1-variable "observation" reward gives eq. 2 without delaying the state.
         self.reward_tracker = ErrorTracker([0], (REWARD_VARIABLE,), TrackerConfig(horizon=self.horizon, warmup_steps=0))
@@ -250,6 +265,7 @@ class MonitorRuntime:
         self.last_reward_step: Optional[int] = None
         self.last_update: Optional[StepUpdate] = None
         self._last_state_wall: Optional[float] = None
+        self._clock_warned = False
 
     # ------------------------------------------------------------------ properties
     @property
@@ -312,7 +328,7 @@ class MonitorRuntime:
         upd = self.tracker.add_observation(step, obs)
         self._release(self.tracker, self._held)
         if not upd.accepted:
-            return StateResult(step, update=upd, logs=tuple(events))
+            return StateResult(step, stamp_ns, update=upd, logs=tuple(events))
         verdict = self.decision.update(upd.smoothed, stamp_ns / 1e9, step)
         stop = self._stop_change(verdict)
         if stop:
@@ -325,7 +341,7 @@ class MonitorRuntime:
         for h in upd.horizon:
             self._rows.setdefault(h.base_step, _RowParts()).horizon = h
         score = upd.smoothed if upd.score is not None else None
-        return StateResult(step, update=upd, verdict=verdict, score=score, stop=stop, logs=tuple(events))
+        return StateResult(step, stamp_ns, update=upd, verdict=verdict, score=score, stop=stop, logs=tuple(events))
 
     def _stop_change(self, verdict: Verdict) -> Optional[bool]:
         if verdict.tripped and not self._stop_published:
@@ -475,6 +491,24 @@ class MonitorRuntime:
             obs_per_variable=np.asarray(h.per_variable, np.float64),
             early_per_variable=np.full(m, nan) if early is None else early.per_variable_error)
 
+    def check_clock(self, now_s: float, stamp_ns: int) -> Tuple[LogEvent, ...]:
+        """Once per run: a warning when state stamps and the node clock ``now_s`` are far apart."""
+        gap = abs(now_s - stamp_ns / 1e9)
+        if self._clock_warned or gap <= self.config.clock_mismatch_warn_s:
+            return ()
+        self._clock_warned = True
+        return (LogEvent("warning", "clock", (
+            f"state stamps are {gap:.3g} s from this node's clock: STALE timing needs them on one clock "
+            "(run with use_sim_time:=true when the bridge publishes /clock)")),)
+
+    def describe(self) -> str:
+        """One line saying what is monitored and how (the node logs it at start-up)."""
+        d = self.params.decision
+        return (f"monitoring {len(self.names)} variables ({', '.join(self.layout.groups)}), horizon {self.horizon}, "
+                f"thresholds warn {d.warn_threshold:g} / error {d.error_threshold:g} x {d.persistence_steps} steps, "
+                f"{'calibrated' if self.calibrated else 'UNCALIBRATED (raw-unit placeholders)'}, "
+                f"{self.config.control_hz:g} Hz")
+
     # ------------------------------------------------------------------ reset, poll, report
     def reset(self, now_s: float) -> Tuple[bool, str]:
         """Clear a latched trip (``monitor/reset``). Returns (was tripped, message)."""
@@ -524,5 +558,5 @@ class MonitorRuntime:
         return values
 
 
-__all__ = ["ErrorRow", "LogEvent", "MonitorCounters", "MonitorNodeConfig", "MonitorRuntime", "REWARD_VARIABLE", "STATE_GROUPS",
+__all__ = ["NODE_DESCRIPTIONS", "ErrorRow", "LogEvent", "MonitorCounters", "MonitorNodeConfig", "MonitorRuntime", "REWARD_VARIABLE", "STATE_GROUPS",
            "StateResult", "monitor_layout"]
