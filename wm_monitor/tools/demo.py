@@ -178,12 +178,12 @@ class Watcher:
 def run(args: argparse.Namespace) -> int:
     explicit = args.domain_id if args.domain_id is not None else os.environ.get("ROS_DOMAIN_ID")
     if explicit not in (None, ""):
-        return fly(args, int(explicit))
+        return run_demo_flight(args, int(explicit))
     with launching.reserve_domain_id(random.randrange(len(launching.DOMAIN_IDS))) as domain:
-        return fly(args, domain)
+        return run_demo_flight(args, domain)
 
 
-def fly(args: argparse.Namespace, domain: int) -> int:
+def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
     """The demo flight on ROS domain ``domain``."""
     out = Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)

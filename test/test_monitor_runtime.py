@@ -1,0 +1,171 @@
+"""MonitorRuntime without DDS (and without rclpy): the monitor node's per-step logic on constructed
+flights with known answers. The node-level tests (test_monitor_node.py) check the same through DDS."""
+from __future__ import annotations
+
+import math
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from wm_monitor.monitor.params import monitor_params_from_dict
+from wm_monitor.runtime.monitor import MonitorNodeConfig, MonitorRuntime
+from wm_monitor.task.observation import ObservationLayout
+from wm_monitor.task.sensed_state import ImuReading, OdometryReading
+
+REPO = Path(__file__).resolve().parents[1]
+N = 16
+WARMUP = 4
+PERSISTENCE = 3
+ERROR = 0.5
+CFG = MonitorNodeConfig()
+PARAMS = {
+    "horizon": N, "monitored_groups": ["position", "velocity", "acceleration", "angular_velocity"],
+    "score.ema_alpha": 1.0, "score.combine": "mean", "score.min_predictions": 1, "score.warmup_steps": WARMUP,
+    "decision.warn_threshold": 0.3, "decision.error_threshold": ERROR,
+    "decision.persistence_steps": PERSISTENCE, "decision.latch": True,
+}
+NAMES = ObservationLayout(groups=("position", "velocity", "acceleration", "angular_velocity"),
+                          monitored=("position", "velocity", "acceleration", "angular_velocity")).monitored_names
+
+
+def stamp(step: int) -> int:
+    return int(round(step * 1e9 / CFG.control_hz))
+
+
+def readings(step: int, offset: float = 0.0):
+    """Level flight along x at 1 m/s (+ ``offset`` on the position): known monitored values."""
+    t = step / CFG.control_hz
+    q = np.array([0.0, 0.0, 0.0, 1.0])
+    odom = OdometryReading(position=np.array([t + offset, 0.0, 1.0]), orientation=q,
+                           body_velocity=np.array([1.0, 0.0, 0.0]), angular_velocity=np.zeros(3))
+    imu = ImuReading(orientation=q, angular_velocity=np.zeros(3), specific_force=np.array([0.0, 0.0, CFG.gravity]))
+    return odom, imu
+
+
+def monitored(step: int) -> np.ndarray:
+    """What the monitor rebuilds from ``readings(step)``: position, velocity, acceleration (0), rates."""
+    return np.concatenate([[step / CFG.control_hz, 0.0, 1.0], [1.0, 0.0, 0.0], np.zeros(3), np.zeros(3)])
+
+
+def exact_prediction(base: int) -> np.ndarray:
+    return np.array([monitored(base + i) for i in range(1, N + 1)])
+
+
+def runtime(**overrides) -> MonitorRuntime:
+    return MonitorRuntime(monitor_params_from_dict({**PARAMS, **overrides}), CFG)
+
+
+DEVIATION = 12.0  # on position.x, one of the 12 variables: the mean (identity-normalised) error is 1 > ERROR
+
+
+def fly(rt: MonitorRuntime, steps, offset_from=None, offset: float = DEVIATION, reward: bool = True):
+    results = []
+    for k in steps:
+        odom, imu = readings(k, offset if offset_from is not None and k >= offset_from else 0.0)
+        assert rt.add_imu(stamp(k), imu, wall_s=0.0) is None, "half a state is not judged"
+        res = rt.add_odometry(stamp(k), odom, wall_s=0.0)
+        results.append(res)
+        rt.add_prediction(stamp(k), exact_prediction(k), np.full(N, 0.5))
+        if reward:
+            rt.add_reward(stamp(k), 0.5)
+    return results
+
+
+def test_exact_predictions_score_zero_and_every_state_after_the_warm_up_is_judged():
+    rt = runtime()
+    results = fly(rt, range(40))
+    assert [r.step for r in results] == list(range(40))
+    judged = [r.step for r in results if r.score is not None]
+    assert judged == list(range(WARMUP, 40)), "states 0 .. WARMUP - 1 (from the flight's first) are the warm-up"
+    assert max(r.score for r in results if r.score is not None) < 1e-6, "zero up to the float32 observation"
+    assert all(r.stop is None for r in results) and not rt.tripped
+    rows = rt.flush_rows()
+    assert [r.base_step for r in rows] == list(range(0, 40 - N)), "eq. 1 of base t once state t + n arrived"
+    assert all(r.obs_error < 1e-6 and r.reward_error == 0.0 and r.steps_used == N for r in rows)
+    assert rt.counters.scores_published == 40 - WARMUP
+
+
+def test_a_deviation_trips_once_after_the_persistence_steps():
+    rt = runtime()
+    results = fly(rt, range(30), offset_from=20)
+    stops = [r for r in results if r.stop is not None]
+    # EMA weight 1: every state from 20 on is over ERROR; the 3rd consecutive one (22) trips
+    assert [(r.step, r.stop) for r in stops] == [(22, True)]
+    assert rt.tripped and rt.counters.trips == 1 and "tripped at step 22" in rt.trip_reason
+    assert results[-1].verdict.state.name == "ERROR"
+    was, message = rt.reset(now_s=1.0)
+    assert was and "step 22" in message and not rt.tripped
+
+
+def test_a_prediction_before_its_state_is_held_and_pairing_works_in_either_order():
+    rt = runtime()
+    for k in range(10):
+        odom, imu = readings(k)
+        rt.add_prediction(stamp(k), exact_prediction(k), None)   # before its base state: held
+        first, second = (rt.add_odometry, rt.add_imu) if k % 2 else (rt.add_imu, rt.add_odometry)
+        assert first(stamp(k), odom if first == rt.add_odometry else imu, 0.0) is None
+        res = second(stamp(k), imu if second == rt.add_imu else odom, 0.0)
+    assert res.step == 9 and res.update.n_predictions == 9, "every earlier prediction covered state 9"
+    assert rt.counters.held_predictions_dropped == 0 and rt.tracker.counters.late_predictions == 0
+
+
+def test_bad_stamps_and_states_are_counted_and_never_judged():
+    rt = runtime()
+    odom, imu = readings(1)
+    off_grid = stamp(1) + int(0.4e9 / CFG.control_hz)  # 0.4 periods off the grid
+    res = rt.add_state(off_grid, odom, imu, 0.0)
+    assert res.step is None and rt.counters.off_grid_stamps == 1 and "off the 30 Hz step grid" in res.logs[0].text
+    nan_odom = OdometryReading(odom.position * np.nan, odom.orientation, odom.body_velocity, odom.angular_velocity)
+    res = rt.add_state(stamp(2), nan_odom, imu, 0.0)
+    assert res.step is None and res.verdict is None and rt.counters.invalid_states == 1
+    assert "position" in res.logs[0].text
+
+
+def test_a_restarted_flight_resets_the_trackers_but_not_the_latched_stop():
+    rt = runtime()
+    fly(rt, range(30), offset_from=20)
+    assert rt.tripped
+    results = fly(rt, range(5))
+    assert rt.counters.new_flights == 1 and rt.tripped, "the latched stop stays until reset"
+    assert results[0].verdict.state.name == "ERROR"
+
+
+def test_poll_is_stale_without_states_and_on_a_stopped_wall_clock():
+    rt = runtime(**{"decision.state_timeout_s": 0.2})
+    assert rt.poll(now_s=0.0, wall_s=0.0).state.name == "STALE", "no state yet"
+    fly(rt, range(10))
+    t = 9 / CFG.control_hz
+    assert rt.poll(now_s=t + 0.1, wall_s=0.5).state.name == "OK"
+    assert rt.poll(now_s=t + 0.3, wall_s=0.5).state.name == "STALE", "node clock: no state for 0.3 s"
+    assert rt.poll(now_s=t, wall_s=CFG.wall_state_timeout_s + 0.1).state.name == "STALE", "wall clock"
+
+
+def test_the_runtime_imports_and_runs_with_rclpy_unavailable():
+    script = textwrap.dedent(f"""
+        import sys
+        sys.modules["rclpy"] = None  # any import of rclpy now raises ImportError
+        sys.path.insert(0, {str(REPO / 'test')!r})
+        import test_monitor_runtime as t
+        rt = t.runtime()
+        results = t.fly(rt, range(30), offset_from=20)
+        assert any(r.stop for r in results) and rt.tripped
+        assert not any(m == "rclpy" or m.startswith("rclpy.") for m in sys.modules if sys.modules[m] is not None)
+        print("ok", rt.counters.scores_published)
+    """)
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, cwd=REPO, timeout=120)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.split() == ["ok", str(30 - WARMUP)]
+
+
+@pytest.mark.parametrize("bad", [{"control_hz": 60.0}])
+def test_a_calibration_at_another_rate_is_refused(bad):
+    from wm_monitor.monitor.params import load_monitor_params
+
+    params = load_monitor_params(str(REPO / "config" / "monitor.yaml"))
+    with pytest.raises(ValueError, match="calibration.control_hz"):
+        MonitorRuntime(params, MonitorNodeConfig(**bad))
+    assert math.isclose(params.calibration.control_hz, CFG.control_hz)
