@@ -7,7 +7,7 @@ benchmark scores is what the node runs.
 
 **Which score drives the stop, and why.** The *early score*, smoothed: when state x_s arrives it is
 compared at once with the stored predictions that covered s and are at most
-``score.max_prediction_age`` steps old (bases s-1 .. s-k; k = 2 in the shipped config, chosen on
+``score.max_prediction_age`` steps old (bases s-1 .. s-k; k = 1 in the shipped config, chosen on
 development flights by ``evaluation.score_selection``), each absolute error normalised per (horizon
 row, variable) by nominal statistics from the calibration, averaged per variable, combined over
 variables, then smoothed by an EMA (``monitor.error_tracker``). ``Decision`` compares it with the
