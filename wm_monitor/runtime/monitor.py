@@ -73,8 +73,8 @@ class MonitorNodeConfig:
         ``task.sensed_state.sensed_state`` wants. Default = ``SimConfig.gravity`` (test-checked).
     poll_period_s: wall seconds between polls of the decision (STALE); a change of level is
         published at once.
-    diagnostics_period_s: wall seconds between /diagnostics heartbeats (a full status costs the
-        publisher and every subscriber ~0.2 ms and more; at 10 Hz it measurably hurt latency).
+    diagnostics_period_s: wall seconds between /diagnostics heartbeats (a full status is costly for
+        the publisher and every subscriber: docs/ARCHITECTURE.md, monitor node).
     wall_state_timeout_s: wall seconds without a state after which the monitor says STALE even when
         sim time stands still (a dead bridge stops /clock); <= 0 disables.
     stamp_tolerance: largest distance of a stamp from the step grid, in control periods.
