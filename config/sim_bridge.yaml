@@ -25,6 +25,11 @@ sim_bridge:
     diagnostics_period_s: 1.0
     sync_prediction_topic: ""  # lock-step: also wait for the world model's prediction (demo: world_model/prediction)
     min_subscribers: 0         # start gate: first state once this many subscribers match odom (demo: the suite)
+    # --- fail-safes (sim_bridge.failsafe); each lands like an emergency stop, reason in /diagnostics stop_reason
+    require_monitor: true      # arming check (no first state before the monitor's monitor/heartbeat) and
+                               # watchdog; false: neither, for a bridge flown without a monitor (tests, benchmarks)
+    monitor_timeout_s: 0.5     # sim s: land when step time - newest heartbeat stamp exceeds this while airborne
+    command_loss_land_s: 1.0   # sim s of consecutive fallback steps (no command) while airborne, then land
     # --- frames and covariances (ground truth: small, not zero)
     odom_frame_id: odom
     base_frame_id: base_link

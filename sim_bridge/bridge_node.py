@@ -3,9 +3,11 @@
 Publishes every step, in this order: ``/clock`` (the bridge owns sim time), ``imu``,
 ``sim/fault_state``, ``odom`` (last: it is the step's trigger). Takes commands on ``command``
 (geometry_msgs/TwistStamped, mapping in ``wm_monitor.ros.conversions``), the emergency stop on
-``emergency_stop`` (std_msgs/Bool, latched) and reports ``sim/landed`` (std_msgs/Bool, latched) and
-its command counters on ``/diagnostics``. Stepping rules (lock-step / real time, timeouts,
-fallback): ``sim_bridge.stepping``. Topics, QoS and parameters: docs/ARCHITECTURE.md, "ROS interface".
+``emergency_stop`` (std_msgs/Bool, latched) and the monitor's ``monitor/heartbeat`` (std_msgs/Header)
+and reports ``sim/landed`` (std_msgs/Bool, latched) and its command counters on ``/diagnostics``.
+Stepping rules (lock-step / real time, timeouts, fallback): ``sim_bridge.stepping``; fail-safes
+(arming check, monitor watchdog, command loss: each lands like an e-stop, reason in
+``stop_reason``): ``sim_bridge.failsafe``. Topics, QoS and parameters: docs/ARCHITECTURE.md, "ROS interface".
 """
 from __future__ import annotations
 
@@ -28,9 +30,11 @@ from rclpy.clock import Clock, ClockType  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
 from sensor_msgs.msg import Imu  # noqa: E402
-from std_msgs.msg import Bool  # noqa: E402
+from rclpy.event_handler import SubscriptionEventCallbacks  # noqa: E402
+from std_msgs.msg import Bool, Header  # noqa: E402
 from trajectory_msgs.msg import JointTrajectory  # noqa: E402
 
+from sim_bridge.failsafe import CommandLossGuard, MonitorWatchdog  # noqa: E402
 from sim_bridge.faults import FaultConfigError, FaultSchedule  # noqa: E402
 from sim_bridge.quadcopter import QuadcopterSim, SimConfig, VehicleState  # noqa: E402
 from sim_bridge.stepping import BridgeConfig, CommandArbiter, CommandOutcome  # noqa: E402
@@ -74,6 +78,11 @@ DESCRIPTIONS: Dict[str, str] = {
     "(a suite started together; 0: start at once)",
     "sync_prediction_topic": "lock-step: also wait for a JointTrajectory stamped with the step on this topic "
     "(the world model's prediction) before stepping; empty: wait for the command only",
+    "require_monitor": "arming check (no first state before the monitor's heartbeat) and monitor watchdog; "
+    "false: neither (flying without a monitor)",
+    "monitor_timeout_s": "largest monitor heartbeat lag (sim s: step time - newest heartbeat stamp) while "
+    "airborne before the bridge lands",
+    "command_loss_land_s": "sim s of consecutive fallback steps (no command) while airborne before the bridge lands",
     # StateCovariance
     "covariance.pose": "Odometry pose covariance diagonal (x, y, z, roll, pitch, yaw)",
     "covariance.twist": "Odometry twist covariance diagonal (vx, vy, vz, wx, wy, wz), base_link",
@@ -114,6 +123,13 @@ class SimBridgeNode(Node):
         self._arbiter = CommandArbiter(self._sim.validate_command, hover, self._cfg)
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)  # timeouts are wall time, not sim time
         self._stopped = False
+        self._stop_reason = ""
+        self._stop_time: Optional[float] = None
+        self._watch = self._cfg.require_monitor
+        self._watchdog = MonitorWatchdog(self._cfg.monitor_timeout_s)
+        self._loss = CommandLossGuard(self._cfg.command_loss_land_s, self._control_period)
+        self._liveliness_lost = 0
+        self._started = False
         self._finished = False
         self._landed_reported = False
         self._collisions = 0
@@ -132,6 +148,9 @@ class SimBridgeNode(Node):
         if self._sync:
             self.create_subscription(
                 JointTrajectory, self._cfg.sync_prediction_topic, self._on_prediction, rt.STREAM_QOS)
+        if self._watch:
+            self.create_subscription(Header, rt.MONITOR_HEARTBEAT_TOPIC, self._on_heartbeat, rt.HEARTBEAT_QOS,
+                                     event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_liveliness))
 
         self._step_timer = None
         self._timeout_timer = None
@@ -143,26 +162,31 @@ class SimBridgeNode(Node):
         )
         self._gate_timer = None
         self._gate_checks = 0
-        if self._cfg.min_subscribers > 0:
+        if self._cfg.min_subscribers > 0 or self._watch:
             self._gate_timer = self.create_timer(GATE_PERIOD_S, self._on_gate)
-            self.get_logger().info(f"waiting for {self._cfg.min_subscribers} subscribers on "
-                                   f"{self._odom_pub.topic_name} before the first state")
+            self.get_logger().info(f"waiting for {self._cfg.min_subscribers} subscribers on {self._odom_pub.topic_name}"
+                                   + (" and the monitor's heartbeat (arming check, require_monitor)"
+                                      if self._watch else "") + " before the first state")
         else:
             self._begin()
 
     def _on_gate(self) -> None:
         # Start gate: nodes of a suite discover each other in about a second; a monitor or recorder
         # that matches late would miss the first steps of a lock-step flight that runs ahead.
+        # Arming check: no flight before the monitor said it is ready (PX4's pre-flight checks).
         count = self._odom_pub.get_subscription_count()
         self._gate_checks += 1
-        if count >= self._cfg.min_subscribers:
+        armed = not self._watch or self._watchdog.ready
+        if count >= self._cfg.min_subscribers and armed:
             self._gate_timer.cancel()
             self._begin()
         elif self._gate_checks % int(GATE_LOG_PERIOD_S / GATE_PERIOD_S) == 0:
-            self.get_logger().info(f"{count} of {self._cfg.min_subscribers} subscribers on {self._odom_pub.topic_name}")
+            self.get_logger().info(f"{count} of {self._cfg.min_subscribers} subscribers on {self._odom_pub.topic_name}"
+                                   + ("" if armed else "; no heartbeat from the monitor yet: not arming"))
 
     def _begin(self) -> None:
         """Publish the first state and start stepping."""
+        self._started = True
         if self._cfg.lock_step:
             if self._cfg.timeout_enabled:
                 self._timeout_timer = self.create_timer(self._cfg.command_timeout_s, self._on_timeout)
@@ -206,7 +230,7 @@ class SimBridgeNode(Node):
                 throttle_duration_sec=WARN_THROTTLE_S,
             )
         elif verdict is CommandOutcome.ACCEPTED and self._cfg.lock_step and not self._stopped:
-            if self._sync and self._timeout_timer is not None and self._timeout_timer.is_canceled():
+            if (self._sync or self._watch) and self._timeout_timer is not None and self._timeout_timer.is_canceled():
                 self._timeout_timer.reset()  # the wait for the prediction is bounded from the first command on
             self._advance_when_synced()
 
@@ -215,12 +239,27 @@ class SimBridgeNode(Node):
         if not self._stopped:
             self._advance_when_synced()
 
+    def _on_heartbeat(self, msg: Header) -> None:
+        self._watchdog.heartbeat(rc.stamp_to_seconds(msg.stamp), self._sim.state.time)
+        if self._started and self._cfg.lock_step and not self._stopped:
+            self._advance_when_synced()  # the step may have waited for the monitor to catch up
+
+    def _on_liveliness(self, event: Any) -> None:
+        # Informational: DDS liveliness says when the monitor's process is gone (wall time); the
+        # decision is the watchdog's stamp rule, which also sees a stalled judging path.
+        if event.not_alive_count_change > 0:
+            self._liveliness_lost += 1
+            self.get_logger().warning(f"monitor heartbeat writer lost liveliness (#{self._liveliness_lost})")
+
     def _advance_when_synced(self) -> None:
-        """Lock-step: step once the command (and, when syncing, the prediction) for this step is in."""
+        """Lock-step: step once the command (and, when syncing, the prediction) for this step is in,
+        and the monitor is close enough behind (watchdog gate, ``sim_bridge.failsafe``)."""
         expected = self._arbiter.expected_stamp
         if self._arbiter.pending is None or expected is None:
             return
         if self._sync and self._latest_prediction_ns < expected:
+            return
+        if self._watch and not self._watchdog.may_advance(self._sim.state.time + self._control_period):
             return
         self._advance(self._arbiter.consume())
 
@@ -229,11 +268,12 @@ class SimBridgeNode(Node):
         if self._stopped or self._finished:
             return
         if self._arbiter.pending is not None:
-            # The command is in but the prediction is not: a slow or dead world model must not
-            # freeze the flight either; fly the policy's command and count it.
+            # The command is in but the prediction (or the monitor's heartbeat) is not: a slow or
+            # dead world model must not freeze the flight either; fly the policy's command and count
+            # it. A monitor still too far behind then trips the watchdog in _advance.
             self._sync_timeouts += 1
             self.get_logger().warning(
-                f"no prediction for the step within {self._cfg.command_timeout_s} s "
+                f"no prediction or monitor heartbeat for the step within {self._cfg.command_timeout_s} s "
                 f"(sync timeout #{self._sync_timeouts}); stepping without it",
                 throttle_duration_sec=WARN_THROTTLE_S,
             )
@@ -252,19 +292,25 @@ class SimBridgeNode(Node):
             if self._stopped:
                 self.get_logger().warning("emergency stop released on the topic: ignored, the stop is final")
             return
+        self._emergency("emergency_stop received")
+
+    def _emergency(self, reason: str) -> None:
+        """Ignore commands, hold, then land: the e-stop and every fail-safe of the bridge."""
         if self._stopped:
             return
         self._stopped = True
+        self._stop_reason, self._stop_time = reason, self._sim.state.time
         self._arbiter.emergency_stop()
         self._sim.begin_emergency_landing()
         self.get_logger().warning(
-            f"EMERGENCY STOP received at sim time {self._sim.state.time:.3f} s: ignoring commands, "
+            f"EMERGENCY STOP ({reason}) at sim time {self._sim.state.time:.3f} s: ignoring commands, "
             f"holding position for {self._sim.config.landing_hold_s} s, then landing"
         )
         if self._timeout_timer is not None:
             self._timeout_timer.cancel()
         if self._step_timer is None:
             self._start_stepping_on_timer()  # lock-step: nobody answers for the landing
+        self._publish_diagnostics()
 
     # ------------------------------------------------------------------ stepping
     def _start_stepping_on_timer(self) -> None:
@@ -292,6 +338,8 @@ class SimBridgeNode(Node):
             how = "after a crash" if self._collisions else "safely"
             self.get_logger().warning(f"landed {how} at sim time {state.time:.3f} s, z = {state.position[2]:.3f} m")
         self._publish_state(state)
+        if not self._stopped:
+            self._check_failsafes(state)
         if self._stopped and self._sim.landed:
             self._finish("vehicle landed after the emergency stop")
         elif self._cfg.max_steps and state.step >= self._cfg.max_steps:
@@ -300,6 +348,16 @@ class SimBridgeNode(Node):
             self._arbiter.expect(rc.stamp_to_nanoseconds(rc.stamp_from_seconds(state.time)))
             if self._timeout_timer is not None and self._arbiter.has_command:
                 self._timeout_timer.reset()
+
+    def _check_failsafes(self, state: VehicleState) -> None:
+        """After each step: land on command loss or a lapsed monitor heartbeat (while airborne)."""
+        airborne = self._sim.airborne
+        reason = self._loss.step(self._arbiter.last_was_fallback, airborne)
+        if reason is None and self._watch:
+            reason = self._watchdog.check(state.time, airborne)
+        if reason is not None:
+            self.get_logger().error(f"fail-safe: {reason}")
+            self._emergency(reason)
 
     def _finish(self, why: str) -> None:
         self._finished = True
@@ -360,14 +418,21 @@ class SimBridgeNode(Node):
         problems = c.rejected + c.stale + c.timeouts
         level = DiagnosticStatus.WARN if problems or self._stopped or self._collisions else DiagnosticStatus.OK
         values = {f.name: getattr(c, f.name) for f in dataclasses.fields(c)}
-        values.update(step=self._sim.state.step, emergency_stop=self._stopped, landed=self._sim.landed,
+        lag = self._watchdog.lag(self._sim.state.time)
+        values.update(step=self._sim.state.step, emergency_stop=self._stopped, stop_reason=self._stop_reason,
+                      stop_time="" if self._stop_time is None else f"{self._stop_time:.6f}",
+                      landing_phase=self._sim.landing_phase.value, require_monitor=self._watch,
+                      monitor_heartbeats=self._watchdog.heartbeats,
+                      monitor_lag_s="" if lag is None else f"{lag:.6f}", monitor_liveliness_lost=self._liveliness_lost,
+                      consecutive_fallback_steps=self._loss.fallback_steps, landed=self._sim.landed,
                       collisions=self._collisions, finished=self._finished,
                       prediction_sync_timeouts=self._sync_timeouts,
                       mode="lock_step" if self._cfg.lock_step else "real_time")
         status = DiagnosticStatus(
             level=level,
             name=f"{NODE_NAME}: commands",
-            message="emergency stop" if self._stopped else ("command problems" if problems else "ok"),
+            message=f"emergency stop: {self._stop_reason}" if self._stopped else (
+                "command problems" if problems else "ok"),
             hardware_id=NODE_NAME,
             values=[KeyValue(key=k, value=str(v).lower() if isinstance(v, bool) else str(v))
                     for k, v in values.items()],

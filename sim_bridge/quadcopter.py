@@ -361,6 +361,12 @@ class QuadcopterSim:
         return self._phase is LandingPhase.LANDED
 
     @property
+    def airborne(self) -> bool:
+        """True once the vehicle has left the ground (it starts in the air) and until an emergency
+        landing has touched down: what the bridge's fail-safes watch."""
+        return self._airborne and not self.landed
+
+    @property
     def landing_phase(self) -> LandingPhase:
         return self._phase
 

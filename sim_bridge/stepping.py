@@ -69,6 +69,12 @@ class BridgeConfig:
             policy answers). Empty: wait for the command only.
         min_subscribers: publish the first state only once this many subscriptions are matched on
             odom (nodes started together discover each other in about a second); 0: start at once.
+        require_monitor: arming check and monitor watchdog (``sim_bridge.failsafe``): no first
+            state before the monitor's heartbeat, and a landing when it lapses for
+            ``monitor_timeout_s`` while airborne. False: neither (a bridge flown without a monitor).
+        monitor_timeout_s: largest heartbeat lag (sim s: step time - newest heartbeat stamp).
+        command_loss_land_s: sim seconds of consecutive fallback steps while airborne after which
+            the bridge lands (a dead policy must not hover on the fallback for ever).
     """
 
     lock_step: bool = True
@@ -80,11 +86,15 @@ class BridgeConfig:
     diagnostics_period_s: float = 1.0
     sync_prediction_topic: str = ""
     min_subscribers: int = 0
+    require_monitor: bool = True
+    monitor_timeout_s: float = 0.5
+    command_loss_land_s: float = 1.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.lock_step, bool):
-            raise ValueError(f"lock_step: must be a bool, got {self.lock_step!r}")
-        for name in ("real_time_factor", "diagnostics_period_s"):
+        for name in ("lock_step", "require_monitor"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name}: must be a bool, got {getattr(self, name)!r}")
+        for name in ("real_time_factor", "diagnostics_period_s", "monitor_timeout_s", "command_loss_land_s"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
                 math.isfinite(value) and value > 0
@@ -150,6 +160,8 @@ class CommandArbiter:
         self._newest_stamp: Optional[int] = None
         self._newest_wall: Optional[float] = None
         self.last_error: str = ""
+        self.last_was_fallback = False
+        """Whether the command handed out last was the fallback (for ``failsafe.CommandLossGuard``)."""
 
     # ------------------------------------------------------------------ state
     @property
@@ -225,6 +237,7 @@ class CommandArbiter:
             raise RuntimeError("CommandArbiter.consume: no command for the expected stamp")
         command, self._pending, self._expected = self._pending, None, None
         self._last = command
+        self.last_was_fallback = False
         return command.copy()
 
     def fallback(self) -> np.ndarray:
@@ -232,6 +245,7 @@ class CommandArbiter:
         self.counters.timeouts += 1
         self._expected = None
         self._pending = None
+        self.last_was_fallback = True
         if self._fallback is TimeoutFallback.HOLD_LAST and self._last is not None:
             return self._last.copy()
         return self._hover.copy()
@@ -245,6 +259,7 @@ class CommandArbiter:
             or wall_time - self._newest_wall <= self._config.command_timeout_s
         )
         if fresh:
+            self.last_was_fallback = False
             return self._last.copy()
         return self.fallback()
 

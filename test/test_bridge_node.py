@@ -97,7 +97,7 @@ def driver(rclpy_context):
 
 
 def bridge(ros_env, **parameters):
-    params = {"diagnostics_period_s": 0.2, **parameters}
+    params = {"diagnostics_period_s": 0.2, "require_monitor": False, **parameters}  # no monitor here
     return start_node("sim_bridge", env=ros_env, parameters=params)
 
 
@@ -208,7 +208,7 @@ def test_emergency_stop_published_before_the_bridge_starts_lands_it(ros_env, dri
 def test_real_time_mode_with_the_shipped_params_file(ros_env, driver):
     params = find_executable("sim_bridge").parents[2] / "share" / "wm_monitor" / "config" / "sim_bridge.yaml"
     proc = start_node("sim_bridge", env=ros_env, params_files=[params],
-                      parameters={"lock_step": False, "diagnostics_period_s": 0.2})
+                      parameters={"lock_step": False, "diagnostics_period_s": 0.2, "require_monitor": False})
     try:
         # Nobody commands: the sim still runs on the wall clock, flying the counted fallback.
         driver.spin_until(lambda: len(driver.odom) >= 1, STARTUP_S, "first state")

@@ -56,7 +56,8 @@ def test_persistent_peak_and_first_trip_with_unjudged_steps():
     assert st.exposure_hours == pytest.approx(5 / 3600)  # counted up to and including the trip step
     # Same rule as the online Decision.
     from wm_monitor.monitor.error_tracker import DecisionConfig
-    d = Decision(DecisionConfig(3.9, 3.9, persistence_steps=3))
+    # (1 s per step here: stale_trip_s above one unjudged step, so only the persistence rule acts)
+    d = Decision(DecisionConfig(3.9, 3.9, persistence_steps=3, stale_trip_s=1.5))
     trips = [d.update(None if np.isnan(v) else float(v), now=float(k), step=k).tripped for k, v in enumerate(s)]
     assert trips.index(True) == 4
 

@@ -59,7 +59,7 @@ def test_stop_kills_a_process_that_ignores_sigint():
 
 
 def test_node_stops_cleanly_on_sigint(ros_env):
-    with start_node("sim_bridge", env=ros_env) as proc:
+    with start_node("sim_bridge", env=ros_env, parameters={"require_monitor": False}) as proc:
         proc.wait_for_log("lock-step sim at 30 Hz", timeout_s=20)
     assert proc.returncode == 0, proc.read_log()
 

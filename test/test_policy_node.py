@@ -154,7 +154,7 @@ def relayed_flight(ros_env, listener, policy_params, bridge_params, params_files
     policy = start_node("policy", env=ros_env, params_files=params_files,
                         parameters={"use_sim_time": True, **policy_params},
                         remappings={rt.ODOM_TOPIC: RELAY_ODOM, rt.IMU_TOPIC: RELAY_IMU})
-    bridge = start_node("sim_bridge", env=ros_env, parameters=bridge_params)
+    bridge = start_node("sim_bridge", env=ros_env, parameters={"require_monitor": False, **bridge_params})
     try:
         listener.wait_for_publishers(policy, (rt.COMMAND_TOPIC, rt.TASK_STATE_TOPIC))
         listener.spin_until(lambda: listener.odom and listener.imu, STARTUP_S, "the bridge's first state")
@@ -199,7 +199,7 @@ def test_commands_answer_each_state_with_its_stamp_and_the_stop_ends_them(ros_en
     policy.wait_for_log("EMERGENCY STOP", 10.0)
     n_before = len(listener.commands)
     bridge = start_node("sim_bridge", env=ros_env, parameters={"command_timeout_s": 0.0, "max_steps": 20,
-                                                              "real_time_factor": 10.0})
+                                                              "real_time_factor": 10.0, "require_monitor": False})
     try:
         # The new bridge (stamps from 0: the policy sees a new flight) gets the stop too and
         # lands on its own; the policy keeps publishing task states but no commands.

@@ -70,7 +70,8 @@ def fly(ros_env, listener, model: str, steps: int, wm_params: Dict, bridge_param
     procs = [wm]
     try:
         listener.wait_for_publishers(wm, (rt.PREDICTION_TOPIC, rt.PREDICTED_PATH_TOPIC))
-        procs.append(start_node("sim_bridge", env=ros_env, parameters={"max_steps": steps, **bridge_params}))
+        procs.append(start_node("sim_bridge", env=ros_env, parameters={"max_steps": steps, "require_monitor": False,
+                                                                        **bridge_params}))
         wm.wait_for_log("first state at 0.000 s", STARTUP_S)
         policy = start_node("policy", env=ros_env, parameters=common, params_files=params_files[:1])
         procs.insert(0, policy)

@@ -535,6 +535,13 @@ class DecisionConfig:
     persistence_steps: consecutive judged steps above error_threshold needed to trip.
     state_timeout_s: with no state for longer than this, the verdict is STALE.
     latch: a trip stays ERROR until reset().
+    stale_trip_s: a monitor that cannot judge must not fail open: once a state has been judged
+        (warm-up is over), no judged state for longer than this trips the stop with reason
+        "stale: ...". Measured from the time of the last judged state: in ``update`` on the
+        stamps of the states that arrive unjudged (no prediction covers them: the world model is
+        dead or late), in ``trip_stale`` on whatever clock the caller measured (the runtime's poll
+        path: no state arrived at all). With 30 Hz states and 0.5 s: 15 unjudged states (0.5 s) do
+        not trip, the 16th (0.533 s) does.
     """
 
     warn_threshold: float
@@ -542,9 +549,10 @@ class DecisionConfig:
     persistence_steps: int = 3
     state_timeout_s: float = 0.2
     latch: bool = True
+    stale_trip_s: float = 0.5
 
     def __post_init__(self) -> None:
-        for name in ("warn_threshold", "error_threshold", "state_timeout_s"):
+        for name in ("warn_threshold", "error_threshold", "state_timeout_s", "stale_trip_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"decision.{name} must be a finite number, got {v!r}")
@@ -556,6 +564,8 @@ class DecisionConfig:
             raise ValueError(f"decision.persistence_steps must be an int >= 1, got {self.persistence_steps!r}")
         if self.state_timeout_s <= 0:
             raise ValueError(f"decision.state_timeout_s must be > 0, got {self.state_timeout_s!r}")
+        if self.stale_trip_s <= 0:  # no "off": a monitor that cannot judge must stop the vehicle
+            raise ValueError(f"decision.stale_trip_s must be > 0, got {self.stale_trip_s!r}")
 
 
 @dataclass(frozen=True)
@@ -580,27 +590,70 @@ class Decision:
     above error_threshold count towards persistence; a judged step below resets the count; STALE
     steps neither count nor reset it (they are no evidence either way). A monitor that cannot judge
     says STALE, never OK; a latched trip stays ERROR over everything.
+
+    Never fail open: STALE for longer than ``stale_trip_s`` after the first judged state trips the
+    stop ("stale: <why>"); the warm-up at the start of a flight (before the first judged state) is
+    deliberate and does not count. ``trip(reason, ...)`` trips from outside (a trip restored from
+    the latch file); ``trip_stale(why, now)`` is the poll path's check (no state at all).
     """
 
     def __init__(self, config: DecisionConfig) -> None:
         self.config = config
         self.reset()
 
-    def reset(self) -> None:
-        """Clear the trip and all history (a new flight)."""
+    def reset(self, stale_since: Optional[float] = None) -> None:
+        """Clear the trip and all history (a new flight). ``stale_since``: count the stale time
+        from then, as if a state had been judged (a reset after the warm-up); None: warm-up again."""
         self._over = 0
         self._tripped = False
         self._trip_step: Optional[int] = None
         self._trip_time: Optional[float] = None
+        self._trip_reason = ""
         self._last_time: Optional[float] = None
+        self._last_judged: Optional[float] = stale_since  # time of the last judged state (None: warm-up)
         self._verdict = Verdict(MonitorState.STALE, False, None, 0, "no state yet")
 
     @property
     def tripped(self) -> bool:
         return self._tripped
 
-    def update(self, score: Optional[float], now: float, step: Optional[int] = None) -> Verdict:
-        """Judge one state. ``now``: its time in seconds (message stamp or node clock)."""
+    @property
+    def trip_reason(self) -> str:
+        """Why the stop tripped ("" when not tripped)."""
+        return self._trip_reason
+
+    @property
+    def last_judged_time(self) -> Optional[float]:
+        """Time of the last judged state; None before the first one (warm-up)."""
+        return self._last_judged
+
+    def trip(self, reason: str, now: Optional[float] = None, step: Optional[int] = None) -> Verdict:
+        """Trip the stop for ``reason`` (no-op when already tripped). Returns the verdict."""
+        if not self._tripped:
+            self._tripped = True
+            self._trip_step, self._trip_time, self._trip_reason = step, now, reason
+        v = self._verdict
+        self._verdict = Verdict(MonitorState.ERROR, True, v.score, self._over, self._trip_reason,
+                                self._trip_step, self._trip_time)
+        return self._verdict
+
+    def stale_for(self, now: float) -> Optional[float]:
+        """Seconds since the last judged state at ``now``; None during warm-up."""
+        return None if self._last_judged is None else now - self._last_judged
+
+    def trip_stale(self, why: str, now: float, step: Optional[int] = None) -> Optional[Verdict]:
+        """Trip "stale: <why>" when no state was judged for longer than ``stale_trip_s`` before
+        ``now`` (and warm-up is over). Returns the verdict when it tripped now, else None."""
+        age = self.stale_for(now)
+        limit = self.config.stale_trip_s
+        if self._tripped or age is None or not age > limit:
+            return None
+        return self.trip(f"stale: {why} for {age:.3g} s (limit {limit:g} s)", now, step)
+
+    def update(self, score: Optional[float], now: float, step: Optional[int] = None,
+               stale_why: str = "no prediction covers the state") -> Verdict:
+        """Judge one state. ``now``: its time in seconds (message stamp or node clock);
+        ``stale_why``: why it could not be judged when ``score`` is None (the trip reason)."""
         if not math.isfinite(now):
             raise ValueError(f"now must be finite, got {now!r}")
         self._last_time = now
@@ -608,18 +661,22 @@ class Decision:
         if score is not None and not math.isfinite(score):
             score = None
         if score is not None:
+            self._last_judged = now
             self._over = self._over + 1 if score > cfg.error_threshold else 0
             if not self._tripped and self._over >= cfg.persistence_steps:
                 self._tripped = True
                 self._trip_step, self._trip_time = step, now
+                self._trip_reason = f"score above {cfg.error_threshold:g} for {cfg.persistence_steps} steps"
             elif self._tripped and not cfg.latch and self._over == 0:
                 # Unlatched: the trip clears on the first judged step back below error_threshold.
                 self._tripped = False
+                self._trip_reason = ""
+        elif not self._tripped and self.trip_stale(stale_why, now, step) is not None:
+            return self._verdict
         if self._tripped:
-            state, reason = MonitorState.ERROR, (
-                f"tripped: score above {cfg.error_threshold:g} for {cfg.persistence_steps} steps")
+            state, reason = MonitorState.ERROR, self._trip_reason
         elif score is None:
-            state, reason = MonitorState.STALE, "no prediction covers this state"
+            state, reason = MonitorState.STALE, stale_why
         elif score > cfg.warn_threshold or self._over > 0:
             state, reason = MonitorState.WARN, f"score {score:.3g} above warn {cfg.warn_threshold:g}"
         else:

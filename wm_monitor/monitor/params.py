@@ -92,6 +92,9 @@ PARAMETERS: Tuple[Param, ...] = (
           "consecutive judged steps above error_threshold that trip the stop"),
     Param("decision.state_timeout_s", float, _D["state_timeout_s"], "node-clock s without a state before STALE"),
     Param("decision.latch", bool, _D["latch"], "a trip stays until monitor/reset"),
+    Param("decision.stale_trip_s", float, _D["stale_trip_s"],
+          "STALE (no judged state) for longer than this after the first judged state trips the stop "
+          "(s of state-stamp / node-clock time)"),
     Param(_CALIBRATED, bool, False, "true when the thresholds and normaliser come from calibrate"),
     _record("schema_version", int, "schema_version"),
     _record("score", str, "detector the thresholds belong to"),

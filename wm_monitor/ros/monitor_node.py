@@ -7,12 +7,14 @@ Topics (names relative, remappable; QoS from ``ros.topics``): in ``odom``, ``imu
 early score, published for every judged state only), ``monitor/errors`` (sensor_msgs/JointState, one
 message per base step t once state t+n arrived; format in ``ros.wire_formats``), ``/diagnostics``
 (diagnostic_msgs/DiagnosticArray, every ``diagnostics_period_s`` of wall time and at once on a change
-of level), ``emergency_stop`` (std_msgs/Bool, latched QoS). Service ``monitor/reset``
-(std_srvs/Trigger) clears a latched trip and publishes false.
+of level), ``emergency_stop`` (std_msgs/Bool, latched QoS), ``monitor/heartbeat`` (std_msgs/Header,
+HEARTBEAT_QOS: stamp = the state just processed, frame_id = the node name; published from the state
+path, once per processed state, and once at start-up when ready). Service ``monitor/reset``
+(std_srvs/Trigger) clears a latched trip (and the latch file) and publishes false.
 
-``emergency_stop`` is published **false at start-up**, so a handler that subscribes late sees
-"monitor alive, not tripped" rather than nothing; true once tripped (once per trip); false after a
-reset. The timers run on the wall clock, so polling (STALE) and diagnostics go on when ``/clock`` stops.
+``emergency_stop``: **false at start-up** (true when ``latch_file`` restores a trip), so a late
+handler sees "alive, not tripped", not nothing; true once per trip; false after a reset. Timers run
+on the wall clock: polling (STALE, poll-path stale trip) and diagnostics go on when ``/clock`` stops.
 
 Parameters: those of config/monitor.yaml (``horizon``, ``monitored_groups``, ``score.*``,
 ``decision.*``, ``calibration.*``, ``normaliser.*``; pass the file with ``--params-file``), and the
@@ -29,7 +31,7 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Bool, Float32
+from std_msgs.msg import Bool, Float32, Header
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
@@ -66,6 +68,7 @@ class MonitorNode(Node):
         self._errors_pub = self.create_publisher(JointState, rt.MONITOR_ERRORS_TOPIC, rt.STREAM_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, rt.DIAGNOSTICS_TOPIC, rt.DIAGNOSTICS_QOS)
         self._stop_pub = self.create_publisher(Bool, rt.EMERGENCY_STOP_TOPIC, rt.EMERGENCY_STOP_QOS)
+        self._beat_pub = self.create_publisher(Header, rt.MONITOR_HEARTBEAT_TOPIC, rt.HEARTBEAT_QOS)
         # Order matters: when several messages wait at once, the executor serves subscriptions in
         # creation order. A prediction of base t that is ready with state t+1 is stored first, so
         # t+1 is judged against all n predictions (else P_t only back-fills the horizon errors).
@@ -78,22 +81,24 @@ class MonitorNode(Node):
         self.create_service(Trigger, rt.MONITOR_RESET_SERVICE, self._on_reset)
         # Wall-clock timers: keep polling (STALE) and publishing diagnostics when /clock stops.
         self.create_timer(self._cfg.poll_period_s, self._on_poll, clock=self._wall)
-        self.create_timer(self._cfg.diagnostics_period_s, self._on_heartbeat, clock=self._wall)
+        self.create_timer(self._cfg.diagnostics_period_s, lambda: self._publish_diagnostics(self._polled()), clock=self._wall)
 
-        self._stop_pub.publish(Bool(data=False))  # "alive, not tripped" for late handlers
+        self._stop_pub.publish(Bool(data=rtm.tripped))  # "alive, not tripped" for late handlers (or restored)
+        self._log(rtm.startup_events)
         self.get_logger().info(rtm.describe())
         if not rtm.calibrated:
             self.get_logger().warning(
                 "config/monitor.yaml is not calibrated: thresholds are placeholders in raw units; run `calibrate`")
+        self._beat(self.get_clock().now().to_msg())  # ready: the bridge's arming check waits for it
 
     # ------------------------------------------------------------------ inputs
     def _on_odom(self, msg: Odometry) -> None:
         self._on_half(lambda wall: self.runtime.add_odometry(
-            rc.stamp_to_nanoseconds(msg.header.stamp), rc.odometry_reading(msg), wall))
+            rc.stamp_to_nanoseconds(msg.header.stamp), rc.odometry_reading(msg), wall, self._now_s()))
 
     def _on_imu(self, msg: Imu) -> None:
         self._on_half(lambda wall: self.runtime.add_imu(
-            rc.stamp_to_nanoseconds(msg.header.stamp), rc.imu_reading(msg), wall))
+            rc.stamp_to_nanoseconds(msg.header.stamp), rc.imu_reading(msg), wall, self._now_s()))
 
     def _on_half(self, add: Any) -> None:
         started = time.perf_counter()  # profiling only (diagnostics), never a stamp
@@ -107,6 +112,8 @@ class MonitorNode(Node):
         # Latency matters here: the stop first, then the score, bookkeeping afterwards.
         if result.stop is not None:
             self._stop_pub.publish(Bool(data=result.stop))
+        if result.step is not None:  # the judging path is alive: the bridge's watchdog hears it
+            self._beat(rc.stamp_from_nanoseconds(result.stamp_ns))
         if result.score is not None:
             self._score_pub.publish(Float32(data=float(result.score)))
         self._log(result.logs)
@@ -152,16 +159,20 @@ class MonitorNode(Node):
     def _log(self, events: Iterable[LogEvent]) -> None:
         self._events.log(events, self._wall_s())
 
+    def _beat(self, stamp: Any) -> None:
+        self._beat_pub.publish(Header(stamp=stamp, frame_id=self.get_name()))
+
     def _on_poll(self) -> None:
         verdict = self._polled()
         if verdict.state != self._last_level:
             self._publish_diagnostics(verdict)
 
-    def _on_heartbeat(self) -> None:
-        self._publish_diagnostics(self._polled())
-
     def _polled(self) -> Verdict:
-        return self.runtime.poll(self._now_s(), self._wall_s())
+        verdict, stop, events = self.runtime.poll_stop(self._now_s(), self._wall_s())
+        if stop is not None:  # the poll path tripped (no state at all)
+            self._stop_pub.publish(Bool(data=stop))
+        self._log(events)
+        return verdict
 
     def _publish_diagnostics(self, verdict: Verdict) -> None:
         self._last_level = verdict.state

@@ -10,6 +10,7 @@ QoS, and why:
     STREAM_QOS     RELIABLE     VOLATILE         10     command, the node-suite streams
     LATCHED_QOS    RELIABLE     TRANSIENT_LOCAL  1      emergency_stop, sim/landed
     CLOCK_QOS      RELIABLE     VOLATILE         1      /clock (rclpy's TimeSource reads BEST_EFFORT, compatible)
+    HEARTBEAT_QOS  RELIABLE     TRANSIENT_LOCAL  1      monitor/heartbeat (+ AUTOMATIC liveliness, lease 1 s)
 
 The vehicle state is TRANSIENT_LOCAL because the lock-step bridge publishes the first state once
 and then waits for the command that answers it: a policy that subscribes late still receives it
@@ -19,7 +20,8 @@ publishers of these topics use these profiles too.
 """
 from __future__ import annotations
 
-from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.duration import Duration
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, LivelinessPolicy, QoSProfile, ReliabilityPolicy
 
 # ---------------------------------------------------------------------------------------- topics
 ODOM_TOPIC = "odom"
@@ -36,6 +38,7 @@ PREDICTED_PATH_TOPIC = "world_model/predicted_path"
 ANOMALY_SCORE_TOPIC = "anomaly_score"
 MONITOR_ERRORS_TOPIC = "monitor/errors"
 MONITOR_RESET_SERVICE = "monitor/reset"
+MONITOR_HEARTBEAT_TOPIC = "monitor/heartbeat"  # std_msgs/Header: stamp of the state just judged
 
 ODOM_FRAME = "odom"
 BASE_FRAME = "base_link"
@@ -92,3 +95,21 @@ STREAM_BACKLOG_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 """Subscriber side of the node-suite streams (predictions, task state) for such a node."""
+
+HEARTBEAT_LEASE_S = 1.0
+"""DDS liveliness lease of the heartbeat writer (wall s): the subscriber's liveliness event says
+when the monitor's process is gone. Informational only (logged and counted by the bridge): DDS
+asserts AUTOMATIC liveliness from its own threads, so a stalled judging path stays "alive", and
+deadline QoS is wall time, which a lock-step sim does not follow. The decision is the bridge's
+stamp rule (``sim_bridge.failsafe.MonitorWatchdog``)."""
+HEARTBEAT_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=1,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+    liveliness=LivelinessPolicy.AUTOMATIC,
+    liveliness_lease_duration=Duration(seconds=HEARTBEAT_LEASE_S),
+)
+"""Both ends of ``monitor/heartbeat`` (a finite lease requested by the reader is incompatible with
+the default infinite one offered). TRANSIENT_LOCAL: a bridge started after the monitor still sees
+its start-up ("ready") heartbeat and arms."""

@@ -49,6 +49,7 @@ from typing import Any, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 from wm_monitor.common.units import NANOSECONDS_PER_SECOND
+from wm_monitor.monitor.latch_file import LatchRecord, clear_latch, read_latch, write_latch
 from wm_monitor.monitor.params import MonitorParams
 from wm_monitor.monitor.error_tracker import (Decision, ErrorTracker, HorizonError, MonitorState, StepUpdate,
                                               TrackerConfig, Verdict)
@@ -84,6 +85,9 @@ class MonitorNodeConfig:
         (sim stamps on a wall-clock node: use_sim_time is off).
     pairing_depth: odometry / IMU halves held per topic while waiting for the partner: the reader
         backlog (after a stall one topic's queue may be served well ahead of the other's).
+    latch_file: where the trip is persisted so that it survives a restart
+        (``monitor.latch_file``); empty: not persisted. A deployment should set it: without it a
+        restarted monitor comes back untripped.
     """
 
     control_hz: float = 30.0
@@ -95,8 +99,11 @@ class MonitorNodeConfig:
     reward_grace_steps: int = 1
     clock_mismatch_warn_s: float = 1.0
     pairing_depth: int = 100
+    latch_file: str = ""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.latch_file, str):
+            raise ValueError(f"latch_file must be a path string, got {self.latch_file!r}")
         for name in ("control_hz", "gravity", "poll_period_s", "diagnostics_period_s", "stamp_tolerance",
                      "clock_mismatch_warn_s"):
             v = getattr(self, name)
@@ -129,6 +136,8 @@ NODE_DESCRIPTIONS: Dict[str, str] = {  # ROS parameter descriptions of the field
     "reward_grace_steps": "steps a /monitor/errors row waits for the reward error after state t+n",
     "clock_mismatch_warn_s": "warn once when state stamps and node clock differ by more (use_sim_time off?)",
     "pairing_depth": "odometry / imu halves held per topic while waiting for the same-stamp partner",
+    "latch_file": "file the trip is persisted to (restored at start-up, cleared by monitor/reset); "
+    "empty: off (a deployment should set it)",
 }
 
 
@@ -265,7 +274,9 @@ class MonitorRuntime:
         self.last_reward_step: Optional[int] = None
         self.last_update: Optional[StepUpdate] = None
         self._last_state_wall: Optional[float] = None
+        self._last_state_clock: Optional[float] = None  # node clock when the last state arrived
         self._clock_warned = False
+        self.startup_events: Tuple[LogEvent, ...] = self._restore_latch()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -287,24 +298,32 @@ class MonitorRuntime:
             f"(#{self.counters.off_grid_stamps}); dropped")),)
 
     # ------------------------------------------------------------------ states
-    def add_odometry(self, stamp_ns: int, reading: OdometryReading, wall_s: float) -> Optional[StateResult]:
+    def add_odometry(self, stamp_ns: int, reading: OdometryReading, wall_s: float,
+                     now_s: Optional[float] = None) -> Optional[StateResult]:
         """One half of a state; judges the state when its IMU half is already here."""
-        return self._paired(self.pairer.add_first(stamp_ns, reading), wall_s)
+        return self._paired(self.pairer.add_first(stamp_ns, reading), wall_s, now_s)
 
-    def add_imu(self, stamp_ns: int, reading: ImuReading, wall_s: float) -> Optional[StateResult]:
+    def add_imu(self, stamp_ns: int, reading: ImuReading, wall_s: float,
+                now_s: Optional[float] = None) -> Optional[StateResult]:
         """The other half of a state (either may come first: DDS does not order across topics)."""
-        return self._paired(self.pairer.add_second(stamp_ns, reading), wall_s)
+        return self._paired(self.pairer.add_second(stamp_ns, reading), wall_s, now_s)
 
-    def _paired(self, pair: Optional[Tuple[int, OdometryReading, ImuReading]], wall_s: float) -> Optional[StateResult]:
+    def _paired(self, pair: Optional[Tuple[int, OdometryReading, ImuReading]], wall_s: float,
+                now_s: Optional[float]) -> Optional[StateResult]:
         self.counters.unpaired_dropped = self.pairer.counters.unmatched
         if pair is None:
             return None
-        return self.add_state(pair[0], pair[1], pair[2], wall_s)
+        return self.add_state(pair[0], pair[1], pair[2], wall_s, now_s)
 
-    def add_state(self, stamp_ns: int, odom: OdometryReading, imu: ImuReading, wall_s: float) -> StateResult:
+    def add_state(self, stamp_ns: int, odom: OdometryReading, imu: ImuReading, wall_s: float,
+                  now_s: Optional[float] = None) -> StateResult:
         """Judge one state (odometry + IMU of the same stamp). ``wall_s``: wall-clock now, for the
-        wall-time STALE check only. Call :meth:`flush_rows` after publishing the outcome."""
+        wall-time STALE check only; ``now_s``: node-clock now, for the poll path's stale trip (no
+        state at all; None: that check stays off, as in headless flights, which never poll).
+        Call :meth:`flush_rows` after publishing the outcome."""
         self.counters.states += 1
+        if now_s is not None:
+            self._last_state_clock = now_s
         step, logs = self.step_of(stamp_ns, "state")
         if step is None:
             return StateResult(None, logs=logs)
@@ -313,8 +332,14 @@ class MonitorRuntime:
             obs = self.layout.build(sensed, None, None)
         except ValueError as exc:
             self.counters.invalid_states += 1
-            return StateResult(None, logs=(LogEvent(
-                "warning", "invalid_state", f"invalid state at step {step} (#{self.counters.invalid_states}): {exc}"),))
+            logs = (LogEvent("warning", "invalid_state",
+                             f"invalid state at step {step} (#{self.counters.invalid_states}): {exc}"),)
+            # A sensor that only sends garbage leaves the monitor unable to judge: stale as well.
+            verdict = self.decision.trip_stale(f"invalid states ({exc})", stamp_ns / 1e9, step)
+            stop = None if verdict is None else self._stop_change(verdict)
+            if stop:
+                logs += (LogEvent("error", "trip", f"EMERGENCY STOP: {self.trip_reason}"), *self._persist_trip(verdict))
+            return StateResult(None, stamp_ns, verdict=verdict, stop=stop, logs=logs)
         events: List[LogEvent] = []
         self._last_state_wall = wall_s
         if self.newest_step is not None and step < self.newest_step - self.horizon:
@@ -329,10 +354,13 @@ class MonitorRuntime:
         self._release(self.tracker, self._held)
         if not upd.accepted:
             return StateResult(step, stamp_ns, update=upd, logs=tuple(events))
-        verdict = self.decision.update(upd.smoothed, stamp_ns / 1e9, step)
+        why = (f"no prediction covers the state (newest prediction: step {self.last_prediction_step})"
+               if upd.score is None else "")
+        verdict = self.decision.update(upd.smoothed, stamp_ns / 1e9, step, stale_why=why)
         stop = self._stop_change(verdict)
         if stop:
             events.append(LogEvent("error", "trip", f"EMERGENCY STOP: {self.trip_reason}"))
+            events += self._persist_trip(verdict)
         self.counters.scores_published += upd.score is not None
         self.newest_step = step
         self.last_update = upd
@@ -348,10 +376,14 @@ class MonitorRuntime:
             self._stop_published = True
             self.counters.trips += 1
             d = self.params.decision
-            self.trip_reason = (
-                f"smoothed early score {verdict.score:.3g} above {d.error_threshold:g} for "
-                f"{d.persistence_steps} steps; tripped at step {verdict.trip_step} "
-                f"(stamp {verdict.trip_time:.3f} s)")
+            where = (f"tripped at step {verdict.trip_step} "
+                     f"(stamp {'?' if verdict.trip_time is None else f'{verdict.trip_time:.3f}'} s)")
+            if self.decision.trip_reason.startswith("score"):
+                self.trip_reason = (
+                    f"smoothed early score {verdict.score:.3g} above {d.error_threshold:g} for "
+                    f"{d.persistence_steps} steps; {where}")
+            else:
+                self.trip_reason = f"{self.decision.trip_reason}; {where}"
             return True
         if not verdict.tripped and self._stop_published:  # only without latch: the decision cleared
             self._stop_published = False
@@ -514,15 +546,79 @@ class MonitorRuntime:
         """Clear a latched trip (``monitor/reset``). Returns (was tripped, message)."""
         was = self.decision.tripped
         trip_step = self.decision.poll(now_s).trip_step
-        self.decision.reset()
+        judging = self.decision.last_judged_time is not None
+        # Past the warm-up the stale clock keeps running from the reset: a monitor reset while the
+        # world model is still dead must trip again, not stay STALE for ever.
+        self.decision.reset(stale_since=now_s if judging else None)
         self.counters.resets += 1
         self._stop_published = False
         self.trip_reason = ""
-        return was, (f"cleared the stop latched at step {trip_step}" if was else "was not tripped")
+        message = f"cleared the stop latched at step {trip_step}" if was else "was not tripped"
+        if self.config.latch_file:
+            try:
+                clear_latch(self.config.latch_file)
+                message += f"; cleared {self.config.latch_file}"
+            except OSError as exc:  # the next start-up will come back tripped: safe, but say so
+                message += f"; could NOT clear {self.config.latch_file} ({exc}): a restart comes back tripped"
+        return was, message
+
+    # ------------------------------------------------------------------ latch file
+    def _restore_latch(self) -> Tuple[LogEvent, ...]:
+        """At start-up: come back tripped when the latch file says so, or cannot be trusted."""
+        path = self.config.latch_file
+        if not path:
+            return ()
+        record = read_latch(path)
+        if not record.tripped:
+            try:  # create it now: a path that cannot be written fails at start-up, not at the trip
+                write_latch(path, record)
+            except OSError as exc:
+                raise ValueError(f"parameter latch_file: cannot write {path!r}: {exc}") from None
+            return (LogEvent("info", "latch", f"latch file {path}: not tripped"),)
+        reason = record.reason if record.problem else f"restored from {path}: {record.reason}"
+        self.decision.trip(reason, record.trip_time, record.trip_step)
+        self._stop_published = True
+        self.trip_reason = reason
+        return (LogEvent("error", "latch", f"EMERGENCY STOP restored at start-up: {reason}"),)
+
+    def _persist_trip(self, verdict: Verdict) -> Tuple[LogEvent, ...]:
+        path = self.config.latch_file
+        if not path:
+            return ()
+        try:
+            write_latch(path, LatchRecord(True, self.trip_reason, verdict.trip_step, verdict.trip_time))
+        except OSError as exc:  # the stop itself stands; only its survival of a restart is lost
+            return (LogEvent("error", "latch", f"could not persist the trip to {path}: {exc}"),)
+        return ()
+
+    def poll_stop(self, now_s: float, wall_s: float) -> Tuple[Verdict, Optional[bool], Tuple[LogEvent, ...]]:
+        """:meth:`poll`, plus the stop to publish (True when the poll path tripped it now) and the
+        events to log."""
+        verdict = self.poll(now_s, wall_s)
+        stop = self._stop_change(verdict)
+        if not stop:
+            return verdict, stop, ()
+        return verdict, stop, (LogEvent("error", "trip", f"EMERGENCY STOP: {self.trip_reason}"),
+                               *self._persist_trip(verdict))
 
     def poll(self, now_s: float, wall_s: float) -> Verdict:
         """The decision at node-clock ``now_s``, STALE also when no state came for
-        ``wall_state_timeout_s`` of wall time (``wall_s``)."""
+        ``wall_state_timeout_s`` of wall time (``wall_s``).
+
+        Poll-path stale trip: once a state has been judged, no state *arriving* for longer than
+        ``decision.stale_trip_s`` of node-clock time (measured from the node clock at the last
+        arrival, so a monitor working through a backlog does not count as stale) trips the stop.
+        Why node clock and not wall time: under ``use_sim_time`` a dead bridge also stops
+        ``/clock``, and a frozen sim is a frozen vehicle (nothing to stop; and the end of every
+        lock-step flight would trip); on a vehicle the node clock is the system clock, which keeps
+        running, so a dead state source trips. (Call :meth:`_stop_change` via :meth:`poll_stop`.)
+        """
+        limit = self.params.decision.stale_trip_s
+        if (not self.decision.tripped and self.decision.last_judged_time is not None
+                and self._last_state_clock is not None and now_s - self._last_state_clock > limit):
+            age = now_s - self._last_state_clock
+            self.decision.trip(f"stale: no state for {age:.3g} s of node-clock time (limit {limit:g} s)",
+                               now_s, self.newest_step)
         verdict = self.decision.poll(now_s)
         wall_limit = self.config.wall_state_timeout_s
         if (wall_limit > 0 and not verdict.tripped and self._last_state_wall is not None
