@@ -217,7 +217,8 @@ def monitor(ros_env, **overrides):
 
 def test_nominal_flight_is_ok_scores_reach_a_listener_and_stale_when_inputs_stop(ros_env, flight):
     early_handler = flight.add_handler("monitor_test_handler")
-    proc = monitor(ros_env)
+    # The STALE level, not the stale trip (decision.stale_trip_s: test_fail_safe*.py): out of reach here.
+    proc = monitor(ros_env, **{"decision.stale_trip_s": 60.0})
     try:
         flight.wait_for_monitor()
         flight.spin_until(lambda: early_handler == [False], WAIT_S, "the start-up 'not tripped'")
