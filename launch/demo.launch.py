@@ -42,6 +42,8 @@ def generate_launch_description() -> LaunchDescription:
             package="wm_monitor", executable=executable, namespace=namespace, output="screen", parameters=params
         )
 
+    # require_monitor (default true): the bridge publishes no state before the monitor's heartbeat
+    # (arming check), and lands when it lapses; the start order here does not matter.
     nodes = [
         node("sim_bridge", [os.path.join(config, "sim_bridge.yaml"),
                             {"fault_schedule_file": LaunchConfiguration("faults"),
