@@ -47,6 +47,8 @@ NODE_NAME = "sim_bridge"
 COVARIANCE_PREFIX = "covariance."
 WARN_THROTTLE_S = 1.0
 """At most one log line per second per kind of command problem (a broken sender floods)."""
+ESTOP_REASON = "emergency_stop received"
+"""``stop_reason`` when the stop came from the ``emergency_stop`` topic (the fail-safes name their rule)."""
 GATE_PERIOD_S = 0.05
 """How often the start gate counts subscribers."""
 GATE_LOG_PERIOD_S = 2.0
@@ -292,7 +294,7 @@ class SimBridgeNode(Node):
             if self._stopped:
                 self.get_logger().warning("emergency stop released on the topic: ignored, the stop is final")
             return
-        self._emergency("emergency_stop received")
+        self._emergency(ESTOP_REASON)
 
     def _emergency(self, reason: str) -> None:
         """Ignore commands, hold, then land: the e-stop and every fail-safe of the bridge."""
@@ -302,8 +304,9 @@ class SimBridgeNode(Node):
         self._stop_reason, self._stop_time = reason, self._sim.state.time
         self._arbiter.emergency_stop()
         self._sim.begin_emergency_landing()
+        what = "received" if reason == ESTOP_REASON else f"({reason})"
         self.get_logger().warning(
-            f"EMERGENCY STOP ({reason}) at sim time {self._sim.state.time:.3f} s: ignoring commands, "
+            f"EMERGENCY STOP {what} at sim time {self._sim.state.time:.3f} s: ignoring commands, "
             f"holding position for {self._sim.config.landing_hold_s} s, then landing"
         )
         if self._timeout_timer is not None:
