@@ -3,7 +3,7 @@ monitor:
     horizon: 16
     monitored_groups: [position, velocity, acceleration, angular_velocity]
     score: {ema_alpha: 0.3, combine: mean, min_predictions: 1, warmup_steps: 16, max_prediction_age: 1}
-    decision: {warn_threshold: 0.9799406883262451, error_threshold: 1.7589010429454723,
+    decision: {warn_threshold: 0.992118053622079, error_threshold: 1.7265771216065442,
       persistence_steps: 3, state_timeout_s: 0.2, latch: true, stale_trip_s: 0.5}
     calibration:
       calibrated: true
