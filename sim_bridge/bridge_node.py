@@ -423,7 +423,7 @@ class SimBridgeNode(Node):
         values = {f.name: getattr(c, f.name) for f in dataclasses.fields(c)}
         lag = self._watchdog.lag(self._sim.state.time)
         values.update(step=self._sim.state.step, emergency_stop=self._stopped, stop_reason=self._stop_reason,
-                      stop_time="" if self._stop_time is None else f"{self._stop_time:.6f}",
+                      stop_time="" if self._stop_time is None else repr(float(self._stop_time)),  # exact: compared with stamps
                       landing_phase=self._sim.landing_phase.value, require_monitor=self._watch,
                       monitor_heartbeats=self._watchdog.heartbeats,
                       monitor_lag_s="" if lag is None else f"{lag:.6f}", monitor_liveliness_lost=self._liveliness_lost,
