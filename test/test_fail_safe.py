@@ -16,11 +16,11 @@ from __future__ import annotations
 
 import os
 import signal
-import time
 from pathlib import Path
 from typing import Dict, List, Optional
 
 import pytest
+from dds_helpers import spin_until
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
@@ -79,16 +79,7 @@ class Watcher:
                 self.monitor = {**values, "message": status.message}
 
     def spin_until(self, condition, timeout_s: float, what: str, procs: List[NodeProcess]) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not condition():
-            for p in procs:
-                if not p.running:
-                    raise AssertionError(f"{p.name} exited ({p.returncode}) while waiting for {what}:\n"
-                                         f"{p.read_log()[-3000:]}")
-            if time.monotonic() > deadline:
-                logs = "\n".join(f"--- {p.name}\n{p.read_log()[-2000:]}" for p in procs)
-                raise AssertionError(f"timed out after {timeout_s} s waiting for {what}\n{logs}")
-            self.executor.spin_once(timeout_sec=0.05)
+        spin_until(self.executor, condition, timeout_s, what, procs)
 
     def close(self) -> None:
         self.executor.shutdown()

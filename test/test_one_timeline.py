@@ -18,12 +18,12 @@ comparison would show nothing).
 from __future__ import annotations
 
 import math
-import time
 from pathlib import Path
 from typing import Dict, List
 
 import numpy as np
 import pytest
+from dds_helpers import spin_until
 import yaml
 from nav_msgs.msg import Odometry
 from rclpy.executors import SingleThreadedExecutor
@@ -99,15 +99,7 @@ class Listener:
         self.rows.clear()
 
     def spin_until(self, condition, timeout_s: float, what: str, procs: List[NodeProcess]) -> None:
-        deadline = time.monotonic() + timeout_s
-        while not condition():
-            for p in procs:
-                if not p.running and p.name != "sim_bridge":
-                    raise AssertionError(f"{p.name} exited while waiting for {what}:\n{p.read_log()[-3000:]}")
-            if time.monotonic() > deadline:
-                logs = "\n".join(f"--- {p.name}\n{p.read_log()[-1500:]}" for p in procs)
-                raise AssertionError(f"timed out after {timeout_s} s waiting for {what}\n{logs}")
-            self.executor.spin_once(timeout_sec=0.05)
+        spin_until(self.executor, condition, timeout_s, what, procs, may_exit=("sim_bridge",))
 
     def close(self) -> None:
         self.executor.shutdown()

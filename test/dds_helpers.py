@@ -1,0 +1,25 @@
+"""Shared by the DDS tests that run node processes: spin a test-side executor until a condition holds,
+failing at once (with the node's log) when a node process exits, or with every log on a timeout."""
+from __future__ import annotations
+
+import time
+from typing import Any, Callable, Iterable, Sequence
+
+LOG_TAIL = 3000  # characters of a node's log shown in a failure
+
+
+def spin_until(executor: Any, condition: Callable[[], bool], timeout_s: float, what: str,
+               procs: Sequence[Any], may_exit: Iterable[str] = ()) -> None:
+    """Spin ``executor`` until ``condition()``; ``procs`` are NodeProcesses that must stay up (except
+    those named in ``may_exit``, e.g. a bridge that finishes its flight)."""
+    allowed = set(may_exit)
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        for p in procs:
+            if not p.running and p.name not in allowed:
+                raise AssertionError(f"{p.name} exited ({p.returncode}) while waiting for {what}:\n"
+                                     f"{p.read_log()[-LOG_TAIL:]}")
+        if time.monotonic() > deadline:
+            logs = "\n".join(f"--- {p.name}\n{p.read_log()[-LOG_TAIL // 2:]}" for p in procs)
+            raise AssertionError(f"timed out after {timeout_s} s waiting for {what}\n{logs}")
+        executor.spin_once(timeout_sec=0.05)
