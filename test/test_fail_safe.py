@@ -160,7 +160,9 @@ def test_dead_world_model_trips_stale_and_the_latch_survives_a_monitor_restart(r
               f"{m['trip_reason']}")
         assert m["trip_reason"].startswith("stale: no prediction covers the state"), m["trip_reason"]
         assert b["stop_reason"] == "emergency_stop received"
-        assert killed_at < trip_time <= stop_time <= killed_at + STOP_WITHIN_S
+        # the monitor's trip stamp is rounded to the nanosecond, the bridge's time is k / control_hz:
+        # the same step may differ in the last digits, so compare with half a step of slack
+        assert killed_at < trip_time <= stop_time + 0.5 / CONTROL_HZ and stop_time <= killed_at + STOP_WITHIN_S
         assert "tripped: true" in latch.read_text()
 
         # (d) The monitor crashes and restarts: it comes back tripped from the latch file, and a
