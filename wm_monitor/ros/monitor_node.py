@@ -1,24 +1,13 @@
-"""ROS node ``monitor``: glue around ``runtime.monitor.MonitorRuntime`` (which holds every decision;
-its docstring has the timeline, the score and the STALE rules).
+"""ROS node ``monitor``: glue (parameters, QoS, conversions, timers) around
+``runtime.monitor.MonitorRuntime``, which holds every decision (its docstring: timeline, score, STALE).
 
-Topics (names relative, remappable; QoS from ``ros.topics``): in ``odom``, ``imu`` (STATE_BACKLOG_QOS),
-``world_model/prediction`` (trajectory_msgs/JointTrajectory), ``policy/task_state``
-(sensor_msgs/JointState, name ``reward``); out ``anomaly_score`` (std_msgs/Float32, the smoothed
-early score, published for every judged state only), ``monitor/errors`` (sensor_msgs/JointState, one
-message per base step t once state t+n arrived; format in ``ros.wire_formats``), ``/diagnostics``
-(diagnostic_msgs/DiagnosticArray, every ``diagnostics_period_s`` of wall time and at once on a change
-of level), ``emergency_stop`` (std_msgs/Bool, latched QoS), ``monitor/heartbeat`` (std_msgs/Header,
-HEARTBEAT_QOS: stamp = the state just processed, frame_id = the node name; published from the state
-path, once per processed state, and once at start-up when ready). Service ``monitor/reset``
-(std_srvs/Trigger) clears a latched trip (and the latch file) and publishes false.
-
-``emergency_stop``: **false at start-up** (true when ``latch_file`` restores a trip), so a late
-handler sees "alive, not tripped", not nothing; true once per trip; false after a reset. Timers run
-on the wall clock: polling (STALE, poll-path stale trip) and diagnostics go on when ``/clock`` stops.
-
-Parameters: those of config/monitor.yaml (``horizon``, ``monitored_groups``, ``score.*``,
-``decision.*``, ``calibration.*``, ``normaliser.*``; pass the file with ``--params-file``), and the
-node-only ``MonitorNodeConfig`` fields. Contract: docs/ARCHITECTURE.md, "Monitor node".
+In: ``odom`` + ``imu`` (STATE_BACKLOG_QOS), ``world_model/prediction``, ``policy/task_state``. Out:
+``anomaly_score`` (one per judged state), ``monitor/errors`` (``ros.wire_formats``), ``/diagnostics``
+(wall-clock heartbeat, and at once on a change of level), the latched ``emergency_stop`` (false at
+start-up, true when ``latch_file`` restores a trip), ``monitor/heartbeat`` (one per processed state
+and one when ready: the bridge's watchdog). Service ``monitor/reset`` clears a trip (and the latch
+file). Parameters: config/monitor.yaml (``--params-file``) and ``MonitorNodeConfig``. Contract:
+docs/ARCHITECTURE.md, "Monitor node".
 """
 from __future__ import annotations
 
