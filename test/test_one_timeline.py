@@ -136,8 +136,12 @@ def node_flights(tmp_path_factory, built_workspace):
         try:
             procs.append(start_node("monitor", env=env, params_files=[monitor_yaml], parameters=sim_time))
             for name in ("world_model", "policy"):
+                # A command later than command_wait_s (wall) makes the world model imagine with its own
+                # actor's action: equal to float rounding, but the filter's argmax can then flip, and the
+                # flights would differ by machine load, not by timeline. Lock-step waits for both anyway.
+                extra = {"command_wait_s": LOCK_STEP_TIMEOUT_S} if name == "world_model" else {}
                 procs.append(start_node(name, env=env, params_files=[CONFIG / f"{name}.yaml"],
-                                        parameters={**sim_time, "model_path": str(MODEL)}))
+                                        parameters={**sim_time, "model_path": str(MODEL), **extra}))
             for p, ready in zip(procs, ("monitoring", "world model ready", "policy ready")):
                 p.wait_for_log(ready, STARTUP_S)
             for name in SENSOR_FAULTS:

@@ -282,7 +282,6 @@ class _Recorder:
         self.linear_abs: List[np.ndarray] = []
         self.early_raw: List[float] = []
         self.early_smoothed: List[float] = []
-        self.horizon: Dict[int, Tuple[float, float, int]] = {}
 
     def feed(self, inp: StepInput) -> Dict[str, float]:
         out = self.bank.step(inp)
