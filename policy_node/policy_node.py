@@ -23,7 +23,7 @@ from wm_monitor.ros import conversions as rc
 
 from wm_monitor.ros import topics as rt
 from wm_monitor.ros.node_main import run_node
-from wm_monitor.ros.node_params import declare_config
+from wm_monitor.ros.node_params import declare_config, declare_state_frames
 from wm_monitor.ros.wire_formats import task_state_message
 from wm_monitor.common.paths import resolve_model_path
 from wm_monitor.runtime.node_configs import PolicyNodeConfig
@@ -62,6 +62,7 @@ class PolicyNode(Node):
         self._runtime = PolicyRuntime(agent, course)
         self._layout = agent.layout
         self._pairer: StampPairer = StampPairer(self._cfg.pairing_depth)
+        self._frames = declare_state_frames(self)
         self._commands_sent = 0
 
         self._command_pub = self.create_publisher(TwistStamped, rt.COMMAND_TOPIC, rt.STREAM_QOS)
@@ -76,14 +77,24 @@ class PolicyNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def _on_odom(self, msg: Odometry) -> None:
-        pair = self._pairer.add_first(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
-        if pair is not None:
-            self._step(*pair)
+        if not self._wrong_frame(self._frames.odometry_problem(msg)):
+            pair = self._pairer.add_first(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
+            if pair is not None:
+                self._step(*pair)
 
     def _on_imu(self, msg: Imu) -> None:
-        pair = self._pairer.add_second(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
-        if pair is not None:
-            self._step(*pair)
+        if not self._wrong_frame(self._frames.imu_problem(msg)):
+            pair = self._pairer.add_second(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
+            if pair is not None:
+                self._step(*pair)
+
+    def _wrong_frame(self, problem: Optional[str]) -> bool:
+        if problem is None:
+            return False
+        self._runtime.counters.wrong_frames += 1
+        self.get_logger().warning(f"dropped (#{self._runtime.counters.wrong_frames}): {problem}",
+                                  throttle_duration_sec=WARN_THROTTLE_S)
+        return True
 
     def _on_emergency_stop(self, msg: Bool) -> None:
         if msg.data:
@@ -108,7 +119,7 @@ class PolicyNode(Node):
             self.get_logger().info(f"first state at {stamp_ns / 1e9:.3f} s")
         if result.restarted:
             self.get_logger().warning(
-                f"state stamp {stamp_ns / 1e9:.3f} s is older than the last one: new flight, "
+                f"state stamp {stamp_ns / 1e9:.3f} s restarts the stream: new flight, "
                 f"filter and course reset (restart #{counters.restarts})")
         if result.command is not None:
             # First: the lock-step bridge waits for it.
@@ -119,15 +130,15 @@ class PolicyNode(Node):
         if result.skipped == "duplicate":
             self.get_logger().debug(f"duplicate state stamp {stamp_ns} ns ignored")
         elif result.skipped is not None:
-            self.get_logger().warning(
-                f"skipped state at {stamp_ns / 1e9:.3f} s (#{counters.non_finite} non-finite): "
-                f"{result.skipped}", throttle_duration_sec=WARN_THROTTLE_S)
+            self.get_logger().warning(f"skipped state at {stamp_ns / 1e9:.3f} s: {result.skipped}",
+                                      throttle_duration_sec=WARN_THROTTLE_S)
 
     def summary(self) -> str:
         """Counters, for the log at exit."""
         c = self._runtime.counters
         return (f"states {c.states}, commands {self._commands_sent}, non-finite {c.non_finite}, "
-                f"duplicates {c.duplicates}, restarts {c.restarts}, "
+                f"duplicates {c.duplicates}, restarts {c.restarts}, out of order {c.out_of_order}, "
+                f"suspect stamps {c.suspect_stamps}, wrong frames {c.wrong_frames}, "
                 f"unpaired {self._pairer.counters.unmatched}, stopped {self._runtime.stopped}")
 
     def destroy_node(self) -> None:

@@ -121,7 +121,8 @@ def test_bad_stamps_and_states_are_counted_and_never_judged():
     assert res.step is None and rt.counters.off_grid_stamps == 1 and "off the 30 Hz step grid" in res.logs[0].text
     nan_odom = OdometryReading(odom.position * np.nan, odom.orientation, odom.body_velocity, odom.angular_velocity)
     res = rt.add_state(stamp(2), nan_odom, imu, 0.0)
-    assert res.step is None and res.verdict is None and rt.counters.invalid_states == 1
+    assert res.step is None and rt.counters.invalid_states == 1
+    assert res.verdict.state.name == "STALE" and "invalid states" in res.verdict.reason, "cannot judge: STALE"
     assert "position" in res.logs[0].text
 
 

@@ -260,5 +260,5 @@ def test_non_finite_state_is_skipped_with_a_warning_and_no_nan_published(ros_env
     assert stamps == [k * DT_NS for k in range(steps) if k != bad_step]
     assert all(np.all(np.isfinite(p.positions)) for m in listener.predictions for p in m.points)
     log = wm.read_log()
-    assert "skipped state at 0.167 s (#1 non-finite)" in log and "acceleration" in log, log[-2000:]
+    assert "skipped state at 0.167 s: imu.specific_force has non-finite" in log, log[-2000:]
     assert "non-finite states 1" in log and "commands used 11" in log, log[-2000:]

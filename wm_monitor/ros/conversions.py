@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any, Iterable, Sequence, Tuple
+from typing import Any, Iterable, Optional, Sequence, Tuple
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
@@ -232,6 +232,31 @@ def twist_to_command(msg: TwistStamped) -> np.ndarray:
                 "(rates go in twist.angular, normalised thrust in twist.linear.z)"
             )
     return np.array([v for _, v in fields], dtype=np.float64)
+
+
+# --------------------------------------------------------------------------------- frames
+@dataclass(frozen=True)
+class StateFrames:
+    """The frame ids a state's messages must carry (REP-105: odometry pose in ``odom``, twist, IMU
+    and commands in ``base_link``). A message in another frame means something else: its values
+    are not used (dropped, counted by the node)."""
+
+    odom: str = ODOM_FRAME
+    base: str = BASE_FRAME
+
+    def odometry_problem(self, msg: Odometry) -> Optional[str]:
+        """Why ``msg`` is not in these frames, or None."""
+        if msg.header.frame_id != self.odom:
+            return f"odometry header.frame_id is {msg.header.frame_id!r}, expected {self.odom!r}"
+        if msg.child_frame_id != self.base:
+            return f"odometry child_frame_id is {msg.child_frame_id!r}, expected {self.base!r}"
+        return None
+
+    def imu_problem(self, msg: Imu) -> Optional[str]:
+        """Why ``msg`` is not in the body frame, or None."""
+        if msg.header.frame_id != self.base:
+            return f"imu header.frame_id is {msg.header.frame_id!r}, expected {self.base!r}"
+        return None
 
 
 # ---------------------------------------------------------------------------- diagnostics

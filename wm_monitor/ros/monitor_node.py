@@ -29,7 +29,7 @@ from wm_monitor.monitor.params import declare_monitor_params
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.ros.node_main import EventLogger, run_node
-from wm_monitor.ros.node_params import declare_config, declare_parameter
+from wm_monitor.ros.node_params import declare_config, declare_parameter, declare_state_frames
 from wm_monitor.ros.wire_formats import (PredictionDecoder, PredictionError, WireFormatError, errors_message,
                                          reward_from_task_state)
 from wm_monitor.runtime.monitor import NODE_DESCRIPTIONS, LogEvent, MonitorNodeConfig, MonitorRuntime, StateResult
@@ -45,6 +45,7 @@ class MonitorNode(Node):
         self._cfg: MonitorNodeConfig = declare_config(self, MonitorNodeConfig, NODE_DESCRIPTIONS)
         self.params = declare_monitor_params(functools.partial(declare_parameter, self))  # CalibrationError names the key
         self.runtime = MonitorRuntime(self.params, self._cfg)  # ValueError names the parameter
+        self._frames = declare_state_frames(self)
         rtm = self.runtime
         self.decoder = PredictionDecoder(rtm.names, rtm.horizon, self._cfg.period_ns, self._cfg.stamp_tolerance)
         self._wall = Clock(clock_type=ClockType.STEADY_TIME)
@@ -82,12 +83,16 @@ class MonitorNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def _on_odom(self, msg: Odometry) -> None:
-        self._on_half(lambda wall: self.runtime.add_odometry(
-            rc.stamp_to_nanoseconds(msg.header.stamp), rc.odometry_reading(msg), wall, self._now_s()))
+        stamp = rc.stamp_to_nanoseconds(msg.header.stamp)
+        problem = self._frames.odometry_problem(msg)
+        self._on_half(lambda wall: self.runtime.reject_state(stamp, problem) if problem else
+                      self.runtime.add_odometry(stamp, rc.odometry_reading(msg), wall, self._now_s()))
 
     def _on_imu(self, msg: Imu) -> None:
-        self._on_half(lambda wall: self.runtime.add_imu(
-            rc.stamp_to_nanoseconds(msg.header.stamp), rc.imu_reading(msg), wall, self._now_s()))
+        stamp = rc.stamp_to_nanoseconds(msg.header.stamp)
+        problem = self._frames.imu_problem(msg)
+        self._on_half(lambda wall: self.runtime.reject_state(stamp, problem) if problem else
+                      self.runtime.add_imu(stamp, rc.imu_reading(msg), wall, self._now_s()))
 
     def _on_half(self, add: Any) -> None:
         started = time.perf_counter()  # profiling only (diagnostics), never a stamp

@@ -13,6 +13,8 @@ from typing import Any, Mapping
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
 
+from wm_monitor.ros.conversions import StateFrames
+
 
 def declare_parameter(node: Node, name: str, default: Any, description: str) -> Any:
     """Declare one read-only, dynamically typed parameter; return its value (None: not given)."""
@@ -62,4 +64,22 @@ def declare_config(node: Node, cls: type, descriptions: Mapping[str, str], prefi
         raise ValueError(f"parameter {prefix}{message}") from None
 
 
-__all__ = ["declare_config", "declare_parameter", "from_ros", "to_ros"]
+FRAME_DESCRIPTIONS = {
+    "odom_frame_id": "frame id the odometry pose must carry (others are dropped, counted)",
+    "base_frame_id": "frame id of the odometry child, the imu and commands (others are dropped, counted)",
+}
+
+
+def declare_state_frames(node: Node) -> StateFrames:
+    """Declare ``odom_frame_id`` and ``base_frame_id`` (the bridge's parameters of the same names)
+    on a node that consumes the state; return the frames its messages must carry."""
+    default = StateFrames()
+    odom = declare_parameter(node, "odom_frame_id", default.odom, FRAME_DESCRIPTIONS["odom_frame_id"])
+    base = declare_parameter(node, "base_frame_id", default.base, FRAME_DESCRIPTIONS["base_frame_id"])
+    for name, value in (("odom_frame_id", odom), ("base_frame_id", base)):
+        if not isinstance(value, str) or not value:
+            raise ValueError(f"parameter {name}: must be a non-empty frame id, got {value!r}")
+    return StateFrames(odom, base)
+
+
+__all__ = ["FRAME_DESCRIPTIONS", "declare_config", "declare_parameter", "declare_state_frames", "from_ros", "to_ros"]

@@ -14,6 +14,7 @@ Columns are found by name, never by position, so a sender may add variables or r
 """
 from __future__ import annotations
 
+import math
 from typing import Any, Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -107,7 +108,9 @@ class PredictionDecoder:
         return cols
 
     def decode(self, msg: JointTrajectory) -> Tuple[np.ndarray, Optional[np.ndarray]]:
-        """Raises PredictionError naming the field that does not fit."""
+        """Raises PredictionError naming the field that does not fit (too few points, a missing or
+        duplicated joint name, a row of the wrong width, a time_from_start off the grid, a
+        non-finite value in a used column)."""
         n = self.horizon
         if len(msg.points) < n:
             raise PredictionError(f"points has {len(msg.points)} entries; the monitor's horizon is {n}")
@@ -126,8 +129,19 @@ class PredictionDecoder:
                                       f"{expected / 1e9:.4f} s (control period {self.period_ns / 1e9:.4f} s)")
             rows.append(point.positions)
         table = np.asarray(rows, dtype=np.float64)  # (n, width)
+        obs = table[:, cols]
         reward = table[:, reward_col].copy() if reward_col is not None else None
-        return table[:, cols], reward
+        # A world model never publishes a non-finite prediction (it drops them, counted): one on
+        # the wire comes from a broken sender, so the whole message is refused, not half used.
+        for what, values, names in (("obs", obs, self.names), (REWARD_NAME, reward, (REWARD_NAME,))):
+            if values is None:
+                continue
+            bad = np.argwhere(~np.isfinite(values.reshape(n, -1)))
+            if bad.size:
+                row, col = (int(v) for v in bad[0])
+                raise PredictionError(f"points[{row}] {names[col]!r} is not finite ({values.reshape(n, -1)[row, col]}); "
+                                      f"{len(bad)} non-finite value(s) in the {what} columns")
+        return obs, reward
 
 
 # ---------------------------------------------------------------------------- task state
@@ -146,7 +160,10 @@ def reward_from_task_state(msg: JointState) -> float:
     names = list(msg.name)
     if REWARD_NAME not in names or len(msg.position) != len(names):
         raise WireFormatError(f"no '{REWARD_NAME}' in name[] with a matching position[]")
-    return float(msg.position[names.index(REWARD_NAME)])
+    reward = float(msg.position[names.index(REWARD_NAME)])
+    if not math.isfinite(reward):
+        raise WireFormatError(f"'{REWARD_NAME}' is not finite: {reward}")
+    return reward
 
 
 # -------------------------------------------------------------------------------- errors

@@ -33,7 +33,7 @@ from wm_monitor.ros import conversions as rc
 
 from wm_monitor.ros import topics as rt
 from wm_monitor.ros.node_main import run_node
-from wm_monitor.ros.node_params import declare_config
+from wm_monitor.ros.node_params import declare_config, declare_state_frames
 from wm_monitor.ros.wire_formats import prediction_message
 from wm_monitor.common.paths import resolve_model_path
 from wm_monitor.runtime.node_configs import WorldModelNodeConfig
@@ -98,7 +98,7 @@ class WorldModelNode(Node):
         self._dt_ns = int(round(rc.NANOSECONDS_PER_SECOND / self._cfg.control_hz))
         self._runtime = WorldModelRuntime(agent, course, self._cfg.horizon, self._cfg.pairing_depth)
         self._pairer: StampPairer = StampPairer(self._cfg.pairing_depth)
-        self._pending_frame = rt.ODOM_FRAME
+        self._frames = declare_state_frames(self)
         self._busy_s = 0.0  # CPU-side time in the step callbacks (profiling only, not a stamp)
         self._busy_max_s = 0.0
 
@@ -123,14 +123,24 @@ class WorldModelNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def _on_odom(self, msg: Odometry) -> None:
-        pair = self._pairer.add_first(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
-        if pair is not None:
-            self._on_state(*pair)
+        if not self._wrong_frame(self._frames.odometry_problem(msg)):
+            pair = self._pairer.add_first(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
+            if pair is not None:
+                self._on_state(*pair)
 
     def _on_imu(self, msg: Imu) -> None:
-        pair = self._pairer.add_second(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
-        if pair is not None:
-            self._on_state(*pair)
+        if not self._wrong_frame(self._frames.imu_problem(msg)):
+            pair = self._pairer.add_second(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
+            if pair is not None:
+                self._on_state(*pair)
+
+    def _wrong_frame(self, problem: Optional[str]) -> bool:
+        if problem is None:
+            return False
+        self._runtime.counters.wrong_frames += 1
+        self.get_logger().warning(f"dropped (#{self._runtime.counters.wrong_frames}): {problem}",
+                                  throttle_duration_sec=WARN_THROTTLE_S)
+        return True
 
     def _on_command(self, msg: TwistStamped) -> None:
         stamp = rc.stamp_to_nanoseconds(msg.header.stamp)
@@ -189,19 +199,17 @@ class WorldModelNode(Node):
                 f"no command stamped {completed.stamp / 1e9:.3f} s before the next state: predicted "
                 f"with the actor's action ({self._runtime.counters.commands_missing} so far)",
                 throttle_duration_sec=WARN_THROTTLE_S)
-        self._pending_frame = odom.header.frame_id or rt.ODOM_FRAME
         if self._runtime.counters.states == 1 and skipped is None:
             self.get_logger().info(f"first state at {stamp_ns / 1e9:.3f} s")
         if self._runtime.counters.restarts != restarts:
             self.get_logger().warning(
-                f"state stamp {stamp_ns / 1e9:.3f} s is older than the last one: new flight, filter "
+                f"state stamp {stamp_ns / 1e9:.3f} s restarts the stream: new flight, filter "
                 f"and course reset (restart #{self._runtime.counters.restarts})")
         if skipped == "duplicate":
             return
         if skipped is not None:
-            self.get_logger().warning(
-                f"skipped state at {stamp_ns / 1e9:.3f} s (#{self._runtime.counters.non_finite} "
-                f"non-finite): {skipped}", throttle_duration_sec=WARN_THROTTLE_S)
+            self.get_logger().warning(f"skipped state at {stamp_ns / 1e9:.3f} s: {skipped}",
+                                      throttle_duration_sec=WARN_THROTTLE_S)
             return
         if self._runtime.command_ready():
             self._publish(self._runtime.predict())
@@ -211,7 +219,7 @@ class WorldModelNode(Node):
     def _publish(self, prediction: Optional[Prediction]) -> None:
         if prediction is None:
             return
-        frame = self._pending_frame
+        frame = self._frames.odom  # the frame of the odometry it was predicted from (checked)
         stamp = rc.stamp_from_nanoseconds(prediction.stamp)
         self._prediction_pub.publish(prediction_message(prediction.obs, prediction.reward, self._names, stamp, frame, self._dt_ns))
         if self._path_pub is not None:
@@ -226,7 +234,8 @@ class WorldModelNode(Node):
         self.get_logger().info(
             f"states {c.states}, predictions {c.predictions}, commands used {c.commands_used} / "
             f"missing {c.commands_missing} / late {c.commands_late} / bad {c.commands_bad}, "
-            f"non-finite states {c.non_finite}, duplicates {c.duplicates}, "
+            f"non-finite states {c.non_finite}, duplicates {c.duplicates}, out of order {c.out_of_order}, "
+            f"suspect stamps {c.suspect_stamps}, wrong frames {c.wrong_frames}, "
             f"unpaired {self._pairer.counters.unmatched}; callbacks busy "
             f"{1e3 * self._busy_s / max(c.states, 1):.2f} ms per state, max {1e3 * self._busy_max_s:.2f} ms")
 

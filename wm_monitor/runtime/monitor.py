@@ -31,8 +31,15 @@ yet is held until it has (the tracker expects state t before prediction t).
 Step index: ``round(stamp / control period)`` (sim time, 0 at reset). A counter would pair every
 later prediction with the wrong state after one lost message; the stamp stays right through losses
 (counted as missed steps). Stamps off the step grid by more than ``stamp_tolerance`` periods are
-rejected and counted. A step older than the newest by more than the horizon starts a new flight:
-the trackers are reset (a latched stop stays latched).
+rejected and counted. Stamp order (``runtime.stamps.StampOrder``): a stamp back at the start of
+time, or a backward jump that ``stamp_confirm_states`` consecutive states confirm, starts a new
+flight: the trackers are reset (a latched stop stays latched). One stamp far from the stream (a
+future or wildly old one) is dropped and counted, never adopted.
+
+Bad input never crashes and never lies: a state with a non-finite value, a non-unit quaternion or
+a wrong frame id is dropped and counted, and the verdict turns STALE at once; predictions and task
+states with non-finite values, a wrong layout or stamps far from the stream are dropped and
+counted (``MonitorCounters``, on ``/diagnostics``). The score is never NaN.
 
 STALE: ``Decision`` says STALE when a state is not judged (warm-up, no prediction covers it) and,
 from :meth:`MonitorRuntime.poll`, when no state arrived within ``decision.state_timeout_s`` of
@@ -53,7 +60,8 @@ from wm_monitor.monitor.latch_file import LatchRecord, clear_latch, read_latch, 
 from wm_monitor.monitor.params import MonitorParams
 from wm_monitor.monitor.error_tracker import (Decision, ErrorTracker, HorizonError, MonitorState, StepUpdate,
                                               TrackerConfig, Verdict)
-from wm_monitor.runtime.stamps import StampPairer, step_from_stamp
+from wm_monitor.runtime.stamps import (DEFAULT_MAX_STAMP_JUMP_S, DEFAULT_STAMP_CONFIRM_STATES, StampOrder,
+                                      StampPairer, step_from_stamp)
 from wm_monitor.task.observation import DEFAULT_GROUPS, ObservationLayout
 from wm_monitor.task.sensed_state import ImuReading, OdometryReading, sensed_state
 
@@ -88,6 +96,9 @@ class MonitorNodeConfig:
     latch_file: where the trip is persisted so that it survives a restart
         (``monitor.latch_file``); empty: not persisted. A deployment should set it: without it a
         restarted monitor comes back untripped.
+    max_stamp_jump_s, stamp_confirm_states: a state stamp further than this from the newest one is
+        a jump, believed only once that many consecutive states continue it
+        (``runtime.stamps.StampOrder``); until then dropped and counted.
     """
 
     control_hz: float = 30.0
@@ -100,12 +111,14 @@ class MonitorNodeConfig:
     clock_mismatch_warn_s: float = 1.0
     pairing_depth: int = 100
     latch_file: str = ""
+    max_stamp_jump_s: float = DEFAULT_MAX_STAMP_JUMP_S
+    stamp_confirm_states: int = DEFAULT_STAMP_CONFIRM_STATES
 
     def __post_init__(self) -> None:
         if not isinstance(self.latch_file, str):
             raise ValueError(f"latch_file must be a path string, got {self.latch_file!r}")
         for name in ("control_hz", "gravity", "poll_period_s", "diagnostics_period_s", "stamp_tolerance",
-                     "clock_mismatch_warn_s"):
+                     "clock_mismatch_warn_s", "max_stamp_jump_s"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
@@ -116,7 +129,7 @@ class MonitorNodeConfig:
         object.__setattr__(self, "wall_state_timeout_s", float(v))
         if self.stamp_tolerance >= 0.5:
             raise ValueError(f"stamp_tolerance must be < 0.5 control periods, got {self.stamp_tolerance!r}")
-        for name, low in (("reward_grace_steps", 0), ("pairing_depth", 1)):
+        for name, low in (("reward_grace_steps", 0), ("pairing_depth", 1), ("stamp_confirm_states", 1)):
             r = getattr(self, name)
             if isinstance(r, bool) or not isinstance(r, int) or r < low:
                 raise ValueError(f"{name} must be an int >= {low}, got {r!r}")
@@ -138,6 +151,8 @@ NODE_DESCRIPTIONS: Dict[str, str] = {  # ROS parameter descriptions of the field
     "pairing_depth": "odometry / imu halves held per topic while waiting for the same-stamp partner",
     "latch_file": "file the trip is persisted to (restored at start-up, cleared by monitor/reset); "
     "empty: off (a deployment should set it)",
+    "max_stamp_jump_s": "a state stamp further than this (s) from the newest is a jump, to be confirmed",
+    "stamp_confirm_states": "consecutive states that must continue a stamp jump before it is believed",
 }
 
 
@@ -158,8 +173,11 @@ class MonitorCounters:
 
     states: int = 0
     scores_published: int = 0  # judged states: the node publishes each one's score
-    invalid_states: int = 0
+    invalid_states: int = 0  # non-finite values, a bad quaternion, a wrong frame id: dropped
     off_grid_stamps: int = 0
+    suspect_stamps: int = 0  # jumps not (yet) confirmed by the states after them: dropped
+    stamp_jumps: int = 0     # confirmed forward jumps (states lost for longer than max_stamp_jump_s)
+    implausible_stamps: int = 0  # predictions / task states stamped far from the state stream: dropped
     unpaired_dropped: int = 0
     predictions: int = 0
     rejected_predictions: int = 0
@@ -262,6 +280,8 @@ class MonitorRuntime:
         self.decision = Decision(params.decision)
         self.counters = MonitorCounters()
         self.pairer: StampPairer[OdometryReading, ImuReading] = StampPairer(config.pairing_depth)
+        self.order = StampOrder(int(round(config.max_stamp_jump_s * NANOSECONDS_PER_SECOND)),
+                                config.stamp_confirm_states)
         self.trip_reason = ""
         self._stop_published = False
         self._held: Dict[int, np.ndarray] = {}
@@ -274,7 +294,8 @@ class MonitorRuntime:
         self.last_reward_step: Optional[int] = None
         self.last_update: Optional[StepUpdate] = None
         self._last_state_wall: Optional[float] = None
-        self._last_state_clock: Optional[float] = None  # node clock when the last state arrived
+        self._last_state_clock: Optional[float] = None  # node clock when the last valid state arrived
+        self._invalid_ns: Optional[int] = None  # stale-clock time of the invalid states since the last valid one
         self._clock_warned = False
         self.startup_events: Tuple[LogEvent, ...] = self._restore_latch()
 
@@ -315,6 +336,37 @@ class MonitorRuntime:
             return None
         return self.add_state(pair[0], pair[1], pair[2], wall_s, now_s)
 
+    def reject_state(self, stamp_ns: int, reason: str, count_state: bool = True) -> StateResult:
+        """A state (or one half of it) that cannot be judged: non-finite values, a bad quaternion, a
+        wrong frame id. Dropped and counted; the verdict turns STALE at once (the monitor cannot
+        judge), and stays so until ``decision.stale_trip_s`` trips the stop. The stamp of such a
+        message is not trusted beyond the stream's plausible range."""
+        self.counters.states += count_state
+        self.counters.invalid_states += 1
+        return self._cannot_judge(stamp_ns, f"invalid states ({reason})", (LogEvent("warning", "invalid_state", (
+            f"invalid state stamped {stamp_ns / 1e9:.3f} s (#{self.counters.invalid_states}): {reason}")),))
+
+    def _cannot_judge(self, stamp_ns: int, why: str, logs: Tuple[LogEvent, ...]) -> StateResult:
+        """A state arrived that cannot be judged: STALE now, the stale trip when it lasts."""
+        verdict = self.decision.update(None, self._invalid_time_ns(stamp_ns) / 1e9, self.newest_step, stale_why=why)
+        stop = self._stop_change(verdict)
+        if stop:
+            logs += (LogEvent("error", "trip", f"EMERGENCY STOP: {self.trip_reason}"), *self._persist_trip(verdict))
+        return StateResult(None, stamp_ns, verdict=verdict, stop=stop, logs=logs)
+
+    def _invalid_time_ns(self, stamp_ns: int) -> int:
+        """The time an invalid state stands for on the stale clock: its stamp, but never before the
+        newest time known and at most one control period after it (the stamp of garbage is garbage
+        too: one glitch must not jump the clock and trip; a sensor sending only invalid states at its
+        rate still advances it, one period per message, and trips after ``stale_trip_s``)."""
+        base = max(self.order.last or 0, self._invalid_ns or 0)
+        now = min(max(stamp_ns, base), base + int(round(self.config.period_ns)))
+        self._invalid_ns = now
+        return now
+
+    def _newest_stamp_s(self) -> str:
+        return "none" if self.order.last is None else f"{self.order.last / 1e9:.3f} s"
+
     def add_state(self, stamp_ns: int, odom: OdometryReading, imu: ImuReading, wall_s: float,
                   now_s: Optional[float] = None) -> StateResult:
         """Judge one state (odometry + IMU of the same stamp). ``wall_s``: wall-clock now, for the
@@ -322,28 +374,30 @@ class MonitorRuntime:
         state at all; None: that check stays off, as in headless flights, which never poll).
         Call :meth:`flush_rows` after publishing the outcome."""
         self.counters.states += 1
-        if now_s is not None:
-            self._last_state_clock = now_s
         step, logs = self.step_of(stamp_ns, "state")
         if step is None:
-            return StateResult(None, logs=logs)
+            return self._cannot_judge(stamp_ns, "states off the step grid", logs)
         try:
             sensed = sensed_state(odom, imu, self.config.gravity, stamp_ns / 1e9)
             obs = self.layout.build(sensed, None, None)
         except ValueError as exc:
-            self.counters.invalid_states += 1
-            logs = (LogEvent("warning", "invalid_state",
-                             f"invalid state at step {step} (#{self.counters.invalid_states}): {exc}"),)
-            # A sensor that only sends garbage leaves the monitor unable to judge: stale as well.
-            verdict = self.decision.trip_stale(f"invalid states ({exc})", stamp_ns / 1e9, step)
-            stop = None if verdict is None else self._stop_change(verdict)
-            if stop:
-                logs += (LogEvent("error", "trip", f"EMERGENCY STOP: {self.trip_reason}"), *self._persist_trip(verdict))
-            return StateResult(None, stamp_ns, verdict=verdict, stop=stop, logs=logs)
+            return self.reject_state(stamp_ns, str(exc), count_state=False)
+        order = self.order.classify(stamp_ns)
+        if order == StampOrder.SUSPECT:
+            self.counters.suspect_stamps += 1
+            return StateResult(None, stamp_ns, logs=(LogEvent("warning", "suspect_stamp", (
+                f"state stamp {stamp_ns / 1e9:.6f} s jumps from the newest ({self._newest_stamp_s()}) by more "
+                f"than {self.config.max_stamp_jump_s:g} s; dropped until {self.config.stamp_confirm_states} "
+                f"consecutive states confirm it (#{self.counters.suspect_stamps})")),))
         events: List[LogEvent] = []
-        self._last_state_wall = wall_s
-        if self.newest_step is not None and step < self.newest_step - self.horizon:
+        if order in StampOrder.ACCEPTED:  # only new states keep the stale clocks at bay (not re-sends)
+            self._last_state_wall = wall_s
+            if now_s is not None:
+                self._last_state_clock = now_s
+            self._invalid_ns = None
+        if order == StampOrder.RESTART and self.newest_step is not None:
             events.append(self._new_flight(step))
+        self.counters.stamp_jumps += order == StampOrder.JUMP
         if self.newest_step is None:
             events.append(LogEvent("info", "first_state", f"first state of the flight: step {step} "
                                    f"(stamp {stamp_ns / 1e9:.3f} s)"))
@@ -418,6 +472,8 @@ class MonitorRuntime:
         step, logs = self.step_of(stamp_ns, "prediction")
         if step is None:
             return logs
+        if not self.order.plausible(stamp_ns):
+            return self._implausible(stamp_ns, "prediction")
         self.last_prediction_step = step
         events = list(self._add_prediction(self.tracker, self._held, step, obs_pred))
         if reward_pred is not None:
@@ -465,6 +521,10 @@ class MonitorRuntime:
         step, logs = self.step_of(stamp_ns, "task state")
         if step is None:
             return logs
+        if not self.order.plausible(stamp_ns):
+            return self._implausible(stamp_ns, "task state")
+        if not math.isfinite(reward):
+            return self.reject_task_state(stamp_ns, f"reward is not finite ({reward})", counted=True)
         upd = self.reward_tracker.add_observation(step, np.array([reward], dtype=np.float64))
         self._release(self.reward_tracker, self._held_rewards)
         self.last_reward_step = step
@@ -473,9 +533,17 @@ class MonitorRuntime:
             row.reward_error, row.reward_done = h.obs_error, True
         return ()
 
-    def reject_task_state(self, stamp_ns: int, reason: str) -> Tuple[LogEvent, ...]:
-        """A task state without a usable reward (counted)."""
-        self.counters.task_states += 1
+    def _implausible(self, stamp_ns: int, what: str) -> Tuple[LogEvent, ...]:
+        """A prediction or task state stamped further than ``max_stamp_jump_s`` from the newest
+        state: it cannot belong to this flight (dropped, counted)."""
+        self.counters.implausible_stamps += 1
+        return (LogEvent("warning", "implausible_stamp", (
+            f"{what} stamped {stamp_ns / 1e9:.3f} s is more than {self.config.max_stamp_jump_s:g} s from the "
+            f"newest state ({self._newest_stamp_s()}); dropped (#{self.counters.implausible_stamps})")),)
+
+    def reject_task_state(self, stamp_ns: int, reason: str, counted: bool = False) -> Tuple[LogEvent, ...]:
+        """A task state without a usable reward (counted; ``counted``: already in ``task_states``)."""
+        self.counters.task_states += not counted
         self.counters.rejected_task_states += 1
         return (LogEvent("warning", "rejected_task_state", (
             f"task state stamped {stamp_ns / 1e9:.3f} s: {reason} (#{self.counters.rejected_task_states})")),)
@@ -605,9 +673,10 @@ class MonitorRuntime:
         """The decision at node-clock ``now_s``, STALE also when no state came for
         ``wall_state_timeout_s`` of wall time (``wall_s``).
 
-        Poll-path stale trip: once a state has been judged, no state *arriving* for longer than
-        ``decision.stale_trip_s`` of node-clock time (measured from the node clock at the last
-        arrival, so a monitor working through a backlog does not count as stale) trips the stop.
+        Poll-path stale trip: once a state has been judged, no new valid state *arriving* for longer
+        than ``decision.stale_trip_s`` of node-clock time (measured from the node clock at the last
+        arrival, so a monitor working through a backlog does not count as stale; invalid states,
+        duplicates, re-sends and suspect stamps do not count as arrivals) trips the stop.
         Why node clock and not wall time: under ``use_sim_time`` a dead bridge also stops
         ``/clock``, and a frozen sim is a frozen vehicle (nothing to stop; and the end of every
         lock-step flight would trip); on a vehicle the node clock is the system clock, which keeps

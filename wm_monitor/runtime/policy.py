@@ -15,8 +15,9 @@ Per state t (odometry + IMU of the same stamp, paired by :class:`StampPairer`)::
                   same weights, same inputs); then, once the command stamped t is there (or the
                   wait ran out: counted, the actor's action instead), P_t = imagine(latent_t, n, a_t).
 
-Stamps: a state whose stamp equals the last one is a duplicate (ignored, counted); an older stamp
-means a new flight (the sim restarted): filter and course are reset, as at an episode's start.
+Stamps (``runtime.stamps.StampOrder``): a duplicate, an out-of-order stamp or an unconfirmed jump
+is skipped and counted; a stamp back at the start of time (or a confirmed backward jump) means a new
+flight (the sim restarted): filter and course are reset, as at an episode's start.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ from typing import Any, Callable, Optional
 
 import numpy as np
 
-from wm_monitor.runtime.stamps import StampOrder, StepCounters
+from wm_monitor.runtime.stamps import StampOrder, StepCounters, count_stamp
 from wm_monitor.runtime.task import CourseTracker, TaskStep
 from wm_monitor.task.course import CourseConfig, SquareCourse
 
@@ -83,14 +84,12 @@ class PolicyRuntime:
              observe: Observe) -> PolicyStep:
         """One state: course update, observation, filter, actor. Never raises on bad data."""
         order = self.order.classify(stamp)
-        if order == StampOrder.DUPLICATE:
-            self.counters.duplicates += 1
-            return PolicyStep(stamp, skipped="duplicate")
+        skipped = count_stamp(order, self.counters)
+        if skipped is not None:
+            return PolicyStep(stamp, skipped=skipped)
         restarted = order == StampOrder.RESTART
         if restarted:
-            self.counters.restarts += 1
             self.reset()
-        self.order.last = stamp
         self.counters.states += 1
         try:
             task = self.tracker.step(position, orientation)

@@ -10,7 +10,7 @@ import numpy as np
 
 from wm_monitor.runtime.node_configs import WorldModelNodeConfig
 from wm_monitor.runtime.policy import Observe
-from wm_monitor.runtime.stamps import StampOrder, StepCounters
+from wm_monitor.runtime.stamps import StampOrder, StepCounters, count_stamp
 from wm_monitor.runtime.task import CourseTracker, TaskStep
 from wm_monitor.task.course import CourseConfig
 
@@ -105,14 +105,12 @@ class WorldModelRuntime:
         taken (then it is pending), else why not; ``completed``: the previous base's prediction
         if it was still waiting for its command (made now with the actor's action)."""
         order = self.order.classify(stamp)
-        if order == StampOrder.DUPLICATE:
-            self.counters.duplicates += 1
-            return "duplicate", None
+        skipped = count_stamp(order, self.counters)
+        if skipped is not None:
+            return skipped, None
         completed = self.predict() if self.pending is not None else None
         if order == StampOrder.RESTART:
-            self.counters.restarts += 1
             self.reset()
-        self.order.last = stamp
         self.counters.states += 1
         prev_action = self._previous_action()
         try:

@@ -71,6 +71,30 @@ class SensedState:
     specific_force: np.ndarray
 
 
+QUATERNION_NORM_TOLERANCE = 0.01
+"""Largest |norm - 1| of the odometry quaternion taken as a rotation: a message carries a unit
+quaternion (rounding in float32 links is ~1e-7); anything further off is corrupt, not noise."""
+
+
+def check_readings(odom: OdometryReading, imu: ImuReading) -> None:
+    """Raise ValueError naming the field if a reading cannot be a state: a non-finite value anywhere
+    (the IMU's orientation included, though unused: NaN is never a valid message value) or an
+    odometry orientation that is not a unit quaternion. (An IMU orientation of zeros is allowed:
+    REP-145's "no orientation estimate".)"""
+    fields = [(f"odometry.{f}", getattr(odom, f)) for f in ("position", "orientation", "body_velocity",
+                                                            "angular_velocity")]
+    fields += [(f"imu.{f}", getattr(imu, f)) for f in ("orientation", "angular_velocity", "specific_force")]
+    for name, value in fields:
+        arr = np.asarray(value, dtype=np.float64)
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if bad.size:
+            raise ValueError(f"{name} has non-finite element(s) at index {bad.tolist()}: {arr.tolist()}")
+    norm = float(np.linalg.norm(odom.orientation))
+    if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
+        raise ValueError(f"odometry.orientation is not a unit quaternion (norm {norm:.6g}): "
+                         f"{np.asarray(odom.orientation).tolist()}")
+
+
 def _vector(value: Any) -> np.ndarray:
     return np.array(value, dtype=np.float64)
 
@@ -93,7 +117,11 @@ def sensed_state(odom: OdometryReading, imu: ImuReading, gravity: float, time: f
         gravity: nominal gravitational acceleration magnitude (m/s^2, ``SimConfig.gravity``), to
             turn the specific force back into kinematic acceleration: a = R f + (0, 0, -g).
         time: the step's stamp, s.
+
+    Raises:
+        ValueError naming the field (``check_readings``): non-finite values, a non-unit quaternion.
     """
+    check_readings(odom, imu)
     r = rotation_matrix(odom.orientation)
     return SensedState(
         time=float(time),
