@@ -113,3 +113,23 @@ HEARTBEAT_QOS = QoSProfile(
 """Both ends of ``monitor/heartbeat`` (a finite lease requested by the reader is incompatible with
 the default infinite one offered). TRANSIENT_LOCAL: a bridge started after the monitor still sees
 its start-up ("ready") heartbeat and arms."""
+
+_WRITER_QOS = {
+    ODOM_TOPIC: STATE_QOS,
+    IMU_TOPIC: STATE_QOS,
+    FAULT_STATE_TOPIC: STATE_QOS,
+    CLOCK_TOPIC: CLOCK_QOS,
+    EMERGENCY_STOP_TOPIC: LATCHED_QOS,
+    LANDED_TOPIC: LATCHED_QOS,
+    MONITOR_HEARTBEAT_TOPIC: HEARTBEAT_QOS,
+}
+
+
+def writer_qos(topic: str) -> QoSProfile:
+    """The profile the suite's own writer of ``topic`` uses (``/odom`` or ``odom``); STREAM_QOS for
+    every other stream. For a process that republishes recorded topics (``replay --publish``)."""
+    bare = topic.lstrip("/")
+    for name, profile in _WRITER_QOS.items():
+        if name.lstrip("/") == bare:
+            return profile
+    return STREAM_QOS
