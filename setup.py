@@ -47,6 +47,7 @@ setup(
             "demo = wm_monitor.tools.demo:main",
             "plot_flight = wm_monitor.tools.plot_flight:main",
             "record = wm_monitor.ros.record_node:main",
+            "replay = wm_monitor.tools.replay:main",
         ],
     },
 )
