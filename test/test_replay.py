@@ -27,7 +27,6 @@ the float32 of /anomaly_score), compared up to the live monitor's last /monitor/
 """
 from __future__ import annotations
 
-import math
 import os
 import subprocess
 import sys
@@ -36,6 +35,7 @@ from typing import Dict, Iterator, Optional, Tuple
 
 import numpy as np
 import pytest
+from dds_helpers import LOG_TAIL
 
 from wm_monitor.tools import replay
 
@@ -60,13 +60,14 @@ def demo_bag(built_workspace: Path, tmp_path_factory: pytest.TempPathFactory) ->
     from wm_monitor.tools.launching import reserve_domain_id
 
     out = tmp_path_factory.mktemp("demo")
-    with reserve_domain_id(os.getpid() * 11) as domain:
+    with reserve_domain_id(os.getpid()) as domain:  # the pid spreads concurrent pytest runs over the ids
         env = {**os.environ, "ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
         run = subprocess.run([sys.executable, "-m", "wm_monitor.tools.demo", "--out", str(out), "--no-plot",
                               "--domain-id", str(domain)], cwd=REPO, env=env, capture_output=True, text=True,
                              timeout=DEMO_TIMEOUT_S)
     bags = sorted(out.glob("*/flight.mcap"))  # the demo writes <out>/<time>/flight.mcap
-    assert run.returncode == 0 and bags, f"demo failed ({run.returncode}):\n{run.stdout[-3000:]}\n{run.stderr[-3000:]}"
+    assert run.returncode == 0 and bags, (
+        f"demo failed ({run.returncode}):\n{run.stdout[-LOG_TAIL:]}\n{run.stderr[-LOG_TAIL:]}")
     yield bags[0]
 
 

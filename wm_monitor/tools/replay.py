@@ -62,6 +62,7 @@ SUBSCRIBER_WAIT_S = 5.0
 """Publish mode: wall seconds to wait for a subscriber of /odom before playing (DDS matching ~1 s)."""
 MATCH_SETTLE_S = 0.5
 """Publish mode: wall seconds after the first /odom subscriber matched, for its other topics to match."""
+SUBSCRIBER_POLL_S = 0.05
 EXIT_USAGE = 2
 
 
@@ -564,12 +565,17 @@ def run_offline(args: argparse.Namespace) -> int:
 
 
 # ----------------------------------------------------------------------------------- publish
-MONITOR_OUTPUTS = ("anomaly_score", "monitor/errors", "monitor/heartbeat", "emergency_stop", "/diagnostics")
-"""Not republished by default: a live monitor publishes them itself."""
+def monitor_outputs() -> Tuple[str, ...]:
+    """What the monitor publishes (names of ``ros/topics.py``): not republished by default, a live
+    monitor publishes them itself (``/diagnostics`` also carries the bridge's: left out as well)."""
+    from wm_monitor.ros import topics as rt
+
+    return (rt.ANOMALY_SCORE_TOPIC, rt.MONITOR_ERRORS_TOPIC, rt.MONITOR_HEARTBEAT_TOPIC, rt.EMERGENCY_STOP_TOPIC,
+            rt.DIAGNOSTICS_TOPIC)
 
 
 def _default_publish_topic(topic: str) -> bool:
-    return topic.lstrip("/") not in {t.lstrip("/") for t in MONITOR_OUTPUTS}
+    return topic.lstrip("/") not in {t.lstrip("/") for t in monitor_outputs()}
 
 
 def raw_messages(path: str, topics: Optional[Sequence[str]]) -> Tuple[Dict[str, str], List[Tuple[str, int, bytes]]]:
@@ -622,7 +628,7 @@ def run_publish(args: argparse.Namespace) -> int:
         if odom in publishers:
             deadline = time.monotonic() + args.wait
             while publishers[odom].get_subscription_count() == 0 and time.monotonic() < deadline:
-                time.sleep(MATCH_SETTLE_S / 10)
+                time.sleep(SUBSCRIBER_POLL_S)
             if publishers[odom].get_subscription_count() == 0:
                 print(f"replay: no subscriber on {odom} after {args.wait:g} s; publishing anyway", file=sys.stderr)
             else:
