@@ -8,8 +8,8 @@ the float32 of /anomaly_score), compared up to the live monitor's last /monitor/
   ATOL. It depends only on the state and the prediction of the step before (k = 1): no history.
 * The smoothed score (what /anomaly_score carries): the live monitor judges what has *arrived*.
   When a prediction reaches it after the next state (the bridge waits for the prediction, the monitor
-  does not; seen for 60 of the 244 lock-step states on this loaded 2-core machine, and after the stop
-  for every state, when the bridge steps on its own) or when it missed the first predictions (DDS
+  does not; on this loaded 2-core machine ~70 and 17 of the 228 lock-step states before the stop in
+  two runs, and after the stop nearly every state, when the bridge steps on its own) or when it missed the first predictions (DDS
   matching at start-up), it leaves that state unjudged and its EMA skips it; the replay judges every
   state in stamp order. So each step both judged must agree to RTOL / ATOL plus what such
   differences can still contribute: the EMA is linear, a state judged by one side only changes the
