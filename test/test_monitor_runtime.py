@@ -125,6 +125,29 @@ def test_bad_stamps_and_states_are_counted_and_never_judged():
     assert "position" in res.logs[0].text
 
 
+def test_a_stream_at_ten_times_the_control_rate_is_judged_on_its_on_grid_states_only():
+    """A 300 Hz sender stamps every 1/300 s. The states 0.1 / 0.2 periods before a grid point arrive
+    first: judging one of them as that step would compare it with a prediction made for a moment
+    6.7 ms later (a wrong score, not a STALE one). Only the on-grid states are judged; the others
+    are counted as off the grid (benchmarks/bench_monitor_load.py, mode offgrid)."""
+    rt = runtime()
+    results = []
+    for j in range(40 * 10):
+        k, sub = divmod(j, 10)
+        odom, imu = readings(j / 10)  # the state at j / 300 s
+        ns = int(round(j * 1e9 / (10 * CFG.control_hz)))
+        rt.add_imu(ns, imu, wall_s=0.0)
+        res = rt.add_odometry(ns, odom, wall_s=0.0)
+        if res is not None and res.score is not None:
+            results.append((res.step, res.stamp_ns, res.score))
+        if sub == 0:
+            rt.add_prediction(stamp(k), exact_prediction(k), None)
+    assert [s for s, _, _ in results] == list(range(WARMUP, 40)), "every step judged once"
+    assert all(ns == stamp(s) for s, ns, _ in results), "each on its own on-grid state"
+    assert max(score for _, _, score in results) < 1e-6, "against exact predictions: zero, as at 30 Hz"
+    assert rt.counters.off_grid_stamps == 40 * 9 and not rt.tripped
+
+
 def test_a_restarted_flight_resets_the_trackers_but_not_the_latched_stop():
     rt = runtime()
     fly(rt, range(30), offset_from=20)

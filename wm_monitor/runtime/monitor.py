@@ -78,7 +78,13 @@ class MonitorNodeConfig:
         the publisher and every subscriber: docs/ARCHITECTURE.md, monitor node).
     wall_state_timeout_s: wall seconds without a state after which the monitor says STALE even when
         sim time stands still (a dead bridge stops /clock); <= 0 disables.
-    stamp_tolerance: largest distance of a stamp from the step grid, in control periods.
+    stamp_tolerance: largest distance of a stamp from the step grid, in control periods. Small
+        (0.01 = 0.33 ms at 30 Hz): every node of the suite stamps with sim time (``step /
+        control_hz``, exact to the nanosecond) and pairs by exact stamp. It was 0.25 until
+        2026-12-16: a sender at 10x the control rate then had its states 0.1 / 0.2 periods before a
+        grid point judged as that step (the first to arrive), against a prediction made for 3-7 ms
+        later, and the on-grid state dropped as a duplicate: wrong scores instead of counted drops
+        (benchmarks/bench_monitor_load.py, mode offgrid).
     reward_grace_steps: steps a /monitor/errors row waits after state t+n for eq. 2 of base t (the
         reward of t+n comes from the policy, after the state) before it goes out with NaN.
     clock_mismatch_warn_s: warn once if state stamps and the node clock differ by more than this
@@ -95,7 +101,7 @@ class MonitorNodeConfig:
     poll_period_s: float = 0.1
     diagnostics_period_s: float = 1.0
     wall_state_timeout_s: float = 1.0
-    stamp_tolerance: float = 0.25
+    stamp_tolerance: float = 0.01
     reward_grace_steps: int = 1
     clock_mismatch_warn_s: float = 1.0
     pairing_depth: int = 100
