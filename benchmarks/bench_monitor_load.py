@@ -241,7 +241,8 @@ def inproc_cost(mode: str, seconds: float) -> Dict[str, Any]:
             "cpu_ms_per_feed_s": total_ms / seconds, "percent_of_one_core": 100.0 * total_ms / (1e3 * seconds)}
 
 
-def run_mode(mode: str, seconds: float, env: dict, reference: Dict[int, float]) -> Dict[str, Any]:
+def run_mode(mode: str, seconds: float, env: dict, reference: Dict[int, float],
+             stamp_tolerance: Optional[float] = None) -> Dict[str, Any]:
     import rclpy
 
     from wm_monitor.task.observation import ObservationLayout
@@ -251,11 +252,12 @@ def run_mode(mode: str, seconds: float, env: dict, reference: Dict[int, float]) 
     rclpy.init()
     f = Feeder()
     rc = f.rc
+    override = {} if stamp_tolerance is None else {"stamp_tolerance": stamp_tolerance}
     proc = start_node("monitor", env=env, params_files=[REPO / "config" / "monitor.yaml"],
-                      parameters={"use_sim_time": True})
+                      parameters={"use_sim_time": True, **override})
     steps = int(round(seconds * CONTROL_HZ))
     plan = schedule(mode, steps)
-    res: Dict[str, Any] = {"mode": mode, "seconds": seconds, "steps": steps, "messages_per_topic": len(plan),
+    res: Dict[str, Any] = {"mode": mode, "seconds": seconds, "stamp_tolerance_override": stamp_tolerance, "steps": steps, "messages_per_topic": len(plan),
                            "rate_hz": len(plan) / seconds}
     rss: List[tuple] = []
     sent_ns: Dict[int, int] = {}     # on-grid stamp -> time.time_ns() just before its (first) odometry
@@ -404,7 +406,8 @@ def verdict(r: Dict[str, Any]) -> tuple:
 
 def print_mode(r: Dict[str, Any]) -> None:
     d, lat = r["diagnostics"], r["latency_ms"]
-    print(f"--- {r['mode']}: {r['messages_per_topic']} odometry + {r['messages_per_topic']} IMU in "
+    tol = "" if r.get("stamp_tolerance_override") is None else f" (stamp_tolerance {r['stamp_tolerance_override']:g})"
+    print(f"--- {r['mode']}{tol}: {r['messages_per_topic']} odometry + {r['messages_per_topic']} IMU in "
           f"{r.get('feed_wall_s', math.nan):.1f} s ({r['rate_hz']:.0f} Hz; {r.get('feeder_late_sends')} sent > 1 "
           f"sub-period late), load {r.get('loadavg_start')} -> {r.get('loadavg_end')}")
     cpu = r.get("cpu_percent_of_one_core")
@@ -427,6 +430,9 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--seconds", type=float, default=60.0, help="feed duration per mode")
     ap.add_argument("--modes", default=",".join(MODES), help=f"comma list of {MODES}")
     ap.add_argument("--stall-probe-s", type=float, default=5.0)
+    ap.add_argument("--stamp-tolerance", type=float, default=None,
+                    help="override the monitor's stamp_tolerance (0.25: the value before 2026-12-16)")
+    ap.add_argument("--no-inproc", action="store_true", help="skip the in-process callback cost")
     ap.add_argument("--json", type=Path, default=None)
     args = ap.parse_args(argv)
     modes = [m for m in args.modes.split(",") if m]
@@ -446,7 +452,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     print(describe_stalls(st), flush=True)
     reference = reference_scores(int(round(args.seconds * CONTROL_HZ)))
     out["inproc"] = []
-    for mode in modes:
+    for mode in ([] if args.no_inproc else modes):
         c = inproc_cost(mode, min(args.seconds, 20.0))
         out["inproc"].append(c)
         print(f"inproc {mode:>9}: odom + imu pair p50 {c['odom_imu_pair_ms_p50']:.3f} ms, p99 "
@@ -456,7 +462,7 @@ def main(argv: Optional[List[str]] = None) -> int:
         env = {"ROS_DOMAIN_ID": str(domain), "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
         os.environ.update(env)
         for mode in modes:
-            r = run_mode(mode, args.seconds, env, reference)
+            r = run_mode(mode, args.seconds, env, reference, args.stamp_tolerance)
             out["modes"].append(r)
             print_mode(r)
             sys.stdout.flush()
