@@ -144,6 +144,26 @@ def test_runtime_poll_path_trips_when_no_state_arrives_on_the_node_clock():
     assert rt.poll_stop(last + 5.0, 0.0)[1] is None  # published once
 
 
+def test_a_frozen_sim_says_no_state_by_wall_time_even_after_an_unjudged_last_state():
+    """The sim freezes (SIGSTOP: no state, and /clock, i.e. the node clock, stands still) just after
+    a state that no prediction covered (a late world model). /diagnostics must say that no state
+    comes, not that a prediction was missing; and it must not trip while the node clock stands
+    (a frozen sim is a frozen vehicle). Found by test_fail_safe's frozen bridge."""
+    rt = runtime()
+    for k in range(10):
+        feed(rt, k, predict=True)
+    results = [feed(rt, k, predict=False) for k in range(10, 13)]  # P_9 covers 10, 11 (age <= 2), not 12
+    assert results[-1].verdict.state is MonitorState.STALE
+    assert results[-1].verdict.reason.startswith("no prediction covers the state")
+    frozen = 12 * DT
+    wall_limit = MonitorNodeConfig().wall_state_timeout_s
+    assert rt.poll(frozen, wall_s=frozen + wall_limit).reason.startswith("no prediction covers")  # not yet
+    v, stop, _ = rt.poll_stop(frozen, wall_s=frozen + wall_limit + 0.2)
+    assert v.state is MonitorState.STALE and v.reason == f"no state for 1.2 s of wall time (limit {wall_limit:g} s)"
+    assert stop is None and not v.tripped and not rt.tripped
+    assert rt.poll_stop(frozen + STALE_TRIP_S + 0.01, wall_s=frozen + 5.0)[1] is True  # once the clock runs on
+
+
 def test_runtime_poll_path_waits_for_warm_up_and_headless_callers_never_poll_trip():
     rt = runtime()
     feed(rt, 0, predict=True)  # in the warm-up: nothing judged yet

@@ -612,6 +612,10 @@ class MonitorRuntime:
         ``/clock``, and a frozen sim is a frozen vehicle (nothing to stop; and the end of every
         lock-step flight would trip); on a vehicle the node clock is the system clock, which keeps
         running, so a dead state source trips. (Call :meth:`_stop_change` via :meth:`poll_stop`.)
+
+        The wall-time STALE replaces any other reason of an untripped verdict, a per-state STALE
+        included: when the last state before a freeze was unjudged (a late prediction), "no state
+        for ... s of wall time" is what is wrong now, not the missing prediction.
         """
         limit = self.params.decision.stale_trip_s
         if (not self.decision.tripped and self.decision.last_judged_time is not None
@@ -621,8 +625,7 @@ class MonitorRuntime:
                                now_s, self.newest_step)
         verdict = self.decision.poll(now_s)
         wall_limit = self.config.wall_state_timeout_s
-        if (wall_limit > 0 and not verdict.tripped and self._last_state_wall is not None
-                and verdict.state is not MonitorState.STALE):
+        if wall_limit > 0 and not verdict.tripped and self._last_state_wall is not None:
             age = wall_s - self._last_state_wall
             if age > wall_limit:
                 verdict = dataclasses.replace(
