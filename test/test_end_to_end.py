@@ -2,7 +2,8 @@
 world_model + monitor on the shipped model and the calibrated config/monitor.yaml (thresholds are
 not tuned here), on a sim seed the calibration did not fly. A nominal flight trips no stop; the
 paper's push (config/faults/push_paper.yaml, step 240) trips it within 0.5 s of the onset, in sim
-time.
+time, and the flight goes on: the monitor's own stop makes the bridge hold and land (touchdown on
+/sim/landed, the stop's reason on the bridge's /diagnostics).
 
 Timing is taken from stamps, never from wall time: the onset is the schedule's start (s since
 reset, the bridge's stamps); the stop's time is ``trip_time`` on the monitor's /diagnostics, the
@@ -43,6 +44,9 @@ PUSH = CONFIG / "faults" / "push_paper.yaml"
 MAX_DELAY_S = 0.5            # issue: the push trips the stop within 0.5 s of its onset
 NOMINAL_S = 10.0             # sim seconds of the nominal flight
 AFTER_ONSET_S = 1.5          # sim seconds flown after the push's onset (>> MAX_DELAY_S: a late stop shows)
+LANDING_S = 10.0             # sim seconds more for the landing after a stop (hold 1 s, ~1 m at 0.3 m/s)
+STOP_HANDLED_S = 0.2         # sim s from the monitor's trip stamp to the bridge's stop (DDS, a step or two)
+BRIDGE_DIAG = "sim_bridge: commands"
 STARTUP_S = 90.0             # torch import + model load + inference warm-up, on a loaded 2-core machine
 FLIGHT_TIMEOUT_S = 120.0     # wall limit of one lock-step flight
 CONTROL_HZ = SimConfig().control_hz
@@ -71,6 +75,8 @@ class Watcher:
         self.stops: List[bool] = []
         self.scores: List[float] = []
         self.diag: Dict[str, str] = {}
+        self.bridge: Dict[str, str] = {}
+        self.landed_at: Optional[float] = None  # newest state stamp seen when /sim/landed said true
         n = self.node
         n.create_subscription(Odometry, rt.ODOM_TOPIC, self._on_odom, rt.STREAM_QOS)
         n.create_subscription(Bool, rt.EMERGENCY_STOP_TOPIC, lambda m: self.stops.append(m.data),
@@ -79,6 +85,11 @@ class Watcher:
         self.score_sub = n.create_subscription(Float32, rt.ANOMALY_SCORE_TOPIC,
                                                lambda m: self.scores.append(m.data), rt.STREAM_BACKLOG_QOS)
         n.create_subscription(DiagnosticArray, rt.DIAGNOSTICS_TOPIC, self._on_diag, rt.DIAGNOSTICS_QOS)
+        n.create_subscription(Bool, rt.LANDED_TOPIC, self._on_landed, rt.LATCHED_QOS)
+
+    def _on_landed(self, msg: Bool) -> None:
+        if msg.data and self.landed_at is None:
+            self.landed_at = self.last_stamp_s
 
     def _on_odom(self, msg: Odometry) -> None:
         self.last_stamp_s = max(self.last_stamp_s, rc.stamp_to_seconds(msg.header.stamp))
@@ -87,6 +98,8 @@ class Watcher:
         for status in msg.status:
             if status.name.endswith(mn.DIAG_NAME_SUFFIX):
                 self.diag = {kv.key: kv.value for kv in status.values}
+            elif status.name == BRIDGE_DIAG:
+                self.bridge = {**{kv.key: kv.value for kv in status.values}, "message": status.message}
 
     def spin_until(self, condition, timeout_s: float, what: str, procs: List[NodeProcess]) -> None:
         spin_until(self.executor, condition, timeout_s, what, procs)
@@ -106,8 +119,11 @@ def watcher(rclpy_context):
 LOCK_STEP_TIMEOUT_S = 3.0
 
 
-def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_when_tripped: bool) -> str:
+def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_when_tripped: bool,
+        until_landed: bool = False) -> str:
     """Start monitor, world_model, policy, then the bridge; fly ``seconds`` of sim time (lock-step).
+    ``stop_when_tripped``: end the flight at the monitor's trip; ``until_landed``: fly on after it,
+    until the bridge's landing touched down and it stopped stepping (up to LANDING_S more).
     Returns the nodes' fallback warnings (a late command or prediction changes what is predicted)."""
     sim_time = {"use_sim_time": True}
     model = {"model_path": str(MODEL)}
@@ -124,8 +140,11 @@ def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_
         # /anomaly_score is VOLATILE: scores sent before discovery matched this reader are not replayed.
         watcher.spin_until(lambda: watcher.score_sub.get_publisher_count() > 0, STARTUP_S,
                            "the monitor's /anomaly_score publisher", procs)
+        steps = int(round((seconds + (LANDING_S if until_landed else 0.0)) * CONTROL_HZ))
         bridge = {"fault_schedule_file": str(faults) if faults else "", "lock_step": True, "seed": held_out_seed(),
-                  "sync_prediction_topic": rt.PREDICTION_TOPIC, "max_steps": int(round(seconds * CONTROL_HZ)),
+                  "sync_prediction_topic": rt.PREDICTION_TOPIC, "max_steps": steps,
+                  "real_time_factor": 4.0,  # the landing after a stop steps on a timer: 4x real time
+                  "diagnostics_period_s": 0.2,
                   # Lock-step waits this long (wall) for a command or prediction before a fallback; on a
                   # loaded 2-core machine a node can stall for over the default 0.5 s, and a hover
                   # fallback changes the flight. The test is about the monitor, not the fallback.
@@ -136,6 +155,8 @@ def fly(ros_env, watcher: Watcher, seconds: float, faults: Optional[Path], stop_
 
         def done() -> bool:
             if stop_when_tripped and watcher.diag.get("tripped") == "true":
+                return True
+            if until_landed and watcher.landed_at is not None and watcher.bridge.get("finished") == "true":
                 return True
             last = watcher.diag.get("last_state_step")
             return watcher.last_stamp_s >= end - 1e-6 and last == str(bridge["max_steps"])
@@ -165,9 +186,9 @@ def test_nominal_flight_trips_no_stop(ros_env, watcher):
     assert len(watcher.scores) == judged and all(math.isfinite(s) for s in watcher.scores)
 
 
-def test_paper_push_trips_the_stop_within_half_a_second(ros_env, watcher):
+def test_paper_push_trips_the_stop_within_half_a_second_and_the_stop_lands_the_vehicle(ros_env, watcher):
     onset = min(f.start for f in FaultSchedule.from_yaml(str(PUSH)).faults)
-    fly(ros_env, watcher, onset + AFTER_ONSET_S, PUSH, stop_when_tripped=True)
+    fly(ros_env, watcher, onset + AFTER_ONSET_S, PUSH, stop_when_tripped=False, until_landed=True)
     d = watcher.diag
     assert d["calibrated"] == "true", "config/monitor.yaml must be calibrated (run `calibrate`)"
     assert d["tripped"] == "true", (
@@ -178,4 +199,18 @@ def test_paper_push_trips_the_stop_within_half_a_second(ros_env, watcher):
     print(f"push at {onset:.3f} s, stop at {trip_time:.3f} s (step {d['trip_step']}): delay {delay:.3f} s; "
           f"{d['trip_reason']}")
     assert delay <= MAX_DELAY_S, f"stop {delay:.3f} s after the onset (limit {MAX_DELAY_S} s)"
+    assert d["trip_reason"].startswith("smoothed early score"), d["trip_reason"]  # the score, not a stale trip
     assert True in watcher.stops
+
+    # The monitor's own stop lands the vehicle: the bridge takes it, holds, descends and touches down.
+    b = watcher.bridge
+    assert watcher.landed_at is not None and b.get("landed") == "true", f"no touchdown: {b}"
+    assert b["emergency_stop"] == "true" and b["stop_reason"] == "emergency_stop received", b
+    assert b["message"] == "emergency stop: emergency_stop received" and b["landing_phase"] == "landed", b
+    stop_time = float(b["stop_time"])
+    print(f"bridge stop at {stop_time:.3f} s (+{stop_time - trip_time:.3f} s after the trip stamp), "
+          f"touchdown by {watcher.landed_at:.3f} s, collisions {b['collisions']}")
+    # trip stamp (ns-rounded) and step time may differ in the last digits at the same step
+    assert trip_time - 0.5 / CONTROL_HZ <= stop_time <= trip_time + STOP_HANDLED_S
+    assert stop_time < watcher.landed_at <= stop_time + LANDING_S
+    assert b["collisions"] == "0", "touchdown counted as a crash"
