@@ -1,0 +1,50 @@
+"""`make demo`'s module as a user runs it: ``python -m wm_monitor.tools.demo`` (default arguments: the
+paper's push on the shipped model, lock-step) as a subprocess, its output folder in a temporary
+directory (``--out``). It must exit 0, print the fault, the monitor's stop and the landing, and
+leave the MCAP bag and the figure. The flight's timing is checked by test_end_to_end.py; here, that
+the command a user types works from start to end.
+"""
+from __future__ import annotations
+
+import os
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+MODEL = REPO / "models" / "square_default.pt"
+DEMO_TIMEOUT_S = 600.0       # wall: node start-up (torch) + ~13 s of lock-step flight + landing + figure
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+pytestmark = pytest.mark.skipif(not MODEL.is_file(), reason=f"no trained model at {MODEL}")
+
+
+def test_make_demo_module_flies_stops_lands_and_writes_the_bag_and_figure(built_workspace, ros_domain_id, tmp_path):
+    env = {**os.environ, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
+    env.pop("ROS_DOMAIN_ID", None)  # --domain-id says which (reserved for this test)
+    result = subprocess.run(
+        [sys.executable, "-m", "wm_monitor.tools.demo", "--out", str(tmp_path), "--domain-id", str(ros_domain_id)],
+        cwd=REPO, env=env, capture_output=True, text=True, timeout=DEMO_TIMEOUT_S)
+    out = result.stdout
+    print(out)
+    assert result.returncode == 0, f"demo exited {result.returncode}\n{out[-3000:]}\n{result.stderr[-3000:]}"
+    # the timeline, as it happens
+    assert re.search(r"\[\s*8\.000 s\] fault push_paper began \(step 240\)", out), out
+    assert re.search(r"\] EMERGENCY STOP received from the monitor", out), out
+    assert re.search(r"\] landed$", out, re.MULTILINE), out
+    # the summary
+    assert re.search(r"^fault:  push_paper began at t = 8\.000 s", out, re.MULTILINE), out
+    assert re.search(r"^stop:   fired at t = [0-9.]+ s \(step \d+\), \+[0-9.]+ s after the fault began "
+                     r"\[smoothed early score", out, re.MULTILINE), out
+    assert re.search(r"^landed: yes, at t = [0-9.]+ s", out, re.MULTILINE), out
+    # what it leaves behind: runs/demo/<time>/ by default, here under --out
+    bag = Path(re.search(r"^bag:\s+(\S+)", out, re.MULTILINE).group(1))
+    assert bag.parent.parent == tmp_path and bag.name == "flight.mcap", bag
+    assert bag.stat().st_size > 0 and bag.read_bytes()[:len(MCAP_MAGIC)] == MCAP_MAGIC
+    figure = bag.with_name("flight.png")
+    assert figure.is_file() and figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    for node in ("record", "monitor", "world_model", "policy", "sim_bridge"):
+        assert (bag.parent / f"{node}.log").is_file(), node
