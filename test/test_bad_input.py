@@ -360,7 +360,8 @@ def corrupted(draw, size: int, unit_quaternions: Tuple[slice, ...] = ()) -> np.n
     for q in unit_quaternions:
         norm = np.linalg.norm(v[q])
         v[q] = v[q] / norm if norm > 1e-6 else np.array([0.0, 0.0, 0.0, 1.0])
-    for index, value in draw(st.lists(st.tuples(st.integers(0, size - 1), FLOATS), max_size=2)):
+    for index, value in draw(st.lists(st.tuples(st.integers(0, size - 1), st.one_of(NON_FINITE, FLOATS)),
+                                      max_size=2)):
         v[index] = value
     return v
 
@@ -429,8 +430,13 @@ def test_command_is_finite_or_refused(v, unused_zero):
 
 
 @SETTINGS
-@given(v=corrupted(23, (slice(3, 7), slice(13, 17))))
-def test_readings_give_a_finite_state_or_a_value_error(v):
+@given(v=corrupted(23, (slice(3, 7), slice(13, 17))), forced=st.one_of(st.none(), st.tuples(
+    st.integers(0, 22), NON_FINITE), st.tuples(st.integers(3, 6), st.floats(0.0, 10.0))))
+def test_readings_give_a_finite_state_or_a_value_error(v, forced):
+    """``forced``: nothing, a non-finite value anywhere, or an odometry quaternion entry set to
+    anything in [0, 10] (mostly not unit any more)."""
+    if forced is not None:
+        v[forced[0]] = forced[1]
     odom = OdometryReading(position=v[0:3], orientation=v[3:7], body_velocity=v[7:10], angular_velocity=v[10:13])
     imu = ImuReading(orientation=v[13:17], angular_velocity=v[17:20], specific_force=v[20:23])
     try:

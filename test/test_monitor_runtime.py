@@ -193,3 +193,49 @@ def test_a_calibration_at_another_rate_is_refused(bad):
     with pytest.raises(ValueError, match="calibration.control_hz"):
         MonitorRuntime(params, MonitorNodeConfig(**bad))
     assert math.isclose(params.calibration.control_hz, CFG.control_hz)
+
+
+def test_a_state_that_overtook_the_prediction_before_it_waits_for_it():
+    """Live, state s and P_{s-1} come from two processes: s may arrive first. It waits (briefly) and
+    is judged once P_{s-1} is in, with it; if the next state or the wait's end comes first, it is
+    judged without it (counted)."""
+    rt = runtime(**{"score.max_prediction_age": 1, "score.min_predictions": 1})
+    for k in range(WARMUP + 2):  # in order: state k, then P_k
+        assert rt.add_state(stamp(k), *readings(k), 0.0).step == k
+        rt.add_prediction(stamp(k), exact_prediction(k), None)
+    s = WARMUP + 2
+    rt.add_state(stamp(s), *readings(s), 0.0)
+    rt.add_prediction(stamp(s), exact_prediction(s), None)
+    # State s+2 overtakes P_{s+1}... first s+1 overtakes nothing (P_s is in): judged at once.
+    assert rt.add_state(stamp(s + 1), *readings(s + 1), 0.0).score == pytest.approx(0.0, abs=1e-6)
+    waited = rt.add_state(stamp(s + 2), *readings(s + 2), 1.0)  # P_{s+1} not in yet: it waits
+    assert waited.step is None and waited.score is None and rt.take_released() == []
+    rt.add_prediction(stamp(s + 1), exact_prediction(s + 1), None)
+    (judged,) = rt.take_released()
+    assert judged.step == s + 2 and judged.update.n_predictions == 1 and judged.score == pytest.approx(0.0, abs=1e-6)
+    assert rt.counters.deferred_states == 1 and rt.counters.deferred_unmet == 0
+    # P_{s+2} never comes; state s+3 waits, then s+4 arrives: s+3 is judged (without: STALE) first.
+    rt.add_state(stamp(s + 3), *readings(s + 3), 2.0)
+    assert rt.take_released() == []
+    rt.add_prediction(stamp(s + 3), exact_prediction(s + 3), None)  # (s+3's own prediction)
+    (unmet,) = rt.take_released() or (None,)
+    assert unmet is None, "P_{s+3} is not the prediction s+3 waits for"
+    nxt = rt.add_state(stamp(s + 4), *readings(s + 4), 2.01)
+    (unmet,) = rt.take_released()
+    assert unmet.step == s + 3 and unmet.score is None and unmet.verdict.state.name == "STALE"
+    assert nxt.step == s + 4 and nxt.score == pytest.approx(0.0, abs=1e-6), "P_{s+3} covers s+4"
+    assert rt.counters.deferred_unmet == 1
+    # The wait runs out at a poll: judged without it.
+    rt.add_state(stamp(s + 6), *readings(s + 6), 3.0)  # P_{s+5} missing... s+5 lost too: no wait
+    assert rt.take_released() == [] and rt.counters.deferred_states == 2
+    rt.add_prediction(stamp(s + 6), exact_prediction(s + 6), None)
+    rt.add_state(stamp(s + 8), *readings(s + 8), 4.0)
+    assert rt.counters.deferred_states == 2, "P_{s+6} is in and s+7 missing: nothing to wait for"
+    rt.add_prediction(stamp(s + 8), exact_prediction(s + 8), None)
+    assert rt.add_state(stamp(s + 9), *readings(s + 9), 5.0).step == s + 9
+    assert rt.add_state(stamp(s + 10), *readings(s + 10), 6.0).step is None, "P_{s+9} not in: waits"
+    rt.poll_stop(6.0, 6.0 + 0.5 * CFG.prediction_wait_s)
+    assert rt.take_released() == [], "still within prediction_wait_s"
+    rt.poll_stop(6.0, 6.0 + 1.5 * CFG.prediction_wait_s)
+    (late,) = rt.take_released()
+    assert late.step == s + 10 and late.score is None and rt.counters.deferred_unmet == 2

@@ -109,7 +109,9 @@ class MonitorDetector:
             raise ValueError(f"monitored names {tuple(names)} are not whole groups in layout order")
         self._params = MonitorParams(tracker=tracker_config, decision=RECORD_ONLY, monitored_groups=groups,
                                      normaliser=normaliser)
-        self._config = MonitorNodeConfig(control_hz=float(control_hz), gravity=float(gravity))
+        # prediction_wait_s 0: here P_{s-1} is added before state s, nothing is in flight, so a
+        # missing prediction will never come (the node waits only for the transport).
+        self._config = MonitorNodeConfig(control_hz=float(control_hz), gravity=float(gravity), prediction_wait_s=0.0)
         # columns of the monitored names in the world model's prediction (the decoder maps by name too)
         self._columns = np.array([list(agent_names).index(n) for n in names], dtype=np.int64)
         self.reset()

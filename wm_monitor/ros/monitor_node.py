@@ -97,10 +97,15 @@ class MonitorNode(Node):
     def _on_half(self, add: Any) -> None:
         started = time.perf_counter()  # profiling only (diagnostics), never a stamp
         result = add(self._wall_s())
+        self._publish_released()  # a state deferred before this one is judged first
         if result is not None:
             self._publish_state(result)
             self._busy_s += time.perf_counter() - started
             self._busy_max_s = max(self._busy_max_s, time.perf_counter() - started)
+
+    def _publish_released(self) -> None:
+        for result in self.runtime.take_released():
+            self._publish_state(result)
 
     def _publish_state(self, result: StateResult) -> None:
         # Latency matters here: the stop first, then the score, bookkeeping afterwards.
@@ -125,6 +130,7 @@ class MonitorNode(Node):
             self._log(self.runtime.reject_prediction(stamp_ns, exc))
             return
         self._log(self.runtime.add_prediction(stamp_ns, obs_pred, reward_pred))
+        self._publish_released()  # the state that waited for this prediction
 
     def _on_task_state(self, msg: JointState) -> None:
         stamp_ns = rc.stamp_to_nanoseconds(msg.header.stamp)
@@ -163,6 +169,7 @@ class MonitorNode(Node):
 
     def _polled(self) -> Verdict:
         verdict, stop, events = self.runtime.poll_stop(self._now_s(), self._wall_s())
+        self._publish_released()  # a deferred state whose wait ran out
         if stop is not None:  # the poll path tripped (no state at all)
             self._stop_pub.publish(Bool(data=stop))
         self._log(events)

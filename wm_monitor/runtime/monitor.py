@@ -105,6 +105,10 @@ class MonitorNodeConfig:
     max_stamp_jump_s, stamp_confirm_states: a state stamp further than this from the newest one is
         a jump, believed only once that many consecutive states continue it
         (``runtime.stamps.StampOrder``); until then dropped and counted.
+    prediction_wait_s: wall seconds a state s may wait for the prediction of base s-1 when the world
+        model is one step behind (it sent s-2): the two come from different processes, so state s
+        can overtake P_{s-1} on the way, and judged without it (k = 1: not at all) it would be
+        STALE for no reason. The next state, or P_{s-1}, ends the wait at once; 0: never wait.
     """
 
     control_hz: float = 30.0
@@ -119,6 +123,7 @@ class MonitorNodeConfig:
     latch_file: str = ""
     max_stamp_jump_s: float = DEFAULT_MAX_STAMP_JUMP_S
     stamp_confirm_states: int = DEFAULT_STAMP_CONFIRM_STATES
+    prediction_wait_s: float = 0.03
 
     def __post_init__(self) -> None:
         if not isinstance(self.latch_file, str):
@@ -129,6 +134,10 @@ class MonitorNodeConfig:
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
             object.__setattr__(self, name, float(v))
+        v = self.prediction_wait_s
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+            raise ValueError(f"prediction_wait_s must be a finite number >= 0, got {v!r}")
+        object.__setattr__(self, "prediction_wait_s", float(v))
         v = self.wall_state_timeout_s
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
             raise ValueError(f"wall_state_timeout_s must be a finite number, got {v!r}")
@@ -159,6 +168,7 @@ NODE_DESCRIPTIONS: Dict[str, str] = {  # ROS parameter descriptions of the field
     "empty: off (a deployment should set it)",
     "max_stamp_jump_s": "a state stamp further than this (s) from the newest is a jump, to be confirmed",
     "stamp_confirm_states": "consecutive states that must continue a stamp jump before it is believed",
+    "prediction_wait_s": "wall s a state waits for the prediction of the step before when it overtook it; 0: off",
 }
 
 
@@ -184,6 +194,8 @@ class MonitorCounters:
     suspect_stamps: int = 0  # jumps not (yet) confirmed by the states after them: dropped
     stamp_jumps: int = 0     # confirmed forward jumps (states lost for longer than max_stamp_jump_s)
     implausible_stamps: int = 0  # predictions / task states stamped far from the state stream: dropped
+    deferred_states: int = 0  # states that waited for the prediction of the step before (prediction_wait_s)
+    deferred_unmet: int = 0   # ... and were judged without it (the wait ran out or the next state came)
     unpaired_dropped: int = 0
     predictions: int = 0
     rejected_predictions: int = 0
@@ -250,6 +262,17 @@ class StateResult:
 
 
 @dataclass
+class _Deferred:
+    """A state waiting for the prediction of the step before it (``prediction_wait_s``)."""
+
+    stamp_ns: int
+    step: int
+    obs: np.ndarray
+    wall_s: float
+    events: List[LogEvent]
+
+
+@dataclass
 class _RowParts:
     """A row of ``/monitor/errors`` being filled as its parts become known."""
 
@@ -302,6 +325,8 @@ class MonitorRuntime:
         self._last_state_wall: Optional[float] = None
         self._last_state_clock: Optional[float] = None  # node clock when the last valid state arrived
         self._invalid_ns: Optional[int] = None  # stale-clock time of the invalid states since the last valid one
+        self._deferred: Optional[_Deferred] = None
+        self._released: List[StateResult] = []  # judged outside add_state (deferred): take_released()
         self._clock_warned = False
         self.startup_events: Tuple[LogEvent, ...] = self._restore_latch()
 
@@ -395,6 +420,7 @@ class MonitorRuntime:
                 f"state stamp {stamp_ns / 1e9:.6f} s jumps from the newest ({self._newest_stamp_s()}) by more "
                 f"than {self.config.max_stamp_jump_s:g} s; dropped until {self.config.stamp_confirm_states} "
                 f"consecutive states confirm it (#{self.counters.suspect_stamps})")),))
+        self._judge_deferred()  # a later state ends the wait: the deferred one is judged first
         events: List[LogEvent] = []
         if order in StampOrder.ACCEPTED:  # only new states keep the stale clocks at bay (not re-sends)
             self._last_state_wall = wall_s
@@ -410,6 +436,32 @@ class MonitorRuntime:
         elif step > self.newest_step + 1:
             events.append(LogEvent("warning", "missed_states",
                                    f"states {self.newest_step + 1} .. {step - 1} never arrived (now step {step})"))
+        if order == StampOrder.NEW and self._should_wait(step):
+            self._deferred = _Deferred(stamp_ns, step, obs, wall_s, events)
+            self.counters.deferred_states += 1
+            return StateResult(None, stamp_ns)
+        return self._judge(stamp_ns, step, obs, events)
+
+    def _should_wait(self, step: int) -> bool:
+        """State ``step`` overtook the prediction of ``step - 1`` (the world model sent ``step - 2``
+        and nothing since): wait for it, briefly."""
+        return (self.config.prediction_wait_s > 0 and self.last_prediction_step == step - 2
+                and self.newest_step == step - 1)
+
+    def _judge_deferred(self, met: bool = False) -> None:
+        deferred, self._deferred = self._deferred, None
+        if deferred is not None:
+            self.counters.deferred_unmet += not met
+            self._released.append(self._judge(deferred.stamp_ns, deferred.step, deferred.obs, deferred.events))
+
+    def take_released(self) -> List[StateResult]:
+        """States judged since the last call outside :meth:`add_state`'s own result (a deferred
+        state, judged when its prediction came, the next state came, or the wait ran out at a
+        poll): the node publishes them as it publishes add_state's result, in order."""
+        released, self._released = self._released, []
+        return released
+
+    def _judge(self, stamp_ns: int, step: int, obs: np.ndarray, events: List[LogEvent]) -> StateResult:
         upd = self.tracker.add_observation(step, obs)
         self._release(self.tracker, self._held)
         if not upd.accepted:
@@ -485,6 +537,8 @@ class MonitorRuntime:
         if reward_pred is not None:
             events += self._add_prediction(self.reward_tracker, self._held_rewards, step,
                                            np.asarray(reward_pred, np.float64)[:, None])
+        if self._deferred is not None and step == self._deferred.step - 1:
+            self._judge_deferred(met=True)  # the node publishes it: take_released()
         return tuple(events)
 
     def reject_prediction(self, stamp_ns: int, reason: Any) -> Tuple[LogEvent, ...]:
@@ -668,6 +722,8 @@ class MonitorRuntime:
     def poll_stop(self, now_s: float, wall_s: float) -> Tuple[Verdict, Optional[bool], Tuple[LogEvent, ...]]:
         """:meth:`poll`, plus the stop to publish (True when the poll path tripped it now) and the
         events to log."""
+        if self._deferred is not None and wall_s - self._deferred.wall_s > self.config.prediction_wait_s:
+            self._judge_deferred()  # the wait ran out: judged without it (take_released())
         verdict = self.poll(now_s, wall_s)
         stop = self._stop_change(verdict)
         if not stop:

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import math
 import struct
 import sys
@@ -338,7 +339,9 @@ def replay_offline(bag: RecordedBag, config: ReplayConfig, predictions_from_bag:
     if missing:
         how = "--predictions-from-bag scores them" if predictions_from_bag else "the world model's filter needs them"
         raise ReplayError(f"bag {bag.path!r} has no {', '.join(missing)} ({how}); topics in it: {sorted(bag.topics)}")
-    monitor = MonitorRuntime(config.monitor_params, config.monitor_config)
+    # Fed in stamp order, nothing in flight: a prediction missing from the bag never comes, so no
+    # state waits for it (prediction_wait_s 0; the live node waits only for the transport).
+    monitor = MonitorRuntime(config.monitor_params, dataclasses.replace(config.monitor_config, prediction_wait_s=0.0))
     mcfg = config.monitor_config
     decoder = PredictionDecoder(monitor.names, monitor.horizon, mcfg.period_ns, mcfg.stamp_tolerance)
     world = None if predictions_from_bag else _world_model(config, agent)
