@@ -43,6 +43,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 from machine_jitter import describe_stalls, stalls  # noqa: E402
+from wm_monitor.tools import launching  # noqa: E402
 
 TARGET_P99_MS = 15.0
 CONTROL_HZ = 30.0
@@ -362,7 +363,16 @@ def main() -> int:
     os.sched_setaffinity(0, {cpu})  # children (the nodes) inherit it: one core for everything
     if args.nice:
         os.nice(args.nice)  # inherited too
-    domain = os.environ.get("ROS_DOMAIN_ID") or str(100 + os.getpid() % 50)
+    explicit = os.environ.get("ROS_DOMAIN_ID")
+    if explicit:
+        return _run(args, cpu, explicit)
+    # Hold a domain no test, demo or soak on this machine holds (an unreserved one cross-talked
+    # with a soak flight once: its nodes judged the other flight's states).
+    with launching.reserve_domain_id(os.getpid()) as domain:
+        return _run(args, cpu, str(domain))
+
+
+def _run(args: argparse.Namespace, cpu: int, domain: str) -> int:
     env = {"ROS_DOMAIN_ID": domain, "ROS_AUTOMATIC_DISCOVERY_RANGE": "LOCALHOST"}
     os.environ.update(env)
     load = ", ".join(f"{v:.2f}" for v in os.getloadavg())
