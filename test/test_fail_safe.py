@@ -343,7 +343,9 @@ def test_frozen_bridge_says_stale_by_wall_time_trips_once_the_clock_runs_and_lan
         print(f"bridge resumed: stop at {stop_time:.3f} s (+{stop_time - frozen_at:.3f} s of its sim time after "
               f"the freeze): {b['stop_reason']}")
         assert b["mode"] == REAL_TIME
-        by_command_loss = COMMAND_LOSS_LAND_S + SLACK_STEPS / CONTROL_HZ
+        # The policy's own copy of the stop may also come only with that repair: it may command a
+        # few steps after the resume (seen: 7 under load), so the fallback count starts later.
+        by_command_loss = COMMAND_LOSS_LAND_S + STOP_WITHIN_S
         if b["stop_reason"] == "emergency_stop received":
             assert frozen_at <= stop_time <= frozen_at + STOP_WITHIN_S
         else:
