@@ -27,7 +27,7 @@ This script is an independent listener (one more process on the same cores) and 
     make build && source activate.bash
     python benchmarks/soak_flight.py --sim-seconds 60 --json runs/soak_60s.json     # try it first
     nohup python benchmarks/soak_flight.py --after-stop reset --json runs/soak.json > runs/soak.log 2>&1 &
-    python benchmarks/soak_report.py runs/soak.json          # the docs' tables from the JSON
+    python benchmarks/robustness_report.py --soak runs/soak.json   # the docs' tables from the JSON
 """
 from __future__ import annotations
 

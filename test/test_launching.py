@@ -1,5 +1,11 @@
 """launching: executables found as `ros2 run` finds them; node processes started and stopped."""
+import os
+import shutil
+import signal
+import subprocess
 import sys
+import textwrap
+import time
 from pathlib import Path
 
 import pytest
@@ -102,3 +108,37 @@ def test_shipped_params_file_matches_the_declared_defaults(built_workspace):
     assert sorted(shipped) == sorted(expected)
     for name, value in expected.items():
         assert shipped[name] == (pytest.approx(value) if isinstance(value, (float, list)) else value), name
+
+
+def test_nodes_die_with_a_launcher_that_is_killed_outright(tmp_path):
+    """A launcher SIGKILLed (no atexit) must not leave its nodes running on a domain it no longer
+    holds: they get SIGTERM from the kernel (PR_SET_PDEATHSIG via setpriv)."""
+    if not shutil.which("setpriv"):
+        pytest.skip("no setpriv on this machine")
+    pid_file = tmp_path / "child.pid"
+    launcher = textwrap.dedent(f"""
+        import sys, time
+        from wm_monitor.tools.launching import NodeProcess
+        proc = NodeProcess([sys.executable, "-c", "import time; time.sleep(60)"]).start()
+        open({str(pid_file)!r}, "w").write(str(proc.pid))
+        time.sleep(60)
+    """)
+    parent = subprocess.Popen([sys.executable, "-c", launcher])
+    deadline = time.monotonic() + 30.0
+    while not (pid_file.is_file() and pid_file.read_text()) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    child = int(pid_file.read_text())
+    os.kill(parent.pid, signal.SIGKILL)
+    parent.wait(timeout=10)
+    deadline = time.monotonic() + 10.0
+    while _alive(child) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not _alive(child), "the node outlived its launcher"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().split(")")[-1].split()[0]
+    except FileNotFoundError:
+        return False
+    return state != "Z"  # a zombie has exited (its parent, init, reaps it)

@@ -15,6 +15,7 @@ import contextlib
 import fcntl
 import os
 import re
+import shutil
 import signal
 import subprocess
 import tempfile
@@ -37,6 +38,9 @@ DOMAIN_IDS = range(1, 101)
 """ROS_DOMAIN_IDs handed out by ``reserve_domain_id``: 0 is everyone's default, ids above ~230
 overflow the DDS port range."""
 DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "wm_monitor_ros_domains"
+# util-linux's setpriv sets PR_SET_PDEATHSIG and execs the node (kept across exec): SIGTERM when the
+# launching process dies. Without setpriv (not Linux) nodes still stop at the parent's normal exit.
+_DIE_WITH_PARENT = ["setpriv", "--pdeathsig", "TERM", "--"] if shutil.which("setpriv") else []
 
 
 class LaunchError(RuntimeError):
@@ -212,10 +216,12 @@ class NodeProcess:
         self._log_file = open(self.log_path, "wb")
         try:
             # Own session: a Ctrl-C in the terminal reaches the parent only, which then stops its
-            # nodes in order instead of all of them racing their own shutdown.
+            # nodes in order instead of all of them racing their own shutdown. And a death signal:
+            # a parent killed outright (SIGKILL: atexit never runs) must not leave its nodes flying
+            # on a ROS domain id it no longer holds, where the next flight would cross-talk with them.
             self._proc = subprocess.Popen(
-                self.argv, env=self.env, stdout=self._log_file, stderr=subprocess.STDOUT,
-                stdin=subprocess.DEVNULL, start_new_session=True,
+                _DIE_WITH_PARENT + list(self.argv), env=self.env, stdout=self._log_file,
+                stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
             )
         except OSError as exc:
             self._log_file.close()
