@@ -225,6 +225,7 @@ class MonitorRuntime:
         self._last_state_clock: Optional[float] = None  # node clock when the last valid state arrived
         self._invalid_ns: Optional[int] = None  # stale-clock time of the invalid states since the last valid one
         self._deferred: Optional[_Deferred] = None
+        self._trip_by_clock = False  # the stop was tripped by the poll path (trip_time: node clock)
         self._released: List[StateResult] = []  # judged outside add_state (deferred): take_released()
         self._clock_warned = False
         self.startup_events: Tuple[LogEvent, ...] = self._restore_latch()
@@ -387,8 +388,9 @@ class MonitorRuntime:
             self._stop_published = True
             self.counters.trips += 1
             d = self.params.decision
+            clock = "node clock" if self._trip_by_clock else "stamp"  # the poll path trips on the node clock
             where = (f"tripped at step {verdict.trip_step} "
-                     f"(stamp {'?' if verdict.trip_time is None else f'{verdict.trip_time:.3f}'} s)")
+                     f"({clock} {'?' if verdict.trip_time is None else f'{verdict.trip_time:.3f}'} s)")
             if self.decision.trip_reason.startswith("score"):
                 self.trip_reason = (
                     f"smoothed early score {verdict.score:.3g} above {d.error_threshold:g} for "
@@ -579,6 +581,7 @@ class MonitorRuntime:
         self.decision.reset(stale_since=now_s if judging else None)
         self.counters.resets += 1
         self._stop_published = False
+        self._trip_by_clock = False
         self.trip_reason = ""
         message = f"cleared the stop latched at step {trip_step}" if was else "was not tripped"
         if self.config.latch_file:
@@ -651,6 +654,7 @@ class MonitorRuntime:
         if (not self.decision.tripped and self.decision.last_judged_time is not None
                 and self._last_state_clock is not None and now_s - self._last_state_clock > limit):
             age = now_s - self._last_state_clock
+            self._trip_by_clock = True
             self.decision.trip(f"stale: no state for {age:.3g} s of node-clock time (limit {limit:g} s)",
                                now_s, self.newest_step)
         verdict = self.decision.poll(now_s)
