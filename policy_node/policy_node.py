@@ -24,11 +24,11 @@ from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.ros.node_main import run_node
 from wm_monitor.ros.node_params import declare_config, declare_state_frames
+from wm_monitor.ros.state_input import StateInput
 from wm_monitor.ros.wire_formats import task_state_message
 from wm_monitor.common.paths import resolve_model_path
 from wm_monitor.runtime.node_configs import PolicyNodeConfig
 from wm_monitor.runtime.policy import PolicyRuntime
-from wm_monitor.runtime.stamps import StampPairer
 from wm_monitor.runtime.task import resolve_course_config
 
 NODE_NAME = "policy"
@@ -61,8 +61,8 @@ class PolicyNode(Node):
         agent = load_agent(model)  # CheckpointError (a ValueError) names the file and the problem
         self._runtime = PolicyRuntime(agent, course)
         self._layout = agent.layout
-        self._pairer: StampPairer = StampPairer(self._cfg.pairing_depth)
-        self._frames = declare_state_frames(self)
+        self._input = StateInput(declare_state_frames(self), self._cfg.pairing_depth, self._runtime.counters,
+                                 self.get_logger(), WARN_THROTTLE_S)
         self._commands_sent = 0
 
         self._command_pub = self.create_publisher(TwistStamped, rt.COMMAND_TOPIC, rt.STREAM_QOS)
@@ -77,24 +77,14 @@ class PolicyNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def _on_odom(self, msg: Odometry) -> None:
-        if not self._wrong_frame(self._frames.odometry_problem(msg)):
-            pair = self._pairer.add_first(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
-            if pair is not None:
-                self._step(*pair)
+        pair = self._input.odometry(msg)
+        if pair is not None:
+            self._step(*pair)
 
     def _on_imu(self, msg: Imu) -> None:
-        if not self._wrong_frame(self._frames.imu_problem(msg)):
-            pair = self._pairer.add_second(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
-            if pair is not None:
-                self._step(*pair)
-
-    def _wrong_frame(self, problem: Optional[str]) -> bool:
-        if problem is None:
-            return False
-        self._runtime.counters.wrong_frames += 1
-        self.get_logger().warning(f"dropped (#{self._runtime.counters.wrong_frames}): {problem}",
-                                  throttle_duration_sec=WARN_THROTTLE_S)
-        return True
+        pair = self._input.imu(msg)
+        if pair is not None:
+            self._step(*pair)
 
     def _on_emergency_stop(self, msg: Bool) -> None:
         if msg.data:
@@ -139,7 +129,7 @@ class PolicyNode(Node):
         return (f"states {c.states}, commands {self._commands_sent}, non-finite {c.non_finite}, "
                 f"duplicates {c.duplicates}, restarts {c.restarts}, out of order {c.out_of_order}, "
                 f"suspect stamps {c.suspect_stamps}, wrong frames {c.wrong_frames}, "
-                f"unpaired {self._pairer.counters.unmatched}, stopped {self._runtime.stopped}")
+                f"unpaired {self._input.pairer.counters.unmatched}, stopped {self._runtime.stopped}")
 
     def destroy_node(self) -> None:
         self.get_logger().info(f"policy done: {self.summary()}")

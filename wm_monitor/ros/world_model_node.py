@@ -34,10 +34,10 @@ from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.ros.node_main import run_node
 from wm_monitor.ros.node_params import declare_config, declare_state_frames
+from wm_monitor.ros.state_input import StateInput
 from wm_monitor.ros.wire_formats import prediction_message
 from wm_monitor.common.paths import resolve_model_path
 from wm_monitor.runtime.node_configs import WorldModelNodeConfig
-from wm_monitor.runtime.stamps import StampPairer
 from wm_monitor.runtime.task import resolve_course_config
 from wm_monitor.runtime.world_model import Prediction, WorldModelRuntime
 
@@ -97,8 +97,8 @@ class WorldModelNode(Node):
         self._attitude = agent.layout.slice("attitude") if "attitude" in agent.layout.groups else None
         self._dt_ns = int(round(rc.NANOSECONDS_PER_SECOND / self._cfg.control_hz))
         self._runtime = WorldModelRuntime(agent, course, self._cfg.horizon, self._cfg.pairing_depth)
-        self._pairer: StampPairer = StampPairer(self._cfg.pairing_depth)
-        self._frames = declare_state_frames(self)
+        self._input = StateInput(declare_state_frames(self), self._cfg.pairing_depth, self._runtime.counters,
+                                 self.get_logger(), WARN_THROTTLE_S)
         self._busy_s = 0.0  # CPU-side time in the step callbacks (profiling only, not a stamp)
         self._busy_max_s = 0.0
 
@@ -123,24 +123,14 @@ class WorldModelNode(Node):
 
     # ------------------------------------------------------------------ inputs
     def _on_odom(self, msg: Odometry) -> None:
-        if not self._wrong_frame(self._frames.odometry_problem(msg)):
-            pair = self._pairer.add_first(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
-            if pair is not None:
-                self._on_state(*pair)
+        pair = self._input.odometry(msg)
+        if pair is not None:
+            self._on_state(*pair)
 
     def _on_imu(self, msg: Imu) -> None:
-        if not self._wrong_frame(self._frames.imu_problem(msg)):
-            pair = self._pairer.add_second(rc.stamp_to_nanoseconds(msg.header.stamp), msg)
-            if pair is not None:
-                self._on_state(*pair)
-
-    def _wrong_frame(self, problem: Optional[str]) -> bool:
-        if problem is None:
-            return False
-        self._runtime.counters.wrong_frames += 1
-        self.get_logger().warning(f"dropped (#{self._runtime.counters.wrong_frames}): {problem}",
-                                  throttle_duration_sec=WARN_THROTTLE_S)
-        return True
+        pair = self._input.imu(msg)
+        if pair is not None:
+            self._on_state(*pair)
 
     def _on_command(self, msg: TwistStamped) -> None:
         stamp = rc.stamp_to_nanoseconds(msg.header.stamp)
@@ -219,7 +209,7 @@ class WorldModelNode(Node):
     def _publish(self, prediction: Optional[Prediction]) -> None:
         if prediction is None:
             return
-        frame = self._frames.odom  # the frame of the odometry it was predicted from (checked)
+        frame = self._input.frames.odom  # the frame of the odometry it was predicted from (checked)
         stamp = rc.stamp_from_nanoseconds(prediction.stamp)
         self._prediction_pub.publish(prediction_message(prediction.obs, prediction.reward, self._names, stamp, frame, self._dt_ns))
         if self._path_pub is not None:
@@ -236,7 +226,7 @@ class WorldModelNode(Node):
             f"missing {c.commands_missing} / late {c.commands_late} / bad {c.commands_bad}, "
             f"non-finite states {c.non_finite}, duplicates {c.duplicates}, out of order {c.out_of_order}, "
             f"suspect stamps {c.suspect_stamps}, wrong frames {c.wrong_frames}, "
-            f"unpaired {self._pairer.counters.unmatched}; callbacks busy "
+            f"unpaired {self._input.pairer.counters.unmatched}; callbacks busy "
             f"{1e3 * self._busy_s / max(c.states, 1):.2f} ms per state, max {1e3 * self._busy_max_s:.2f} ms")
 
     def destroy_node(self) -> None:
