@@ -237,6 +237,7 @@ class QuadcopterSim:
         self._max_total_thrust = max_total_thrust
 
         self._phase = LandingPhase.FLYING
+        self._terminated = False
         self._landing_timer = 0.0
         self._airborne = False
         self._prev_velocity = np.zeros(3)
@@ -288,7 +289,9 @@ class QuadcopterSim:
             raise RuntimeError("QuadcopterSim.step: simulator is closed")
         array = self.validate_command(command)
         aviary = self._aviary
-        if self._phase is LandingPhase.FLYING:
+        if self._terminated:
+            aviary.set_setpoint(0, np.zeros(NUM_MOTORS))
+        elif self._phase is LandingPhase.FLYING:
             aviary.set_setpoint(0, array)
         else:
             self._update_landing_setpoint()
@@ -328,6 +331,17 @@ class QuadcopterSim:
         z_velocity_pid._integral = np.array([self._hover_thrust])
         self._phase = LandingPhase.HOLDING
         self._landing_timer = 0.0
+
+    def terminate(self) -> None:
+        """Flight termination: all motors off from now on, whatever the phase (the vehicle falls).
+        Commands are still validated and ignored; ``terminated`` says it."""
+        self._terminated = True
+        self._aviary.set_mode(int(FlightMode.MOTOR_PWM))
+        self._aviary.set_setpoint(0, np.zeros(NUM_MOTORS))
+
+    @property
+    def terminated(self) -> bool:
+        return self._terminated
 
     def _update_landing_setpoint(self) -> None:
         dt = self.config.control_period
