@@ -48,6 +48,8 @@ setup(
             "plot_flight = wm_monitor.tools.plot_flight:main",
             "record = wm_monitor.ros.record_node:main",
             "replay = wm_monitor.tools.replay:main",
+            "mavlink_bridge = wm_monitor.ros.mavlink_bridge_node:main",
+            "sim_vehicle = sim_bridge.mavlink_vehicle:main",
         ],
     },
 )

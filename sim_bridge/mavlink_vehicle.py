@@ -59,6 +59,11 @@ FULL_CIRCLE_DEG = 360.0
 IMU_FIELDS_ACC_GYRO = 0b111111
 """HIGHRES_IMU fields_updated: x/y/z acceleration and x/y/z gyro."""
 TERMINATE_THRESHOLD = 0.5
+HOLD_THRUST_PER_M = 0.1
+"""AUTO.LOITER stand-in: normalised thrust added per m below the hold altitude (zero body rates keep
+it level; PyFlyt's open-loop hover thrust alone sinks by ~0.1 m/s)."""
+HOLD_THRUST_PER_M_S = 0.05
+"""... and per m/s of climb rate taken off (damping)."""
 IDLE_WAIT_S = 0.002
 """Longest wait for input between two due events (keeps latency below a control period)."""
 DEFAULT_STREAMS = ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE")
@@ -180,6 +185,7 @@ class SimVehicle:
         self._ignore = config.command_ids("ignore_commands")
         self._fake = config.command_ids("fake_accept_commands")
         self._faults_seen: set = set()
+        self._hold_altitude = float(self.sim.state.position[2])
         self._emit_telemetry(self.sim.state)
 
     # ------------------------------------------------------------------ time
@@ -314,8 +320,10 @@ class SimVehicle:
             command = np.zeros(4)
         elif self.mode == Mode.OFFBOARD:
             command = self._setpoint
+        elif self.mode == Mode.HOLD:
+            command = self._hold_command()
         else:
-            command = self._hover  # hold (the landing ignores it)
+            command = self._hover  # the landing ignores it
         state = self.sim.step(command)
         self.counters.steps += 1
         if self.sim.landed and self.armed:
@@ -327,6 +335,13 @@ class SimVehicle:
                 self.log(f"[{state.time:7.3f} s] fault {name} began (step {state.step})")
         self._emit_telemetry(state)
         return state
+
+    def _hold_command(self) -> np.ndarray:
+        """Hold altitude (the start height) with zero body rates: a P-D on height around hover thrust."""
+        s = self.sim.state
+        thrust = self.sim.hover_thrust + HOLD_THRUST_PER_M * (self._hold_altitude - s.position[2]) \
+            - HOLD_THRUST_PER_M_S * s.linear_velocity[2]
+        return np.array([0.0, 0.0, 0.0, float(np.clip(thrust, 0.0, 1.0))])
 
     # ------------------------------------------------------------------ output
     def _heartbeat(self) -> None:

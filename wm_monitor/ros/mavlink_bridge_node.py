@@ -1,0 +1,168 @@
+"""ROS node ``mavlink_bridge``: a PX4 / ArduPilot autopilot (or ``sim_vehicle``) on the suite's
+topics, through MAVLink (glue only; the logic is ``wm_monitor.mavlink.bridge.MavlinkBridgeCore``).
+
+Publishes ``imu`` then ``odom`` (same messages, QoS and frames as ``sim_bridge``, from
+``conversions.imu_message`` / ``odometry_message``) for every control step the autopilot's telemetry
+fills, stamped on the step grid (how: ``wm_monitor.mavlink.telemetry``); ``/diagnostics`` (the link,
+STALE upstream when the autopilot is silent, and the e-stop ladder). Takes ``command`` (-> a
+SET_ATTITUDE_TARGET), ``emergency_stop`` (latched QoS: -> the ladder, latched) and
+``monitor/heartbeat`` (the arming check and watchdog). Runs on the node clock (the system clock on
+a companion computer; the monitor, policy and world model then run with ``use_sim_time: false``).
+Parameters: ``config/mavlink_bridge.yaml``, described below; the README's "A real vehicle".
+"""
+from __future__ import annotations
+
+from typing import Any, Dict, Optional
+
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from sensor_msgs.msg import Imu
+from std_msgs.msg import Bool, Header
+
+from wm_monitor.mavlink.bridge import MavlinkBridgeConfig, MavlinkBridgeCore
+from wm_monitor.mavlink.ladder import LadderConfig
+from wm_monitor.mavlink.link import LinkError
+from wm_monitor.ros import conversions as rc
+from wm_monitor.ros import topics as rt
+from wm_monitor.ros.node_main import EventLogger, run_node
+from wm_monitor.ros.node_params import declare_config, declare_parameter
+
+NODE_NAME = "mavlink_bridge"
+LADDER_PREFIX = "ladder."
+COVARIANCE_PREFIX = "covariance."
+
+DESCRIPTIONS: Dict[str, str] = {
+    "connection": "MAVLink URL: udpin:<ip>:<port>, udpout:<ip>:<port>, tcp:<host>:<port>, serial:<device>:<baud>",
+    "source_system": "our MAVLink system id",
+    "source_component": "our MAVLink component id (191 = MAV_COMP_ID_ONBOARD_COMPUTER)",
+    "target_system": "the autopilot's system id (messages of other systems are counted and ignored)",
+    "target_component": "the autopilot's component id",
+    "autopilot": "px4 or ardupilot: which modes OFFBOARD / GUIDED are",
+    "control_hz": "the control-step grid states are stamped on (the monitor's control_hz)",
+    "pose_source": "odometry (ODOMETRY) or attitude_position (ATTITUDE_QUATERNION + LOCAL_POSITION_NED)",
+    "imu_source": "highres_imu, scaled_imu or raw_imu (ArduPilot's scaled RAW_IMU)",
+    "stream_rate_hz": "rate requested (MAV_CMD_SET_MESSAGE_INTERVAL) for each telemetry message",
+    "interval_request_period_s": "a needed message not seen for this long is requested again (s)",
+    "heartbeat_period_s": "our HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) period (s)",
+    "autopilot_timeout_s": "no autopilot HEARTBEAT for this long: link lost, STALE upstream (s)",
+    "clock_resync_s": "a jump of the vehicle clock beyond this re-syncs the time offset (s)",
+    "clock_drift_ppm": "how fast the vehicle-to-local time offset may grow (ppm)",
+    "max_pending_steps": "steps kept waiting for a missing telemetry part",
+    "max_body_rate": "largest |body rate| forwarded (rad/s); larger commands are rejected",
+    "command_history": "how many recent states a command may answer",
+    "request_offboard": "ask for OFFBOARD (PX4) / GUIDED (ArduPilot) once setpoints stream; false: the operator does",
+    "offboard_after_setpoints": "setpoints sent before the mode is requested",
+    "require_monitor": "arming check (no setpoint before the monitor's heartbeat) and monitor watchdog",
+    "monitor_timeout_s": "largest monitor heartbeat lag (node-clock s) while the policy flies, then the e-stop",
+    "tlog_path": "tlog of every MAVLink message in and out; empty: none",
+    "ladder.ack_timeout_s": "e-stop ladder: wait this long for COMMAND_ACK before re-sending (s)",
+    "ladder.max_attempts": "e-stop ladder: sends of a command before it counts as unanswered",
+    "ladder.descent_timeout_s": "e-stop ladder: after LAND was accepted the vehicle must descend within (s)",
+    "ladder.descent_min_drop_m": "e-stop ladder: altitude drop that counts as descending (m)",
+    "ladder.allow_termination": "e-stop ladder: may escalate to flight termination (motors off) if LAND fails",
+    "ladder.retry_period_s": "e-stop ladder: unconfirmed stop re-sends its command this often (s)",
+    "poll_period_s": "how often the MAVLink link is read (wall s)",
+    "diagnostics_period_s": "wall s between /diagnostics messages",
+    "odom_frame_id": "world frame of the odometry pose",
+    "base_frame_id": "body frame: odometry child frame, imu",
+}
+DEFAULT_POLL_PERIOD_S = 0.002
+"""Read the link every 2 ms: a state goes out within ~2 ms of its last sample arriving."""
+DEFAULT_DIAGNOSTICS_PERIOD_S = 1.0
+
+
+class MavlinkBridgeNode(Node):
+    """Glue between ``MavlinkBridgeCore`` and ROS topics."""
+
+    def __init__(self) -> None:
+        super().__init__(NODE_NAME)
+        config = declare_config(self, MavlinkBridgeConfig, DESCRIPTIONS)
+        ladder = declare_config(self, LadderConfig, DESCRIPTIONS, LADDER_PREFIX)
+        self._covariance = declare_config(self, rc.StateCovariance, DESCRIPTIONS, COVARIANCE_PREFIX)
+        poll = self._declare("poll_period_s", DEFAULT_POLL_PERIOD_S)
+        diag = self._declare("diagnostics_period_s", DEFAULT_DIAGNOSTICS_PERIOD_S)
+        self._odom_frame = self._declare("odom_frame_id", rt.ODOM_FRAME)
+        self._base_frame = self._declare("base_frame_id", rt.BASE_FRAME)
+        for name, value in (("poll_period_s", poll), ("diagnostics_period_s", diag)):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not value > 0:
+                raise ValueError(f"parameter {name}: must be a number > 0, got {value!r}")
+        self._core = MavlinkBridgeCore(config, ladder)
+        self._log = EventLogger(self.get_logger())
+        self._odom_pub = self.create_publisher(Odometry, rt.ODOM_TOPIC, rt.STATE_QOS)
+        self._imu_pub = self.create_publisher(Imu, rt.IMU_TOPIC, rt.STATE_QOS)
+        self._diag_pub = self.create_publisher(rc.DiagnosticArray, rt.DIAGNOSTICS_TOPIC, rt.DIAGNOSTICS_QOS)
+        self.create_subscription(TwistStamped, rt.COMMAND_TOPIC, self._on_command, rt.STREAM_QOS)
+        self.create_subscription(Bool, rt.EMERGENCY_STOP_TOPIC, self._on_stop, rt.EMERGENCY_STOP_QOS)
+        self.create_subscription(Header, rt.MONITOR_HEARTBEAT_TOPIC, self._on_heartbeat, rt.HEARTBEAT_QOS)
+        self.create_timer(float(poll), self._on_poll)
+        self.create_timer(float(diag), self._publish_diagnostics)
+        self._last_level: Optional[int] = None
+        self.get_logger().info(f"MAVLink {config.connection} -> {config.autopilot} {config.target_system}/"
+                               f"{config.target_component}; states on a {config.control_hz} Hz grid from "
+                               f"{config.pose_source} + {config.imu_source}"
+                               + (f"; tlog {config.tlog_path}" if config.tlog_path else ""))
+
+    def _declare(self, name: str, default: Any) -> Any:
+        return declare_parameter(self, name, default, DESCRIPTIONS[name])
+
+    def _now_ns(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _on_poll(self) -> None:
+        now = self._now_ns()
+        states, events = self._core.poll(now)
+        events += self._core.tick(now)
+        for state in states:
+            stamp = rc.stamp_from_nanoseconds(state.stamp_ns)
+            self._imu_pub.publish(rc.imu_message(state.imu, stamp, self._covariance, self._base_frame))
+            self._odom_pub.publish(rc.odometry_message(state.odometry, stamp, self._covariance, self._odom_frame,
+                                                       self._base_frame))
+        if events:
+            self._log.log(events, now / 1e9)
+            self._publish_diagnostics()
+
+    def _on_command(self, msg: TwistStamped) -> None:
+        now = self._now_ns()
+        try:
+            command = rc.twist_to_command(msg)
+        except rc.CommandError as exc:
+            self._core.counters.commands_received += 1
+            self._core.counters.commands_rejected += 1
+            self.get_logger().warning(f"rejected command: {exc}", throttle_duration_sec=1.0)
+            return
+        outcome = self._core.command(rc.stamp_to_nanoseconds(msg.header.stamp), command, now)
+        if outcome.startswith("rejected"):
+            self.get_logger().warning(f"command {outcome}", throttle_duration_sec=1.0)
+
+    def _on_stop(self, msg: Bool) -> None:
+        if not msg.data:
+            if self._core.ladder.triggered:
+                self.get_logger().warning("emergency stop released on the topic: ignored, the stop is latched")
+            return
+        now = self._now_ns()
+        self._log.log(self._core.emergency_stop("emergency_stop received", now), now / 1e9)
+        self._publish_diagnostics()
+
+    def _on_heartbeat(self, msg: Header) -> None:
+        self._core.monitor_heartbeat(rc.stamp_to_nanoseconds(msg.stamp), self._now_ns())
+
+    def _publish_diagnostics(self) -> None:
+        now = self._now_ns()
+        stamp = rc.stamp_from_nanoseconds(now)
+        for report in self._core.diagnostics(now):
+            self._diag_pub.publish(rc.diagnostics_message(report.name, report.level, report.message,
+                                                          report.values, stamp))
+
+    def destroy_node(self) -> None:
+        self._core.close()
+        super().destroy_node()
+
+
+def main(args: Optional[list] = None) -> None:
+    """Entry point ``mavlink_bridge``."""
+    run_node(MavlinkBridgeNode, NODE_NAME, (ValueError, OSError, LinkError), args)
+
+
+if __name__ == "__main__":
+    main()
