@@ -206,7 +206,7 @@ class SimVehicle:
             kind = msg.get_type()
             if kind == "SET_ATTITUDE_TARGET":
                 self._on_setpoint(msg)
-            elif kind == "COMMAND_LONG":
+            elif kind in ("COMMAND_LONG", "COMMAND_INT"):  # the same fields for what is handled here
                 self._on_command(msg)
         if self._next_heartbeat_wall is None or wall_s >= self._next_heartbeat_wall:
             self._heartbeat()
