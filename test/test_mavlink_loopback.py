@@ -125,7 +125,7 @@ def test_telemetry_becomes_one_state_per_step_on_the_grid_with_the_sims_values(r
     assert r.vehicle.intervals["ODOMETRY"] == pytest.approx(1 / 60, rel=1e-3)  # asked by SET_MESSAGE_INTERVAL
 
 
-def test_attitude_position_and_scaled_imu_sources_also_make_states(rig):
+def test_attitude_plus_local_position_source_also_makes_states(rig):
     r = rig(bridge={"pose_source": "attitude_position", "imu_source": "highres_imu"})
     r.run(40)
     assert len(r.states) >= 25
