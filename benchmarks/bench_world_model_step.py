@@ -2,6 +2,13 @@
 ``world_model`` node runs it (target: p99 <= 5 ms).
 
     python benchmarks/bench_world_model_step.py [--model models/square_default.pt] [--steps 1000]
+        [--backend numpy|jit_fp32|jit_int16|jit_int8] [--json runs/wm_step.json]
+
+Per part it prints wall p50/p99 (time.perf_counter) and the thread's CPU time p50/p99
+(time.thread_time_ns: what a loaded, shared machine does not inflate by preemption), then the
+policy node's step (filter update + actor, ``PolicyRuntime``) on the same states, a fixed
+reference workload (400 256x256 float32 GEMVs, numpy) timed in the same run with the step's ratio
+to it (compare machines by ratios), and the stall probe.
 
 Times ``WorldModelRuntime`` (wm_monitor/runtime/) on recorded flight messages, i.e. exactly
 the node's per-state work without DDS:
@@ -28,6 +35,7 @@ same cost).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -47,6 +55,7 @@ from wm_monitor.agent import Agent, load_agent, preset  # noqa: E402
 from wm_monitor.task.flight_env import FlightEnv  # noqa: E402
 from wm_monitor.common.paths import default_model_path  # noqa: E402
 from wm_monitor.runtime.node_configs import WorldModelNodeConfig  # noqa: E402
+from wm_monitor.runtime.policy import PolicyRuntime  # noqa: E402
 from wm_monitor.runtime.world_model import WorldModelRuntime  # noqa: E402
 from wm_monitor.task.observation import ActionScaling, default_layout  # noqa: E402
 from wm_monitor.task.scripted_controller import ControllerParams, make_controller  # noqa: E402
@@ -90,6 +99,8 @@ def main() -> int:
     parser.add_argument("--n", type=int, default=WorldModelNodeConfig.horizon)
     parser.add_argument("--core", type=int, default=None, help="CPU core to pin to (default: the last allowed)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--backend", default="", help="inference backend (default: load_agent's default)")
+    parser.add_argument("--json", default=None, help="write the figures to this file")
     parser.add_argument("--stall-probe-s", type=float, default=10.0,
                         help="seconds of clock spinning at the end, to measure the machine's own stalls")
     args = parser.parse_args()
@@ -99,11 +110,11 @@ def main() -> int:
         os.sched_setaffinity(0, {core})
     torch.set_num_threads(1)
     if Path(args.model).is_file():
-        agent = load_agent(args.model)
+        agent = load_agent(args.model, backend=args.backend or None)
         source = args.model
     else:
         torch.manual_seed(args.seed)
-        agent = Agent(preset(args.preset), default_layout(), ActionScaling())
+        agent = Agent(preset(args.preset), default_layout(), ActionScaling(), backend=args.backend or "numpy")
         agent.warm_up(args.n)
         source = f"untrained '{args.preset}' preset ({args.model} not found)"
     messages, commands = record_flight(args.steps + args.warmup, args.seed)
@@ -114,6 +125,10 @@ def main() -> int:
     dt_ns = int(round(rc.NANOSECONDS_PER_SECOND / WorldModelNodeConfig.control_hz))
 
     parts: Dict[str, List[float]] = {"observe": [], "predict": [], "messages": [], "step": [], "total": []}
+    cpu: Dict[str, List[float]] = {"observe": [], "predict": [], "step": [], "policy_step": []}
+    policy = PolicyRuntime(agent)
+    policy_wall: List[float] = []
+    thread_ns = time.thread_time_ns
     for i, ((odom, imu), command) in enumerate(zip(messages, commands)):
         stamp = rc.stamp_to_nanoseconds(odom.header.stamp)
         p, o = odom.pose.pose.position, odom.pose.pose.orientation
@@ -121,36 +136,96 @@ def main() -> int:
         def observe(last_action, course, odom=odom, imu=imu):
             return rc.observation_from_messages(layout, odom, imu, last_action, course, gravity)
 
+        c0 = thread_ns()
         t0 = time.perf_counter()
         skipped, _ = runtime.observe(stamp, np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]), observe)
         t1 = time.perf_counter()
+        c1 = thread_ns()
         runtime.add_command(stamp, command)
         prediction = runtime.predict()
         t2 = time.perf_counter()
+        c2 = thread_ns()
         prediction_message(prediction.obs, prediction.reward, names, odom.header.stamp, rt.ODOM_FRAME, dt_ns)
         path_message(prediction, pos_slice, att_slice, stamp, rt.ODOM_FRAME, dt_ns)
         t3 = time.perf_counter()
         if skipped is not None or prediction is None:
             raise RuntimeError(f"step {i} was not predicted: {skipped}")
+        c3 = thread_ns()
+        t4 = time.perf_counter()
+        pstep = policy.step(stamp, np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]), observe)
+        t5 = time.perf_counter()
+        c4 = thread_ns()
+        if pstep.action is None:
+            raise RuntimeError(f"policy step {i}: {pstep.skipped}")
         if i >= args.warmup:
+            policy_wall.append(t5 - t4)
+            for name, value in (("observe", c1 - c0), ("predict", c2 - c1), ("step", c2 - c0),
+                                ("policy_step", c4 - c3)):
+                cpu[name].append(value * 1e-9)
             for name, value in (("observe", t1 - t0), ("predict", t2 - t1), ("messages", t3 - t2),
                                 ("step", t2 - t0), ("total", t3 - t0)):
                 parts[name].append(value)
 
     core_text = f"core {sorted(os.sched_getaffinity(0))}" if hasattr(os, "sched_getaffinity") else "1 core"
-    print(f"world-model node step, {source}, {core_text}, 1 torch thread, n={args.n}, {args.steps} steps")
+    print(f"world-model node step, {source}, backend {agent.backend}, {core_text}, 1 torch thread, "
+          f"n={args.n}, {args.steps} steps")
+    result: Dict[str, object] = {"model": source, "backend": agent.backend, "steps": args.steps, "n": args.n,
+                                 "wall_ms": {}, "cpu_ms": {}}
+    parts["policy_step"] = policy_wall
     for name, values in parts.items():
         ms = np.asarray(values) * 1e3
-        print(f"  {name:8s} p50 {np.percentile(ms, 50):6.3f} ms   p99 {np.percentile(ms, 99):6.3f} ms"
-              f"   max {ms.max():6.3f} ms")
+        line = (f"  {name:11s} wall p50 {np.percentile(ms, 50):6.3f} p99 {np.percentile(ms, 99):6.3f} ms"
+                f" max {ms.max():6.3f}")
+        result["wall_ms"][name] = {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
+                                   "max": float(ms.max())}
+        if name in cpu:
+            c = np.asarray(cpu[name]) * 1e3
+            result["cpu_ms"][name] = {"p50": float(np.percentile(c, 50)), "p99": float(np.percentile(c, 99))}
+            line += f"   thread CPU p50 {np.percentile(c, 50):6.3f} p99 {np.percentile(c, 99):6.3f} ms"
+        print(line)
     step_ms = np.asarray(parts["step"]) * 1e3
     p50, p99 = float(np.percentile(step_ms, 50)), float(np.percentile(step_ms, 99))
     print(f"  step: {100 * np.mean(step_ms > 2 * p50):.1f}% of steps > 2x median")
-    print(describe(fixed_work_percentiles(p50, len(step_ms))))
-    print(describe_stalls(stalls(args.stall_probe_s)))
+    ref = reference_workload()
+    result["reference"] = ref
+    cpu_step = result["cpu_ms"]["step"]
+    ratios = {"step_cpu_p50": cpu_step["p50"] / ref["cpu_p50_ms"], "step_cpu_p99": cpu_step["p99"] / ref["cpu_p50_ms"],
+              "policy_cpu_p50": result["cpu_ms"]["policy_step"]["p50"] / ref["cpu_p50_ms"]}
+    result["ratios_to_reference_cpu_p50"] = ratios
+    print(f"reference workload (400 GEMV 256x256 fp32, numpy, same core): wall p50 {ref['wall_p50_ms']:.3f} ms"
+          f"   thread CPU p50 {ref['cpu_p50_ms']:.3f} p99 {ref['cpu_p99_ms']:.3f} ms;  step CPU p50 / ref "
+          f"{ratios['step_cpu_p50']:.2f}, p99 / ref {ratios['step_cpu_p99']:.2f}, policy CPU p50 / ref "
+          f"{ratios['policy_cpu_p50']:.2f}")
+    noise = fixed_work_percentiles(p50, len(step_ms))
+    result["machine_noise"] = noise
+    print(describe(noise))
+    stall = stalls(args.stall_probe_s)
+    result["stalls"] = stall
+    print(describe_stalls(stall))
     verdict = "meets" if p99 <= TARGET_P99_MS else "MISSES"
-    print(f"world-model step p99 {p99:.3f} ms {verdict} the target p99 <= {TARGET_P99_MS} ms")
+    print(f"world-model step wall p99 {p99:.3f} ms {verdict} the target p99 <= {TARGET_P99_MS} ms; issue 14 targets: "
+          f"step p50 <= 1.0 ms, CPU p99 <= 2.0 ms, policy p50 <= 0.3 ms")
+    if args.json:
+        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.json).write_text(json.dumps(result, indent=1))
     return 0
+
+
+def reference_workload(samples: int = 200) -> Dict[str, float]:
+    """A fixed workload: 400 GEMVs of a 256x256 float32 matrix (numpy), timed ``samples`` times."""
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=(256, 256)).astype(np.float32)
+    x = rng.normal(size=256).astype(np.float32)
+    out = np.empty(256, np.float32)
+    wall, cpu = [], []
+    for _ in range(samples):
+        c0, t0 = time.thread_time_ns(), time.perf_counter()
+        for _ in range(400):
+            np.dot(x, w, out=out)
+        wall.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.thread_time_ns() - c0) * 1e-6)
+    return {"wall_p50_ms": float(np.percentile(wall, 50)), "cpu_p50_ms": float(np.percentile(cpu, 50)),
+            "cpu_p99_ms": float(np.percentile(cpu, 99))}
 
 
 if __name__ == "__main__":

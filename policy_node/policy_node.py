@@ -38,6 +38,7 @@ DESCRIPTIONS: Dict[str, str] = {
     "course_file": "YAML with the 'course' section (same as training); empty: share/wm_monitor/config/course.yaml",
     "gravity": "nominal g (m/s^2): world acceleration = R * imu specific force - g",
     "pairing_depth": "odometry / imu messages buffered per topic while waiting for the same-stamp partner",
+    "inference_backend": "numpy (fp32 reference) | jit_fp32 | jit_int16 | jit_int8; empty: the default (docs/inference_speed.md)",
 }
 
 
@@ -58,7 +59,8 @@ class PolicyNode(Node):
         self._cfg: PolicyNodeConfig = declare_config(self, PolicyNodeConfig, DESCRIPTIONS)
         course = resolve_course_config(self._cfg.course_file)
         model = resolve_model_path(self._cfg.model_path)
-        agent = load_agent(model)  # CheckpointError (a ValueError) names the file and the problem
+        agent = load_agent(model, backend=self._cfg.inference_backend)  # CheckpointError (a ValueError) names the file and the problem
+        self.inference_backend = agent.backend  # the backend in use (tests read it)
         self._runtime = PolicyRuntime(agent, course)
         self._layout = agent.layout
         self._pairer: StampPairer = StampPairer(self._cfg.pairing_depth)
@@ -73,7 +75,7 @@ class PolicyNode(Node):
                                  rt.EMERGENCY_STOP_QOS)
         self.get_logger().info(
             f"policy ready: model {model} ({agent.provenance.get('env_steps', '?')} env steps), "
-            f"obs {agent.obs_dim}, commanding on '{self.resolve_topic_name(rt.COMMAND_TOPIC)}'")
+            f"obs {agent.obs_dim}, inference {agent.backend}, commanding on '{self.resolve_topic_name(rt.COMMAND_TOPIC)}'")
 
     # ------------------------------------------------------------------ inputs
     def _on_odom(self, msg: Odometry) -> None:

@@ -34,6 +34,7 @@ from wm_monitor.agent.actor_critic import ActorCritic, imagine as imagine_rollou
 from wm_monitor.agent.checkpoint import (FORMAT, SCHEMA_VERSION, CheckpointError,
                                          check_state_dict, read_checkpoint, save_checkpoint)
 from wm_monitor.agent.fast_rollout import InferenceKernel, weight_tensors, weights_version
+from wm_monitor.agent import jit_kernel
 from wm_monitor.agent.presets import ModelConfig
 from wm_monitor.agent.rssm import WorldModel
 from wm_monitor.task.observation import ACTION_SIZE, ActionScaling, LayoutError, ObservationLayout, finite_vector
@@ -51,6 +52,8 @@ class Latent:
     h: torch.Tensor
     z: torch.Tensor
     obs: Optional[torch.Tensor] = None
+    # z as flat class indices (stoch,), kept by a compiled-backend filter (saves re-deriving them)
+    z_index: Optional[np.ndarray] = None
 
 
 @dataclass(frozen=True)
@@ -66,7 +69,8 @@ class Agent:
     """World model, actor and critic with their observation layout and action scaling."""
 
     def __init__(self, cfg: ModelConfig, layout: ObservationLayout,
-                 action_scaling: ActionScaling, act_dim: int = ACTION_SIZE) -> None:
+                 action_scaling: ActionScaling, act_dim: int = ACTION_SIZE,
+                 backend: str = jit_kernel.REFERENCE_BACKEND) -> None:
         self.cfg = cfg
         self.layout = layout
         self.action_scaling = action_scaling
@@ -76,8 +80,26 @@ class Agent:
         self.ac = ActorCritic(cfg, act_dim, self.obs_dim)
         self.provenance: dict = {}
         self._kernel: Optional[InferenceKernel] = None
+        self._fast: Any = None  # the backend's kernel (the reference kernel itself for "numpy")
         self._kernel_version = -1
         self._weights = weight_tensors((self.wm, self.ac.actor))
+        self.backend = jit_kernel.REFERENCE_BACKEND
+        self.set_backend(backend)
+
+    def set_backend(self, backend: str) -> None:
+        """Select the inference backend (``jit_kernel.BACKENDS``; docs/inference_speed.md). A
+        compiled backend that cannot run here (numba missing or disabled) raises RuntimeError."""
+        if backend not in jit_kernel.BACKENDS:
+            raise ValueError(f"inference backend must be one of {list(jit_kernel.BACKENDS)}, got {backend!r}")
+        if backend != jit_kernel.REFERENCE_BACKEND and jit_kernel.available() is not None:
+            raise RuntimeError(f"inference backend {backend!r}: {jit_kernel.available()}")
+        self.backend = backend
+        self._fast = None
+
+    @property
+    def compiled(self) -> bool:
+        """A compiled (numba) backend is selected."""
+        return self.backend != jit_kernel.REFERENCE_BACKEND
 
     # ------------------------------------------------------------------ inference
     def new_filter(self) -> "LatentFilter":
@@ -92,10 +114,26 @@ class Agent:
             with torch.no_grad():
                 self._kernel = InferenceKernel(self.wm, self.ac.actor)
             self._kernel_version = version
+            self._fast = None
         return self._kernel
+
+    def fast_kernel(self) -> Any:
+        """The selected backend's kernel (``InferenceKernel`` for "numpy", else a
+        ``jit_kernel.JitKernel``), rebuilt with the reference kernel."""
+        ref = self.inference()
+        if self._fast is None:
+            self._fast = jit_kernel.make_kernel(ref, self.backend)
+        return self._fast
+
+    def _z_index(self, kernel: Any, latent: Latent) -> np.ndarray:
+        return latent.z_index if latent.z_index is not None else kernel.indices(latent.z[0].numpy())
 
     def act(self, latent: Latent) -> np.ndarray:
         """Deterministic action (actor mean) (act_dim,) in [-1, 1] for ``latent``."""
+        if self.compiled:
+            fast = self.fast_kernel()
+            obs = None if latent.obs is None or not self.cfg.actor_obs_input else latent.obs[0].numpy()
+            return fast.act_index(latent.h[0].numpy(), self._z_index(fast, latent), obs)
         kernel = self.inference()
         obs_in = None if latent.obs is None or not self.cfg.actor_obs_input else \
             kernel.normalise(latent.obs[0].numpy())
@@ -109,7 +147,12 @@ class Agent:
         first = None if first_action is None else np.clip(
             finite_vector(first_action, self.act_dim, "first_action").astype(np.float32), -1.0, 1.0)
         start = None if latent.obs is None else latent.obs[0].numpy()
-        # a batch of one runs on 1-D vectors: the fastest path (see fast_rollout)
+        if self.compiled:
+            fast = self.fast_kernel()
+            obs, reward, action = fast.rollout_index(latent.h[0].numpy(), self._z_index(fast, latent), first, n,
+                                                     start)
+            return Imagination(obs=obs, reward=reward, action=action)
+        # a batch of one runs on 1-D vectors: the fastest numpy path (see fast_rollout)
         obs, reward, action = self.inference().rollout(latent.h[0].numpy(), latent.z[0].numpy(),
                                                        first, n, start)
         return Imagination(obs=obs, reward=reward, action=action)
@@ -127,7 +170,7 @@ class Agent:
         def arr(t: Optional[torch.Tensor]) -> Optional[np.ndarray]:
             return None if t is None else t.detach().numpy().astype(np.float32, copy=False)
 
-        out = self.inference().rollout(arr(h), arr(z), arr(first_action), n, arr(start_obs))
+        out = self.fast_kernel().rollout(arr(h), arr(z), arr(first_action), n, arr(start_obs))
         return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in out)
 
     def imagine_reference(self, h: torch.Tensor, z: torch.Tensor, n: int,
@@ -192,6 +235,7 @@ class LatentFilter:
         cfg = self.agent.cfg
         self._h = np.zeros(cfg.deter, np.float32)
         self._z = np.zeros(cfg.stoch_flat, np.float32)  # one-hot (zeros before the first step)
+        self._zi = np.full(cfg.stoch, -1, np.int64)  # the same as flat indices (-1: none set)
         self._first = True
         self.latent: Optional[Latent] = None
 
@@ -202,23 +246,46 @@ class LatentFilter:
         a = finite_vector(prev_action, agent.act_dim, "prev_action").astype(np.float32)
         if self._first:
             a = np.zeros_like(a)
-        kernel = agent.inference()
-        h = kernel.sequence(self._h, a, self._z)
-        z = kernel.onehot(kernel.posterior(h, x))
+        zi = None
+        if agent.compiled:
+            fast = agent.fast_kernel()
+            h, zi = fast.filter_step(self._h, self._zi, a, x)
+            z = fast.onehot(zi)
+        else:
+            kernel = agent.inference()
+            h = kernel.sequence(self._h, a, self._z)
+            z = kernel.onehot(kernel.posterior(h, x))
         self._h, self._z, self._first = h, z, False
+        if zi is not None:
+            self._zi = zi
         self.latent = Latent(h=torch.from_numpy(h)[None], z=torch.from_numpy(z)[None],
-                             obs=torch.from_numpy(x)[None])
+                             obs=torch.from_numpy(x)[None], z_index=zi)
         return self.latent
 
 
+def resolve_backend(backend: Optional[str] = None) -> str:
+    """The inference backend to use: ``backend`` if given (not empty), else the environment's
+    ``WM_MONITOR_INFERENCE``, else ``jit_kernel.DEFAULT_BACKEND``; a compiled default that cannot
+    run here falls back to the numpy reference (an explicitly named one raises instead)."""
+    if backend:
+        return backend
+    named = jit_kernel.env_backend()
+    if named:
+        return named
+    if jit_kernel.available() is not None:
+        return jit_kernel.REFERENCE_BACKEND
+    return jit_kernel.DEFAULT_BACKEND
+
+
 def load_agent(path: str | os.PathLike, expected_layout: Optional[ObservationLayout] = None,
-               threads: Optional[int] = 1, warm_up: bool = True) -> Agent:
+               threads: Optional[int] = 1, warm_up: bool = True, backend: Optional[str] = None) -> Agent:
     """Load and validate a checkpoint; raises :class:`CheckpointError` naming what is wrong.
 
     ``expected_layout``: the layout the caller will feed (default: this code's default layout);
     a checkpoint trained on another layout is refused. ``threads``: torch intra-op and BLAS
     threads (1 by default: the nodes share a small CPU); None leaves the settings alone. ``warm_up``
-    runs the inference path a few times so that the first control step is not slow.
+    runs the inference path a few times so that the first control step is not slow. ``backend``:
+    the inference backend (see :func:`resolve_backend`; None / "" = the default).
     """
     from wm_monitor.task.observation import default_layout
 
@@ -251,7 +318,7 @@ def load_agent(path: str | os.PathLike, expected_layout: Optional[ObservationLay
         scaling = ActionScaling.from_dict(data["action_scaling"])
     except (ValueError, TypeError) as exc:
         raise CheckpointError(f"{path}: bad action_scaling: {exc}") from None
-    agent = Agent(cfg, layout, scaling, int(data["act_dim"]))
+    agent = Agent(cfg, layout, scaling, int(data["act_dim"]), backend=resolve_backend(backend))
     for name, module in agent.modules().items():
         check_state_dict(path, name, module.state_dict(), data["weights"][name])
         module.load_state_dict(data["weights"][name])

@@ -8,11 +8,13 @@ call, with every weight packed into one contiguous buffer:
 
 * ``fp32``: float32 weights; the same numbers as the reference up to float32 rounding (the sums
   are taken in another order), so the argmax latents agree except at exact ties.
-* ``int8``: weight-only int8 (symmetric, one scale per output column), activations and
-  accumulation in float32; the gathered one-hot rows of z, biases and norms stay float32. The
-  weights of one imagined step are ~0.8 MB and all of them ~1.3 MB: they stay in L2.
+* ``int16`` / ``int8``: weight-only quantisation (symmetric, one scale per output column),
+  activations and accumulation in float32; the gathered one-hot rows of z, biases and norms stay
+  float32. int8: the weights of one imagined step are ~0.8 MB, all of them ~1.3 MB (L2-resident);
+  int16 twice that.
 
-Backends (``BACKENDS``): ``numpy`` (the reference, ``fast_rollout``), ``jit_fp32``, ``jit_int8``.
+Backends (``BACKENDS``): ``numpy`` (the reference, ``fast_rollout``), ``jit_fp32``, ``jit_int16``,
+``jit_int8``.
 The accuracy rule that a backend must pass and the measurements: docs/inference_speed.md.
 
 Layout of the packed weights (``_Packed``): ``f32`` (float32: biases, LayerNorm gains / shifts /
@@ -41,10 +43,12 @@ except ImportError as exc:  # pragma: no cover - numba is a dependency
     def njit(*args, **kwargs):  # type: ignore[no-redef]
         return (lambda f: f) if not args or not callable(args[0]) else args[0]
 
-BACKENDS = ("numpy", "jit_fp32", "jit_int8")
+BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8")
 REFERENCE_BACKEND = "numpy"
-DEFAULT_BACKEND = "jit_int8"
-"""The fastest backend that passed the accuracy rule (docs/inference_speed.md)."""
+DEFAULT_BACKEND = "numpy"
+"""The fastest backend that passed the accuracy rule of docs/inference_speed.md: on 2026-12-16 only
+the reference did (jit_fp32 failed R3, the action limit, by a latent flip at float32 rounding;
+jit_int16 and jit_int8 failed R1, the score limit)."""
 
 # columns of a ``lin`` row
 _KIND, _W, _NIN, _NOUT, _SCALE, _BIAS, _ZROWS, _GAIN, _SHIFT, _EPS = range(10)
@@ -323,8 +327,9 @@ def _rollout(f, q, lin, mlp, dims, h0, z0, first, has_first, start_obs, has_star
 
 # --------------------------------------------------------------------------- packing
 class _Packer:
-    def __init__(self, quantise: bool) -> None:
-        self.quantise = quantise
+    def __init__(self, quantise: Optional[type]) -> None:
+        self.quantise = quantise  # None (fp32), np.int8 or np.int16
+        self.qmax = 0 if quantise is None else np.iinfo(quantise).max
         self.f: List[np.ndarray] = []
         self.q: List[np.ndarray] = []
         self.f_size = 0
@@ -345,10 +350,10 @@ class _Packer:
     def add_q(self, arr: np.ndarray) -> int:
         pad = (-self.q_size) % _ALIGN
         if pad:
-            self.q.append(np.zeros(pad, np.int8))
+            self.q.append(np.zeros(pad, self.quantise))
             self.q_size += pad
         off = self.q_size
-        flat = np.ascontiguousarray(arr, np.int8).ravel()
+        flat = np.ascontiguousarray(arr, self.quantise).ravel()
         self.q.append(flat)
         self.q_size += flat.size
         return off
@@ -360,11 +365,11 @@ class _Packer:
         weight = np.asarray(weight, np.float64)
         row = [0] * _LIN_COLS
         row[_NIN], row[_NOUT] = weight.shape
-        if self.quantise:
-            scale = np.abs(weight).max(0) / 127.0
+        if self.quantise is not None:
+            scale = np.abs(weight).max(0) / self.qmax
             scale[scale == 0.0] = 1.0
             row[_KIND] = 1
-            row[_W] = self.add_q(np.clip(np.rint(weight / scale), -127, 127).astype(np.int8).T)
+            row[_W] = self.add_q(np.clip(np.rint(weight / scale), -self.qmax, self.qmax).astype(self.quantise).T)
             row[_SCALE] = self.add_f(scale)
         else:
             row[_W] = self.add_f(weight.T)
@@ -394,9 +399,10 @@ class _Packer:
 
 class JitKernel:
     """The compiled counterpart of ``fast_rollout.InferenceKernel`` (same methods the agent uses),
-    built from it (its folded weights). ``quantise``: int8 weights (see the module doc)."""
+    built from it (its folded weights). ``quantise``: None (fp32 weights), np.int8 or np.int16
+    (weight-only quantisation, see the module doc)."""
 
-    def __init__(self, ref, quantise: bool) -> None:
+    def __init__(self, ref, quantise: Optional[type] = None) -> None:
         if NUMBA_ERROR is not None:
             raise RuntimeError(f"compiled inference unavailable: {NUMBA_ERROR}")
         self.ref = ref
@@ -421,7 +427,7 @@ class JitKernel:
         self.lin = np.asarray(p.lin, np.int64)
         self.mlp = mlp
         self.f = np.concatenate(p.f) if p.f else np.zeros(1, np.float32)
-        self.q = np.concatenate(p.q) if p.q else np.zeros(_ALIGN, np.int8)
+        self.q = np.concatenate(p.q) if p.q else np.zeros(_ALIGN, np.int8)  # int8 or int16
         width = int(self.lin[:, _NOUT].max())
         self.dims = np.array([self.deter, self.stoch, self.classes, width, self.obs_dim, norm_off,
                               self.act_dim, int(self.use_obs), bins_off], np.int64)
@@ -519,9 +525,11 @@ def make_kernel(ref, backend: str):
     if backend == "numpy":
         return ref
     if backend == "jit_fp32":
-        return JitKernel(ref, quantise=False)
+        return JitKernel(ref)
+    if backend == "jit_int16":
+        return JitKernel(ref, quantise=np.int16)
     if backend == "jit_int8":
-        return JitKernel(ref, quantise=True)
+        return JitKernel(ref, quantise=np.int8)
     raise ValueError(f"inference backend must be one of {list(BACKENDS)}, got {backend!r}")
 
 

@@ -55,6 +55,7 @@ DESCRIPTIONS: Dict[str, str] = {
     "control_hz": "control rate; prediction row i has time_from_start (i + 1) / control_hz",
     "command_wait_s": "wall s to wait for the command stamped t before predicting with the actor's action (counted)",
     "publish_path": "also publish world_model/predicted_path (nav_msgs/Path) for RViz",
+    "inference_backend": "numpy (fp32 reference) | jit_fp32 | jit_int16 | jit_int8; empty: the default (docs/inference_speed.md)",
 }
 
 
@@ -89,13 +90,14 @@ class WorldModelNode(Node):
         self._cfg: WorldModelNodeConfig = declare_config(self, WorldModelNodeConfig, DESCRIPTIONS)
         course = resolve_course_config(self._cfg.course_file)
         model = resolve_model_path(self._cfg.model_path)
-        agent = load_agent(model)  # CheckpointError (a ValueError) names the file and the problem
+        agent = load_agent(model, backend=self._cfg.inference_backend)  # CheckpointError (a ValueError) names the file and the problem
         agent.warm_up(self._cfg.horizon)  # the first calls build the kernel and BLAS buffers
         self._layout = agent.layout
         self._names = tuple(agent.layout.names)
         self._position = agent.layout.slice("position")
         self._attitude = agent.layout.slice("attitude") if "attitude" in agent.layout.groups else None
         self._dt_ns = int(round(rc.NANOSECONDS_PER_SECOND / self._cfg.control_hz))
+        self.inference_backend = agent.backend  # the backend in use (tests read it)
         self._runtime = WorldModelRuntime(agent, course, self._cfg.horizon, self._cfg.pairing_depth)
         self._pairer: StampPairer = StampPairer(self._cfg.pairing_depth)
         self._frames = declare_state_frames(self)
@@ -118,7 +120,7 @@ class WorldModelNode(Node):
                                              clock=wall, autostart=False)
         self.create_timer(SUMMARY_PERIOD_S, self._log_summary, clock=wall)
         self.get_logger().info(
-            f"world model ready: model {model}, horizon {self._cfg.horizon}, dt {self._dt_ns / 1e9:.4f} s, "
+            f"world model ready: model {model}, inference {agent.backend}, horizon {self._cfg.horizon}, dt {self._dt_ns / 1e9:.4f} s, "
             f"{len(self._names)} observation variables + reward")
 
     # ------------------------------------------------------------------ inputs

@@ -24,12 +24,15 @@ class PolicyNodeConfig:
         course_file: YAML with a ``course`` section; empty = the package's config/course.yaml.
         gravity: nominal g (m/s^2) to turn the IMU's specific force into world acceleration.
         pairing_depth: odometry / IMU messages kept per topic while waiting for their partner.
+        inference_backend: ``numpy`` (the fp32 reference), ``jit_fp32``, ``jit_int16`` or ``jit_int8``
+            (wm_monitor.agent.jit_kernel; docs/inference_speed.md); empty = the default there.
     """
 
     model_path: str = ""
     course_file: str = ""
     gravity: float = SimConfig.gravity
     pairing_depth: int = DEFAULT_PAIRING_DEPTH
+    inference_backend: str = ""
 
     def __post_init__(self) -> None:
         _check_common(self)
@@ -40,7 +43,7 @@ class WorldModelNodeConfig:
     """Parameters of the ``world_model`` node (config/world_model.yaml).
 
     Attributes:
-        model_path, course_file, gravity, pairing_depth: as :class:`PolicyNodeConfig`.
+        model_path, course_file, gravity, pairing_depth, inference_backend: as :class:`PolicyNodeConfig`.
         horizon: predicted steps n per base step (paper: 16).
         control_hz: control rate; the prediction's time_from_start of row i is (i + 1) / control_hz.
         command_wait_s: wall seconds to wait for the command stamped t after state t before
@@ -57,6 +60,7 @@ class WorldModelNodeConfig:
     control_hz: float = float(SimConfig.control_hz)
     command_wait_s: float = 0.05
     publish_path: bool = True
+    inference_backend: str = ""
 
     def __post_init__(self) -> None:
         _check_common(self)
@@ -68,10 +72,17 @@ class WorldModelNodeConfig:
             raise ValueError(f"publish_path: must be a bool, got {self.publish_path!r}")
 
 
+INFERENCE_BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8")
+"""= wm_monitor.agent.jit_kernel.BACKENDS (not imported here: this module stays free of numba)."""
+
+
 def _check_common(cfg: Any) -> None:
-    for name in ("model_path", "course_file"):
+    for name in ("model_path", "course_file", "inference_backend"):
         if not isinstance(getattr(cfg, name), str):
             raise ValueError(f"{name}: must be a string, got {getattr(cfg, name)!r}")
+    if cfg.inference_backend and cfg.inference_backend not in INFERENCE_BACKENDS:
+        raise ValueError(f"inference_backend: must be empty or one of {list(INFERENCE_BACKENDS)}, "
+                         f"got {cfg.inference_backend!r}")
     _check_positive("gravity", cfg.gravity)
     depth = cfg.pairing_depth
     if not isinstance(depth, int) or isinstance(depth, bool) or depth < 1:
