@@ -262,3 +262,20 @@ def test_non_finite_state_is_skipped_with_a_warning_and_no_nan_published(ros_env
     log = wm.read_log()
     assert "skipped state at 0.167 s: imu.specific_force has non-finite" in log, log[-2000:]
     assert "non-finite states 1" in log and "commands used 11" in log, log[-2000:]
+
+
+@pytest.mark.parametrize("backend", ["jit_fp32", "numpy"])
+def test_world_model_node_runs_the_configured_inference_backend(ros_env, tiny_checkpoint, backend):
+    wm = start_node("world_model", env=ros_env,
+                    parameters={"model_path": str(tiny_checkpoint), "inference_backend": backend})
+    try:
+        wm.wait_for_log(f"inference {backend},", STARTUP_S + 30)  # a first numba compile takes seconds
+    finally:
+        wm.stop()
+
+
+def test_unknown_inference_backend_exits_naming_the_parameter(ros_env, tiny_checkpoint):
+    wm = start_node("world_model", env=ros_env,
+                    parameters={"model_path": str(tiny_checkpoint), "inference_backend": "fp8"})
+    assert wm.wait(STARTUP_S) == 2
+    assert "parameter inference_backend: must be empty or one of" in wm.read_log()

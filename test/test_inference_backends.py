@@ -1,0 +1,72 @@
+"""The compiled inference backends (wm_monitor.agent.jit_kernel) against the numpy reference."""
+import numpy as np
+import pytest
+import torch
+
+from wm_monitor.agent import Agent, preset
+from wm_monitor.agent.agent import resolve_backend
+from wm_monitor.agent.jit_kernel import DEFAULT_BACKEND, available
+from wm_monitor.task.observation import ActionScaling, default_layout
+
+pytestmark = pytest.mark.skipif(available() is not None, reason=f"numba: {available()}")
+FP32_TOL = 1e-4  # float32 rounding in another summation order, through 16 recurrent steps
+
+
+def agent_pair(actor_obs_input: bool, backend: str, name: str = "tiny"):
+    torch.manual_seed(3)
+    ref = Agent(preset(name, actor_obs_input=actor_obs_input), default_layout(), ActionScaling())
+    fast = Agent(preset(name, actor_obs_input=actor_obs_input), default_layout(), ActionScaling(), backend=backend)
+    for a, b in zip(ref.modules().values(), fast.modules().values()):
+        b.load_state_dict(a.state_dict())
+    return ref, fast
+
+
+@pytest.mark.parametrize("actor_obs_input", [False, True])
+@pytest.mark.parametrize("name", ["tiny", "default"])
+def test_jit_fp32_filter_actor_and_imagination_equal_the_reference(actor_obs_input, name):
+    ref, fast = agent_pair(actor_obs_input, "jit_fp32", name)
+    rng = np.random.default_rng(0)
+    fr, ff = ref.new_filter(), fast.new_filter()
+    for t in range(12):
+        obs = rng.normal(0.0, 0.5, ref.obs_dim)
+        act = rng.uniform(-1.0, 1.0, 4)
+        lr, lf = fr.update(obs, act), ff.update(obs, act)
+        np.testing.assert_allclose(lf.h.numpy(), lr.h.numpy(), atol=FP32_TOL)
+        assert torch.equal(lf.z, lr.z)
+        np.testing.assert_allclose(fast.act(lf), ref.act(lr), atol=FP32_TOL)
+        for first in (None, act):
+            ir, i_f = ref.imagine(lr, 16, first), fast.imagine(lf, 16, first)
+            np.testing.assert_allclose(i_f.obs, ir.obs, rtol=FP32_TOL, atol=FP32_TOL)
+            np.testing.assert_allclose(i_f.reward, ir.reward, rtol=FP32_TOL, atol=FP32_TOL)
+            np.testing.assert_allclose(i_f.action, ir.action, atol=FP32_TOL)
+
+
+def test_jit_batched_imagination_equals_the_reference():
+    ref, fast = agent_pair(True, "jit_fp32")
+    rng = np.random.default_rng(1)
+    h = torch.as_tensor(rng.normal(size=(5, ref.cfg.deter)), dtype=torch.float32)
+    idx = rng.integers(0, ref.cfg.classes, (5, ref.cfg.stoch))
+    z = torch.nn.functional.one_hot(torch.as_tensor(idx), ref.cfg.classes).float().flatten(1)
+    first = torch.as_tensor(rng.uniform(-1, 1, (5, 4)), dtype=torch.float32)
+    for a, b in zip(ref.imagine_batch(h, z, 8, first), fast.imagine_batch(h, z, 8, first)):
+        np.testing.assert_allclose(b.numpy(), a.numpy(), rtol=FP32_TOL, atol=FP32_TOL)
+
+
+@pytest.mark.parametrize("backend", ["jit_int16", "jit_int8"])
+def test_quantised_backends_run_and_stay_near_the_reference(backend):
+    ref, fast = agent_pair(True, backend, "default")
+    lr = ref.new_filter().update(np.full(ref.obs_dim, 0.1), np.zeros(4))
+    lf = fast.new_filter().update(np.full(ref.obs_dim, 0.1), np.zeros(4))
+    ir, i_f = ref.imagine(lr, 16, np.zeros(4)), fast.imagine(lf, 16, np.zeros(4))
+    assert np.all(np.isfinite(i_f.obs)) and np.all(np.isfinite(i_f.reward))
+    assert np.abs(i_f.obs - ir.obs).max() < 1.0  # weight-only quantisation: loose (see the accuracy rule)
+
+
+def test_backend_resolution_and_unknown_backend(monkeypatch):
+    monkeypatch.delenv("WM_MONITOR_INFERENCE", raising=False)
+    assert resolve_backend(None) == DEFAULT_BACKEND
+    assert resolve_backend("jit_fp32") == "jit_fp32"
+    monkeypatch.setenv("WM_MONITOR_INFERENCE", "jit_int8")
+    assert resolve_backend("") == "jit_int8"
+    with pytest.raises(ValueError, match="inference backend must be one of"):
+        Agent(preset("tiny"), default_layout(), ActionScaling(), backend="fp8")
