@@ -48,3 +48,33 @@ def test_make_demo_module_flies_stops_lands_and_writes_the_bag_and_figure(built_
     assert figure.is_file() and figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     for node in ("record", "monitor", "world_model", "policy", "sim_bridge"):
         assert (bag.parent / f"{node}.log").is_file(), node
+    _the_bag_has_the_whole_flight_on_every_suite_topic(bag)
+
+
+def _the_bag_has_the_whole_flight_on_every_suite_topic(bag: Path) -> None:
+    """Every topic of ``topics.SUITE_TOPIC_TYPES`` has messages of that type (the recorder subscribes
+    to them with these types at start-up: a wrong type would match no publisher and leave the topic
+    empty), and the flight's first step is in the bag on each per-step topic (the recorder found
+    them by discovery only once the flight ran, and lost up to 54 first steps)."""
+    from mcap.reader import make_reader
+    from mcap_ros2.decoder import DecoderFactory
+
+    from wm_monitor.ros import topics as rt
+
+    per_step = ["/" + t for t in (rt.ODOM_TOPIC, rt.COMMAND_TOPIC, rt.TASK_STATE_TOPIC, rt.PREDICTION_TOPIC)]
+    counts: dict = {}
+    first_stamp: dict = {}
+    with open(bag, "rb") as handle:
+        reader = make_reader(handle, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        for _, channel, _, msg in reader.iter_decoded_messages():
+            counts[channel.topic] = counts.get(channel.topic, 0) + 1
+            if channel.topic in per_step:
+                stamp = msg.header.stamp.sec * 10 ** 9 + msg.header.stamp.nanosec
+                first_stamp[channel.topic] = min(first_stamp.get(channel.topic, stamp), stamp)
+    for topic, datatype in rt.SUITE_TOPIC_TYPES.items():
+        name = "/" + topic.lstrip("/")
+        assert counts.get(name, 0) > 0, f"{name} [{datatype}] empty in the bag: {counts}"
+        assert schemas[name] == datatype, (name, schemas[name], datatype)
+    assert first_stamp == {t: 0 for t in per_step}, f"first stamps (ns) per topic: {first_stamp}"

@@ -90,6 +90,9 @@ def test_record_node_writes_every_topic_incl_latched_through_dds(tmp_path, ros_e
     try:
         proc.wait_for_log(r"recording /emergency_stop", 30.0)
         proc.wait_for_log(r"recording /odom", 10.0)
+        deadline = time.monotonic() + 30.0  # subscribed at start-up: wait until DDS matched it
+        while odom_pub.get_subscription_count() == 0 and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.05)
         for i in range(5):
             msg = Odometry()
             msg.pose.pose.position.z = float(i)

@@ -3,7 +3,10 @@
 Glue only: topic discovery, QoS matching and raw (already CDR-serialised) subscriptions; the file
 format lives in `wm_monitor.ros.mcap_writer`. QoS is matched to the publishers as rosbag2 does, so a latched
 (TRANSIENT_LOCAL) topic such as /emergency_stop is recorded even if it was published before we joined,
-and a BEST_EFFORT publisher is not missed by a RELIABLE subscription.
+and a BEST_EFFORT publisher is not missed by a RELIABLE subscription. The suite's own topics
+(``topics.SUITE_TOPIC_TYPES``) are subscribed at start-up with their writers' QoS, before any
+publisher exists: found only by discovery once the flight runs, their first messages were lost (22
+to 54 steps of /command, /policy/task_state and /world_model/prediction in demo bags).
 """
 from __future__ import annotations
 
@@ -16,6 +19,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from wm_monitor.ros.mcap_writer import McapRecorder, RecordingError, message_class
+from wm_monitor.ros import topics as rt
 from wm_monitor.ros.node_params import declare_parameter
 
 # Topics every node has that carry nothing about the flight.
@@ -35,6 +39,12 @@ class RecorderNode(Node):
         self._recorder = McapRecorder(output)
         self._recorded: Dict[str, object] = {}
         self._system_clock = Clock(clock_type=ClockType.SYSTEM_TIME)
+        suite = declare_parameter(self, "subscribe_suite_topics", True,
+                                  "subscribe to the suite's topics at start-up, before their publishers exist "
+                                  "(discovery would miss a flight's first messages); others as discovered")
+        if suite:
+            for topic, datatype in rt.SUITE_TOPIC_TYPES.items():
+                self._subscribe(self.resolve_topic_name(topic), datatype, rt.writer_qos(topic))
         # Discovery runs on the steady clock: with use_sim_time a ROS-time timer would wait for a /clock
         # that may only start once every subscriber (this one included) is there.
         self.create_timer(float(period), self._discover,
@@ -43,26 +53,35 @@ class RecorderNode(Node):
 
     def _discover(self) -> None:
         for topic, types in self.get_topic_names_and_types():
-            if topic in self._recorded or topic in IGNORED_TOPICS:
-                continue
-            if self._wanted and topic not in self._wanted:
+            if topic in self._recorded or not self._wanted_topic(topic):
                 continue
             publishers = self.get_publishers_info_by_topic(topic)
             if not publishers:
                 continue  # wait until a publisher exists so that its QoS can be matched
-            datatype = types[0]
-            try:
-                cls = message_class(datatype)
-                self._recorder.add_topic(topic, datatype)
-            except RecordingError as exc:
-                self.get_logger().warning(f"cannot record {topic} ({datatype}): {exc}")
-                self._recorded[topic] = None  # don't retry every pass
-                continue
-            qos = _matching_qos([p.qos_profile for p in publishers])
-            self._recorded[topic] = self.create_subscription(
-                cls, topic, lambda data, t=topic: self._write(t, data), qos, raw=True
-            )
-            self.get_logger().info(f"recording {topic} [{datatype}]")
+            self._subscribe(topic, types[0], _matching_qos([p.qos_profile for p in publishers]))
+
+    def _subscribe(self, topic: str, datatype: str, qos: QoSProfile) -> None:
+        """Record ``topic`` (absolute name) from now on."""
+        if not self._wanted_topic(topic):
+            return
+        try:
+            cls = message_class(datatype)
+            self._recorder.add_topic(topic, datatype)
+        except RecordingError as exc:
+            self.get_logger().warning(f"cannot record {topic} ({datatype}): {exc}")
+            self._recorded[topic] = None  # don't retry every pass
+            return
+        profile = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=RECORD_DEPTH, reliability=qos.reliability,
+                             durability=qos.durability, liveliness=qos.liveliness,
+                             liveliness_lease_duration=qos.liveliness_lease_duration)
+        self._recorded[topic] = self.create_subscription(
+            cls, topic, lambda data, t=topic: self._write(t, data), profile, raw=True
+        )
+        self.get_logger().info(f"recording {topic} [{datatype}]")
+
+    def _wanted_topic(self, topic: str) -> bool:
+        return topic not in IGNORED_TOPICS and (not self._wanted or topic in self._wanted
+                                                or topic.lstrip("/") in self._wanted)
 
     def _write(self, topic: str, data: bytes) -> None:
         # Log time is receive time on the system clock, as rosbag2 does; flight time is in the stamps.

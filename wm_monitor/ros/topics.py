@@ -125,6 +125,27 @@ _WRITER_QOS = {
 }
 
 
+SUITE_TOPIC_TYPES = {
+    CLOCK_TOPIC: "rosgraph_msgs/msg/Clock",
+    ODOM_TOPIC: "nav_msgs/msg/Odometry",
+    IMU_TOPIC: "sensor_msgs/msg/Imu",
+    FAULT_STATE_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
+    LANDED_TOPIC: "std_msgs/msg/Bool",
+    DIAGNOSTICS_TOPIC: "diagnostic_msgs/msg/DiagnosticArray",
+    COMMAND_TOPIC: "geometry_msgs/msg/TwistStamped",
+    TASK_STATE_TOPIC: "sensor_msgs/msg/JointState",
+    PREDICTION_TOPIC: "trajectory_msgs/msg/JointTrajectory",
+    PREDICTED_PATH_TOPIC: "nav_msgs/msg/Path",
+    ANOMALY_SCORE_TOPIC: "std_msgs/msg/Float32",
+    MONITOR_ERRORS_TOPIC: "sensor_msgs/msg/JointState",
+    EMERGENCY_STOP_TOPIC: "std_msgs/msg/Bool",
+    MONITOR_HEARTBEAT_TOPIC: "std_msgs/msg/Header",
+}
+"""Message type of every topic the suite's nodes publish: a recorder subscribes to them before their
+publishers exist, so that the first messages of a flight are in the bag (test_demo checks the types
+against the nodes')."""
+
+
 def writer_qos(topic: str) -> QoSProfile:
     """The profile the suite's own writer of ``topic`` uses (``/odom`` or ``odom``); STREAM_QOS for
     every other stream. For a process that republishes recorded topics (``replay --publish``)."""
