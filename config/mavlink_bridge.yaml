@@ -26,6 +26,8 @@ mavlink_bridge:
     require_monitor: true               # no setpoint before the monitor's heartbeat; watchdog while flying
     monitor_timeout_s: 0.5
     tlog_path: ""
+    clock: system                       # system (a real vehicle) | vehicle (sim_vehicle --lock-step: its time is /clock)
+    sync_prediction: false              # true: setpoints wait for the world model's prediction (lock-step sim only)
     poll_period_s: 0.002
     diagnostics_period_s: 1.0
     odom_frame_id: odom

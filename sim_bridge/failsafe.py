@@ -72,6 +72,13 @@ class MonitorWatchdog:
             stamp_s = now_s  # alive now, no credit for the future
         self.newest_s = stamp_s if self.newest_s is None else max(self.newest_s, stamp_s)
 
+    def flight_started(self, now_s: float) -> None:
+        """The watched flight begins at ``now_s`` (a bridge whose vehicle flew before the policy took
+        over, e.g. in a hold mode): the lag counts from here at most, since the "ready" heartbeat
+        of the arming check may be much older than the flight. Nothing before the arming check."""
+        if self.newest_s is not None and math.isfinite(now_s):
+            self.newest_s = max(self.newest_s, now_s)
+
     def lag(self, now_s: float) -> Optional[float]:
         """Sim seconds since the newest heartbeat stamp; None before the first one."""
         return None if self.newest_s is None else now_s - self.newest_s

@@ -20,9 +20,20 @@ What it does, PX4-like:
   ``fake_accept_commands`` (MAV_CMD names) make it refuse, stay silent, or accept and do nothing
   (the e-stop ladder's tests).
 - Faults: the sim bridge's fault schedule files (``--faults``); a fault onset is printed.
-- ``lock_step``: once in OFFBOARD, a step waits (up to ``lock_step_timeout_s`` of wall time) for the
-  setpoint answering the newest state (its time_boot_ms = that state's), so a flight through
-  MAVLink is as deterministic as the lock-step sim bridge. Not a PX4 behaviour: a sim option.
+- ``lock_step`` (a sim option, not a PX4 behaviour; ``run_lock_step``): the flight of the lock-step
+  sim bridge, through MAVLink. (1) Start gate: the vehicle's clock stands at 0 (state 0, hovering at
+  the start position) until a companion takes it into OFFBOARD, which PX4 grants once setpoints
+  stream: the bridge answers state 0 and asks (``request_offboard``). Meanwhile state 0 goes out
+  once per control period on every enabled stream, so a bridge that connects or asks for a stream
+  late still gets it. (2) Then the steps are paced on the system clock, step k due at anchor +
+  k / control_hz (anchor: the first emission of state 0 after the last stream change), and each
+  step waits (up to ``lock_step_timeout_s`` of wall time) for the setpoint answering the newest state
+  (its time_boot_ms = that state's). A late answer delays that step; the later ones catch up, so sim
+  time stays on the wall clock, as the bridge's stamps (vehicle time + the least delay) and its
+  monitor watchdog need. Emissions happen a quarter period before whole periods of the system
+  clock: a bridge on the same machine receives each sample within a quarter period of the grid
+  point its step rounds to, whatever its receive jitter below that. In LAND the steps keep the pace
+  and wait for nothing (no setpoints come after a stop).
 - ``tlog_path``: every message in and out (``wm_monitor.mavlink.link.TlogWriter``).
 """
 from __future__ import annotations
@@ -64,6 +75,8 @@ HOLD_THRUST_PER_M = 0.1
 it level; PyFlyt's open-loop hover thrust alone sinks by ~0.1 m/s)."""
 HOLD_THRUST_PER_M_S = 0.05
 """... and per m/s of climb rate taken off (damping)."""
+LOCK_STEP_PHASE = 0.25
+"""Lock-step: emissions this fraction of a control period before a whole period of the system clock."""
 IDLE_WAIT_S = 0.002
 """Longest wait for input between two due events (keeps latency below a control period)."""
 DEFAULT_STREAMS = ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE")
@@ -154,6 +167,7 @@ class VehicleCounters:
     lock_step_timeouts: int = 0
     commands: int = 0
     offboard_losses: int = 0
+    gate_emissions: int = 0
 
 
 class SimVehicle:
@@ -180,6 +194,8 @@ class SimVehicle:
         self.intervals: Dict[str, Optional[float]] = {name: (default if name in DEFAULT_STREAMS else None)
                                                       for name in PRODUCIBLE}
         self._next_due: Dict[str, float] = {}
+        self.stream_changes = 0
+        """Accepted MAV_CMD_SET_MESSAGE_INTERVAL requests (the lock-step anchor follows them)."""
         self._next_heartbeat_wall: Optional[float] = None
         self._deny = config.command_ids("deny_commands")
         self._ignore = config.command_ids("ignore_commands")
@@ -273,6 +289,7 @@ class SimVehicle:
         else:
             self.intervals[name] = interval_us / US_PER_S
         self._next_due.pop(name, None)
+        self.stream_changes += 1
         return mavlink.MAV_RESULT_ACCEPTED
 
     def _set_mode(self, main_mode: int, sub_mode: int) -> int:
@@ -400,17 +417,50 @@ class SimVehicle:
         raise KeyError(name)
 
     # ------------------------------------------------------------------ loop
-    def run(self, clock=time.monotonic) -> None:
-        """Real time (x ``real_time_factor``) until ``max_duration_s`` or Ctrl-C."""
+    def _emit_all(self, state: VehicleState) -> None:
+        """Every enabled stream of ``state`` now, whatever is due (the start gate's re-sends)."""
+        for name, interval in self.intervals.items():
+            if interval is not None:
+                self.link.send(self._message(name, state))
+        self.counters.gate_emissions += 1
+
+    def _done(self) -> bool:
+        return bool(self.config.max_duration_s and self.sim_time >= self.config.max_duration_s)
+
+    def run_lock_step(self, clock=time.time) -> None:
+        """Lock-step (module docstring): the start gate, then steps paced on ``clock`` (the system
+        clock: the bridge's node clock on this machine), each waiting for its setpoint."""
         cfg = self.config
         period = self.sim.config.control_period / cfg.real_time_factor
-        next_step = clock() + period
-        waiting_since: Optional[float] = None
+        phase = LOCK_STEP_PHASE * period
+
+        def grid_after(t: float) -> float:  # the next emission time (a quarter period before a whole period)
+            return (math.floor((t + phase) / period) + 1) * period - phase
+
         fd = getattr(self.link.conn, "fd", None)
-        while not (cfg.max_duration_s and self.sim_time >= cfg.max_duration_s):
+        next_emit = grid_after(clock())
+        anchor: Optional[float] = None
+        steps = 0
+        waiting_since: Optional[float] = None
+        gate = True
+        while not self._done():
             now = clock()
+            changes = self.stream_changes
             self.service(now)
-            if now >= next_step:
+            if gate:
+                if self.stream_changes != changes:
+                    anchor = None  # a new stream: its first sample is on the next emission
+                if self.mode != Mode.HOLD:  # OFFBOARD (the companion took over) or LAND
+                    gate = False
+                    if anchor is None:
+                        anchor = grid_after(now) - period
+                    self.log(f"[{self.sim_time:7.3f} s] lock-step flight starts ({Mode.NAMES[self.mode]})")
+                elif now >= next_emit:
+                    self._emit_all(self.sim.state)
+                    if anchor is None:
+                        anchor = next_emit
+                    next_emit = grid_after(now)
+            if not gate and now >= anchor + (steps + 1) * period:
                 ready = self.ready_to_step()
                 if not ready and waiting_since is None:
                     waiting_since = now
@@ -419,7 +469,30 @@ class SimVehicle:
                         self.counters.lock_step_timeouts += 1
                     waiting_since = None
                     self.step()
-                    next_step = max(next_step + period, clock()) if not cfg.lock_step else clock() + period
+                    steps += 1
+            due = next_emit if gate else anchor + (steps + 1) * period
+            wait = min(IDLE_WAIT_S, max(0.0, due - clock()))
+            if fd is not None:
+                select.select([fd], [], [], wait)
+            else:
+                time.sleep(wait)
+
+    def run(self, clock=time.monotonic) -> None:
+        """Real time (x ``real_time_factor``) until ``max_duration_s`` or Ctrl-C; lock-step:
+        :meth:`run_lock_step`."""
+        cfg = self.config
+        if cfg.lock_step:
+            self.run_lock_step()
+            return
+        period = self.sim.config.control_period / cfg.real_time_factor
+        next_step = clock() + period
+        fd = getattr(self.link.conn, "fd", None)
+        while not self._done():
+            now = clock()
+            self.service(now)
+            if now >= next_step:
+                self.step()
+                next_step = max(next_step + period, clock())
             wait = min(IDLE_WAIT_S, max(0.0, next_step - clock()))
             if fd is not None:
                 select.select([fd], [], [], wait)

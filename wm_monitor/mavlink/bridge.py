@@ -33,7 +33,7 @@ from wm_monitor.common import frames
 from wm_monitor.common.units import NANOSECONDS_PER_SECOND
 from wm_monitor.mavlink import link as ml
 from wm_monitor.mavlink.ladder import EstopLadder, LadderConfig, LadderEvent, Rung
-from wm_monitor.mavlink.telemetry import NS_PER_MS, AssembledState, StepAssembler
+from wm_monitor.mavlink.telemetry import CLOCK_VEHICLE, CLOCKS, NS_PER_MS, AssembledState, StepAssembler
 from wm_monitor.runtime.monitor import LogEvent
 
 mavlink = ml.mavlink
@@ -71,6 +71,12 @@ class MavlinkBridgeConfig:
         require_monitor: arming check + watchdog of the monitor's heartbeat (as the sim bridge).
         monitor_timeout_s: largest heartbeat lag (node-clock s) while armed before the stop.
         tlog_path: write every message in and out to this tlog; empty: none.
+        clock: ``system`` or ``vehicle`` (``telemetry.CLOCKS``); with ``vehicle`` the node's time
+            (``vehicle_now_ns``) is the newest state's stamp: the ladder, watchdog and heartbeat
+            periods run on the simulator's time, which stands still while it waits.
+        sync_prediction: hold each setpoint until the world model's prediction of its state was
+            seen (``prediction``): a lock-step vehicle then waits for the world model too, as the
+            lock-step sim bridge does with ``sync_prediction_topic`` (sim only: it adds latency).
     """
 
     connection: str = "udpin:0.0.0.0:14540"
@@ -96,9 +102,13 @@ class MavlinkBridgeConfig:
     require_monitor: bool = True
     monitor_timeout_s: float = 0.5
     tlog_path: str = ""
+    clock: str = "system"
+    sync_prediction: bool = False
 
     def __post_init__(self) -> None:
         ml.check_url(self.connection)
+        if self.clock not in CLOCKS:
+            raise ValueError(f"clock: must be one of {', '.join(CLOCKS)}, got {self.clock!r}")
         if self.autopilot not in AUTOPILOTS:
             raise ValueError(f"autopilot: must be one of {', '.join(AUTOPILOTS)}, got {self.autopilot!r}")
         for name in ("source_system", "source_component", "target_system", "target_component"):
@@ -114,7 +124,7 @@ class MavlinkBridgeConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name}: must be a finite number > 0, got {value!r}")
-        for name in ("request_offboard", "require_monitor"):
+        for name in ("request_offboard", "require_monitor", "sync_prediction"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}: must be a bool, got {getattr(self, name)!r}")
 
@@ -134,6 +144,7 @@ class BridgeCounters:
     commands_stale: int = 0
     commands_before_monitor: int = 0
     commands_after_stop: int = 0
+    setpoints_held: int = 0
     mode_requests: int = 0
     link_lost: int = 0
 
@@ -180,6 +191,8 @@ class MavlinkBridgeCore:
         self._newest_command_stamp: Optional[int] = None
         self._last_state: Optional[AssembledState] = None
         self._last_mode_request_ns: Optional[int] = None
+        self._held: Optional[Tuple[int, int, np.ndarray]] = None  # sync_prediction: stamp, vehicle ns, command
+        self._newest_prediction: Optional[int] = None
         self.stop_reason = ""
 
     # ------------------------------------------------------------------ receive
@@ -202,7 +215,8 @@ class MavlinkBridgeCore:
             elif kind == "EXTENDED_SYS_STATE":
                 self.autopilot.landed_state = int(msg.landed_state)
             else:
-                state = self.assembler.add_message(msg, now_ns)
+                vehicle_clock = self.config.clock == CLOCK_VEHICLE
+                state = self.assembler.add_message(msg, None if vehicle_clock else now_ns)
                 if state is not None:
                     states.append(state)
                     self._remember(state)
@@ -211,6 +225,11 @@ class MavlinkBridgeCore:
                 float(states[-1].odometry.position[2]), self.autopilot.landed_state, self.autopilot.armed,
                 now_ns / NANOSECONDS_PER_SECOND).events)
         return states, events
+
+    @property
+    def vehicle_now_ns(self) -> int:
+        """``clock: vehicle``: the node's time, the newest state's stamp (0 before the first)."""
+        return 0 if self._last_state is None else self._last_state.stamp_ns
 
     def _remember(self, state: AssembledState) -> None:
         self._last_state = state
@@ -313,14 +332,39 @@ class MavlinkBridgeCore:
             c.commands_stale += 1
             return "stale"
         self._newest_command_stamp = int(stamp_ns)
+        if self.config.sync_prediction and (self._newest_prediction is None or self._newest_prediction < stamp_ns):
+            self._held = (int(stamp_ns), int(vehicle_ns), np.asarray(command, dtype=np.float64))
+            c.setpoints_held += 1
+            return "held for the prediction"
+        self._send_setpoint(vehicle_ns, command, now_ns)
+        return "sent"
+
+    def prediction(self, stamp_ns: int, now_ns: int) -> str:
+        """``sync_prediction``: the world model predicted from the state ``stamp_ns``; a held
+        setpoint answering it (or an older state) goes out now. Returns "sent" or ""."""
+        if self._newest_prediction is None or stamp_ns > self._newest_prediction:
+            self._newest_prediction = int(stamp_ns)
+        held = self._held
+        if held is None or held[0] > self._newest_prediction:
+            return ""
+        self._held = None
+        if self.ladder.triggered:
+            self.counters.commands_after_stop += 1
+            return ""
+        self._send_setpoint(held[1], held[2], now_ns)
+        return "sent"
+
+    def _send_setpoint(self, vehicle_ns: int, command: np.ndarray, now_ns: int) -> None:
+        c = self.counters
         rates_frd = frames.flu_to_frd(command[:3])
         self.link.send(self.link.mav.set_attitude_target_encode(
             int(vehicle_ns // NS_PER_MS) & 0xFFFFFFFF, self.config.target_system, self.config.target_component,
             IGNORE_ATTITUDE, IDENTITY_WXYZ, float(rates_frd[0]), float(rates_frd[1]), float(rates_frd[2]),
             float(command[3])))
+        if c.setpoints_sent == 0:  # the policy takes over: unwatched time counts from here
+            self.watchdog.flight_started(now_ns / NANOSECONDS_PER_SECOND)
         c.setpoints_sent += 1
         self._maybe_request_offboard(now_ns)
-        return "sent"
 
     def _command_problem(self, command: np.ndarray) -> str:
         arr = np.asarray(command, dtype=np.float64)

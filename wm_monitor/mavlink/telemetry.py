@@ -53,6 +53,13 @@ IMU_SOURCES = ("highres_imu", "scaled_imu", "raw_imu")
 """raw_imu: ArduPilot fills RAW_IMU with the same scaled units as SCALED_IMU (milli-g, mrad/s);
 PX4's RAW_IMU would be raw sensor counts: do not select it there."""
 
+CLOCK_SYSTEM, CLOCK_VEHICLE = "system", "vehicle"
+CLOCKS = (CLOCK_SYSTEM, CLOCK_VEHICLE)
+"""The bridge's ``clock``: ``system`` (a real vehicle: stamps on the bridge's clock, as above) or
+``vehicle`` (a simulated vehicle whose clock is the suite's, as PX4 SITL in lockstep: every sample
+is taken as received at its own vehicle time, so the offset is 0 and the stamps are vehicle time on
+the grid; the bridge publishes ``/clock`` from it and the other nodes run with use_sim_time)."""
+
 PART_ODOMETRY, PART_ATTITUDE, PART_POSITION, PART_IMU = "odometry", "attitude", "position", "imu"
 MESSAGE_PART = {"ODOMETRY": PART_ODOMETRY, "ATTITUDE_QUATERNION": PART_ATTITUDE,
                 "LOCAL_POSITION_NED": PART_POSITION, "HIGHRES_IMU": PART_IMU, "SCALED_IMU": PART_IMU,
@@ -265,8 +272,9 @@ class StepAssembler:
             self.clocks[name] = VehicleClock(self._resync_s, self._drift_ppm)
         return self.clocks[name]
 
-    def add_message(self, msg: Any, rx_ns: int) -> Optional[AssembledState]:
-        """One received message (any type; non-telemetry and unselected sources are ignored)."""
+    def add_message(self, msg: Any, rx_ns: Optional[int]) -> Optional[AssembledState]:
+        """One received message (any type; non-telemetry and unselected sources are ignored).
+        ``rx_ns`` None: on the vehicle's clock (the sample's own time: offset 0, see ``CLOCKS``)."""
         kind = msg.get_type()
         if kind not in MESSAGE_PART:
             return None
@@ -279,7 +287,7 @@ class StepAssembler:
             setattr(self.counters, exc.kind, getattr(self.counters, exc.kind) + 1)
             self.last_problem = str(exc)
             return None
-        return self.add_sample(sample, rx_ns)
+        return self.add_sample(sample, sample.vehicle_ns if rx_ns is None else rx_ns)
 
     def add_sample(self, sample: Sample, rx_ns: int) -> Optional[AssembledState]:
         c = self.counters
@@ -339,5 +347,5 @@ class StepAssembler:
         return None if c is None else c.to_vehicle(local_ns)
 
 
-__all__ = ["AssembledState", "BadSample", "IMU_SOURCES", "POSE_SOURCES", "Sample", "StepAssembler",
+__all__ = ["AssembledState", "BadSample", "CLOCKS", "CLOCK_SYSTEM", "CLOCK_VEHICLE", "IMU_SOURCES", "POSE_SOURCES", "Sample", "StepAssembler",
            "TelemetryCounters", "VehicleClock", "decode", "required_messages", "step_of", "step_stamp_ns"]

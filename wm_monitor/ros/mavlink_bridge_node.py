@@ -9,6 +9,12 @@ SET_ATTITUDE_TARGET), ``emergency_stop`` (latched QoS: -> the ladder, latched) a
 ``monitor/heartbeat`` (the arming check and watchdog). Runs on the node clock (the system clock on
 a companion computer; the monitor, policy and world model then run with ``use_sim_time: false``).
 Parameters: ``config/mavlink_bridge.yaml``, described below; the README's "A real vehicle".
+
+``clock: vehicle`` (a simulated vehicle, e.g. ``sim_vehicle --lock-step``; PX4 SITL in lockstep
+would be the same): states are stamped with the vehicle's own time, ``/clock`` is published from it
+(before each state), the bridge's own periods run on it, and the other nodes run with
+``use_sim_time: true``. ``sync_prediction``: each setpoint waits for the world model's prediction
+of its state (``world_model/prediction``), as the lock-step sim bridge's ``sync_prediction_topic``.
 """
 from __future__ import annotations
 
@@ -17,12 +23,15 @@ from typing import Any, Dict, Optional
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from trajectory_msgs.msg import JointTrajectory
 from sensor_msgs.msg import Imu
 from std_msgs.msg import Bool, Header
 
 from wm_monitor.mavlink.bridge import MavlinkBridgeConfig, MavlinkBridgeCore
 from wm_monitor.mavlink.ladder import LadderConfig
 from wm_monitor.mavlink.link import LinkError
+from wm_monitor.mavlink.telemetry import CLOCK_VEHICLE
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.ros.node_main import EventLogger, run_node
@@ -56,6 +65,9 @@ DESCRIPTIONS: Dict[str, str] = {
     "require_monitor": "arming check (no setpoint before the monitor's heartbeat) and monitor watchdog",
     "monitor_timeout_s": "largest monitor heartbeat lag (node-clock s) while the policy flies, then the e-stop",
     "tlog_path": "tlog of every MAVLink message in and out; empty: none",
+    "clock": "system (a real vehicle: stamps on this node's clock) or vehicle (a simulated vehicle: stamps = "
+             "its time, /clock published from it, the other nodes with use_sim_time)",
+    "sync_prediction": "hold each setpoint until the world model's prediction of its state (lock-step sim only)",
     "ladder.ack_timeout_s": "e-stop ladder: wait this long for COMMAND_ACK before re-sending (s)",
     "ladder.max_attempts": "e-stop ladder: sends of a command before it counts as unanswered",
     "ladder.descent_timeout_s": "e-stop ladder: after LAND was accepted the vehicle must descend within (s)",
@@ -92,6 +104,11 @@ class MavlinkBridgeNode(Node):
         self._odom_pub = self.create_publisher(Odometry, rt.ODOM_TOPIC, rt.STATE_QOS)
         self._imu_pub = self.create_publisher(Imu, rt.IMU_TOPIC, rt.STATE_QOS)
         self._diag_pub = self.create_publisher(rc.DiagnosticArray, rt.DIAGNOSTICS_TOPIC, rt.DIAGNOSTICS_QOS)
+        self._vehicle_clock = config.clock == CLOCK_VEHICLE
+        self._clock_pub = (self.create_publisher(ClockMsg, rt.CLOCK_TOPIC, rt.CLOCK_QOS)
+                           if self._vehicle_clock else None)
+        if config.sync_prediction:
+            self.create_subscription(JointTrajectory, rt.PREDICTION_TOPIC, self._on_prediction, rt.STREAM_QOS)
         self.create_subscription(TwistStamped, rt.COMMAND_TOPIC, self._on_command, rt.STREAM_QOS)
         self.create_subscription(Bool, rt.EMERGENCY_STOP_TOPIC, self._on_stop, rt.EMERGENCY_STOP_QOS)
         self.create_subscription(Header, rt.MONITOR_HEARTBEAT_TOPIC, self._on_heartbeat, rt.HEARTBEAT_QOS)
@@ -107,6 +124,8 @@ class MavlinkBridgeNode(Node):
         return declare_parameter(self, name, default, DESCRIPTIONS[name])
 
     def _now_ns(self) -> int:
+        if self._vehicle_clock:
+            return self._core.vehicle_now_ns
         return self.get_clock().now().nanoseconds
 
     def _on_poll(self) -> None:
@@ -115,6 +134,8 @@ class MavlinkBridgeNode(Node):
         events += self._core.tick(now)
         for state in states:
             stamp = rc.stamp_from_nanoseconds(state.stamp_ns)
+            if self._clock_pub is not None:
+                self._clock_pub.publish(ClockMsg(clock=stamp))
             self._imu_pub.publish(rc.imu_message(state.imu, stamp, self._covariance, self._base_frame))
             self._odom_pub.publish(rc.odometry_message(state.odometry, stamp, self._covariance, self._odom_frame,
                                                        self._base_frame))
@@ -143,6 +164,9 @@ class MavlinkBridgeNode(Node):
         now = self._now_ns()
         self._log.log(self._core.emergency_stop("emergency_stop received", now), now / 1e9)
         self._publish_diagnostics()
+
+    def _on_prediction(self, msg: JointTrajectory) -> None:
+        self._core.prediction(rc.stamp_to_nanoseconds(msg.header.stamp), self._now_ns())
 
     def _on_heartbeat(self, msg: Header) -> None:
         self._core.monitor_heartbeat(rc.stamp_to_nanoseconds(msg.stamp), self._now_ns())

@@ -9,12 +9,28 @@ on the shipped model; the paper's push hits it at step 240 (8 s). This process o
 e-stop handler would: it prints when the fault began, when the monitor's emergency stop fired and when
 the drone had landed, then stops the nodes, closes the MCAP bag (every topic) and draws the paper's
 figure from the bag. Exit status 0 only if the stop fired after the fault began and the drone landed.
+
+``--vehicle mavlink``: the same flight through MAVLink: ``sim_vehicle`` (the same sim, seed and
+fault file) on a UDP port of loopback, ``mavlink_bridge`` in place of ``sim_bridge`` (its tlog,
+``flight.tlog``, beside the bag). Lock-step (default): the vehicle's clock stands at state 0 until the
+bridge takes it into OFFBOARD, then each step waits for the setpoint answering the newest state;
+the bridge runs on the vehicle's clock (``clock: vehicle``: stamps = vehicle time, ``/clock`` from
+it, the other nodes with ``use_sim_time: true``) and holds each setpoint until the world model's
+prediction of its state (``sync_prediction``), as the lock-step sim bridge waits for it: so the
+flight is the ROS-bridge demo's, step for step, whatever the machine's load. ``--real-time``: the
+vehicle flies on the wall clock and the bridge stamps on the system clock (``clock: system``, the
+other nodes with ``use_sim_time: false``): a real vehicle's set-up, which needs a machine that
+keeps up with 30 Hz. The vehicle starts last, once the bridge has the monitor's heartbeat and every
+listener is on ``/odom``. Times printed are flight times (stamp - the stamp of state 0). The fault
+is read from the vehicle's log, the landing from the bridge's e-stop ladder (``/diagnostics``).
 """
 from __future__ import annotations
 
 import argparse
 import os
 import random
+import re
+import socket
 import sys
 import time
 from dataclasses import dataclass, field
@@ -23,6 +39,7 @@ from typing import Dict, List, Optional
 
 from wm_monitor.tools import launching
 
+VEHICLES = ("sim", "mavlink")
 NODE_ORDER = ("record", "monitor", "world_model", "policy", "sim_bridge")
 """Start order: the recorder first (it must see everything), the bridge last (its first state is
 latched, so nodes that start later still get it, but nothing should miss the start)."""
@@ -33,6 +50,15 @@ LOCK_STEP_TIMEOUT_S = 3.0
 """Wall seconds the lock-step bridge waits for a command / prediction before its fallback."""
 LANDED_GRACE_S = 1.0
 """Wall seconds the recorder keeps going after touchdown (the last states and diagnostics)."""
+MAVLINK_NODE_ORDER = ("record", "monitor", "world_model", "policy", "mavlink_bridge", "sim_vehicle")
+"""--vehicle mavlink: sim_vehicle last, once the bridge is ready (``_vehicle_may_start``)."""
+MAVLINK_SETTLE_S = 1.0
+"""Wall seconds between "everyone is on /odom and the bridge has the monitor's heartbeat" and the
+vehicle's start: DDS matching of the bridge's writers with the readers seen in the graph."""
+BRIDGE_READY = "armed for an emergency stop"
+"""The mavlink bridge's e-stop status once the monitor's heartbeat arrived (setpoints may go out)."""
+LADDER_STATUS, LADDER_LANDED = "mavlink_bridge: emergency stop", "landed"
+VEHICLE_FAULT_LINE = r"\] fault (\S+) began"
 
 
 @dataclass
@@ -48,9 +74,18 @@ class Timeline:
     landed_time: Optional[float] = None
     last_score: Optional[float] = None
     max_score: float = 0.0
+    origin_from_first_state: bool = False
+    """MAVLink: stamps are on the system clock; flight time = stamp - ``origin`` (state 0's stamp)."""
+    origin: Optional[float] = None
+    bridge_ready: bool = False
 
     def step(self, seconds: float) -> int:
         return int(round(seconds * self.control_hz))
+
+    def flight_time(self, stamp_s: float) -> float:
+        if self.origin is None:
+            self.origin = stamp_s if self.origin_from_first_state else 0.0
+        return stamp_s - self.origin
 
 
 def _share(*parts: str) -> str:
@@ -70,10 +105,28 @@ def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
                              "test or other demo on this machine holds)")
     parser.add_argument("--real-time", action="store_true", help="step on a wall timer instead of lock-step")
     parser.add_argument("--no-plot", action="store_true", help="skip the figure")
+    parser.add_argument("--vehicle", choices=VEHICLES, default="sim",
+                        help="sim: sim_bridge on ROS topics; mavlink: sim_vehicle + mavlink_bridge over MAVLink "
+                             "(UDP loopback), with a tlog beside the bag")
     return parser.parse_args(argv)
 
 
-def _node_parameters(args: argparse.Namespace, model: str, faults: str, bag: str) -> Dict[str, dict]:
+def _node_parameters(args: argparse.Namespace, model: str, faults: str, bag: str,
+                     tlog: str = "", port: int = 0) -> Dict[str, dict]:
+    if args.vehicle == "mavlink":
+        lock_step = not args.real_time
+        # lock-step: the vehicle's clock is /clock; real time: the bridge stamps on the system clock
+        clock = {"use_sim_time": lock_step}
+        return {
+            "record": {"output": bag},
+            "monitor": dict(clock),
+            "world_model": {"model_path": model, **clock},
+            "policy": {"model_path": model, **clock},
+            # the demo (and a SITL) lets the bridge ask for OFFBOARD at its first setpoint
+            "mavlink_bridge": {"connection": f"udpin:127.0.0.1:{port}", "tlog_path": tlog,
+                               "request_offboard": True, "offboard_after_setpoints": 1,
+                               "clock": "vehicle" if lock_step else "system", "sync_prediction": lock_step},
+        }
     sim_time = {"use_sim_time": True}
     return {
         "record": {"output": bag},
@@ -91,7 +144,7 @@ def _node_parameters(args: argparse.Namespace, model: str, faults: str, bag: str
 
 def _params_files(name: str) -> List[str]:
     config = {"record": None, "monitor": "monitor.yaml", "world_model": "world_model.yaml",
-              "policy": "policy.yaml", "sim_bridge": "sim_bridge.yaml"}[name]
+              "policy": "policy.yaml", "sim_bridge": "sim_bridge.yaml", "mavlink_bridge": "mavlink_bridge.yaml"}[name]
     if config is None:
         return []
     path = _share("config", config)
@@ -126,7 +179,25 @@ class Watcher:
         self._rclpy.spin_once(self.node, timeout_sec=timeout_s)
 
     def _on_odom(self, msg) -> None:
-        self.timeline.sim_time = max(self.timeline.sim_time, self._rc.stamp_to_seconds(msg.header.stamp))
+        t = self.timeline.flight_time(self._rc.stamp_to_seconds(msg.header.stamp))
+        self.timeline.sim_time = max(self.timeline.sim_time, t)
+
+    def listeners_ready(self, odom_listeners: int) -> bool:
+        """Every listener and the bridge's writer are on /odom (the graph; matching follows)."""
+        from wm_monitor.ros import topics as rt
+
+        return (self.node.count_subscribers(rt.ODOM_TOPIC) >= odom_listeners
+                and self.node.count_publishers(rt.ODOM_TOPIC) >= 1)
+
+    def fault_began(self, names: List[str], starts: Dict[str, float]) -> None:
+        """A fault the vehicle reported (MAVLink carries no fault state): onset = its scheduled start."""
+        tl = self.timeline
+        if tl.fault_onset is not None:
+            return
+        tl.fault_names = names
+        tl.fault_onset = min(starts.get(n, tl.sim_time) for n in names)
+        print(f"[{tl.fault_onset:7.3f} s] fault {', '.join(names)} began (step {tl.step(tl.fault_onset)}; "
+              f"sim_vehicle's log)", flush=True)
 
     def _on_faults(self, msg) -> None:
         if self.timeline.fault_onset is not None or not msg.status:
@@ -162,14 +233,21 @@ class Watcher:
         self.timeline.max_score = max(self.timeline.max_score, float(msg.data))
 
     def _on_diagnostics(self, msg) -> None:
+        tl = self.timeline
         for status in msg.status:
             values = {kv.key: kv.value for kv in status.values}
-            if values.get("tripped") == "true" and values.get("trip_reason") and not self.timeline.trip_reason:
-                self.timeline.trip_reason = values["trip_reason"]
+            if values.get("tripped") == "true" and values.get("trip_reason") and not tl.trip_reason:
+                tl.trip_reason = values["trip_reason"]
                 try:
-                    self.timeline.stop_time = float(values["trip_time"])
+                    tl.stop_time = tl.flight_time(float(values["trip_time"]))
                 except (KeyError, ValueError):
                     pass
+            if status.name == LADDER_STATUS:
+                tl.bridge_ready = tl.bridge_ready or status.message == BRIDGE_READY
+                if values.get("rung") == LADDER_LANDED and tl.landed_time is None:
+                    tl.landed_time = tl.sim_time
+                    print(f"[{tl.landed_time:7.3f} s] landed (mavlink_bridge: the autopilot says on the "
+                          f"ground / disarmed)", flush=True)
 
     def close(self) -> None:
         self.node.destroy_node()
@@ -197,26 +275,44 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
            "ROS_AUTOMATIC_DISCOVERY_RANGE": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")}
     os.environ.update(env)  # the watcher joins the same domain
     bag = str(out / "flight.mcap")
-    print(f"wm_monitor demo: ROS_DOMAIN_ID={domain}, model {model}, faults {faults}\n"
+    mavlink = args.vehicle == "mavlink"
+    tlog = str(out / "flight.tlog") if mavlink else ""
+    port = _free_udp_port() if mavlink else 0
+    order = MAVLINK_NODE_ORDER if mavlink else NODE_ORDER
+    print(f"wm_monitor demo: ROS_DOMAIN_ID={domain}, model {model}, faults {faults}"
+          + (f", through MAVLink (udp 127.0.0.1:{port})" if mavlink else "") + "\n"
           f"  watch it live: ROS_DOMAIN_ID={domain} ros2 topic echo /anomaly_score", flush=True)
 
     import rclpy
     from rclpy.executors import ExternalShutdownException
 
     rclpy.init()
-    timeline = Timeline()
+    timeline = Timeline(origin_from_first_state=mavlink and args.real_time)
     watcher = Watcher(timeline)
     nodes: Dict[str, launching.NodeProcess] = {}
-    parameters = _node_parameters(args, model, faults, bag)
+    parameters = _node_parameters(args, model, faults, bag, tlog, port)
+    fault_starts = _fault_starts(faults) if mavlink else {}
+    ready_since: Optional[float] = None
     status = 1
     try:
-        for name in NODE_ORDER:
+        for name in order:
+            if name == "sim_vehicle":
+                continue  # started in the loop, once the bridge is ready
             nodes[name] = launching.start_node(
                 name, params_files=_params_files(name), parameters=parameters[name], env=env,
                 log_path=out / f"{name}.log")
         deadline = time.monotonic() + WALL_TIMEOUT_S
         while time.monotonic() < deadline:
             watcher.spin_once()
+            if mavlink and "sim_vehicle" not in nodes:
+                if ready_since is None and timeline.bridge_ready and watcher.listeners_ready(len(ODOM_LISTENERS)):
+                    ready_since = time.monotonic()
+                if ready_since is not None and time.monotonic() - ready_since >= MAVLINK_SETTLE_S:
+                    nodes["sim_vehicle"] = _start_vehicle(args, faults, port, env, out)
+            if mavlink and timeline.fault_onset is None and "sim_vehicle" in nodes:
+                began = re.findall(VEHICLE_FAULT_LINE, nodes["sim_vehicle"].read_log())
+                if began:
+                    watcher.fault_began(began[:1], fault_starts)
             dead = [n for n, p in nodes.items() if not p.running]
             if dead:
                 print(f"demo: node(s) {dead} exited early; see their logs in {out}", file=sys.stderr)
@@ -235,7 +331,7 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         print("demo: interrupted; stopping the nodes", file=sys.stderr)
     finally:
-        for name in reversed(NODE_ORDER):  # the recorder last: it closes the bag with everything in it
+        for name in reversed(order):  # the recorder last: it closes the bag with everything in it
             if name in nodes:
                 nodes[name].stop()
         watcher.close()
@@ -243,6 +339,8 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
     status = _summary(timeline, args)
     if os.path.isfile(bag):
         print(f"bag:    {bag}")
+    if tlog and os.path.isfile(tlog):
+        print(f"tlog:   {tlog}")
         if not args.no_plot:
             from wm_monitor.tools import plot_flight
 
@@ -253,8 +351,34 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
     return status
 
 
+def _free_udp_port() -> int:
+    """A UDP port of loopback nobody holds now (the bridge binds it, the vehicle sends to it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return int(sock.getsockname()[1])
+
+
+def _fault_starts(faults: str) -> Dict[str, float]:
+    from sim_bridge.faults import FaultSchedule
+
+    return {f.name: float(f.start) for f in FaultSchedule.from_yaml(faults).faults}
+
+
+def _start_vehicle(args: argparse.Namespace, faults: str, port: int, env: Dict[str, str],
+                   out: Path) -> launching.NodeProcess:
+    """sim_vehicle (not a ROS node: plain arguments), lock-step unless --real-time."""
+    argv = [str(launching.find_executable("sim_vehicle")), "--config", _share("config", "sim_vehicle.yaml"),
+            "--connection", f"udpout:127.0.0.1:{port}", "--faults", faults]
+    if not args.real_time:
+        argv.append("--lock-step")
+    return launching.NodeProcess(argv, env=env, log_path=out / "sim_vehicle.log").start()
+
+
 def _summary(tl: Timeline, args: argparse.Namespace) -> int:
     print("--- summary")
+    if tl.origin_from_first_state and tl.origin is not None:
+        print(f"clock:  flight time = stamp - {tl.origin:.3f} s (state 0; the monitor's reason below "
+              f"names system-clock steps, flight step = step - {tl.step(tl.origin)})")
     if tl.fault_onset is None:
         print("fault:  none became active")
     else:
