@@ -35,6 +35,14 @@ but the monitor's outputs (``/anomaly_score``, ``/monitor/*``, ``/emergency_stop
 so a live ``monitor`` judges the recorded flight; for a live ``world_model`` too, leave its outputs
 out (``--topics /clock /odom /imu /command /policy/task_state``).
 
+**A tlog** (``replay flight.tlog``, the ``.tlog`` of ``mavlink_bridge`` / ``demo --vehicle mavlink``):
+decoded through the bridge's own telemetry path (``wm_monitor.mavlink.tlog``: ``StepAssembler``
+with the bridge's parameters, config/mavlink_bridge.yaml then each ``--params-file``'s
+``mavlink_bridge:`` section; ``--clock`` as the bridge ran: ``vehicle`` for the lock-step demo)
+into the states the bridge published, the commands from its SET_ATTITUDE_TARGET (matched to the
+states by their time_boot_ms), and scored as a bag offline with predictions recomputed (a tlog has
+no predictions, no rewards and no live monitor output).
+
 Exit status 0; a bag that cannot be read or lacks a topic, or a bad parameter: 2, one line saying what.
 """
 from __future__ import annotations
@@ -184,6 +192,72 @@ def load_bag(path: str) -> RecordedBag:
         raise ReplayError(f"bag {path!r} has no {' and no '.join(missing)} (topics in it: "
                           f"{sorted(counts) or 'none of the suite'}); replay needs the vehicle state")
     return RecordedBag(path, steps, counts, live)
+
+
+TLOG_SUFFIX = ".tlog"
+BRIDGE_NODE = "mavlink_bridge"
+
+
+def bridge_config(params_files: Sequence[str] = (), clock: Optional[str] = None) -> Any:
+    """``MavlinkBridgeConfig`` of config/mavlink_bridge.yaml + ``params_files`` (their
+    ``mavlink_bridge:`` / ``/**:`` sections; keys the core does not take, e.g. ``ladder.*``, are the
+    node's), ``clock`` on top."""
+    import yaml
+
+    from wm_monitor.common.paths import package_file
+    from wm_monitor.mavlink.bridge import MavlinkBridgeConfig
+
+    names = {f.name for f in dataclasses.fields(MavlinkBridgeConfig)}
+    values: Dict[str, Any] = {}
+    for path in [str(package_file("config/mavlink_bridge.yaml")), *params_files]:
+        try:
+            with open(path) as handle:
+                doc = yaml.safe_load(handle)
+        except OSError as exc:
+            raise ReplayError(f"cannot read params file {path}: {exc.strerror or exc}") from None
+        except yaml.YAMLError as exc:
+            raise ReplayError(f"params file {path} is not valid YAML: {exc}") from None
+        for section in _node_sections(doc, BRIDGE_NODE, path):
+            values.update({k: v for k, v in section.items() if k in names})
+    if clock is not None:
+        values["clock"] = clock
+    return MavlinkBridgeConfig(**values)
+
+
+def load_tlog(path: str, params_files: Sequence[str] = (), clock: Optional[str] = None) -> RecordedBag:
+    """A tlog as a :class:`RecordedBag` (module docstring): the states as the bridge's messages
+    (``conversions.odometry_message`` / ``imu_message``, as the node publishes them), each
+    state's command as the ``/command`` it answered. ReplayError: unreadable, no state."""
+    from wm_monitor.mavlink.telemetry import StepAssembler
+    from wm_monitor.mavlink.tlog import TlogError, read_flight
+    from wm_monitor.ros import conversions as rc
+
+    cfg = bridge_config(params_files, clock)
+    assembler = StepAssembler(cfg.control_hz, cfg.pose_source, cfg.imu_source, cfg.clock_resync_s,
+                              cfg.clock_drift_ppm, cfg.max_pending_steps)
+    try:
+        flight = read_flight(path, assembler, cfg.clock, (cfg.target_system, cfg.target_component))
+    except TlogError as exc:
+        raise ReplayError(str(exc)) from None
+    steps: Dict[int, BagStep] = {}
+    for state in flight.states:
+        stamp = rc.stamp_from_nanoseconds(state.stamp_ns)
+        step = steps.setdefault(state.stamp_ns, BagStep())
+        step.odom = rc.odometry_message(state.odometry, stamp)
+        step.imu = rc.imu_message(state.imu, stamp)
+    for stamp_ns, command in flight.commands.items():
+        steps[stamp_ns].command = rc.command_to_twist(command, rc.stamp_from_nanoseconds(stamp_ns))
+    topics = {_topic("odom"): len(flight.states), _topic("imu"): len(flight.states)}
+    if flight.commands:
+        topics[_topic("command")] = len(flight.commands)
+    return RecordedBag(path, steps, topics, LiveRecord())
+
+
+def load_recording(path: str, params_files: Sequence[str] = (), clock: Optional[str] = None) -> RecordedBag:
+    """A ``.tlog`` (:func:`load_tlog`) or an MCAP bag (:func:`load_bag`)."""
+    if str(path).endswith(TLOG_SUFFIX):
+        return load_tlog(path, params_files, clock)
+    return load_bag(path)
 
 
 def _monitor_diagnostics_suffix() -> str:
@@ -557,7 +631,9 @@ def print_summary(bag: RecordedBag, config: ReplayConfig, result: ReplayResult, 
 
 
 def run_offline(args: argparse.Namespace) -> int:
-    bag = load_bag(args.bag)
+    if args.bag.endswith(TLOG_SUFFIX) and args.predictions_from_bag:
+        raise ReplayError("a tlog holds no predictions: --predictions-from-bag needs an MCAP bag")
+    bag = load_recording(args.bag, args.params_file or (), args.clock)
     config = load_replay_config(args.params_file or (), args.model)
     result = replay_offline(bag, config, args.predictions_from_bag)
     print_summary(bag, config, result, args.predictions_from_bag)
@@ -657,7 +733,8 @@ def run_publish(args: argparse.Namespace) -> int:
 # ------------------------------------------------------------------------------------ main
 def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="replay", description=__doc__.split("\n")[0])
-    parser.add_argument("bag", help="MCAP bag written by `record` (or `make demo`: runs/demo/<time>/flight.mcap)")
+    parser.add_argument("bag", help="MCAP bag written by `record` (or `make demo`: runs/demo/<time>/flight.mcap), "
+                        "or a .tlog of mavlink_bridge (`demo --vehicle mavlink`: runs/demo/<time>/flight.tlog)")
     parser.add_argument("--model", default=None, help="checkpoint for the world model (default: model_path of "
                         "config/world_model.yaml, i.e. the shipped models/square_default.pt)")
     parser.add_argument("--params-file", action="append", default=None, metavar="FILE",
@@ -666,6 +743,9 @@ def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
     parser.add_argument("--predictions-from-bag", action="store_true",
                         help="score the recorded /world_model/prediction instead of recomputing them")
     parser.add_argument("--out", default=None, help="CSV of the judged steps: step,stamp_s,smoothed_score,raw_score,level")
+    parser.add_argument("--clock", choices=("system", "vehicle"), default=None,
+                        help="tlog: the mavlink bridge's clock when it flew (default: its params; the lock-step "
+                        "`demo --vehicle mavlink` ran on vehicle)")
     parser.add_argument("--publish", action="store_true", help="publish the bag into live nodes instead")
     parser.add_argument("--rate", type=float, default=DEFAULT_RATE, help="publish: x the recorded pace")
     parser.add_argument("--topics", nargs="+", default=None,
