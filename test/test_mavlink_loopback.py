@@ -253,3 +253,31 @@ def test_the_tlog_holds_every_message_and_mavutil_reads_it(rig):
     stamps = [m._timestamp for m in messages]
     assert stamps == sorted(stamps) and stamps[0] > 1.6e9  # epoch seconds
     assert len(messages) == r.core.link.tlog.records
+
+
+def test_vehicle_clock_stamps_are_vehicle_time_and_sync_prediction_holds_each_setpoint(rig):
+    r = rig(bridge={"clock": "vehicle", "sync_prediction": True})
+    r.policy = hover(r)
+    r.run(20)
+    assert r.states, "no state"
+    for s in r.states:  # clock: vehicle: the stamp is the vehicle's own sample time, on the grid
+        assert s.stamp_ns == step_stamp_ns(round(s.vehicle_pose_ns * HZ / 1e9), HZ)
+    assert r.core.vehicle_now_ns == r.states[-1].stamp_ns
+    assert r.core.counters.setpoints_sent == 0 and r.core.counters.setpoints_held > 0  # no prediction yet
+    newest = r.states[-1].stamp_ns
+    assert r.core.prediction(newest - PERIOD_NS, r.now_ns) == ""  # an older base does not release it
+    assert r.core.prediction(newest, r.now_ns) == "sent"
+    assert r.core.counters.setpoints_sent == 1
+    assert r.core.prediction(newest, r.now_ns) == ""  # sent once
+
+
+def test_the_monitor_watchdog_counts_from_the_first_setpoint_not_from_the_ready_heartbeat(rig):
+    r = rig(bridge={"require_monitor": True, "monitor_timeout_s": 0.5})
+    r.core.monitor_heartbeat(r.now_ns, r.now_ns)  # the monitor's "ready", long before the flight
+    r.run(40)  # 1.3 s of states, nobody commands yet
+    assert not r.core.ladder.triggered
+    r.policy = hover(r)
+    r.run(3)  # the policy takes over: 0.1 s unwatched is within the limit
+    assert r.core.counters.setpoints_sent > 0 and not r.core.ladder.triggered
+    r.run(20)  # and 0.7 s without any heartbeat is not
+    assert r.core.ladder.triggered and "monitor watchdog" in r.core.stop_reason
