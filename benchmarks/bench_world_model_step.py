@@ -62,7 +62,8 @@ from wm_monitor.task.scripted_controller import ControllerParams, make_controlle
 from wm_monitor.ros.wire_formats import prediction_message  # noqa: E402
 from wm_monitor.ros.world_model_node import path_message  # noqa: E402
 
-from machine_jitter import describe, describe_stalls, fixed_work_percentiles, stalls  # noqa: E402
+from machine_jitter import (describe, describe_stalls, fixed_work_percentiles, reference_workload,  # noqa: E402
+                            stalls)
 
 TARGET_P99_MS = 5.0
 
@@ -209,23 +210,6 @@ def main() -> int:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)
         Path(args.json).write_text(json.dumps(result, indent=1))
     return 0
-
-
-def reference_workload(samples: int = 200) -> Dict[str, float]:
-    """A fixed workload: 400 GEMVs of a 256x256 float32 matrix (numpy), timed ``samples`` times."""
-    rng = np.random.default_rng(0)
-    w = rng.normal(size=(256, 256)).astype(np.float32)
-    x = rng.normal(size=256).astype(np.float32)
-    out = np.empty(256, np.float32)
-    wall, cpu = [], []
-    for _ in range(samples):
-        c0, t0 = time.thread_time_ns(), time.perf_counter()
-        for _ in range(400):
-            np.dot(x, w, out=out)
-        wall.append((time.perf_counter() - t0) * 1e3)
-        cpu.append((time.thread_time_ns() - c0) * 1e-6)
-    return {"wall_p50_ms": float(np.percentile(wall, 50)), "cpu_p50_ms": float(np.percentile(cpu, 50)),
-            "cpu_p99_ms": float(np.percentile(cpu, 99))}
 
 
 if __name__ == "__main__":

@@ -75,3 +75,23 @@ def describe_stalls(stats: Dict[str, float]) -> str:
     return (f"machine stalls (clock spin {stats['seconds']:.0f} s, gaps > 1 ms): {stats['count']:.0f} gaps, "
             f"longest {stats['longest_ms']:.1f} ms, {100 * stats['lost_fraction']:.2f}% of time lost, "
             f"{100 * stats['windows_over_15ms']:.2f}% of 33 ms periods hold a gap > 15 ms")
+
+
+def reference_workload(samples: int = 200) -> Dict[str, float]:
+    """A fixed workload: 400 GEMVs of a 256x256 float32 matrix (numpy), timed ``samples`` times.
+
+    Benchmarks print their CPU times as ratios to its CPU p50 from the same run, so figures from
+    different (or differently loaded) machines compare."""
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=(256, 256)).astype(np.float32)
+    x = rng.normal(size=256).astype(np.float32)
+    out = np.empty(256, np.float32)
+    wall, cpu = [], []
+    for _ in range(samples):
+        c0, t0 = time.thread_time_ns(), time.perf_counter()
+        for _ in range(400):
+            np.dot(x, w, out=out)
+        wall.append((time.perf_counter() - t0) * 1e3)
+        cpu.append((time.thread_time_ns() - c0) * 1e-6)
+    return {"wall_p50_ms": float(np.percentile(wall, 50)), "cpu_p50_ms": float(np.percentile(cpu, 50)),
+            "cpu_p99_ms": float(np.percentile(cpu, 99))}
