@@ -33,8 +33,9 @@ clock.
 from __future__ import annotations
 
 import enum
+import functools
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
@@ -161,12 +162,29 @@ class Normaliser:
 
 
 def _nanmean_rows(values: np.ndarray, axis: int) -> np.ndarray:
-    """NaN-ignoring mean that returns NaN (no warning) where nothing is finite."""
+    """NaN-ignoring mean that returns NaN (no warning) where nothing is finite.
+
+    (No ``np.errstate`` needed: the divisor is a count >= 1, so the division can neither divide by
+    zero nor be invalid; NaN and inf totals pass through without a floating-point flag.)"""
     finite = np.isfinite(values)
     count = finite.sum(axis=axis)
     total = np.where(finite, values, 0.0).sum(axis=axis)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+    return np.where(count > 0, total / np.maximum(count, 1), np.nan)
+
+
+def _nanmean_1d(values: np.ndarray) -> float:
+    """``float(np.nanmean(values))`` of a 1-D float64 array, at a fraction of its call cost: the same
+    operations (NaN -> 0, one ``add.reduce`` over the same contiguous values, divided by the count)."""
+    nan = np.isnan(values)
+    return float(np.add.reduce(np.where(nan, 0.0, values)) / (values.size - int(np.count_nonzero(nan))))
+
+
+@functools.lru_cache(maxsize=64)
+def _row_mask(config: "TrackerConfig") -> np.ndarray:
+    """``config.horizon_mask()[:, None]``, computed once per config (read-only)."""
+    mask = config.horizon_mask()[:, None]
+    mask.setflags(write=False)
+    return mask
 
 
 def early_score(abs_err: np.ndarray, normaliser: Normaliser, config: TrackerConfig) -> Tuple[
@@ -178,14 +196,16 @@ def early_score(abs_err: np.ndarray, normaliser: Normaliser, config: TrackerConf
     predictions used). None when fewer than ``config.min_predictions`` predictions are usable.
     The same function serves the online tracker and offline re-scoring in calibration.
     """
-    err = np.where(config.horizon_mask()[:, None], abs_err, np.nan)
-    used = int(np.any(np.isfinite(err), axis=1).sum())
+    err = np.where(_row_mask(config), abs_err, np.nan)
+    used = int(np.isfinite(err).any(axis=1).sum())
     z = normaliser.normalise(err)
     per_var = _nanmean_rows(z, axis=0)
-    if used < config.min_predictions or not np.any(np.isfinite(per_var)):
+    finite_var = np.isfinite(per_var)
+    if used < config.min_predictions or not finite_var.any():
         return None, per_var, used
-    finite = per_var[np.isfinite(per_var)]
-    score = float(finite.mean()) if config.combine == "mean" else float(finite.max())
+    finite = per_var[finite_var]
+    # finite.mean() is add.reduce(finite) / size; "max" as before
+    score = float(np.add.reduce(finite) / finite.size) if config.combine == "mean" else float(finite.max())
     return score, per_var, used
 
 
@@ -285,19 +305,6 @@ class TrackerCounters:
         return dict(self.__dict__)
 
 
-@dataclass
-class _StoredPrediction:
-    """One stored prediction and its running horizon-error sums."""
-
-    obs: np.ndarray            # (n, m) predicted monitored variables
-    reward: Optional[np.ndarray]  # (n,) or None
-    err_sum: np.ndarray        # (m,)
-    err_count: np.ndarray      # (m,)
-    rew_sum: float = 0.0
-    rew_count: int = 0
-    steps_seen: set = field(default_factory=set)
-
-
 class ErrorTracker:
     """Pairs predictions with arriving states; computes early and horizon errors. Bounded memory.
 
@@ -309,6 +316,15 @@ class ErrorTracker:
 
     Call ``add_observation(t, ...)`` when state t arrives, then ``add_prediction(t, ...)`` for the
     prediction made at base t. Call ``reset()`` at a new flight (step numbers restart).
+
+    Storage (the per-state cost is a fixed number of numpy calls, not a loop over predictions): the
+    stored predictions live in one ``(n + 1, n, m)`` array of slots (at most n are stored, n + 1
+    while the oldest is evicted); ``_pending`` maps each base step to its slot, in arrival order.
+    Each slot keeps the running sums of its horizon error. A state is compared with all covering
+    predictions by one gather ``pred[slots, rows]``. Every floating-point reduction runs on arrays
+    of the same shape and in the same order as the per-prediction loop it replaced (kept in
+    ``test/reference_error_tracker.py``), so all outputs are bit-identical to it
+    (``test/test_error_tracker_equivalence.py``).
     """
 
     def __init__(self, monitored_indices: Sequence[int], names: Optional[Sequence[str]] = None,
@@ -330,6 +346,22 @@ class ErrorTracker:
                 f"normaliser has {self.normaliser.horizon} horizon rows, tracker horizon is {config.horizon}")
         self.counters = TrackerCounters()
         self._smoother = ExponentialSmoother(config.ema_alpha)
+        self._max_index = int(idx.max())
+        first = int(idx[0])
+        # Monitored columns as a slice when they are consecutive (a view, not a fancy-index copy).
+        self._columns = (slice(first, first + idx.size)
+                         if idx.tolist() == list(range(first, first + idx.size)) else idx)
+        # With the identity normaliser and every row in the score, z = (|e| - 0) / 1 = |e| exactly:
+        # the per-variable score is then the per-variable error (computed once).
+        self._score_is_error = (bool(np.all(self.normaliser.center == 0.0)) and bool(np.all(self.normaliser.scale == 1.0))
+                                and not config.max_prediction_age)
+        # max_prediction_age 1 with n >= 2: only row 0 can be finite in early_score, so its sums
+        # over rows are z[0] + 0.0 in any order (x + 0.0 is exact; it turns -0.0 into 0.0).
+        self._score_row0 = config.max_prediction_age == 1 and config.horizon >= 2
+        center, scale = self.normaliser.center, self.normaliser.scale
+        self._center0 = center[0] if center.ndim == 2 else center
+        self._scale0 = scale[0] if scale.ndim == 2 else scale
+        self._rows = np.arange(config.horizon)
         self.reset()
 
     @property
@@ -348,7 +380,18 @@ class ErrorTracker:
 
     def reset(self) -> None:
         """Forget predictions, states and smoothing (counters are kept; see counters)."""
-        self._pending: Dict[int, _StoredPrediction] = {}
+        n, m = self.horizon, self.indices.size
+        slots = n + 2  # n + 1 for predictions (n stored, one more while evicting) + the empty slot
+        self._pending: Dict[int, int] = {}  # base step -> slot, in arrival order
+        self._free: List[int] = list(range(n, -1, -1))
+        self._empty = n + 1  # never stored to: all NaN, what a row without a prediction reads
+        self._pred = np.full((slots, n, m), np.nan)        # predicted monitored variables, NaN = missing
+        self._pred_reward = np.full((slots, n), np.nan)    # predicted reward, NaN = missing or none
+        self._err_sum = np.zeros((slots, m))               # running eq. 1 sums per variable
+        self._err_count = np.zeros((slots, m), dtype=np.int64)
+        self._rew_sum: List[float] = [0.0] * slots         # running eq. 2 sums (Python floats, as before)
+        self._rew_count: List[int] = [0] * slots
+        self._steps_used: List[int] = [0] * slots          # states compared with the slot's prediction
         self._obs_ring: Dict[int, Tuple[np.ndarray, Optional[float]]] = {}
         self._last_obs_step: Optional[int] = None
         self._first_obs_step: Optional[int] = None
@@ -358,8 +401,8 @@ class ErrorTracker:
 
     # ------------------------------------------------------------------ input checks
     def _check_dim(self, field_name: str, dim: int) -> None:
-        if dim <= int(self.indices.max()):
-            raise ValueError(f"{field_name} has {dim} columns; monitored index {int(self.indices.max())} needs more")
+        if dim <= self._max_index:
+            raise ValueError(f"{field_name} has {dim} columns; monitored index {self._max_index} needs more")
         if self._obs_dim is None:
             self._obs_dim = dim
         elif dim != self._obs_dim:
@@ -390,10 +433,10 @@ class ErrorTracker:
             rew = np.asarray(reward_pred, dtype=np.float64).reshape(-1)
             if rew.shape != (n,):
                 raise ValueError(f"reward_pred must have shape ({n},), got {np.shape(reward_pred)}")
-            bad_r = ~np.isfinite(rew)
-            if bad_r.any():
-                self.counters.nonfinite_reward_values += int(bad_r.sum())
-                rew = np.where(bad_r, np.nan, rew)
+            finite_r = np.isfinite(rew)
+            if not finite_r.all():
+                self.counters.nonfinite_reward_values += int(n - np.count_nonzero(finite_r))
+                rew = np.where(finite_r, rew, np.nan)
         self.counters.predictions += 1
         if step in self._pending:
             self.counters.duplicate_predictions += 1
@@ -403,19 +446,24 @@ class ErrorTracker:
             # Covers nothing still stored or to come: it can never be compared.
             self.counters.dropped_old_predictions += 1
             return
-        monitored = pred[:, self.indices]
-        bad = ~np.isfinite(monitored)
-        if bad.any():
-            self.counters.nonfinite_prediction_values += int(bad.sum())
-            monitored = np.where(bad, np.nan, monitored)
-        m = self.indices.size
-        entry = _StoredPrediction(obs=monitored, reward=rew, err_sum=np.zeros(m), err_count=np.zeros(m, dtype=np.int64))
-        self._pending[step] = entry
+        slot = self._free.pop()
+        stored = self._pred[slot]
+        stored[...] = pred[:, self._columns]
+        finite = np.isfinite(stored)
+        if not finite.all():
+            bad = ~finite
+            self.counters.nonfinite_prediction_values += int(np.count_nonzero(bad))
+            stored[bad] = np.nan
+        self._pred_reward[slot] = np.nan if rew is None else rew
+        self._err_sum[slot] = 0.0
+        self._err_count[slot] = 0
+        self._rew_sum[slot], self._rew_count[slot], self._steps_used[slot] = 0.0, 0, 0
+        self._pending[step] = slot
         if last is not None and step < last:
             self.counters.late_predictions += 1
-            for s, (x, r) in self._obs_ring.items():
+            for s, (x, r) in self._obs_ring.items():  # in arrival order: the sums' order as before
                 if step < s <= step + n:
-                    self._accumulate(step, entry, s, x, r)
+                    self._accumulate([slot], [s - step - 1], x, r, None)
         # Keep at most n predictions: older ones cannot cover the next state.
         while len(self._pending) > n:
             oldest = min(self._pending)
@@ -430,14 +478,13 @@ class ErrorTracker:
         step = self._check_step(step)
         x_full = np.asarray(obs, dtype=np.float64).reshape(-1)
         self._check_dim("obs", x_full.shape[0])
-        x = x_full[self.indices].copy()
-        bad = ~np.isfinite(x)
+        x = x_full[self._columns].copy()
         n, m = self.horizon, self.indices.size
-        nan_nm = np.full((n, m), np.nan)
-        nan_m = np.full(m, np.nan)
         self.counters.observations += 1
-        if bad.any():
-            self.counters.nonfinite_observation_values += int(bad.sum())
+        finite = np.isfinite(x)
+        if not finite.all():
+            bad = ~finite
+            self.counters.nonfinite_observation_values += int(np.count_nonzero(bad))
             x[bad] = np.nan
         r: Optional[float] = None
         if reward is not None:
@@ -448,18 +495,18 @@ class ErrorTracker:
         last = self._last_obs_step
         if step in self._obs_ring or (last is not None and step == last):
             self.counters.duplicate_observations += 1
-            return StepUpdate(step, False, None, None, 0, nan_nm, nan_m, nan_m, None, ())
+            return _rejected(step, n, m)
         if last is not None and step < last:
             if step <= last - n:
                 self.counters.dropped_old_observations += 1
-                return StepUpdate(step, False, None, None, 0, nan_nm, nan_m, nan_m, None, ())
+                return _rejected(step, n, m)
             # Late but still useful for horizon errors; the early verdict for it has passed.
             self.counters.out_of_order_observations += 1
             self._store_obs(step, x, r)
-            for b, entry in self._pending.items():
-                if b < step <= b + n:
-                    self._accumulate(b, entry, step, x, r)
-            return StepUpdate(step, False, None, None, 0, nan_nm, nan_m, nan_m, None, ())
+            slots, rows = self._covering(step)
+            if slots:
+                self._accumulate(slots, rows, x, r, None)
+            return _rejected(step, n, m)
         if last is not None and step > last + 1:
             self.counters.missed_steps += step - last - 1
         self._last_obs_step = step
@@ -467,63 +514,160 @@ class ErrorTracker:
             self._first_obs_step = step
         self._store_obs(step, x, r)
 
-        abs_err = nan_nm.copy()
-        rew_errs: List[float] = []
-        for b, entry in self._pending.items():
+        # Row i-1 of the prediction of base step - i, for all i at once (the empty slot where none).
+        slot_of_row = [self._empty] * n
+        slots: List[int] = []
+        rows: List[int] = []
+        for b, slot in self._pending.items():
             i = step - b
-            if 1 <= i <= n:
-                abs_err[i - 1] = np.abs(entry.obs[i - 1] - x)
-                if r is not None and entry.reward is not None and np.isfinite(entry.reward[i - 1]):
-                    rew_errs.append(abs(float(entry.reward[i - 1]) - r))
-                self._accumulate(b, entry, step, x, r)
-        score, per_var_score, used = early_score(abs_err, self.normaliser, self.config)
+            if 0 < i <= n:
+                slot_of_row[i - 1] = slot
+                slots.append(slot)
+                rows.append(i - 1)
+        index = np.array(slot_of_row)
+        abs_err = self._pred[index, self._rows]   # (n, m) gathered copy
+        np.subtract(abs_err, x, out=abs_err)
+        np.abs(abs_err, out=abs_err)
+        finite = np.isfinite(abs_err)
+        contrib = np.where(finite, abs_err, 0.0)
+        # horizon sums of the covering predictions (the empty slot only ever gets 0 and False)
+        self._err_sum[index] += contrib
+        self._err_count[index] += finite
+        steps_used = self._steps_used
+        for slot in slots:
+            steps_used[slot] += 1
+        rew_errs: List[float] = []
+        if r is not None and slots:
+            self._accumulate_reward(slots, rows, r, rew_errs)
+        # = _nanmean_rows(abs_err, axis=0), sharing its isfinite and where
+        count = finite.sum(axis=0)
+        per_var_err = np.where(count > 0, contrib.sum(axis=0) / np.maximum(count, 1), np.nan)
+        if self._score_is_error:  # identical to early_score's, without recomputing it
+            score, per_var_score, used = self._score_from(finite, per_var_err)
+        elif self._score_row0:
+            score, per_var_score, used = self._score_row0_from(abs_err, finite)
+        else:
+            score, per_var_score, used = early_score(abs_err, self.normaliser, self.config)
         if step - self._first_obs_step < self.config.warmup_steps:
             score = None  # warming up: errors are computed and returned, but not judged
             self.counters.warmup_steps += 1
         elif score is None:
             self.counters.uncovered_steps += 1
         smoothed = None if score is None else self._smoother.update(score)
-        horizon: List[HorizonError] = list(self._emitted_on_evict)
+        horizon: List[HorizonError] = self._emitted_on_evict
         self._emitted_on_evict = []
-        for b in sorted(b for b in self._pending if b + n <= step):
-            self._finalise(b, horizon)
+        done = [b for b in self._pending if b + n <= step]
+        if done:
+            for b in sorted(done):
+                self._finalise(b, horizon)
         return StepUpdate(
             step=step, accepted=True, score=score, smoothed=smoothed, n_predictions=used,
-            abs_errors=abs_err, per_variable_error=_nanmean_rows(abs_err, axis=0),
+            abs_errors=abs_err, per_variable_error=per_var_err,
             per_variable_score=per_var_score,
             reward_error=float(np.mean(rew_errs)) if rew_errs else None,
             horizon=tuple(horizon))
 
     # ------------------------------------------------------------------ internals
+    def _score_from(self, finite: np.ndarray, per_var_err: np.ndarray) -> Tuple[Optional[float], np.ndarray, int]:
+        """``early_score`` for the identity normaliser over all rows, where its z is abs_err itself
+        and its per-variable score is ``per_var_err`` (so only the count and the combine remain).
+        ``finite``: isfinite(abs_err)."""
+        used = int(finite.any(axis=1).sum())
+        per_var = per_var_err.copy()
+        return self._combine(per_var, used)
+
+    def _score_row0_from(self, abs_err: np.ndarray, finite: np.ndarray) -> Tuple[Optional[float], np.ndarray, int]:
+        """``early_score`` with ``max_prediction_age`` 1 (n >= 2): rows 1.. are masked to NaN, so
+        each variable's sum over rows is z[0] + 0.0 whatever the order, divided by a count of 1."""
+        z0 = (abs_err[0] - self._center0) / self._scale0
+        finite_z = np.isfinite(z0)
+        per_var = np.where(finite_z, z0 + 0.0, np.nan)
+        return self._combine(per_var, int(finite[0].any()), finite_z)
+
+    def _combine(self, per_var: np.ndarray, used: int, finite_var: Optional[np.ndarray] = None) -> Tuple[
+            Optional[float], np.ndarray, int]:
+        """The end of ``early_score``: the count check and the combine over variables."""
+        if finite_var is None:
+            finite_var = np.isfinite(per_var)
+        if used < self.config.min_predictions or not finite_var.any():
+            return None, per_var, used
+        finite = per_var[finite_var]
+        score = (float(np.add.reduce(finite) / finite.size) if self.config.combine == "mean"
+                 else float(finite.max()))
+        return score, per_var, used
+
+    def _accumulate_reward(self, slots: List[int], rows: List[int], r: float, rew_errs: Optional[List[float]]) -> None:
+        """|r̂ - r| of row ``rows[j]`` of the prediction in ``slots[j]``, appended to ``rew_errs`` in
+        slot order (None: not wanted) and added to the slots' eq. 2 sums (Python floats, as before)."""
+        rew_sum, rew_count = self._rew_sum, self._rew_count
+        for slot, rp in zip(slots, self._pred_reward[slots, rows].tolist()):
+            if math.isfinite(rp):
+                d = abs(rp - r)
+                if rew_errs is not None:
+                    rew_errs.append(d)
+                rew_sum[slot] += d
+                rew_count[slot] += 1
+
+    def _covering(self, step: int) -> Tuple[List[int], List[int]]:
+        """Slots and rows of the stored predictions that cover ``step``, in arrival order."""
+        n = self.horizon
+        slots: List[int] = []
+        rows: List[int] = []
+        for b, slot in self._pending.items():
+            i = step - b
+            if 0 < i <= n:
+                slots.append(slot)
+                rows.append(i - 1)
+        return slots, rows
+
     def _store_obs(self, step: int, x: np.ndarray, r: Optional[float]) -> None:
         self._obs_ring[step] = (x, r)
         newest = self._last_obs_step if self._last_obs_step is not None else step
-        for s in [s for s in self._obs_ring if s <= newest - self.horizon]:
+        cut = newest - self.horizon
+        for s in [s for s in self._obs_ring if s <= cut]:
             del self._obs_ring[s]
 
-    def _accumulate(self, base: int, entry: _StoredPrediction, s: int, x: np.ndarray, r: Optional[float]) -> None:
-        if s in entry.steps_seen:
-            return
-        entry.steps_seen.add(s)
-        e = np.abs(entry.obs[s - base - 1] - x)
+    def _accumulate(self, slots: List[int], rows: List[int], x: np.ndarray, r: Optional[float],
+                    rew_errs: Optional[List[float]]) -> np.ndarray:
+        """Compare state (x, r) with row ``rows[j]`` of the prediction in ``slots[j]`` (each slot at
+        most once) and add it to those predictions' horizon-error sums; returns the (k, m) |x̂ - x|.
+        ``rew_errs``: the |r̂ - r| are appended to it in slot order (None: not wanted).
+
+        A state is compared with a prediction at most once (so no per-prediction "seen" set): a
+        new state (newer than any) has never been compared; a late state not in the ring was never
+        stored (the ring holds every state within n of the newest); a late prediction is new."""
+        e = self._pred[slots, rows]          # (k, m) gathered copy
+        np.subtract(e, x, out=e)
+        np.abs(e, out=e)
         ok = np.isfinite(e)
-        entry.err_sum += np.where(ok, e, 0.0)
-        entry.err_count += ok
-        if r is not None and entry.reward is not None and np.isfinite(entry.reward[s - base - 1]):
-            entry.rew_sum += abs(float(entry.reward[s - base - 1]) - r)
-            entry.rew_count += 1
+        self._err_sum[slots] += np.where(ok, e, 0.0)
+        self._err_count[slots] += ok
+        steps_used = self._steps_used
+        for slot in slots:
+            steps_used[slot] += 1
+        if r is not None:
+            self._accumulate_reward(slots, rows, r, rew_errs)
+        return e
 
     def _finalise(self, base: int, out: List[HorizonError]) -> None:
-        entry = self._pending.pop(base)
-        if not entry.err_count.any():
+        slot = self._pending.pop(base)
+        self._free.append(slot)
+        count = self._err_count[slot]
+        if not count.any():
             self.counters.empty_horizon_errors += 1
             return
-        with np.errstate(invalid="ignore", divide="ignore"):
-            per_var = np.where(entry.err_count > 0, entry.err_sum / np.maximum(entry.err_count, 1), np.nan)
+        per_var = np.where(count > 0, self._err_sum[slot] / np.maximum(count, 1), np.nan)
+        rew_count = self._rew_count[slot]
         out.append(HorizonError(
-            base_step=base, obs_error=float(np.nanmean(per_var)),
-            reward_error=entry.rew_sum / entry.rew_count if entry.rew_count else None,
-            per_variable=per_var, steps_used=len(entry.steps_seen)))
+            base_step=base, obs_error=_nanmean_1d(per_var),
+            reward_error=self._rew_sum[slot] / rew_count if rew_count else None,
+            per_variable=per_var, steps_used=self._steps_used[slot]))
+
+
+def _rejected(step: int, n: int, m: int) -> StepUpdate:
+    """The StepUpdate of a state that was not accepted (duplicate, too old, or late)."""
+    nan_m = np.full(m, np.nan)
+    return StepUpdate(step, False, None, None, 0, np.full((n, m), np.nan), nan_m, nan_m, None, ())
 
 
 # ====================================================================== decision
