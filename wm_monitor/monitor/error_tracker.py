@@ -387,8 +387,9 @@ class ErrorTracker:
         self._empty = n + 1  # never stored to: all NaN, what a row without a prediction reads
         self._pred = np.full((slots, n, m), np.nan)        # predicted monitored variables, NaN = missing
         self._pred_reward = np.full((slots, n), np.nan)    # predicted reward, NaN = missing or none
-        self._err_sum = np.zeros((slots, m))               # running eq. 1 sums per variable
-        self._err_count = np.zeros((slots, m), dtype=np.int64)
+        # running eq. 1 sums per variable [:, 0] and their counts [:, 1] (small integers, exact in
+        # float64): one array, so a state updates both with one indexed add
+        self._acc = np.zeros((slots, 2, m))
         self._rew_sum: List[float] = [0.0] * slots         # running eq. 2 sums (Python floats, as before)
         self._rew_count: List[int] = [0] * slots
         self._steps_used: List[int] = [0] * slots          # states compared with the slot's prediction
@@ -455,8 +456,7 @@ class ErrorTracker:
             self.counters.nonfinite_prediction_values += int(np.count_nonzero(bad))
             stored[bad] = np.nan
         self._pred_reward[slot] = np.nan if rew is None else rew
-        self._err_sum[slot] = 0.0
-        self._err_count[slot] = 0
+        self._acc[slot] = 0.0
         self._rew_sum[slot], self._rew_count[slot], self._steps_used[slot] = 0.0, 0, 0
         self._pending[step] = slot
         if last is not None and step < last:
@@ -530,9 +530,8 @@ class ErrorTracker:
         np.abs(abs_err, out=abs_err)
         finite = np.isfinite(abs_err)
         contrib = np.where(finite, abs_err, 0.0)
-        # horizon sums of the covering predictions (the empty slot only ever gets 0 and False)
-        self._err_sum[index] += contrib
-        self._err_count[index] += finite
+        # horizon sums of the covering predictions (the empty slot only ever gets 0)
+        self._acc[index] += np.stack((contrib, finite), axis=1)
         steps_used = self._steps_used
         for slot in slots:
             steps_used[slot] += 1
@@ -540,7 +539,7 @@ class ErrorTracker:
         if r is not None and slots:
             self._accumulate_reward(slots, rows, r, rew_errs)
         # = _nanmean_rows(abs_err, axis=0), sharing its isfinite and where
-        count = finite.sum(axis=0)
+        count = np.add.reduce(finite.view(np.int8), axis=0, dtype=np.int64)  # = finite.sum(axis=0)
         per_var_err = np.where(count > 0, contrib.sum(axis=0) / np.maximum(count, 1), np.nan)
         if self._score_is_error:  # identical to early_score's, without recomputing it
             score, per_var_score, used = self._score_from(finite, per_var_err)
@@ -640,8 +639,7 @@ class ErrorTracker:
         np.subtract(e, x, out=e)
         np.abs(e, out=e)
         ok = np.isfinite(e)
-        self._err_sum[slots] += np.where(ok, e, 0.0)
-        self._err_count[slots] += ok
+        self._acc[slots] += np.stack((np.where(ok, e, 0.0), ok), axis=1)
         steps_used = self._steps_used
         for slot in slots:
             steps_used[slot] += 1
@@ -652,11 +650,11 @@ class ErrorTracker:
     def _finalise(self, base: int, out: List[HorizonError]) -> None:
         slot = self._pending.pop(base)
         self._free.append(slot)
-        count = self._err_count[slot]
+        total, count = self._acc[slot]
         if not count.any():
             self.counters.empty_horizon_errors += 1
             return
-        per_var = np.where(count > 0, self._err_sum[slot] / np.maximum(count, 1), np.nan)
+        per_var = np.where(count > 0, total / np.maximum(count, 1.0), np.nan)
         rew_count = self._rew_count[slot]
         out.append(HorizonError(
             base_step=base, obs_error=_nanmean_1d(per_var),
