@@ -318,10 +318,11 @@ class ErrorTracker:
     prediction made at base t. Call ``reset()`` at a new flight (step numbers restart).
 
     Storage (the per-state cost is a fixed number of numpy calls, not a loop over predictions): the
-    stored predictions live in one ``(n + 1, n, m)`` array of slots (at most n are stored, n + 1
-    while the oldest is evicted); ``_pending`` maps each base step to its slot, in arrival order.
-    Each slot keeps the running sums of its horizon error. A state is compared with all covering
-    predictions by one gather ``pred[slots, rows]``. Every floating-point reduction runs on arrays
+    stored predictions live in one ``(n + 2, n, m)`` array of slots (at most n are stored, n + 1
+    while the oldest is evicted, and one slot stays NaN for rows without a prediction);
+    ``_pending`` maps each base step to its slot, in arrival order. ``_acc`` keeps each slot's
+    running horizon-error sums and counts. A state gathers the rows of all covering predictions
+    with one indexed read and adds to their sums with one indexed add. Every floating-point reduction runs on arrays
     of the same shape and in the same order as the per-prediction loop it replaced (kept in
     ``test/reference_error_tracker.py``), so all outputs are bit-identical to it
     (``test/test_error_tracker_equivalence.py``).
