@@ -36,7 +36,7 @@ setup(
     license="Apache-2.0",
     entry_points={
         "console_scripts": [
-            "sim_bridge = sim_bridge.bridge_node:main",
+            "sim_bridge = sim_bridge.entry_points:sim_bridge",
             "policy = policy_node.policy_node:main",
             "world_model = wm_monitor.ros.world_model_node:main",
             "monitor = wm_monitor.ros.monitor_node:main",
@@ -49,7 +49,7 @@ setup(
             "record = wm_monitor.ros.record_node:main",
             "replay = wm_monitor.tools.replay:main",
             "mavlink_bridge = wm_monitor.ros.mavlink_bridge_node:main",
-            "sim_vehicle = sim_bridge.mavlink_vehicle:main",
+            "sim_vehicle = sim_bridge.entry_points:sim_vehicle",
         ],
     },
 )

@@ -11,37 +11,29 @@ Stepping rules (lock-step / real time, timeouts, fallback): ``sim_bridge.steppin
 """
 from __future__ import annotations
 
-import os
+import dataclasses
+from typing import Any, Dict, Optional
 
-# Before PyFlyt is imported: run its numba-decorated PID and motor code as plain Python, so the node
-# starts without compiling them (no JIT compile in the first step either), for a slower step; the
-# trajectories are the same (test_bridge_node.py). Timings: docs/ARCHITECTURE.md, "ROS interface".
-# An explicit NUMBA_DISABLE_JIT=0 in the environment keeps the JIT.
-os.environ.setdefault("NUMBA_DISABLE_JIT", "1")
+import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from geometry_msgs.msg import TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import Imu
+from rclpy.event_handler import SubscriptionEventCallbacks
+from std_msgs.msg import Bool, Header
+from trajectory_msgs.msg import JointTrajectory
 
-import dataclasses  # noqa: E402
-from typing import Any, Dict, Optional  # noqa: E402
-
-import numpy as np  # noqa: E402
-from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
-from geometry_msgs.msg import TwistStamped  # noqa: E402
-from nav_msgs.msg import Odometry  # noqa: E402
-from rclpy.clock import Clock, ClockType  # noqa: E402
-from rclpy.node import Node  # noqa: E402
-from rosgraph_msgs.msg import Clock as ClockMsg  # noqa: E402
-from sensor_msgs.msg import Imu  # noqa: E402
-from rclpy.event_handler import SubscriptionEventCallbacks  # noqa: E402
-from std_msgs.msg import Bool, Header  # noqa: E402
-from trajectory_msgs.msg import JointTrajectory  # noqa: E402
-
-from sim_bridge.failsafe import CommandLossGuard, MonitorWatchdog  # noqa: E402
-from sim_bridge.faults import FaultConfigError, FaultSchedule  # noqa: E402
-from sim_bridge.quadcopter import QuadcopterSim, SimConfig, VehicleState  # noqa: E402
-from sim_bridge.stepping import BridgeConfig, CommandArbiter, CommandOutcome  # noqa: E402
-from wm_monitor.ros import conversions as rc  # noqa: E402
-from wm_monitor.ros import topics as rt  # noqa: E402
-from wm_monitor.ros.node_main import run_node  # noqa: E402
-from wm_monitor.ros.node_params import declare_config, declare_parameter  # noqa: E402
+from sim_bridge.failsafe import CommandLossGuard, MonitorWatchdog
+from sim_bridge.faults import FaultConfigError, FaultSchedule
+from sim_bridge.quadcopter import QuadcopterSim, SimConfig, VehicleState
+from sim_bridge.stepping import BridgeConfig, CommandArbiter, CommandOutcome
+from wm_monitor.ros import conversions as rc
+from wm_monitor.ros import topics as rt
+from wm_monitor.ros.node_main import run_node
+from wm_monitor.ros.node_params import declare_config, declare_parameter
 
 NODE_NAME = "sim_bridge"
 COVARIANCE_PREFIX = "covariance."
@@ -456,4 +448,6 @@ def main(args: Optional[list] = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from sim_bridge.entry_points import sim_bridge as _entry  # (without the JIT, as the console script)
+
+    _entry()

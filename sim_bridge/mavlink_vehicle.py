@@ -38,27 +38,23 @@ What it does, PX4-like:
 """
 from __future__ import annotations
 
-import os
+import argparse
+import math
+import select
+import sys
+import time
+from dataclasses import dataclass, field, replace
+from typing import Any, Dict, List, Optional, Tuple
 
-os.environ.setdefault("NUMBA_DISABLE_JIT", "1")  # as the sim bridge: no JIT compile at start-up
+import numpy as np
+import yaml
 
-import argparse  # noqa: E402
-import math  # noqa: E402
-import select  # noqa: E402
-import sys  # noqa: E402
-import time  # noqa: E402
-from dataclasses import dataclass, field, replace  # noqa: E402
-from typing import Any, Dict, List, Optional, Tuple  # noqa: E402
-
-import numpy as np  # noqa: E402
-import yaml  # noqa: E402
-
-from sim_bridge.faults import FaultConfigError, FaultSchedule  # noqa: E402
-from sim_bridge.quadcopter import QuadcopterSim, SimConfig, VehicleState  # noqa: E402
-from wm_monitor.common import frames  # noqa: E402
-from wm_monitor.common.geometry import rotation_matrix  # noqa: E402
-from wm_monitor.common.strict_config import strict_dataclass  # noqa: E402
-from wm_monitor.mavlink import link as ml  # noqa: E402
+from sim_bridge.faults import FaultConfigError, FaultSchedule
+from sim_bridge.quadcopter import QuadcopterSim, SimConfig, VehicleState
+from wm_monitor.common import frames
+from wm_monitor.common.geometry import rotation_matrix
+from wm_monitor.common.strict_config import strict_dataclass
+from wm_monitor.mavlink import link as ml
 
 mavlink = ml.mavlink
 EARTH_RADIUS_M = 6_378_137.0

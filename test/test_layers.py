@@ -13,7 +13,7 @@ LAYERS = [
     ("monitor", ["wm_monitor.monitor"]),
     ("runtime", ["wm_monitor.runtime"]),
     ("mavlink", ["wm_monitor.mavlink", "sim_bridge.mavlink_vehicle"]),
-    ("ros", ["wm_monitor.ros", "sim_bridge.bridge_node", "policy_node"]),
+    ("ros", ["wm_monitor.ros", "sim_bridge.bridge_node", "sim_bridge.entry_points", "policy_node"]),
     ("evaluation", ["wm_monitor.evaluation"]),
     ("tools", ["wm_monitor.tools"]),
 ]
