@@ -96,7 +96,7 @@ def soak_tables(path: Path, every: int) -> str:
     out += ["", "| sim minute | odom -> /anomaly_score p50 | p99 | states scored | steps per wall s | max score | load (1 min) |",
             "|---|---|---|---|---|---|---|"]
     loads = {int(x["sim_s"] // 60): x["loadavg"][0] for x in r["samples"]}
-    minutes = s["minutes"]
+    minutes = sorted(s["minutes"], key=lambda m: m["sim_minute"])  # (summaries written before the sort fix)
     for m in minutes:
         if m["sim_minute"] % every and m is not minutes[-1]:
             continue

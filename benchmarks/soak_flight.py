@@ -234,7 +234,7 @@ def _summarise(result: Dict[str, Any]) -> Dict[str, Any]:
             "cpu_percent_of_one_core_flight": 100.0 * cpu_flight / flight_wall if flight_wall else math.nan,
         }
     minutes = []
-    for m in sorted(result["latency_ms_by_minute"]):
+    for m in sorted(result["latency_ms_by_minute"], key=int):  # keys are str (JSON): "10" after "9"
         lat = result["latency_ms_by_minute"][m]
         minutes.append({"sim_minute": int(m), **ps.percentiles_ms(lat), "max_score": result["max_score_by_minute"].get(m)})
     rates = result["step_rate_by_minute"]
