@@ -1,5 +1,9 @@
 """Simulated quadcopter: PyFlyt's QuadX (Crazyflie 2.x model) on pybullet, lock-stepped.
 
+Airframe: PyFlyt's built-in cf2x unless ``SimConfig.vehicle_file`` names a vehicle file
+(``sim_bridge.airframe``, ``config/vehicles/``), whose generated model PyFlyt loads through its
+``model_dir`` / ``drone_model`` options.
+
 Frames (REP-103): world ENU, body FLU, quaternions (x, y, z, w) rotating body into world. PyFlyt's
 QuadX already uses these: its URDF base link is FLU with the centre of mass at the origin. Motor
 layout (PyFlyt, seen from above, x forward, y left)::
@@ -33,6 +37,7 @@ import numpy as np
 from PyFlyt.core import Aviary
 from PyFlyt.core.drones import QuadX
 
+from sim_bridge.airframe import VehicleSpec, check_motor_model, load_vehicle, pyflyt_model
 from sim_bridge.faults import NUM_MOTORS, FaultSchedule, PhysicsEffects
 from wm_monitor.common.geometry import rotation_matrix
 
@@ -79,6 +84,10 @@ class SimConfig:
     start_rpy: Tuple[float, float, float] = (0.0, 0.0, 0.0)
     """Start attitude as roll, pitch, yaw [rad]."""
     drone_model: str = "cf2x"
+    """PyFlyt's built-in model flown when ``vehicle_file`` is empty."""
+    vehicle_file: str = ""
+    """Airframe file (``sim_bridge.airframe``: a path, or a shipped name such as ``quad_600g``);
+    empty: PyFlyt's built-in ``drone_model`` (the cf2x, = ``config/vehicles/cf2x.yaml``)."""
     gravity: float = 9.81
     """Nominal gravitational acceleration [m/s^2] (PyFlyt's value; a gravity fault scales it)."""
     max_body_rate: float = math.pi
@@ -91,6 +100,9 @@ class SimConfig:
     """A landing touchdown faster than this counts as a collision."""
 
     def __post_init__(self) -> None:
+        for name in ("drone_model", "vehicle_file"):
+            if not isinstance(getattr(self, name), str):
+                raise ValueError(f"SimConfig.{name}: must be a string, got {getattr(self, name)!r}")
         for name in ("physics_hz", "control_hz", "inner_control_hz"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value <= 0:
@@ -175,6 +187,14 @@ class QuadcopterSim:
         self.config = config if config is not None else SimConfig()
         self.faults = faults if faults is not None else FaultSchedule()
         cfg = self.config
+        self.vehicle: Optional[VehicleSpec] = None
+        """The airframe read from ``config.vehicle_file`` (None: PyFlyt's built-in model)."""
+        self._model_options = {"drone_model": cfg.drone_model}
+        if cfg.vehicle_file:
+            self.vehicle = load_vehicle(cfg.vehicle_file)
+            check_motor_model(self.vehicle, cfg.physics_hz)
+            model_dir, drone_model = pyflyt_model(self.vehicle)
+            self._model_options = {"drone_model": drone_model, "model_dir": model_dir}
         # Passing our own generator (never Aviary's `seed=`) because Aviary treats seed 0 as
         # "no seed"; reset() replaces it anyway. Aviary prints a terminal escape sequence on
         # construction; keep it out of our stdout (node logs, benchmark output).
@@ -194,7 +214,7 @@ class QuadcopterSim:
             drone_type_mappings={_DRONE_TYPE: _HookedQuadX},
             drone_options={
                 "control_hz": cfg.inner_control_hz,
-                "drone_model": cfg.drone_model,
+                **self._model_options,
                 "physics_hook": self._apply_faults,
             },
             render=False,
@@ -402,6 +422,11 @@ class QuadcopterSim:
     def gravity(self) -> float:
         """Current gravitational acceleration magnitude [m/s^2] (gravity faults included)."""
         return self._gravity
+
+    @property
+    def airframe(self) -> str:
+        """The airframe's name: the vehicle file's ``name``, else PyFlyt's ``drone_model``."""
+        return self.vehicle.name if self.vehicle is not None else self.config.drone_model
 
     @property
     def hover_thrust(self) -> float:
