@@ -9,7 +9,8 @@ sim_bridge:
     inner_control_hz: 120
     start_position: [0.0, 0.0, 1.0]
     start_rpy: [0.0, 0.0, 0.0]
-    drone_model: cf2x
+    drone_model: cf2x          # PyFlyt's built-in model, flown when vehicle_file is empty
+    vehicle_file: ""           # airframe file (README "Your airframe"): a path or a shipped name (quad_600g)
     gravity: 9.81
     max_body_rate: 3.141592653589793
     landing_hold_s: 1.0

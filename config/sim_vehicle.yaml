@@ -25,5 +25,6 @@ sim:
   inner_control_hz: 120
   start_position: [0.0, 0.0, 1.0]
   start_rpy: [0.0, 0.0, 0.0]
-  drone_model: cf2x
+  drone_model: cf2x                     # PyFlyt's built-in model, flown when vehicle_file is empty
+  vehicle_file: ""                      # airframe file (README "Your airframe"): a path or a shipped name
   gravity: 9.81

@@ -62,7 +62,9 @@ DESCRIPTIONS: Dict[str, str] = {
     "seed": "sim RNG seed (motor noise, sensor-fault noise)",
     "start_position": "start position x, y, z in odom (m)",
     "start_rpy": "start roll, pitch, yaw (rad)",
-    "drone_model": "PyFlyt drone model",
+    "drone_model": "PyFlyt built-in drone model, flown when vehicle_file is empty",
+    "vehicle_file": "airframe file (README 'Your airframe'): a path, or a shipped name in config/vehicles "
+    "(cf2x, quad_600g); empty: PyFlyt's built-in drone_model",
     "gravity": "nominal gravitational acceleration (m/s^2); a gravity fault scales it",
     "max_body_rate": "limit on each commanded body rate (rad/s); larger commands are rejected",
     "landing_hold_s": "emergency landing: hold position this long before descending (s)",
@@ -160,7 +162,8 @@ class SimBridgeNode(Node):
         self._landed_pub.publish(Bool(data=False))
         self._start_info = (
             f"{'lock-step' if self._cfg.lock_step else 'real-time'} sim at {sim_cfg.control_hz} Hz, "
-            f"seed {sim_cfg.seed}, faults {faults.names or 'none'}, hover thrust {self._sim.hover_thrust:.4f}"
+            f"seed {sim_cfg.seed}, airframe {self._sim.airframe}, faults {faults.names or 'none'}, "
+            f"hover thrust {self._sim.hover_thrust:.4f}"
         )
         self._gate_timer = None
         self._gate_checks = 0

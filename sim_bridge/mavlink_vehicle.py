@@ -515,6 +515,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--lock-step", action="store_true", help="wait for the setpoint of each state (sim only)")
     parser.add_argument("--real-time-factor", type=float, default=None)
     parser.add_argument("--duration", type=float, default=None, help="sim seconds, then exit (0: until Ctrl-C)")
+    parser.add_argument("--vehicle-file", default=None,
+                        help="airframe file or shipped name, e.g. quad_600g (overrides sim.vehicle_file)")
     args = parser.parse_args(argv)
     try:
         vehicle, sim = load_config(args.config)
@@ -526,11 +528,13 @@ def main(argv: Optional[List[str]] = None) -> int:
         vehicle = replace(vehicle, **overrides)
         if args.seed is not None:
             sim = replace(sim, seed=args.seed)
+        if args.vehicle_file is not None:
+            sim = replace(sim, vehicle_file=args.vehicle_file)
         sv = SimVehicle(vehicle, sim, log=lambda text: print(text, flush=True))
     except (ValueError, OSError, FaultConfigError) as exc:
         print(f"sim_vehicle: cannot start: {exc}", file=sys.stderr)
         return 2
-    print(f"sim_vehicle: {vehicle.connection}, seed {sim.seed}, faults {sv.sim.faults.names or 'none'}, "
+    print(f"sim_vehicle: {vehicle.connection}, seed {sim.seed}, airframe {sv.sim.airframe}, faults {sv.sim.faults.names or 'none'}, "
           f"{'lock-step' if vehicle.lock_step else 'real time'} x{vehicle.real_time_factor:g}", flush=True)
     try:
         sv.run()

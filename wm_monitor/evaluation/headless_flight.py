@@ -44,6 +44,7 @@ import numpy as np
 import torch
 
 from sim_bridge.faults import FaultSchedule
+from sim_bridge.quadcopter import SimConfig
 from wm_monitor.common.units import NANOSECONDS_PER_SECOND
 from wm_monitor.monitor.baselines import (AttitudeLimitDetector, BaselineConfig, EarlyScoreDetector,
                                           LinearDynamicsModel, LinearModelDetector, PaperHorizonDetector,
@@ -498,6 +499,7 @@ class WorkerSetup:
     decision_config: Optional[DecisionConfig] = None
     after_trip: str = "continue"
     options: Mapping[str, Any] = field(default_factory=dict)  # for the caller's reduce_fn
+    vehicle_file: str = ""  # the airframe flown (SimConfig.vehicle_file); empty: PyFlyt's cf2x
 
 
 class _Worker:
@@ -519,7 +521,7 @@ class _Worker:
 
     def env(self, seconds: float) -> FlightEnv:
         if seconds not in self.envs:
-            self.envs[seconds] = FlightEnv(episode_seconds=seconds)
+            self.envs[seconds] = FlightEnv(SimConfig(vehicle_file=self.setup.vehicle_file), episode_seconds=seconds)
         return self.envs[seconds]
 
     def fly(self, job: FlightJob) -> FlightRecord:

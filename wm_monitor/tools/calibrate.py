@@ -127,10 +127,20 @@ def _map(fn: Any, items: List[Any], workers: int) -> List[Any]:
         return pool.map(fn, items, chunksize=max(1, len(items) // (4 * workers)))
 
 
+def flown_airframe(vehicle_file: str) -> str:
+    """``name@digest`` of a vehicle file (as ``train`` records it), ``cf2x`` for PyFlyt's built-in one."""
+    if not vehicle_file:
+        return "cf2x"
+    from sim_bridge.airframe import load_vehicle
+
+    spec = load_vehicle(vehicle_file)
+    return f"{spec.name}@{spec.digest()}"
+
+
 def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights: Optional[int] = None,
                     target_per_hour: Optional[float] = None, workers: Optional[int] = None,
                     model: Optional[str] = None, monitor_config: Optional[str] = None,
-                    verbose: bool = True) -> Dict[str, Any]:
+                    verbose: bool = True, vehicle_file: str = "") -> Dict[str, Any]:
     """Fly, fit and check (steps 1-4 of the module docstring); returns everything, writes nothing."""
     st = suite.settings
     cal_cfg = suite.calibration
@@ -153,7 +163,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
     k = params.decision.persistence_steps
     cfg = CalibrationConfig(false_alarm_target_per_hour=target)
     setup = WorkerSetup(model=str(repo_path(model)), monitored_groups=params.monitored_groups, tracker_config=tc,
-                        baseline_config=bcfg, detectors=(EARLY, PAPER, ATTITUDE))
+                        baseline_config=bcfg, detectors=(EARLY, PAPER, ATTITUDE), vehicle_file=vehicle_file)
     jobs = [FlightJob("calibration", i, s, None, cal_cfg.episode_seconds) for i, s in enumerate(cal_cfg.seeds)]
     jobs += [FlightJob("holdout", i, s, None, cal_cfg.episode_seconds) for i, s in enumerate(cal_cfg.holdout_seeds)]
     t0 = time.monotonic()
@@ -223,7 +233,13 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
             "tracker": {"horizon": tc.horizon, "ema_alpha": tc.ema_alpha, "combine": tc.combine,
                         "min_predictions": tc.min_predictions, "warmup_steps": tc.warmup_steps,
                         "max_prediction_age": tc.max_prediction_age},
-            "fly_wall_s": fly_s, "wall_s": time.monotonic() - t0, "workers": workers}
+            "fly_wall_s": fly_s, "wall_s": time.monotonic() - t0, "workers": workers,
+            "airframe": flown_airframe(vehicle_file)}
+    trained_on = str(agent.provenance.get("airframe", "cf2x"))
+    if verbose and trained_on.split("@")[0] != info["airframe"].split("@")[0]:
+        print(f"calibrate: WARNING: the model was trained on {trained_on}, calibrated here on {info['airframe']}: "
+              "its prediction errors on this airframe are not the nominal ones (README 'Your airframe')",
+              file=sys.stderr, flush=True)
     return {"ours": ours, "results": results, "linear_model": lin, "info": jsonable(info)}
 
 
@@ -275,10 +291,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--detectors-out", help="detector calibration JSON (default: the suite's)")
     ap.add_argument("--summary-out", help="also write the summary and evidence as JSON here")
     ap.add_argument("--dry-run", action="store_true", help="fly and print, write nothing")
+    ap.add_argument("--vehicle-file", default="",
+                    help="airframe flown: a vehicle file or a shipped name (quad_600g); default: PyFlyt's cf2x. "
+                         "Calibrate on the airframe the model was trained on (README 'Your airframe')")
     args = ap.parse_args(argv)
     suite = load_suite(args.suite)
+    if args.vehicle_file:
+        from sim_bridge.airframe import load_vehicle
+
+        load_vehicle(args.vehicle_file)  # a bad file fails here, naming the key, before any worker starts
     out = run_calibration(suite, args.flights, args.holdout_flights, args.target_per_hour, args.workers,
-                          args.model, args.monitor_config)
+                          args.model, args.monitor_config, vehicle_file=args.vehicle_file)
     print(format_summary(out))
     if not args.dry_run:
         monitor_out = args.monitor_out or args.monitor_config or suite.settings.monitor_config

@@ -108,6 +108,9 @@ def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
     parser.add_argument("--vehicle", choices=VEHICLES, default="sim",
                         help="sim: sim_bridge on ROS topics; mavlink: sim_vehicle + mavlink_bridge over MAVLink "
                              "(UDP loopback), with a tlog beside the bag")
+    parser.add_argument("--vehicle-file", default="",
+                        help="airframe the sim flies: a vehicle file or a shipped name (quad_600g); default: "
+                             "PyFlyt's cf2x, the shipped model's (README 'Your airframe')")
     return parser.parse_args(argv)
 
 
@@ -138,7 +141,8 @@ def _node_parameters(args: argparse.Namespace, model: str, faults: str, bag: str
                        "sync_prediction_topic": "" if args.real_time else "world_model/prediction",
                        "min_subscribers": len(ODOM_LISTENERS),
                        # a stall of a node on a loaded machine must not turn into a hover fallback
-                       "command_timeout_s": LOCK_STEP_TIMEOUT_S},
+                       "command_timeout_s": LOCK_STEP_TIMEOUT_S,
+                       "vehicle_file": args.vehicle_file},
     }
 
 
@@ -271,6 +275,17 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
         if not os.path.isfile(path):
             print(f"demo: {label} {path} does not exist", file=sys.stderr)
             return 2
+    if args.vehicle_file:
+        from sim_bridge.airframe import VehicleFileError, load_vehicle
+
+        try:
+            spec = load_vehicle(args.vehicle_file)
+        except VehicleFileError as exc:
+            print(f"demo: {exc}", file=sys.stderr)
+            return 2
+        args.vehicle_file = os.path.abspath(spec.source)  # the nodes run elsewhere
+        print(f"demo: airframe {spec.name} ({spec.source}); a model trained on another airframe meets a vehicle "
+              "it does not know there: the monitor may stop it for that alone (README 'Your airframe')", flush=True)
     env = {"ROS_DOMAIN_ID": str(domain),
            "ROS_AUTOMATIC_DISCOVERY_RANGE": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")}
     os.environ.update(env)  # the watcher joins the same domain
@@ -371,6 +386,8 @@ def _start_vehicle(args: argparse.Namespace, faults: str, port: int, env: Dict[s
             "--connection", f"udpout:127.0.0.1:{port}", "--faults", faults]
     if not args.real_time:
         argv.append("--lock-step")
+    if args.vehicle_file:
+        argv += ["--vehicle-file", args.vehicle_file]
     return launching.NodeProcess(argv, env=env, log_path=out / "sim_vehicle.log").start()
 
 

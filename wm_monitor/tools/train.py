@@ -67,6 +67,9 @@ class TrainConfig:
     run_dir: str = "runs/default"
     output: str = "models/square_default.pt"
     episode_seconds: float = 60.0
+    # the airframe flown (sim_bridge.airframe; README "Your airframe"): a vehicle file's path or a
+    # shipped name (quad_600g); empty: PyFlyt's built-in cf2x. ``train --vehicle`` overrides it.
+    vehicle_file: str = ""
     # demonstrations
     demo_episodes: int = 16
     demo_noise_rate_std: float = 0.06  # std of the exploration noise on the rate actions
@@ -299,10 +302,12 @@ def validate(agent: Agent, make_env: Callable[[], Any], episodes: int, seed_base
 
 
 def default_env_factory(cfg: TrainConfig) -> Callable[[], Any]:
-    """FlightEnv with the default sim and course, the configured episode length."""
+    """FlightEnv with the default sim (on ``cfg.vehicle_file``'s airframe) and course, the configured
+    episode length."""
+    from sim_bridge.quadcopter import SimConfig
     from wm_monitor.task.flight_env import FlightEnv
 
-    return lambda: FlightEnv(episode_seconds=cfg.episode_seconds)
+    return lambda: FlightEnv(SimConfig(vehicle_file=cfg.vehicle_file), episode_seconds=cfg.episode_seconds)
 
 
 # ---------------------------------------------------------------------------------------- trainer
@@ -396,7 +401,17 @@ class Trainer:
                                                                     time.gmtime()),
             "metrics": {k: float(v) for k, v in metrics.items()},
             "train_config": json.dumps(self.cfg.to_dict(), sort_keys=True),
+            "airframe": self.airframe(),
         }
+
+    def airframe(self) -> str:
+        """What the model was trained on: ``<name>`` of PyFlyt's built-in model, or ``<name>@<digest>``
+        of the vehicle file's (the digest changes with any number in it)."""
+        sim = getattr(self.env, "sim", None)
+        vehicle = getattr(sim, "vehicle", None)
+        if vehicle is not None:
+            return f"{vehicle.name}@{vehicle.digest()}"
+        return str(getattr(sim, "airframe", "unknown"))
 
     def save_state(self, path: Path, wall: float) -> None:
         """Everything --resume needs (weights incl. slow critic, optimisers, replay, RNG)."""
@@ -626,12 +641,20 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--resume", action="store_true",
                         help="continue from <run_dir>/train_state.pt")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("--vehicle", metavar="VEHICLE_FILE",
+                        help="airframe to train on: a vehicle file or a shipped name (quad_600g); "
+                             "overrides train.vehicle_file (README 'Your airframe')")
     parser.add_argument("--plot", metavar="RUN_DIR", help="only redraw RUN_DIR/curves.png")
     args = parser.parse_args(argv)
     if args.plot:
         print(plot_curves(Path(args.plot) / "log.csv", Path(args.plot) / "curves.png"))
         return 0
     cfg = load_config(args.config)
+    if args.vehicle is not None:
+        from sim_bridge.airframe import load_vehicle
+
+        load_vehicle(args.vehicle)  # a bad file fails here, naming the key, not after the set-up
+        cfg = dataclasses.replace(cfg, vehicle_file=args.vehicle)
     train(cfg, resume=args.resume, progress=not args.no_progress)
     return 0
 
