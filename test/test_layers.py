@@ -7,7 +7,7 @@ REPO = Path(__file__).resolve().parents[1]
 # Lowest first; the longest matching prefix names a module's layer.
 LAYERS = [
     ("common", ["wm_monitor.common"]),
-    ("sim core", ["sim_bridge.faults", "sim_bridge.quadcopter", "sim_bridge.stepping", "sim_bridge.failsafe"]),
+    ("sim core", ["sim_bridge.airframe", "sim_bridge.faults", "sim_bridge.quadcopter", "sim_bridge.stepping", "sim_bridge.failsafe"]),
     ("task", ["wm_monitor.task"]),
     ("agent", ["wm_monitor.agent"]),
     ("monitor", ["wm_monitor.monitor"]),
