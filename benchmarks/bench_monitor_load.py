@@ -61,7 +61,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 import proc_stats as ps  # noqa: E402
-from bench_monitor_latency import HORIZON, _exact_prediction, _synthetic  # noqa: E402
+from bench_monitor_latency import _exact_prediction, _synthetic  # noqa: E402
 from machine_jitter import describe_stalls, stalls  # noqa: E402
 
 CONTROL_HZ = 30.0

@@ -307,7 +307,7 @@ def test_frozen_bridge_says_stale_by_wall_time_trips_once_the_clock_runs_and_lan
         age = float(WALL_STALE_RE.search(m["message"]).group(1))
         print(f"bridge frozen at {frozen_at:.3f} s; monitor STALE after {stale_after_wall_s:.3f} s of wall time "
               f"(seen here): {m['message']}")
-        assert WALL_STATE_TIMEOUT_S < age <= WALL_STATE_TIMEOUT_S + STALE_WALL_SLACK_S, m["message"]
+        assert WALL_STATE_TIMEOUT_S <= age <= WALL_STATE_TIMEOUT_S + STALE_WALL_SLACK_S, m["message"]  # (age: ms)
         assert m["tripped"] == "false", m
 
         # 2. A vehicle's clock runs on when its state source dies (the system clock): this test

@@ -159,7 +159,7 @@ def test_a_frozen_sim_says_no_state_by_wall_time_even_after_an_unjudged_last_sta
     wall_limit = MonitorNodeConfig().wall_state_timeout_s
     assert rt.poll(frozen, wall_s=frozen + wall_limit).reason.startswith("no prediction covers")  # not yet
     v, stop, _ = rt.poll_stop(frozen, wall_s=frozen + wall_limit + 0.2)
-    assert v.state is MonitorState.STALE and v.reason == f"no state for 1.2 s of wall time (limit {wall_limit:g} s)"
+    assert v.state is MonitorState.STALE and v.reason == f"no state for 1.200 s of wall time (limit {wall_limit:g} s)"
     assert stop is None and not v.tripped and not rt.tripped
     assert rt.poll_stop(frozen + STALE_TRIP_S + 0.01, wall_s=frozen + 5.0)[1] is True  # once the clock runs on
 

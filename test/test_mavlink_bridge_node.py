@@ -3,7 +3,6 @@ states on /odom + /imu pair by stamp on the step grid and read as the sim bridge
 /emergency_stop lands the vehicle through the ladder, each step on /diagnostics."""
 import socket
 import subprocess
-import sys
 import time
 from typing import Dict, List
 

@@ -5,7 +5,6 @@ tests are deterministic and take no wall time beyond the work: the bytes still g
 kernel's UDP stack, as between two processes.
 """
 import socket
-from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -13,8 +12,8 @@ import pytest
 from sim_bridge.mavlink_vehicle import Mode, SimVehicle, SimVehicleConfig
 from sim_bridge.quadcopter import SimConfig
 from wm_monitor.mavlink.bridge import STALE, MavlinkBridgeConfig, MavlinkBridgeCore
-from wm_monitor.mavlink.ladder import LAND, TERMINATE, LadderConfig, Rung
-from wm_monitor.mavlink.link import mavlink, read_tlog
+from wm_monitor.mavlink.ladder import LadderConfig, Rung
+from wm_monitor.mavlink.link import read_tlog
 from wm_monitor.mavlink.telemetry import step_stamp_ns
 from wm_monitor.runtime.stamps import step_from_stamp
 from wm_monitor.task.sensed_state import readings_from_vehicle

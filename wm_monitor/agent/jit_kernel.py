@@ -24,7 +24,6 @@ network: first layer row, number of layers including the output layer).
 """
 from __future__ import annotations
 
-import math
 import os
 from typing import List, Optional, Tuple
 

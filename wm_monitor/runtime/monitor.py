@@ -664,7 +664,7 @@ class MonitorRuntime:
             if age > wall_limit:
                 verdict = dataclasses.replace(
                     verdict, state=MonitorState.STALE,
-                    reason=f"no state for {age:.3g} s of wall time (limit {wall_limit:g} s)")
+                    reason=f"no state for {age:.3f} s of wall time (limit {wall_limit:g} s)")
         return verdict
 
     def report(self, verdict: Verdict) -> List[Tuple[str, Any]]:

@@ -352,10 +352,10 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
         watcher.close()
         rclpy.try_shutdown()
     status = _summary(timeline, args)
-    if os.path.isfile(bag):
-        print(f"bag:    {bag}")
     if tlog and os.path.isfile(tlog):
         print(f"tlog:   {tlog}")
+    if os.path.isfile(bag):
+        print(f"bag:    {bag}")
         if not args.no_plot:
             from wm_monitor.tools import plot_flight
 

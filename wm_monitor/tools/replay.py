@@ -202,7 +202,6 @@ def bridge_config(params_files: Sequence[str] = (), clock: Optional[str] = None)
     """``MavlinkBridgeConfig`` of config/mavlink_bridge.yaml + ``params_files`` (their
     ``mavlink_bridge:`` / ``/**:`` sections; keys the core does not take, e.g. ``ladder.*``, are the
     node's), ``clock`` on top."""
-    import yaml
 
     from wm_monitor.common.paths import package_file
     from wm_monitor.mavlink.bridge import MavlinkBridgeConfig
@@ -210,13 +209,7 @@ def bridge_config(params_files: Sequence[str] = (), clock: Optional[str] = None)
     names = {f.name for f in dataclasses.fields(MavlinkBridgeConfig)}
     values: Dict[str, Any] = {}
     for path in [str(package_file("config/mavlink_bridge.yaml")), *params_files]:
-        try:
-            with open(path) as handle:
-                doc = yaml.safe_load(handle)
-        except OSError as exc:
-            raise ReplayError(f"cannot read params file {path}: {exc.strerror or exc}") from None
-        except yaml.YAMLError as exc:
-            raise ReplayError(f"params file {path} is not valid YAML: {exc}") from None
+        doc = _read_params_file(path)
         for section in _node_sections(doc, BRIDGE_NODE, path):
             values.update({k: v for k, v in section.items() if k in names})
     if clock is not None:
@@ -296,6 +289,19 @@ class ReplayConfig:
     model_path: Path
 
 
+def _read_params_file(path: str) -> Any:
+    """A ROS params file's YAML document; ReplayError naming the file when it cannot be read."""
+    import yaml
+
+    try:
+        with open(path) as handle:
+            return yaml.safe_load(handle)
+    except OSError as exc:
+        raise ReplayError(f"cannot read params file {path}: {exc.strerror or exc}") from None
+    except yaml.YAMLError as exc:
+        raise ReplayError(f"params file {path} is not valid YAML: {exc}") from None
+
+
 def _node_sections(doc: Any, node: str, path: str) -> List[Mapping[str, Any]]:
     """``ros__parameters`` of ``node`` in a ROS params file (``node:``, ``/node:`` or ``/**:``)."""
     if not isinstance(doc, Mapping):
@@ -325,7 +331,6 @@ def load_replay_config(params_files: Sequence[str] = (), model: Optional[str] = 
     """config/monitor.yaml + config/world_model.yaml (installed, else the repo's), then each file of
     ``params_files`` on top (ROS params format, as the nodes' ``--params-file``); ``model``
     overrides ``model_path``. ValueError (CalibrationError, ReplayError) naming file and key."""
-    import yaml
 
     from wm_monitor.common.paths import package_file, resolve_model_path
     from wm_monitor.common.strict_config import strict_dataclass
@@ -338,13 +343,7 @@ def load_replay_config(params_files: Sequence[str] = (), model: Optional[str] = 
     monitor: Dict[str, Any] = {}
     world: Dict[str, Any] = {}
     for path in files:
-        try:
-            with open(path) as handle:
-                doc = yaml.safe_load(handle)
-        except OSError as exc:
-            raise ReplayError(f"cannot read params file {path}: {exc.strerror or exc}") from None
-        except yaml.YAMLError as exc:
-            raise ReplayError(f"params file {path} is not valid YAML: {exc}") from None
+        doc = _read_params_file(path)
         for section in _node_sections(doc, MONITOR_NODE, path):
             _merge(monitor, unflatten(section))
         for section in _node_sections(doc, WORLD_MODEL_NODE, path):
