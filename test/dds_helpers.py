@@ -23,3 +23,24 @@ def spin_until(executor: Any, condition: Callable[[], bool], timeout_s: float, w
             logs = "\n".join(f"--- {p.name}\n{p.read_log()[-LOG_TAIL // 2:]}" for p in procs)
             raise AssertionError(f"timed out after {timeout_s} s waiting for {what}\n{logs}")
         executor.spin_once(timeout_sec=0.05)
+
+
+class WatcherNode:
+    """A test-side rclpy node with its own executor (subclasses add their subscriptions)."""
+
+    def __init__(self, context: Any, name: str) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+
+        self.context = context
+        self.node = Node(name, context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+
+    def spin_until(self, condition: Callable[[], bool], timeout_s: float, what: str, procs: Sequence[Any],
+                   may_exit: Iterable[str] = ()) -> None:
+        spin_until(self.executor, condition, timeout_s, what, procs, may_exit)
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.node.destroy_node()

@@ -22,11 +22,9 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 import pytest
-from dds_helpers import spin_until
+from dds_helpers import WatcherNode
 from diagnostic_msgs.msg import DiagnosticArray
 from nav_msgs.msg import Odometry
-from rclpy.executors import SingleThreadedExecutor
-from rclpy.node import Node
 from std_msgs.msg import Bool, Float32
 
 from sim_bridge.faults import FaultSchedule
@@ -64,13 +62,11 @@ pytestmark = pytest.mark.skipif(
     not MODEL.is_file(), reason=f"no trained model at {MODEL} (commit models/square_default.pt to run)")
 
 
-class Watcher:
+class Watcher(WatcherNode):
     """Test-side e-stop handler and observer: states, scores, the stop, the monitor's diagnostics."""
 
     def __init__(self, context) -> None:
-        self.node = Node("e2e_watcher", context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
+        super().__init__(context, "e2e_watcher")
         self.last_stamp_s = -1.0
         self.stops: List[bool] = []
         self.scores: List[float] = []
@@ -101,12 +97,6 @@ class Watcher:
             elif status.name == BRIDGE_DIAG:
                 self.bridge = {**{kv.key: kv.value for kv in status.values}, "message": status.message}
 
-    def spin_until(self, condition, timeout_s: float, what: str, procs: List[NodeProcess]) -> None:
-        spin_until(self.executor, condition, timeout_s, what, procs)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
 
 
 @pytest.fixture

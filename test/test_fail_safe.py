@@ -32,10 +32,9 @@ from pathlib import Path
 from typing import Dict, List, Optional
 
 import pytest
-from dds_helpers import spin_until
+from dds_helpers import WatcherNode
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from nav_msgs.msg import Odometry
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool
@@ -76,14 +75,11 @@ WALL_STALE_RE = re.compile(r"no state for ([0-9.]+) s of wall time")
 pytestmark = pytest.mark.skipif(not MODEL.is_file(), reason=f"no trained model at {MODEL}")
 
 
-class Watcher:
+class Watcher(WatcherNode):
     """Newest state stamp, the bridge's and the monitor's diagnostics, the stop, sim/landed."""
 
     def __init__(self, context) -> None:
-        self.context = context
-        self.node = Node("fail_safe_watcher", context=context)
-        self.executor = SingleThreadedExecutor(context=context)
-        self.executor.add_node(self.node)
+        super().__init__(context, "fail_safe_watcher")
         self.last_stamp_s = -1.0
         self.bridge: Dict[str, str] = {}
         self.monitor: Dict[str, str] = {}
@@ -112,12 +108,6 @@ class Watcher:
                         and not self.monitor_stale):
                     self.monitor_stale = dict(self.monitor)
 
-    def spin_until(self, condition, timeout_s: float, what: str, procs: List[NodeProcess]) -> None:
-        spin_until(self.executor, condition, timeout_s, what, procs)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.node.destroy_node()
 
 
 @pytest.fixture
