@@ -55,6 +55,7 @@ STARTUP_S = 90.0             # torch import + model load on a loaded 2-core mach
 WAIT_S = 60.0                # wall limit for each phase of a flight
 KILL_AT_S = 1.5              # sim s: past the monitor's warm-up (16 steps), judging
 STOP_WITHIN_S = 1.0          # issue: the landing starts within 1.0 s of sim time of the kill
+DDS_REPAIR_WALL_S = 3.0      # Fast DDS's default heartbeat period: a lost reliable sample is resent by then
 COMMAND_TIMEOUT_S = 0.3      # wall s a lock-step step waits for a command / prediction / heartbeat
                              # (real time: the oldest command still flown)
 COMMAND_LOSS_LAND_S = 1.0    # the default: 30 fallback steps
@@ -333,9 +334,10 @@ def test_frozen_bridge_says_stale_by_wall_time_trips_once_the_clock_runs_and_lan
         print(f"bridge resumed: stop at {stop_time:.3f} s (+{stop_time - frozen_at:.3f} s of its sim time after "
               f"the freeze): {b['stop_reason']}")
         assert b["mode"] == REAL_TIME
-        # The policy's own copy of the stop may also come only with that repair: it may command a
-        # few steps after the resume (seen: 7 under load), so the fallback count starts later.
-        by_command_loss = COMMAND_LOSS_LAND_S + STOP_WITHIN_S
+        # The policy's own copy of the stop may also come only with that repair (up to the 3 s
+        # heartbeat period of wall time): it may command for that long after the resume (seen: 7
+        # steps, and 1.5 s of sim time under a full test run's load), so the fallback count starts later.
+        by_command_loss = COMMAND_LOSS_LAND_S + DDS_REPAIR_WALL_S * REAL_TIME_FACTOR + SLACK_STEPS / CONTROL_HZ
         if b["stop_reason"] == "emergency_stop received":
             assert frozen_at <= stop_time <= frozen_at + STOP_WITHIN_S
         else:

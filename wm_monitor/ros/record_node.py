@@ -5,8 +5,10 @@ format lives in `wm_monitor.ros.mcap_writer`. QoS is matched to the publishers a
 (TRANSIENT_LOCAL) topic such as /emergency_stop is recorded even if it was published before we joined,
 and a BEST_EFFORT publisher is not missed by a RELIABLE subscription. The suite's own topics
 (``topics.SUITE_TOPIC_TYPES``) are subscribed at start-up with their writers' QoS, before any
-publisher exists: found only by discovery once the flight runs, their first messages were lost (22
-to 54 steps of /command, /policy/task_state and /world_model/prediction in demo bags).
+publisher exists, so that discovery does not add its delay; DDS may still match a writer only after
+the flight began (demo bags lost 22 to 54 first steps of /command, /policy/task_state and
+/world_model/prediction before, and 51 once since, under heavy load): a start gate on the
+recorder's matches is still to do.
 """
 from __future__ import annotations
 
