@@ -338,8 +338,8 @@ def test_frozen_bridge_says_stale_by_wall_time_trips_once_the_clock_runs_and_lan
         # heartbeat period of wall time): it may command for that long after the resume (seen: 7
         # steps, and 1.5 s of sim time under a full test run's load), so the fallback count starts later.
         by_command_loss = COMMAND_LOSS_LAND_S + DDS_REPAIR_WALL_S * REAL_TIME_FACTOR + SLACK_STEPS / CONTROL_HZ
-        if b["stop_reason"] == "emergency_stop received":
-            assert frozen_at <= stop_time <= frozen_at + STOP_WITHIN_S
+        if b["stop_reason"] == "emergency_stop received":  # at once, or with the DDS repair (seen: +1.53 s)
+            assert frozen_at <= stop_time <= frozen_at + STOP_WITHIN_S + DDS_REPAIR_WALL_S * REAL_TIME_FACTOR
         else:
             steps = int(round(COMMAND_LOSS_LAND_S * CONTROL_HZ))
             assert b["stop_reason"].startswith(f"command loss: {steps} consecutive fallback steps"), (

@@ -99,7 +99,7 @@ def check_agreement(result: replay.ReplayResult, live: replay.LiveRecord, config
     largest, worst = 0.0, 0.0
     for stamp in union:
         mine, theirs = rows.get(stamp), live.errors.get(stamp)
-        largest = max([largest] + [abs(v) for v in (mine.raw, mine.smoothed) if mine is not None]
+        largest = max([largest] + [abs(v) for v in ((mine.raw, mine.smoothed) if mine is not None else ())]
                       + [abs(v) for v in (theirs or ())])
         if mine is None or theirs is None:  # judged by one side only
             if bound is not None:
