@@ -11,6 +11,8 @@ What it does, PX4-like:
   LOCAL_POSITION_NED, GLOBAL_POSITION_INT (flat earth around ``home_*``), EXTENDED_SYS_STATE by
   default; ODOMETRY, HIGHRES_IMU when requested (MAV_CMD_SET_MESSAGE_INTERVAL, ACKed; -1 disables,
   0 is the default rate). Frames NED / FRD (``wm_monitor.common.frames``), MAVLink's float32.
+  SCALED_IMU and RAW_IMU as ArduPilot fills them (int16 milli-g and mrad/s, rounded; RAW_IMU on
+  time_usec), so the bridge's ArduPilot IMU sources can be flown too.
 - SET_ATTITUDE_TARGET with the attitude ignored (type mask bit 7): body rates FRD + thrust, flown
   in OFFBOARD. MAV_CMD_DO_SET_MODE to OFFBOARD is refused (DENIED) without a setpoint stream, as PX4
   does. Offboard loss (no setpoint for ``offboard_loss_timeout_s``, PX4's COM_OF_LOSS_T) -> AUTO.LAND
@@ -55,6 +57,7 @@ from wm_monitor.common import frames
 from wm_monitor.common.geometry import rotation_matrix
 from wm_monitor.common.strict_config import strict_dataclass
 from wm_monitor.mavlink import link as ml
+from wm_monitor.mavlink.telemetry import MILLI, STANDARD_GRAVITY
 
 mavlink = ml.mavlink
 EARTH_RADIUS_M = 6_378_137.0
@@ -76,7 +79,8 @@ LOCK_STEP_PHASE = 0.25
 IDLE_WAIT_S = 0.002
 """Longest wait for input between two due events (keeps latency below a control period)."""
 DEFAULT_STREAMS = ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "GLOBAL_POSITION_INT", "EXTENDED_SYS_STATE")
-PRODUCIBLE = DEFAULT_STREAMS + ("ODOMETRY", "HIGHRES_IMU")
+PRODUCIBLE = DEFAULT_STREAMS + ("ODOMETRY", "HIGHRES_IMU", "SCALED_IMU", "RAW_IMU")
+
 
 
 class Mode:
@@ -396,6 +400,14 @@ class SimVehicle:
             acc = frames.flu_to_frd(s.specific_force)
             return mav.highres_imu_encode(usec, *acc, *rates_frd, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                                           IMU_FIELDS_ACC_GYRO, 0)
+        if name in ("SCALED_IMU", "RAW_IMU"):
+            # ArduPilot's GCS_MAVLINK::send_scaled_imu / send_raw_imu: acc * 1000 / g, gyro * 1000,
+            # as int16 (RAW_IMU carries the same scaled units there, on micros())
+            acc_mg = [int(round(v / (MILLI * STANDARD_GRAVITY))) for v in frames.flu_to_frd(s.specific_force)]
+            gyro_mrad = [int(round(v / MILLI)) for v in rates_frd]
+            if name == "SCALED_IMU":
+                return mav.scaled_imu_encode(boot_ms, *acc_mg, *gyro_mrad, 0, 0, 0)
+            return mav.raw_imu_encode(usec, *acc_mg, *gyro_mrad, 0, 0, 0)
         if name == "ATTITUDE_QUATERNION":
             return mav.attitude_quaternion_encode(boot_ms, *q_wxyz, *rates_frd, (0.0, 0.0, 0.0, 0.0))
         if name == "LOCAL_POSITION_NED":

@@ -13,8 +13,8 @@ from sim_bridge.mavlink_vehicle import Mode, SimVehicle, SimVehicleConfig
 from sim_bridge.quadcopter import SimConfig
 from wm_monitor.mavlink.bridge import STALE, MavlinkBridgeConfig, MavlinkBridgeCore
 from wm_monitor.mavlink.ladder import LadderConfig, Rung
-from wm_monitor.mavlink.link import read_tlog
-from wm_monitor.mavlink.telemetry import step_stamp_ns
+from wm_monitor.mavlink.link import mavlink, read_tlog
+from wm_monitor.mavlink.telemetry import decode, step_stamp_ns
 from wm_monitor.runtime.stamps import step_from_stamp
 from wm_monitor.task.sensed_state import readings_from_vehicle
 
@@ -130,6 +130,54 @@ def test_attitude_plus_local_position_source_also_makes_states(rig):
     assert len(r.states) >= 25
     last = r.states[-1]
     np.testing.assert_allclose(last.imu.specific_force, [0.0, 0.0, 9.81], atol=0.5)  # hovering: +g up in FLU
+
+
+ARDUPILOT_ACC_LSB = 9.80665e-3  # SCALED_IMU / RAW_IMU: 1 milli-g per unit
+ARDUPILOT_GYRO_LSB = 1e-3  # 1 mrad/s per unit
+
+
+@pytest.mark.parametrize("kind", ["SCALED_IMU", "RAW_IMU"])
+def test_ardupilot_imu_messages_decode_in_their_units_on_their_clocks(kind):
+    # ArduPilot at rest, level: z reads -1 g in FRD (-1000 milli-g); rates p, q, r in mrad/s
+    fields = (0, 500, -1000, 100, 200, 300, 0, 0, 0)
+    if kind == "SCALED_IMU":
+        msg = mavlink.MAVLink_scaled_imu_message(123_456, *fields, 0)
+    else:
+        msg = mavlink.MAVLink_raw_imu_message(123_456_789, *fields, 0, 0)
+    sample = decode(msg)
+    # FRD -> FLU: (x, -y, -z); milli-g -> m/s^2 with the standard gravity
+    np.testing.assert_allclose(sample.values["specific_force"], [0.0, -4.903325, 9.80665], rtol=1e-12)
+    np.testing.assert_allclose(sample.values["angular_velocity"], [0.1, -0.2, -0.3], rtol=1e-12)
+    if kind == "SCALED_IMU":
+        assert (sample.vehicle_ns, sample.clock) == (123_456 * 10**6, "boot_ms")
+    else:
+        assert (sample.vehicle_ns, sample.clock) == (123_456_789 * 10**3, "usec")
+
+
+@pytest.mark.parametrize("imu_source", ["scaled_imu", "raw_imu"])
+def test_ardupilot_imu_sources_make_states_with_the_sims_values_to_their_resolution(rig, imu_source):
+    # ArduPilot's usual set: ATTITUDE_QUATERNION + LOCAL_POSITION_NED + SCALED_IMU (or RAW_IMU)
+    r = rig(bridge={"pose_source": "attitude_position", "imu_source": imu_source})
+    truth, incomplete_at_start = {}, None
+    for _ in range(60):
+        truth[r.vehicle.sim.state.step] = r.vehicle.sim.state
+        r.round()
+        truth[r.vehicle.sim.state.step] = r.vehicle.sim.state
+        if r.states and incomplete_at_start is None:
+            incomplete_at_start = r.core.assembler.counters.incomplete
+    assert len(r.states) >= 50 and r.vehicle.intervals[imu_source.upper()] is not None
+    steps = [s.step for s in r.states]
+    assert steps == list(range(steps[0], steps[0] + len(steps))), "a step was lost or repeated"
+    for s in r.states:
+        _, imu = readings_from_vehicle(truth[round(s.vehicle_pose_ns * HZ / 1e9)])
+        # int16 rounding: within half a unit (+ float slack)
+        np.testing.assert_allclose(s.imu.specific_force, imu.specific_force, rtol=0, atol=0.5 * ARDUPILOT_ACC_LSB + 1e-9)
+        np.testing.assert_allclose(s.imu.angular_velocity, imu.angular_velocity, rtol=0,
+                                   atol=0.5 * ARDUPILOT_GYRO_LSB + 1e-9)
+    c = r.core.assembler.counters
+    # the IMU stream starts when its rate request is answered, after the default pose streams: steps
+    # before it have no IMU part (incomplete); none after the first state
+    assert c.late == 0 and c.non_finite == 0 and c.incomplete == incomplete_at_start
 
 
 def test_setpoints_are_streamed_offboard_is_entered_and_rates_arrive_as_sent(rig):
