@@ -28,7 +28,7 @@ mavlink_bridge:
     tlog_path: ""
     clock: system                       # system (a real vehicle) | vehicle (sim_vehicle --lock-step: its time is /clock)
     sync_prediction: false              # true: setpoints wait for the world model's prediction (lock-step sim only)
-    poll_period_s: 0.002
+    poll_period_s: 0.01                 # timers; input is read as it arrives
     diagnostics_period_s: 1.0
     odom_frame_id: odom
     base_frame_id: base_link

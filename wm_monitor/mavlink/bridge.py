@@ -444,7 +444,11 @@ class MavlinkBridgeCore:
             ("last_step", self.assembler.last_step), ("link_received", self.link.received),
             ("link_sent", self.link.sent), ("bad_packets", self.link.bad_packets),
             ("require_monitor", cfg.require_monitor), ("monitor_heartbeats", self.watchdog.heartbeats),
-            ("monitor_lag_s", lag)]
+            ("monitor_lag_s", lag),
+            # the newest state's stamp and the vehicle time of its pose sample: how a stamp maps
+            # to the autopilot's clock (its logs, its fault or event times), in exact integers
+            ("last_state_stamp_ns", None if self._last_state is None else self._last_state.stamp_ns),
+            ("last_state_vehicle_ns", None if self._last_state is None else self._last_state.vehicle_pose_ns)]
         values += [(f.name, getattr(self.counters, f.name)) for f in fields(self.counters)]
         values += [(f"telemetry.{f.name}", getattr(self.assembler.counters, f.name))
                    for f in fields(self.assembler.counters)]

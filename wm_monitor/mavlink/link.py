@@ -137,6 +137,11 @@ class Link:
             out.append(msg)
         return out
 
+    def fileno(self) -> Optional[int]:
+        """The file descriptor to wait on for input (select), or None where the link has none."""
+        fd = getattr(self.conn, "fd", None)
+        return fd if isinstance(fd, int) and fd >= 0 else None
+
     def send(self, msg: Any) -> None:
         """Pack with our system / component id and sequence number, send, log."""
         self.mav.send(msg)

@@ -18,7 +18,9 @@ of its state (``world_model/prediction``), as the lock-step sim bridge's ``sync_
 """
 from __future__ import annotations
 
-from typing import Any, Dict, Optional
+import select
+import threading
+from typing import Any, Callable, Dict, Optional
 
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
@@ -74,13 +76,64 @@ DESCRIPTIONS: Dict[str, str] = {
     "ladder.descent_min_drop_m": "e-stop ladder: altitude drop that counts as descending (m)",
     "ladder.allow_termination": "e-stop ladder: may escalate to flight termination (motors off) if LAND fails",
     "ladder.retry_period_s": "e-stop ladder: unconfirmed stop re-sends its command this often (s)",
-    "poll_period_s": "how often the MAVLink link is read (wall s)",
+    "poll_period_s": "period of the link's timers (our heartbeat, stream requests, watchdog, e-stop ladder) and "
+                     "of reading a link with no file descriptor to wait on; input is read as it arrives (wall s)",
     "diagnostics_period_s": "wall s between /diagnostics messages",
     "odom_frame_id": "world frame of the odometry pose",
     "base_frame_id": "body frame: odometry child frame, imu",
 }
-DEFAULT_POLL_PERIOD_S = 0.002
-"""Read the link every 2 ms: a state goes out within ~2 ms of its last sample arriving."""
+DEFAULT_POLL_PERIOD_S = 0.01
+"""Timers every 10 ms (the shortest of them, the monitor watchdog, is 0.5 s). Input does not wait for
+it: :class:`InputWaker` wakes the executor when bytes arrive. (A 2 ms read timer cost ~0.25 of a
+core here in rclpy's executor alone and starved the real-time flight.)"""
+WAKER_SELECT_TIMEOUT_S = 0.1
+"""The waker's longest select(): how soon it notices a shutdown or a new file descriptor."""
+
+
+class InputWaker:
+    """Runs ``on_input`` in the executor as soon as ``fileno()`` has input to read.
+
+    A thread waits in select() on the link's file descriptor and triggers a guard condition; it
+    waits for ``on_input`` to finish (it must read everything waiting) before it selects again, so
+    it never spins, and the link is only ever read by the executor's thread. With no file
+    descriptor (``fileno()`` None) it triggers every ``fallback_period_s``.
+    """
+
+    def __init__(self, node: Node, fileno: Callable[[], Optional[int]], on_input: Callable[[], None],
+                 fallback_period_s: float) -> None:
+        self._fileno, self._on_input, self._fallback_s = fileno, on_input, float(fallback_period_s)
+        self._done = threading.Event()
+        self._done.set()
+        self._stop = threading.Event()
+        self._guard = node.create_guard_condition(self._run_input)
+        self._thread = threading.Thread(target=self._wait_loop, name="mavlink-input", daemon=True)
+        self._thread.start()
+
+    def _run_input(self) -> None:
+        try:
+            self._on_input()
+        finally:
+            self._done.set()
+
+    def _wait_loop(self) -> None:
+        while not self._stop.is_set():
+            if not self._done.wait(WAKER_SELECT_TIMEOUT_S):
+                continue
+            fd = self._fileno()
+            if fd is None:
+                ready = not self._stop.wait(self._fallback_s)
+            else:
+                try:
+                    ready = bool(select.select([fd], [], [], WAKER_SELECT_TIMEOUT_S)[0])
+                except (OSError, ValueError):  # closed under us (shutdown, a TCP reconnect): ask again
+                    ready = not self._stop.wait(self._fallback_s)
+            if ready and not self._stop.is_set():
+                self._done.clear()
+                self._guard.trigger()
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2 * WAKER_SELECT_TIMEOUT_S + self._fallback_s)
 DEFAULT_DIAGNOSTICS_PERIOD_S = 1.0
 
 
@@ -112,7 +165,8 @@ class MavlinkBridgeNode(Node):
         self.create_subscription(TwistStamped, rt.COMMAND_TOPIC, self._on_command, rt.STREAM_QOS)
         self.create_subscription(Bool, rt.EMERGENCY_STOP_TOPIC, self._on_stop, rt.EMERGENCY_STOP_QOS)
         self.create_subscription(Header, rt.MONITOR_HEARTBEAT_TOPIC, self._on_heartbeat, rt.HEARTBEAT_QOS)
-        self.create_timer(float(poll), self._on_poll)
+        self.create_timer(float(poll), self._on_tick)
+        self._waker = InputWaker(self, self._core.link.fileno, self._on_input, float(poll))
         self.create_timer(float(diag), self._publish_diagnostics)
         self._last_level: Optional[int] = None
         self.get_logger().info(f"MAVLink {config.connection} -> {config.autopilot} {config.target_system}/"
@@ -128,10 +182,16 @@ class MavlinkBridgeNode(Node):
             return self._core.vehicle_now_ns
         return self.get_clock().now().nanoseconds
 
-    def _on_poll(self) -> None:
+    def _on_tick(self) -> None:
+        now = self._now_ns()
+        events = self._core.tick(now)
+        if events:
+            self._log.log(events, now / 1e9)
+            self._publish_diagnostics()
+
+    def _on_input(self) -> None:
         now = self._now_ns()
         states, events = self._core.poll(now)
-        events += self._core.tick(now)
         for state in states:
             stamp = rc.stamp_from_nanoseconds(state.stamp_ns)
             if self._clock_pub is not None:
@@ -179,6 +239,7 @@ class MavlinkBridgeNode(Node):
                                                           report.values, stamp))
 
     def destroy_node(self) -> None:
+        self._waker.close()
         self._core.close()
         super().destroy_node()
 

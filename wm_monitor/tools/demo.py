@@ -78,6 +78,8 @@ class Timeline:
     """MAVLink: stamps are on the system clock; flight time = stamp - ``origin`` (state 0's stamp)."""
     origin: Optional[float] = None
     bridge_ready: bool = False
+    vehicle_to_stamp_ns: Optional[int] = None
+    """MAVLink: stamp - vehicle time of the bridge's states (its /diagnostics); 0 on the vehicle's clock."""
 
     def step(self, seconds: float) -> int:
         return int(round(seconds * self.control_hz))
@@ -194,12 +196,18 @@ class Watcher:
                 and self.node.count_publishers(rt.ODOM_TOPIC) >= 1)
 
     def fault_began(self, names: List[str], starts: Dict[str, float]) -> None:
-        """A fault the vehicle reported (MAVLink carries no fault state): onset = its scheduled start."""
+        """A fault the vehicle reported (MAVLink carries no fault state): onset = its scheduled start
+        on the vehicle's clock, put on the flight's through the bridge's stamp <-> vehicle time pair
+        (a real-time vehicle's clock starts before the flight's state 0)."""
         tl = self.timeline
-        if tl.fault_onset is not None:
-            return
+        if tl.fault_onset is not None or tl.vehicle_to_stamp_ns is None:
+            return  # the mapping comes with the bridge's next /diagnostics (1 s), before the fault
         tl.fault_names = names
-        tl.fault_onset = min(starts.get(n, tl.sim_time) for n in names)
+        vehicle_onset = min(starts[n] for n in names if n in starts) if any(n in starts for n in names) else None
+        if vehicle_onset is None:
+            tl.fault_onset = tl.sim_time
+        else:
+            tl.fault_onset = tl.flight_time(vehicle_onset + tl.vehicle_to_stamp_ns / 1e9)
         print(f"[{tl.fault_onset:7.3f} s] fault {', '.join(names)} began (step {tl.step(tl.fault_onset)}; "
               f"sim_vehicle's log)", flush=True)
 
@@ -245,6 +253,11 @@ class Watcher:
                 try:
                     tl.stop_time = tl.flight_time(float(values["trip_time"]))
                 except (KeyError, ValueError):
+                    pass
+            if "last_state_stamp_ns" in values and tl.vehicle_to_stamp_ns is None:
+                try:
+                    tl.vehicle_to_stamp_ns = int(values["last_state_stamp_ns"]) - int(values["last_state_vehicle_ns"])
+                except (KeyError, ValueError):  # no state yet ("None")
                     pass
             if status.name == LADDER_STATUS:
                 tl.bridge_ready = tl.bridge_ready or status.message == BRIDGE_READY
