@@ -56,7 +56,7 @@ import re
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Dict, Mapping, Tuple
+from typing import Any, Dict, Mapping, Optional, Tuple
 
 import yaml
 
@@ -276,6 +276,29 @@ def load_vehicle(name_or_path: "str | os.PathLike[str]") -> VehicleSpec:
     except yaml.YAMLError as exc:
         raise VehicleFileError(f"vehicle file {str(path)!r}: not YAML: {exc}") from None
     return parse_vehicle(data, str(path))
+
+
+BUILT_IN_AIRFRAME = "cf2x"
+"""PyFlyt's built-in model: what an empty vehicle file flies and what a model without an
+``airframe`` in its provenance was trained on."""
+
+
+def airframe_id(vehicle_file: str) -> str:
+    """``name@digest`` of a vehicle file (as ``train`` records it in a model's provenance and
+    ``calibrate`` in its summary), ``cf2x`` for PyFlyt's built-in one (an empty ``vehicle_file``)."""
+    if not vehicle_file:
+        return BUILT_IN_AIRFRAME
+    spec = load_vehicle(vehicle_file)
+    return f"{spec.name}@{spec.digest()}"
+
+
+def airframe_mismatch(trained_on: str, flown: str) -> Optional[str]:
+    """A warning when a model trained on ``trained_on`` flies (or is calibrated on) ``flown``, both
+    :func:`airframe_id` strings; None when they are the same airframe."""
+    if trained_on == flown:
+        return None
+    return (f"the model was trained on {trained_on}, this flies {flown}: its prediction errors here are not "
+            "the nominal ones, and the monitor may stop the vehicle for that alone (README 'Your airframe')")
 
 
 def shipped_vehicles() -> Tuple[str, ...]:

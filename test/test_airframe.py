@@ -263,7 +263,7 @@ def test_train_takes_the_vehicle(tmp_path):
 
 def test_calibration_workers_fly_the_vehicle():
     from wm_monitor.evaluation.headless_flight import WorkerSetup, _Worker
-    from wm_monitor.tools.calibrate import flown_airframe
+    from sim_bridge.airframe import airframe_id, airframe_mismatch
 
     worker = object.__new__(_Worker)  # without loading a model
     worker.setup, worker.envs = WorkerSetup(model="", monitored_groups=(), vehicle_file="quad_600g"), {}
@@ -271,8 +271,10 @@ def test_calibration_workers_fly_the_vehicle():
         assert worker.env(1.0).sim.airframe == "quad_600g"
     finally:
         worker.close()
-    assert flown_airframe("") == "cf2x"
-    assert flown_airframe("quad_600g").startswith("quad_600g@")
+    assert airframe_id("") == "cf2x"
+    assert airframe_id("quad_600g").startswith("quad_600g@")
+    assert airframe_mismatch(airframe_id("quad_600g"), airframe_id("quad_600g")) is None
+    assert "trained on cf2x" in airframe_mismatch("cf2x", airframe_id("quad_600g"))
 
 
 def test_demo_and_sim_vehicle_pass_the_vehicle(tmp_path):

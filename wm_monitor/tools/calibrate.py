@@ -31,6 +31,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
+from sim_bridge.airframe import BUILT_IN_AIRFRAME, airframe_id, airframe_mismatch
 from wm_monitor.common.provenance import git_commit
 from wm_monitor.common.units import SECONDS_PER_HOUR
 
@@ -125,16 +126,6 @@ def _map(fn: Any, items: List[Any], workers: int) -> List[Any]:
 
     with mp.get_context("spawn").Pool(workers) as pool:
         return pool.map(fn, items, chunksize=max(1, len(items) // (4 * workers)))
-
-
-def flown_airframe(vehicle_file: str) -> str:
-    """``name@digest`` of a vehicle file (as ``train`` records it), ``cf2x`` for PyFlyt's built-in one."""
-    if not vehicle_file:
-        return "cf2x"
-    from sim_bridge.airframe import load_vehicle
-
-    spec = load_vehicle(vehicle_file)
-    return f"{spec.name}@{spec.digest()}"
 
 
 def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights: Optional[int] = None,
@@ -234,12 +225,10 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
                         "min_predictions": tc.min_predictions, "warmup_steps": tc.warmup_steps,
                         "max_prediction_age": tc.max_prediction_age},
             "fly_wall_s": fly_s, "wall_s": time.monotonic() - t0, "workers": workers,
-            "airframe": flown_airframe(vehicle_file)}
-    trained_on = str(agent.provenance.get("airframe", "cf2x"))
-    if verbose and trained_on.split("@")[0] != info["airframe"].split("@")[0]:
-        print(f"calibrate: WARNING: the model was trained on {trained_on}, calibrated here on {info['airframe']}: "
-              "its prediction errors on this airframe are not the nominal ones (README 'Your airframe')",
-              file=sys.stderr, flush=True)
+            "airframe": airframe_id(vehicle_file)}
+    mismatch = airframe_mismatch(str(agent.provenance.get("airframe", BUILT_IN_AIRFRAME)), info["airframe"])
+    if verbose and mismatch:
+        print(f"calibrate: WARNING: {mismatch}", file=sys.stderr, flush=True)
     return {"ours": ours, "results": results, "linear_model": lin, "info": jsonable(info)}
 
 

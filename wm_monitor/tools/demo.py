@@ -113,6 +113,9 @@ def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
     parser.add_argument("--vehicle-file", default="",
                         help="airframe the sim flies: a vehicle file or a shipped name (quad_600g); default: "
                              "PyFlyt's cf2x, the shipped model's (README 'Your airframe')")
+    parser.add_argument("--monitor-config", default=None,
+                        help="the monitor's parameters file (default: config/monitor.yaml, calibrated for the "
+                             "shipped model); a model of its own needs its own calibration (README 'Your airframe')")
     return parser.parse_args(argv)
 
 
@@ -148,7 +151,9 @@ def _node_parameters(args: argparse.Namespace, model: str, faults: str, bag: str
     }
 
 
-def _params_files(name: str) -> List[str]:
+def _params_files(name: str, monitor_config: Optional[str] = None) -> List[str]:
+    if name == "monitor" and monitor_config:
+        return [monitor_config]
     config = {"record": None, "monitor": "monitor.yaml", "world_model": "world_model.yaml",
               "policy": "policy.yaml", "sim_bridge": "sim_bridge.yaml", "mavlink_bridge": "mavlink_bridge.yaml"}[name]
     if config is None:
@@ -284,7 +289,11 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
     out.mkdir(parents=True, exist_ok=True)
     model = os.path.abspath(args.model) if args.model else _share("models", "square_default.pt")
     faults = os.path.abspath(args.faults) if args.faults else _share("config", "faults", "push_paper.yaml")
-    for label, path in (("model", model), ("fault schedule", faults)):
+    monitor_config = os.path.abspath(args.monitor_config) if args.monitor_config else None
+    args.monitor_config = monitor_config  # the nodes run elsewhere
+    for label, path in (("model", model), ("fault schedule", faults), ("monitor config", monitor_config)):
+        if path is None:
+            continue
         if not os.path.isfile(path):
             print(f"demo: {label} {path} does not exist", file=sys.stderr)
             return 2
@@ -297,8 +306,16 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
             print(f"demo: {exc}", file=sys.stderr)
             return 2
         args.vehicle_file = os.path.abspath(spec.source)  # the nodes run elsewhere
-        print(f"demo: airframe {spec.name} ({spec.source}); a model trained on another airframe meets a vehicle "
-              "it does not know there: the monitor may stop it for that alone (README 'Your airframe')", flush=True)
+        print(f"demo: airframe {spec.name} ({spec.source})", flush=True)
+    from wm_monitor.agent.checkpoint import CheckpointError
+
+    try:
+        mismatch = _airframe_mismatch(model, args.vehicle_file)
+    except CheckpointError as exc:
+        print(f"demo: model: {exc}", file=sys.stderr)
+        return 2
+    if mismatch:
+        print(f"demo: WARNING: {mismatch}", flush=True)
     env = {"ROS_DOMAIN_ID": str(domain),
            "ROS_AUTOMATIC_DISCOVERY_RANGE": os.environ.get("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")}
     os.environ.update(env)  # the watcher joins the same domain
@@ -327,7 +344,7 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
             if name == "sim_vehicle":
                 continue  # started in the loop, once the bridge is ready
             nodes[name] = launching.start_node(
-                name, params_files=_params_files(name), parameters=parameters[name], env=env,
+                name, params_files=_params_files(name, args.monitor_config), parameters=parameters[name], env=env,
                 log_path=out / f"{name}.log")
         deadline = time.monotonic() + WALL_TIMEOUT_S
         while time.monotonic() < deadline:
@@ -377,6 +394,15 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
             if plot_flight.main([bag, "--out", png, "--title", title]) != 0:
                 status = status or 1
     return status
+
+
+def _airframe_mismatch(model: str, vehicle_file: str) -> Optional[str]:
+    """The warning of ``sim_bridge.airframe.airframe_mismatch`` for this model and airframe."""
+    from sim_bridge.airframe import BUILT_IN_AIRFRAME, airframe_id, airframe_mismatch
+    from wm_monitor.agent.checkpoint import read_checkpoint
+
+    trained_on = str(read_checkpoint(model).get("provenance", {}).get("airframe", BUILT_IN_AIRFRAME))
+    return airframe_mismatch(trained_on, airframe_id(vehicle_file))
 
 
 def _free_udp_port() -> int:
