@@ -168,14 +168,25 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--episode-seconds", type=float, default=60.0)
     parser.add_argument("--horizons", type=int, nargs="+", default=list(DEFAULT_HORIZONS))
     parser.add_argument("--n", type=int, default=DEFAULT_N, help="eq. 1 horizon")
+    parser.add_argument("--vehicle-file", default="",
+                        help="airframe flown: a vehicle file or a shipped name (quad_600g); default: PyFlyt's "
+                             "cf2x. Evaluate on the airframe the model was trained on (README 'Your airframe')")
     parser.add_argument("--out", help="write the JSON result here")
     args = parser.parse_args(argv)
+    from sim_bridge.airframe import BUILT_IN_AIRFRAME, airframe_id, airframe_mismatch
+    from sim_bridge.quadcopter import SimConfig
     from wm_monitor.task.flight_env import FlightEnv
 
     agent = load_agent(args.model)
-    result = evaluate(agent, lambda: FlightEnv(episode_seconds=args.episode_seconds),
+    flown = airframe_id(args.vehicle_file)  # a bad vehicle file fails here, naming the key
+    mismatch = airframe_mismatch(str(agent.provenance.get("airframe", BUILT_IN_AIRFRAME)), flown)
+    if mismatch:
+        print(f"evaluate_agent: WARNING: {mismatch}", flush=True)
+    result = evaluate(agent, lambda: FlightEnv(SimConfig(vehicle_file=args.vehicle_file),
+                                               episode_seconds=args.episode_seconds),
                       args.episodes, args.seed_base, args.horizons, args.n)
     result["model"] = str(args.model)
+    result["airframe"] = flown
     result["model_provenance"] = agent.provenance
     print(format_report(result))
     if args.out:
