@@ -3,12 +3,14 @@ and the whole command on a tiny suite with a tiny checkpoint."""
 from __future__ import annotations
 
 import json
+import shutil
 
 import numpy as np
 import pytest
 import yaml
 
 from headless_helpers import hovering_checkpoint, tiny_suite
+from wm_monitor.common.paths import REPO_ROOT
 from sim_bridge.faults import Fault
 from wm_monitor.tools import calibrate
 from wm_monitor.evaluation import detection_benchmark as db
@@ -167,6 +169,9 @@ def test_evaluate_detectors_on_a_tiny_suite(tmp_path):
     assert any(t["target"].startswith("push") for t in doc["targets"])
     md = (tmp_path / "out" / "tiny.md").read_text()
     assert "| ours (early score) |" in md and "## Targets" in md
+    # a result made on a modified tree says so at the top (this test runs on either)
+    assert doc["info"]["clean_tree"] == (not doc["info"]["git_commit"].endswith("-dirty"))
+    assert ("NOT A COMMITTED RESULT" in md) == (not doc["info"]["clean_tree"])
     figs = tmp_path / "out" / "tiny_figures"
     assert {p.name for p in figs.iterdir()} == {"roc.png", "delays.png", "flight_push.png"}
 
@@ -182,3 +187,54 @@ def test_uncalibrated_monitor_is_refused(tmp_path):
         yaml.safe_dump(mon, fh)
     with pytest.raises(ValueError, match="not calibrated"):
         db.main(["--suite", str(suite), "--out", str(tmp_path / "x.json")])
+
+
+# ====================================================================== the files the benchmark loads
+def _shipped_calibration_suite(tmp_path, scenario_seed_base=400000, error_threshold=None):
+    """A suite on copies of the shipped config/monitor.yaml and config/detector_calibration.json."""
+    monitor, detectors = tmp_path / "monitor.yaml", tmp_path / "detectors.json"
+    shutil.copy(REPO_ROOT / "config" / "monitor.yaml", monitor)
+    shutil.copy(REPO_ROOT / "config" / "detector_calibration.json", detectors)
+    if error_threshold is not None:
+        doc = yaml.safe_load(monitor.read_text())
+        doc["monitor"]["ros__parameters"]["decision"]["error_threshold"] = error_threshold
+        monitor.write_text(yaml.safe_dump(doc))
+    suite = {"suite": {"name": "t", "model": "models/square_default.pt", "monitor_config": str(monitor),
+                       "detector_calibration": str(detectors)},
+             "calibration": {"seed_base": 1, "flights": 1, "holdout_seed_base": 2, "holdout_flights": 1},
+             "scenarios": [{"name": "nominal", "episodes": 2, "seed_base": scenario_seed_base}]}
+    path = tmp_path / "suite.yaml"
+    path.write_text(yaml.safe_dump(suite))
+    return load_suite(path)
+
+
+def test_the_shipped_calibration_files_agree_and_the_shipped_suites_fly_fresh_seeds():
+    for path in (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE):
+        suite = load_suite(path)
+        db.load_decisions(suite)  # raises on disagreeing thresholds or a reused seed
+
+
+def test_thresholds_that_differ_between_the_two_files_are_refused(tmp_path):
+    shipped = load_monitor_params(str(REPO_ROOT / "config" / "monitor.yaml")).decision.error_threshold
+    suite = _shipped_calibration_suite(tmp_path, error_threshold=shipped * 1.001)
+    with pytest.raises(SuiteError, match="error_threshold .* differs from the detector calibration"):
+        db.load_decisions(suite)
+
+
+def test_a_scenario_on_a_calibration_seed_is_refused(tmp_path):
+    info = DetectorCalibration.load(REPO_ROOT / "config" / "detector_calibration.json").info
+    holdout_first = info["holdout_seeds"][0]
+    with pytest.raises(SuiteError, match=f"flies seed {holdout_first}, which the detector calibration's holdout_seeds"):
+        db.load_decisions(_shipped_calibration_suite(tmp_path, scenario_seed_base=holdout_first))
+    monitor_seed = load_monitor_params(str(REPO_ROOT / "config" / "monitor.yaml")).calibration.seeds[5]
+    with pytest.raises(SuiteError, match=f"flies seed {monitor_seed}, which monitor.yaml calibration.seeds"):
+        db.check_seeds_unused(_shipped_calibration_suite(tmp_path, scenario_seed_base=monitor_seed - 1),
+                              [monitor_seed], {})
+
+
+def test_a_calibration_of_another_model_is_refused():
+    info = {"model_provenance": {"git_commit": "abc", "created_utc": "2026-12-12T14:55:16Z"}}
+    db.check_same_model({"git_commit": "abc", "created_utc": "2026-12-12T14:55:16Z", "seed": 3}, info)
+    with pytest.raises(SuiteError, match="created_utc '2026-12-12T14:55:16Z', this model's '2026-12-16"):
+        db.check_same_model({"git_commit": "abc", "created_utc": "2026-12-16T08:00:00Z"}, info)
+    db.check_same_model({"git_commit": "x"}, {})  # a calibration that records no model: nothing to compare

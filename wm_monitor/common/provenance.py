@@ -7,6 +7,8 @@ from typing import Sequence
 from wm_monitor.common.paths import REPO_ROOT
 
 GIT_TIMEOUT_S = 10.0
+DIRTY_SUFFIX = "-dirty"
+"""Appended to the commit when tracked files differ from it: a result made then is not a committed one."""
 
 
 def git_commit(paths: Sequence[str] = ()) -> str:
@@ -18,6 +20,6 @@ def git_commit(paths: Sequence[str] = ()) -> str:
         dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", *paths],
                                cwd=REPO_ROOT, capture_output=True, text=True, timeout=GIT_TIMEOUT_S,
                                check=True).stdout.strip()
-        return head + ("-dirty" if dirty else "")
+        return head + (DIRTY_SUFFIX if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"

@@ -49,6 +49,11 @@ SCORE_OF = {EARLY: EARLY, PAPER: PAPER, ONE_STEP: ONE_STEP, LINEAR: LINEAR, ATTI
             "attitude_px4": ATTITUDE}
 LABELS = {EARLY: "ours (early score)", PAPER: "paper eq. 1 (horizon)", ONE_STEP: "one-step",
           LINEAR: "linear model", ATTITUDE: "attitude (calibrated)", "attitude_px4": "attitude (PX4 60°)"}
+THRESHOLD_RTOL = 1e-9
+"""monitor.yaml and the detector calibration must hold the same thresholds for ours (both are
+written by one `calibrate` run; YAML and JSON round-trip a float exactly, this allows for nothing else)."""
+MODEL_IDENTITY_KEYS = ("git_commit", "created_utc")
+"""Provenance fields that tell one training run from another (train writes both)."""
 ROC_POINTS = 150  # per curve in the JSON and figure: enough for the plot, small file
 # Paired bootstrap over flights of AUROC(ours) - AUROC(baseline): resamples and a fixed seed (the
 # interval is then reproducible); 200 resamples put the 2.5 / 97.5 % points on 5 draws each.
@@ -383,8 +388,11 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
                      thresholds: Mapping[str, Any], figures: Sequence[str]) -> str:
     """The benchmark's Markdown summary (tables of every number in the JSON's headline fields)."""
     dets = list(metrics["overall"])
-    L: List[str] = [f"# Detection benchmark: suite `{info['suite_name']}`", "",
-                    f"- command: `{info['command']}`", f"- git commit: `{info['git_commit']}`",
+    L: List[str] = [f"# Detection benchmark: suite `{info['suite_name']}`", ""]
+    if not info.get("clean_tree", True):
+        L += [f"**NOT A COMMITTED RESULT: the source tree differed from commit `{info['git_commit']}` when this ran; "
+              "regenerate it from a clean checkout before citing it.**", ""]
+    L += [f"- command: `{info['command']}`", f"- git commit: `{info['git_commit']}`",
                     f"- model: `{info['model']}` (training commit `{info.get('model_commit', '?')}`)",
                     f"- flights: {info['flights']} ({info['flight_hours']:.2f} flight-hours, of which "
                     f"{info['nominal_flight_hours']:.2f} h nominal flights), wall {info['wall_s']:.0f} s with "
@@ -470,10 +478,43 @@ def load_decisions(suite: Suite, monitor_config: Optional[str] = None, calibrati
     for d in REPORTED[1:]:
         decisions[d] = det_cal.detectors[d].decision_config()
     early_json = det_cal.detectors.get(EARLY)
-    if early_json is not None and not math.isclose(early_json.error_threshold, params.decision.error_threshold):
-        print(f"warning: {mpath} error_threshold {params.decision.error_threshold:.6g} differs from the detector "
-              f"calibration's {early_json.error_threshold:.6g}; using {mpath}", file=sys.stderr)
+    if early_json is not None:
+        for key in ("warn_threshold", "error_threshold"):
+            ours, recorded = getattr(params.decision, key), getattr(early_json, key)
+            if not math.isclose(ours, recorded, rel_tol=THRESHOLD_RTOL):
+                raise SuiteError(f"{mpath} {key} {ours:.9g} differs from the detector calibration's {recorded:.9g} "
+                                 f"({calibration or suite.settings.detector_calibration}): the two files come from "
+                                 "different calibrations; rerun `calibrate`")
+    check_seeds_unused(suite, params.calibration.seeds, det_cal.info)
     return params, det_cal, decisions
+
+
+def check_seeds_unused(suite: Suite, monitor_seeds: Sequence[int], calibration_info: Mapping[str, Any]) -> None:
+    """SuiteError when a scenario flies a seed that the loaded calibrations were fitted or checked on:
+    ``monitor_seeds`` (monitor.yaml's calibration.seeds) and the detector calibration's recorded
+    ``calibration_seeds`` / ``holdout_seeds`` ranges (first, last). The suite file's own sections are
+    checked disjoint when it is read; this checks the files the benchmark actually loads."""
+    used: Dict[int, str] = {int(seed): "monitor.yaml calibration.seeds" for seed in monitor_seeds}
+    for key in ("calibration_seeds", "holdout_seeds"):
+        bounds = calibration_info.get(key) or []
+        if len(bounds) == 2:
+            for seed in range(int(bounds[0]), int(bounds[1]) + 1):
+                used.setdefault(seed, f"the detector calibration's {key}")
+    for scenario in suite.scenarios:
+        clash = [seed for seed in scenario.seeds if seed in used]
+        if clash:
+            raise SuiteError(f"scenario {scenario.name!r} flies seed {clash[0]}, which {used[clash[0]]} used "
+                             f"({len(clash)} seed(s) in all): evaluation seeds must be fresh")
+
+
+def check_same_model(model_provenance: Mapping[str, Any], calibration_info: Mapping[str, Any]) -> None:
+    """SuiteError when the detector calibration records another training run than the model
+    benchmarked (its provenance's git_commit and created_utc): thresholds belong to one model."""
+    recorded = calibration_info.get("model_provenance") or {}
+    for key in MODEL_IDENTITY_KEYS:
+        if key in recorded and recorded.get(key) != model_provenance.get(key):
+            raise SuiteError(f"the detector calibration was made for another model ({key} {recorded.get(key)!r}, "
+                             f"this model's {model_provenance.get(key)!r}): calibrate this model first")
 
 
 def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[str] = None,
@@ -481,7 +522,7 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
                   verbose: bool = True) -> Dict[str, Any]:
     """Fly the suite and compute every metric; returns flights, metrics, targets and info."""
     from wm_monitor.monitor.baselines import load_baseline_config
-    from wm_monitor.common.provenance import git_commit
+    from wm_monitor.common.provenance import DIRTY_SUFFIX, git_commit
 
     t0 = time.monotonic()
     st = suite.settings
@@ -507,8 +548,11 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
     from wm_monitor.agent.checkpoint import read_checkpoint
 
     prov = read_checkpoint(repo_path(model or st.model)).get("provenance", {})
-    info = {"suite_name": st.name, "suite": suite.path, "command": " ".join(["evaluate_detectors"] + sys.argv[1:]),
-            "git_commit": git_commit(), "model": str(model or st.model), "model_commit": prov.get("git_commit", prov.get("commit")),
+    check_same_model(prov, det_cal.info)
+    commit = git_commit()
+    info = {"clean_tree": not commit.endswith(DIRTY_SUFFIX),
+            "suite_name": st.name, "suite": suite.path, "command": " ".join(["evaluate_detectors"] + sys.argv[1:]),
+            "git_commit": commit, "model": str(model or st.model), "model_commit": prov.get("git_commit", prov.get("commit")),
             "flights": len(flights), "flight_hours": sum(float(f["time"][-1]) for f in flights) / 3600.0,
             "nominal_flight_hours": suite.nominal_hours(), "workers": workers, "grace_s": st.grace_s,
             "monitor_config": str(repo_path(monitor_config or st.monitor_config)),

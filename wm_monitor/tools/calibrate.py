@@ -32,7 +32,7 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 
 from sim_bridge.airframe import BUILT_IN_AIRFRAME, airframe_id, airframe_mismatch
-from wm_monitor.common.provenance import git_commit
+from wm_monitor.common.provenance import DIRTY_SUFFIX, git_commit
 from wm_monitor.common.units import SECONDS_PER_HOUR
 
 from wm_monitor.monitor.baselines import (AttitudeLimitDetector, LinearDynamicsModel, LinearModelDetector,
@@ -211,7 +211,13 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
         f"PX4 FailureDetector as shipped: {bcfg.attitude_limit.roll_limit_deg:g} deg for "
         f"{bcfg.attitude_limit.trigger_time_s:g} s")
     terminations = [r["termination"] for r in recs if r["termination"] is not None]
-    info = {"model": str(model), "model_provenance": jsonable(agent.provenance), "git_commit": git_commit(),
+    commit = git_commit()
+    if verbose and commit.endswith(DIRTY_SUFFIX):
+        print(f"calibrate: WARNING: the source tree differs from {commit[:-len(DIRTY_SUFFIX)]}: this calibration "
+              "is not a committed result (info.clean_tree false); calibrate from a clean checkout to ship it",
+              file=sys.stderr, flush=True)
+    info = {"model": str(model), "model_provenance": jsonable(agent.provenance), "git_commit": commit,
+            "clean_tree": not commit.endswith(DIRTY_SUFFIX),
             "command": " ".join(["calibrate"] + sys.argv[1:]), "suite": suite.path,
             "control_hz": hz, "episode_seconds": cal_cfg.episode_seconds,
             "calibration_seeds": [cal_cfg.seed_base, cal_cfg.seed_base + cal_cfg.flights - 1],
