@@ -104,7 +104,7 @@ def test_score_flights_detection_delay_false_alarms_auroc():
     flights += [_flight("push", 100, 30, bump=bump, noise_seed=10 + k) for k in range(3)]
     cfg = DecisionConfig(1.0, 1.0, persistence_steps=3)
     decisions = {d: cfg for d in (db.EARLY, db.PAPER, db.ONE_STEP, db.LINEAR, db.ATTITUDE, "attitude_px4")}
-    m = db.score_flights(flights, decisions, suite)
+    m = db.score_flights(flights, decisions, suite, paper_lag_steps=16)
     ours = m["scenarios"]["push"]["detectors"][db.EARLY]
     assert ours["detected"] == 3 and ours["delay_median_s"] == pytest.approx(3 / 30)  # 1 + (k - 1) steps
     paper = m["scenarios"]["push"]["detectors"][db.PAPER]
@@ -120,6 +120,12 @@ def test_score_flights_detection_delay_false_alarms_auroc():
     fpr, tpr = np.asarray(m["roc"]["push"][db.EARLY]["fpr"]), np.asarray(m["roc"]["push"][db.EARLY]["tpr"])
     assert np.all(np.diff(fpr) >= 0) and np.all(np.diff(tpr) >= 0)
     assert np.trapz(tpr, fpr) == pytest.approx(m["fault_types"]["push"]["detectors"][db.EARLY]["auroc"], abs=0.02)
+    # the paper score is bumped from 16 steps after the onset to 10 past the fault's end: of the 30
+    # fault-active steps 14 are bumped (above every negative); aligned to its base (shifted back 16)
+    # the bump covers the fault's first 24 steps. AUROC = bumped/30 + (the rest)/30 * P(noise > noise)
+    paper_ft = m["fault_types"]["push"]["detectors"][db.PAPER]
+    assert 14 / 30 <= paper_ft["auroc"] <= 1.0 and 24 / 30 <= paper_ft["auroc_aligned_to_base"] <= 1.0
+    assert paper_ft["auroc_aligned_to_base"] > paper_ft["auroc"]
     targets = db.check_targets(m, suite)
     push = [t for t in targets if t["target"].startswith("push")][0]
     assert push["met"]  # 3/3 within 0.1 s

@@ -174,9 +174,21 @@ def _group_summary(flights: Sequence[Mapping[str, Any]]) -> Dict[str, Any]:
             "top_group": max(med, key=med.get) if med else None}
 
 
+def aligned_to_base(trace: FlightTrace, lag_steps: int) -> FlightTrace:
+    """The trace with each score moved back to the base step it judges: the paper's eq. 1 score at
+    step s is that of base s - n (known once the n predicted states are in), so its AUROC against
+    the fault at s mixes the horizon's latency into separability; aligned, the score of base b is
+    classed by whether the fault was active at b (the last ``lag_steps`` steps have no score)."""
+    score = np.full(trace.score.shape, np.nan)
+    if lag_steps < trace.score.size:
+        score[:trace.score.size - lag_steps] = trace.score[lag_steps:]
+    return FlightTrace(trace.time, score, trace.alarm, trace.fault_active)
+
+
 def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, DecisionConfig],
-                  suite: Suite) -> Dict[str, Any]:
-    """All metrics from the reduced flights (see module docstring)."""
+                  suite: Suite, paper_lag_steps: int = 0) -> Dict[str, Any]:
+    """All metrics from the reduced flights (see module docstring). ``paper_lag_steps`` (the
+    horizon n): also report the paper baseline's AUROC aligned to its base step (:func:`aligned_to_base`)."""
     grace = suite.settings.grace_s
     by_key: Dict[str, List[Mapping[str, Any]]] = {}
     for f in flights:
@@ -222,6 +234,9 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
             neg, pos = pool_classes(per_flight[det])
             s = summarise(trs, grace)
             out["fault_types"][ft]["detectors"][det] = {**_summary_dict(s), "auroc": auroc(neg, pos)}
+            if det == PAPER and paper_lag_steps > 0:
+                aligned = pool_classes([flight_classes(aligned_to_base(t, paper_lag_steps), grace) for t in trs + nom])
+                out["fault_types"][ft]["detectors"][det]["auroc_aligned_to_base"] = auroc(*aligned)
             fpr, tpr = roc_points(neg, pos)
             out["roc"][ft][det] = {"fpr": fpr, "tpr": tpr}
         # is ours' AUROC really above or below each baseline's, or within what the flights allow?
@@ -427,6 +442,12 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
             v = info_ft["detectors"][d]
             cells.append(f"{v['detected']}/{v['faulty_flights']}, AUROC {_fmt(v['auroc'])}")
         L.append(f"| {ft} | " + " | ".join(cells) + " |")
+    aligned = {ft: v["detectors"][PAPER].get("auroc_aligned_to_base") for ft, v in metrics["fault_types"].items()
+               if PAPER in v["detectors"]}
+    if any(a is not None for a in aligned.values()):
+        L += ["", f"{LABELS[PAPER]} aligned to its base step (the score of base b, known at b + n, classed by the "
+              "fault at b: separability without the horizon's latency): "
+              + ", ".join(f"{ft} AUROC {_fmt(a)}" for ft, a in aligned.items())]
     cis = {ft: v.get("auroc_diff_ci95") for ft, v in metrics["fault_types"].items() if v.get("auroc_diff_ci95")}
     if cis:
         others = list(next(iter(cis.values())))
@@ -543,7 +564,7 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
         print(f"evaluate_detectors: suite {st.name!r}, {len(jobs)} flights "
               f"({sum(j.episode_seconds for j in jobs) / 3600:.2f} flight-hours), {workers} workers", flush=True)
     flights = run_flights(setup, jobs, _benchmark_reduce, workers, progress)
-    metrics = score_flights(flights, decisions, suite)
+    metrics = score_flights(flights, decisions, suite, paper_lag_steps=params.tracker.horizon)
     targets = check_targets(metrics, suite)
     from wm_monitor.agent.checkpoint import read_checkpoint
 
