@@ -36,6 +36,10 @@ def test_writes_a_loadable_calibrated_monitor_yaml(calibrated):
     # the node's other parameters are kept
     assert params.decision.state_timeout_s == pytest.approx(0.2)
     assert Calibration.load(str(tmp / "monitor.yaml")).error_threshold == params.decision.error_threshold
+    # the model it was made for: the monitor checks the world model's announcement against it
+    from wm_monitor.agent.checkpoint import model_id, read_checkpoint
+
+    assert cal.model == model_id(read_checkpoint(tmp / "hover.pt")["provenance"]) != ""
 
 
 def test_detector_calibration_has_every_baseline(calibrated):

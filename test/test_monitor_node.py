@@ -20,7 +20,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Bool, Float32
+from std_msgs.msg import Bool, Float32, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory, JointTrajectoryPoint
 
@@ -319,7 +319,7 @@ def test_bad_parameters_exit_2_naming_the_field(ros_env):
     assert "monitored_groups" in proc.read_log() and "waypoint_1" in proc.read_log()
 
 
-def calibration(error_threshold: float = 2.0) -> Calibration:
+def calibration(error_threshold: float = 2.0, model: str = "") -> Calibration:
     """A calibration record as `calibrate` writes it (values made up, shapes real)."""
     names = ObservationLayout().monitored_names
     return Calibration(
@@ -327,7 +327,7 @@ def calibration(error_threshold: float = 2.0) -> Calibration:
         combine="mean", horizon=N, control_hz=SimConfig().control_hz, false_alarm_target_per_hour=1.0,
         warn_exceedance=0.01, error_exceedance=0.001, n_flights=1, flight_hours=0.1, seeds=(0,),
         false_trips=0, false_trip_rate_per_hour=0.0, false_trip_rate_upper_per_hour=30.0, confidence=0.95,
-        target_verified=False, warmup_steps=WARMUP,
+        target_verified=False, warmup_steps=WARMUP, model=model,
         normaliser=Normaliser(names, np.zeros((N, 12)), np.ones((N, 12))))
 
 
@@ -385,3 +385,22 @@ def test_step_from_stamp_and_prediction_decoder_by_name():
         decoder.decode(bad)
     with pytest.raises(ValueError, match="cannot be checked from odom"):
         rm.monitor_layout(["position", "last_action"])
+
+
+def test_a_world_model_announcing_another_model_than_the_calibrated_one_stops_the_vehicle(ros_env, flight, tmp_path):
+    path = tmp_path / "monitor.yaml"
+    shutil.copy(REPO / "config" / "monitor.yaml", path)
+    calibration(model="2026-12-16T08:00:00Z@calibrated").save(str(path))
+    handler = flight.add_handler("model_check_handler")
+    announce = flight.node.create_publisher(String, rt.WORLD_MODEL_ID_TOPIC, rt.LATCHED_QOS)
+    announce.publish(String(data="2026-12-12T14:55:16Z@another"))  # latched: before the monitor starts
+    proc = start_node("monitor", env=ros_env, params_files=[path], parameters={"use_sim_time": True})
+    try:
+        flight.spin_until(lambda: True in handler, STARTUP_S, "the emergency stop")
+        flight.spin_until(lambda: "model mismatch" in flight.diag().get("trip_reason", ""), WAIT_S, "the reason")
+        d = flight.diag()
+        assert d["calibrated_model"] == "2026-12-16T08:00:00Z@calibrated"
+        assert d["world_model_model"] == "2026-12-12T14:55:16Z@another"
+        assert "the calibration is for 2026-12-16T08:00:00Z@calibrated" in d["trip_reason"]
+    finally:
+        proc.stop()

@@ -239,3 +239,48 @@ def test_a_state_that_overtook_the_prediction_before_it_waits_for_it():
     rt.poll_stop(6.0, 6.0 + 1.5 * CFG.prediction_wait_s)
     (late,) = rt.take_released()
     assert late.step == s + 10 and late.score is None and rt.counters.deferred_unmet == 2
+
+
+def _calibrated_for(model: str) -> MonitorRuntime:
+    import dataclasses
+
+    from wm_monitor.monitor.params import load_monitor_params
+
+    params = load_monitor_params(str(REPO / "config" / "monitor.yaml"))
+    params = dataclasses.replace(params, calibration=dataclasses.replace(params.calibration, model=model))
+    return MonitorRuntime(params, CFG)
+
+
+def test_a_world_model_running_another_model_than_the_calibrated_one_trips_the_stop():
+    rtm = _calibrated_for("2026-12-16T08:00:00Z@abc")
+    assert rtm.check_model("2026-12-16T08:00:00Z@abc", 1.0)[0].level == "info"
+    assert not rtm.poll_stop(1.0, 1.0)[0].tripped
+    assert rtm.check_model("2026-12-12T14:55:16Z@3d7b", 2.0) == ()
+    verdict, stop, logs = rtm.poll_stop(2.0, 2.0)
+    assert verdict.tripped and stop is True
+    assert "model mismatch: the world model runs 2026-12-12T14:55:16Z@3d7b, the calibration is for " \
+           "2026-12-16T08:00:00Z@abc" in rtm.trip_reason
+    values = dict(rtm.report(verdict))
+    assert values["calibrated_model"] == "2026-12-16T08:00:00Z@abc"
+    assert values["world_model_model"] == "2026-12-12T14:55:16Z@3d7b"
+
+
+def test_a_calibration_that_names_no_model_is_not_checked_and_says_so():
+    rtm = _calibrated_for("")
+    (event,) = rtm.check_model("2026-12-12T14:55:16Z@3d7b", 1.0)
+    assert event.level == "warning" and "does not name its model: not checked" in event.text
+    assert not rtm.poll_stop(1.0, 1.0)[0].tripped
+
+
+def test_calibrate_records_the_model_and_the_file_round_trips_it(tmp_path):
+    from wm_monitor.monitor.params import Calibration, load_monitor_params
+
+    params = load_monitor_params(str(REPO / "config" / "monitor.yaml"))
+    import dataclasses
+    import shutil
+
+    path = tmp_path / "monitor.yaml"
+    shutil.copy(REPO / "config" / "monitor.yaml", path)
+    dataclasses.replace(params.calibration, model="2026-12-16T08:00:00Z@abc").save(str(path))
+    assert Calibration.load(str(path)).model == "2026-12-16T08:00:00Z@abc"
+    assert load_monitor_params(str(path)).calibration.model == "2026-12-16T08:00:00Z@abc"

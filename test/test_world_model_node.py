@@ -11,12 +11,14 @@ from ament_index_python.packages import get_package_share_directory
 from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry, Path as PathMsg
 from sensor_msgs.msg import Imu
+from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from sim_bridge.quadcopter import SimConfig
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.agent import Agent, load_agent, preset
+from wm_monitor.agent.checkpoint import model_id
 from wm_monitor.tools.launching import start_node
 from wm_monitor.runtime.world_model import WorldModelRuntime
 from wm_monitor.task.observation import ActionScaling, default_layout
@@ -43,6 +45,9 @@ class PredictionListener(Listener):
         deep = rt.STREAM_BACKLOG_QOS
         self.node.create_subscription(JointTrajectory, rt.PREDICTION_TOPIC, self.predictions.append, deep)
         self.node.create_subscription(PathMsg, rt.PREDICTED_PATH_TOPIC, self.paths.append, deep)
+        self.model_ids: list = []
+        self.node.create_subscription(String, rt.WORLD_MODEL_ID_TOPIC, lambda m: self.model_ids.append(m.data),
+                                      rt.LATCHED_QOS)
 
     def counts(self) -> dict:
         return {**super().counts(), "predictions": len(self.predictions), "paths": len(self.paths)}
@@ -59,7 +64,8 @@ def listener(rclpy_context):
 def tiny_checkpoint(tmp_path_factory):
     torch.manual_seed(1)
     agent = Agent(preset("tiny"), default_layout(), ActionScaling.from_sim_config(SimConfig()))
-    return agent.save(tmp_path_factory.mktemp("wm_model") / "tiny.pt", {"seed": 1})
+    return agent.save(tmp_path_factory.mktemp("wm_model") / "tiny.pt",
+                      {"seed": 1, "created_utc": "2026-12-16T00:00:00Z", "git_commit": "tiny"})
 
 
 def fly(ros_env, listener, model: str, steps: int, wm_params: Dict, bridge_params: Dict, params_files=()):
@@ -98,6 +104,8 @@ def test_predictions_shape_names_stamps_and_values(ros_env, listener, tiny_check
     wm_log = procs[1].read_log()
     assert procs[1].returncode == 0, logs
     agent = load_agent(tiny_checkpoint)
+    # it announced the model it runs (latched), for the monitor's calibration check
+    assert listener.model_ids == [model_id(agent.provenance)] == ["2026-12-16T00:00:00Z@tiny"]
     names = list(agent.layout.names) + ["reward"]
     state_stamps = [ns(m.header.stamp) for m in listener.odom]
     got_stamps = sorted(ns(m.header.stamp) for m in listener.predictions)

@@ -38,6 +38,16 @@ class CheckpointError(ValueError):
     """A checkpoint file that cannot be used; the message names the file and the problem."""
 
 
+def model_id(provenance: Mapping[str, Any]) -> str:
+    """The identity of a training run, ``<created_utc>@<git_commit>`` from a checkpoint's
+    provenance ("" when it records neither): what a calibration records as the model it was made
+    for, and what the world model node announces (``world_model/model``)."""
+    created, commit = provenance.get("created_utc"), provenance.get("git_commit")
+    if not created and not commit:
+        return ""
+    return f"{created or '?'}@{commit or '?'}"
+
+
 def save_checkpoint(payload: Mapping[str, Any], path: str | os.PathLike) -> Path:
     """Write ``payload`` to ``path`` atomically; returns the path."""
     path = Path(path)

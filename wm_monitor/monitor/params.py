@@ -110,6 +110,8 @@ PARAMETERS: Tuple[Param, ...] = (
     _record("false_trip_rate_upper_per_hour", float, "false_trip_rate_upper_per_hour"),
     _record("confidence", float, "confidence"),
     _record("target_verified", bool, "target_verified"),
+    Param(f"{CALIBRATION}.model", str, "", "calibration record: the model it was made for (checkpoint model_id, "
+          "<created_utc>@<git_commit>; written by calibrate; empty: not recorded, not checked)"),
     _normaliser("variables", list, "variable names", str),
     _normaliser("rows", int, "horizon rows (0: per variable only)"),
     _normaliser("center", list, "nominal |error| centre, (rows, m) row-major", float),
@@ -282,6 +284,8 @@ class Calibration:
     warmup_steps: int = 0
     max_prediction_age: int = 0
     schema_version: int = SCHEMA_VERSION
+    model: str = ""
+    """The model the thresholds belong to (``agent.checkpoint.model_id``); "" when not recorded."""
 
     def __post_init__(self) -> None:
         # Reuse the config classes' checks so a loaded file fails with the same clear messages.

@@ -20,7 +20,7 @@ from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import Imu, JointState
-from std_msgs.msg import Bool, Float32, Header
+from std_msgs.msg import Bool, Float32, Header, String
 from std_srvs.srv import Trigger
 from trajectory_msgs.msg import JointTrajectory
 
@@ -68,6 +68,8 @@ class MonitorNode(Node):
         self.create_subscription(JointState, rt.TASK_STATE_TOPIC, self._on_task_state, rt.STREAM_BACKLOG_QOS)
         self.create_subscription(Imu, rt.IMU_TOPIC, self._on_imu, rt.STATE_BACKLOG_QOS)
         self.create_subscription(Odometry, rt.ODOM_TOPIC, self._on_odom, rt.STATE_BACKLOG_QOS)
+        # the model the world model runs (latched): checked against the calibration's
+        self.create_subscription(String, rt.WORLD_MODEL_ID_TOPIC, self._on_model, rt.LATCHED_QOS)
         self.create_service(Trigger, rt.MONITOR_RESET_SERVICE, self._on_reset)
         # Wall-clock timers: keep polling (STALE) and publishing diagnostics when /clock stops.
         self.create_timer(self._cfg.poll_period_s, self._on_poll, clock=self._wall)
@@ -121,6 +123,10 @@ class MonitorNode(Node):
             self._log(self.runtime.check_clock(self._now_s(), result.stamp_ns))
             if result.verdict.state != self._last_level:
                 self._publish_diagnostics(result.verdict)
+
+    def _on_model(self, msg: String) -> None:
+        self._log(self.runtime.check_model(msg.data, self._now_s()))
+        self._on_poll()  # a mismatch stops now, not at the next poll
 
     def _on_prediction(self, msg: JointTrajectory) -> None:
         stamp_ns = rc.stamp_to_nanoseconds(msg.header.stamp)

@@ -8,7 +8,7 @@ QoS, and why:
     profile        reliability  durability       depth  topics
     STATE_QOS      RELIABLE     TRANSIENT_LOCAL  10     odom, imu, sim/fault_state (per-step sim output)
     STREAM_QOS     RELIABLE     VOLATILE         10     command, the node-suite streams
-    LATCHED_QOS    RELIABLE     TRANSIENT_LOCAL  1      emergency_stop, sim/landed
+    LATCHED_QOS    RELIABLE     TRANSIENT_LOCAL  1      emergency_stop, sim/landed, world_model/model
     CLOCK_QOS      RELIABLE     VOLATILE         1      /clock (rclpy's TimeSource reads BEST_EFFORT, compatible)
     HEARTBEAT_QOS  RELIABLE     TRANSIENT_LOCAL  1      monitor/heartbeat (+ AUTOMATIC liveliness, lease 1 s)
 
@@ -35,6 +35,7 @@ DIAGNOSTICS_TOPIC = "/diagnostics"  # absolute, as diagnostic_aggregator expects
 TASK_STATE_TOPIC = "policy/task_state"
 PREDICTION_TOPIC = "world_model/prediction"
 PREDICTED_PATH_TOPIC = "world_model/predicted_path"
+WORLD_MODEL_ID_TOPIC = "world_model/model"  # std_msgs/String, latched: checkpoint.model_id of the model run
 ANOMALY_SCORE_TOPIC = "anomaly_score"
 MONITOR_ERRORS_TOPIC = "monitor/errors"
 MONITOR_RESET_SERVICE = "monitor/reset"
@@ -121,6 +122,7 @@ _WRITER_QOS = {
     CLOCK_TOPIC: CLOCK_QOS,
     EMERGENCY_STOP_TOPIC: LATCHED_QOS,
     LANDED_TOPIC: LATCHED_QOS,
+    WORLD_MODEL_ID_TOPIC: LATCHED_QOS,
     MONITOR_HEARTBEAT_TOPIC: HEARTBEAT_QOS,
 }
 
@@ -136,6 +138,7 @@ SUITE_TOPIC_TYPES = {
     TASK_STATE_TOPIC: "sensor_msgs/msg/JointState",
     PREDICTION_TOPIC: "trajectory_msgs/msg/JointTrajectory",
     PREDICTED_PATH_TOPIC: "nav_msgs/msg/Path",
+    WORLD_MODEL_ID_TOPIC: "std_msgs/msg/String",
     ANOMALY_SCORE_TOPIC: "std_msgs/msg/Float32",
     MONITOR_ERRORS_TOPIC: "sensor_msgs/msg/JointState",
     EMERGENCY_STOP_TOPIC: "std_msgs/msg/Bool",

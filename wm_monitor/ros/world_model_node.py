@@ -27,6 +27,7 @@ from nav_msgs.msg import Odometry, Path
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from sensor_msgs.msg import Imu
+from std_msgs.msg import String
 from trajectory_msgs.msg import JointTrajectory
 
 from wm_monitor.ros import conversions as rc
@@ -86,6 +87,7 @@ class WorldModelNode(Node):
     def __init__(self) -> None:
         super().__init__(NODE_NAME)
         from wm_monitor.agent import load_agent  # torch: imported once the parameters are read
+        from wm_monitor.agent.checkpoint import model_id
 
         self._cfg: WorldModelNodeConfig = declare_config(self, WorldModelNodeConfig, DESCRIPTIONS)
         course = resolve_course_config(self._cfg.course_file)
@@ -104,6 +106,10 @@ class WorldModelNode(Node):
         self._busy_s = 0.0  # CPU-side time in the step callbacks (profiling only, not a stamp)
         self._busy_max_s = 0.0
 
+        self.model_id = model_id(agent.provenance)
+        # latched: the monitor (started before or after) checks it against its calibration's model
+        self._model_pub = self.create_publisher(String, rt.WORLD_MODEL_ID_TOPIC, rt.LATCHED_QOS)
+        self._model_pub.publish(String(data=self.model_id))
         self._prediction_pub = self.create_publisher(JointTrajectory, rt.PREDICTION_TOPIC, rt.STREAM_QOS)
         self._path_pub = (self.create_publisher(Path, rt.PREDICTED_PATH_TOPIC, rt.STREAM_QOS)
                           if self._cfg.publish_path else None)
@@ -120,7 +126,7 @@ class WorldModelNode(Node):
                                              clock=wall, autostart=False)
         self.create_timer(SUMMARY_PERIOD_S, self._log_summary, clock=wall)
         self.get_logger().info(
-            f"world model ready: model {model}, inference {agent.backend}, horizon {self._cfg.horizon}, dt {self._dt_ns / 1e9:.4f} s, "
+            f"world model ready: model {model} ({self.model_id}), inference {agent.backend}, horizon {self._cfg.horizon}, dt {self._dt_ns / 1e9:.4f} s, "
             f"{len(self._names)} observation variables + reward")
 
     # ------------------------------------------------------------------ inputs

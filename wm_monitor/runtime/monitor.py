@@ -228,6 +228,7 @@ class MonitorRuntime:
         self._trip_by_clock = False  # the stop was tripped by the poll path (trip_time: node clock)
         self._released: List[StateResult] = []  # judged outside add_state (deferred): take_released()
         self._clock_warned = False
+        self.world_model_id: Optional[str] = None  # the model the world model announced (check_model)
         self.startup_events: Tuple[LogEvent, ...] = self._restore_latch()
 
     # ------------------------------------------------------------------ properties
@@ -593,6 +594,30 @@ class MonitorRuntime:
         return was, message
 
     # ------------------------------------------------------------------ latch file
+    # ------------------------------------------------------------------ the model judged
+    @property
+    def calibrated_model(self) -> str:
+        """The model the calibration was made for ("" when it does not say)."""
+        return self.params.calibration.model if self.params.calibration is not None else ""
+
+    def check_model(self, model_id: str, now_s: float) -> Tuple[LogEvent, ...]:
+        """The world model announced the model it runs (``world_model/model``). The thresholds and
+        the normaliser are in units of one model's nominal errors: another model's predictions
+        cannot be judged by them, so a mismatch trips the stop at once (latched, published by
+        the next :meth:`poll_stop`). A calibration that names no model is not checked (said)."""
+        self.world_model_id = model_id
+        expected = self.calibrated_model
+        if not expected:
+            return (LogEvent("warning", "model", f"the world model runs {model_id or '(unnamed model)'}; the "
+                                                 "calibration does not name its model: not checked"),)
+        if model_id == expected:
+            return (LogEvent("info", "model", f"the world model runs {model_id}, the calibrated model"),)
+        self._trip_by_clock = True
+        self.decision.trip(f"model mismatch: the world model runs {model_id or '(unnamed model)'}, the "
+                           f"calibration is for {expected}", now_s, self.newest_step)
+        return ()
+
+    # ------------------------------------------------------------------ latch
     def _restore_latch(self) -> Tuple[LogEvent, ...]:
         """At start-up: come back tripped when the latch file says so, or cannot be trusted."""
         path = self.config.latch_file
@@ -678,6 +703,7 @@ class MonitorRuntime:
             ("trip_step", verdict.trip_step), ("trip_time", verdict.trip_time), ("trip_reason", self.trip_reason),
             ("warn_threshold", d.warn_threshold), ("error_threshold", d.error_threshold),
             ("persistence_steps", d.persistence_steps), ("calibrated", self.calibrated),
+            ("calibrated_model", self.calibrated_model), ("world_model_model", self.world_model_id),
             ("last_state_step", self.newest_step), ("last_prediction_step", self.last_prediction_step),
             ("last_reward_step", self.last_reward_step),
             ("n_predictions", None if upd is None else upd.n_predictions),

@@ -169,6 +169,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
     hold = [r for r in recs if r["key"] == "holdout"]
     hz = float(cal[0]["control_hz"])
     from wm_monitor.agent.agent import load_agent  # names and layout exactly as the workers had them
+    from wm_monitor.agent.checkpoint import model_id
 
     agent = load_agent(str(repo_path(model)), threads=1, warm_up=False)
     from wm_monitor.evaluation.headless_flight import monitored_variables
@@ -185,6 +186,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
 
     results: Dict[str, DetectorResult] = {}
     ours = calibrate_from_traces([r["abs_errors"] for r in cal], names, seeds, hz, tc, k, cfg)
+    ours = dataclasses.replace(ours, model=model_id(agent.provenance))  # the monitor checks it in flight
     score = lambda rs, nz, c, key="abs_errors": [score_error_trace(r[key], nz, c)[1] for r in rs]  # noqa: E731
     ours_th = ThresholdResult(ours.warn_threshold, ours.error_threshold, k,
                               false_trip_stats(score(cal, ours.normaliser, tc), ours.error_threshold, k, hz,
