@@ -97,8 +97,12 @@ def test_a_deviation_trips_once_after_the_persistence_steps():
     assert [(r.step, r.stop) for r in stops] == [(22, True)]
     assert rt.tripped and rt.counters.trips == 1 and "tripped at step 22" in rt.trip_reason
     assert results[-1].verdict.state.name == "ERROR"
+    # the offset is on position.x only: position is blamed, on the trip reason and on /diagnostics
+    assert rt.blamed is not None and rt.blamed.group == "position"
+    assert "largest error: position" in rt.trip_reason
+    assert dict(rt.report(results[-1].verdict))["blamed_group"] == "position"
     was, message = rt.reset(now_s=1.0)
-    assert was and "step 22" in message and not rt.tripped
+    assert was and "step 22" in message and not rt.tripped and rt.blamed is None
 
 
 def test_a_prediction_before_its_state_is_held_and_pairing_works_in_either_order():
@@ -284,3 +288,14 @@ def test_calibrate_records_the_model_and_the_file_round_trips_it(tmp_path):
     dataclasses.replace(params.calibration, model="2026-12-16T08:00:00Z@abc").save(str(path))
     assert Calibration.load(str(path)).model == "2026-12-16T08:00:00Z@abc"
     assert load_monitor_params(str(path)).calibration.model == "2026-12-16T08:00:00Z@abc"
+
+
+def test_blame_names_the_group_with_the_largest_mean_normalised_score():
+    from wm_monitor.monitor.attribution import blame
+
+    cols = {"position": [0, 1, 2], "velocity": [3, 4, 5]}
+    # one large velocity error against three moderate position ones: means 2.0 vs 1.5
+    assert blame(np.array([2.0, 2.0, 2.0, 4.5, 0.0, 0.0]), cols).group == "position"
+    got = blame(np.array([1.0, 1.0, 1.0, 6.0, np.nan, 0.0]), cols)  # NaN ignored: (6 + 0) / 2 = 3
+    assert (got.group, got.score) == ("velocity", 3.0)
+    assert blame(np.full(6, np.nan), cols) is None

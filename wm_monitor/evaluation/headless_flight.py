@@ -83,13 +83,7 @@ def monitored_variables(layout: ObservationLayout, groups: Sequence[str]) -> Tup
 
 def monitored_group_columns(layout: ObservationLayout, groups: Sequence[str]) -> Dict[str, List[int]]:
     """Group name -> columns within the monitored variables (for ``detection_metrics.group_errors``)."""
-    cols: Dict[str, List[int]] = {}
-    k = 0
-    for g in layout.groups:
-        if g in groups:
-            cols[g] = list(range(k, k + layout.group_size(g)))
-            k += layout.group_size(g)
-    return cols
+    return ObservationLayout(groups=layout.groups, monitored=tuple(groups)).monitored_group_columns
 
 
 def monitored_groups_of(names: Sequence[str]) -> Tuple[str, ...]:

@@ -58,6 +58,7 @@ import numpy as np
 from wm_monitor.common.units import NANOSECONDS_PER_SECOND
 from wm_monitor.monitor.latch_file import LatchRecord, clear_latch, read_latch, write_latch
 from wm_monitor.monitor.params import MonitorParams
+from wm_monitor.monitor.attribution import Blame, blame
 from wm_monitor.monitor.error_tracker import (Decision, ErrorTracker, HorizonError, MonitorState, StepUpdate,
                                               TrackerConfig, Verdict)
 from wm_monitor.runtime.monitor_config import NODE_DESCRIPTIONS, MonitorNodeConfig
@@ -196,6 +197,8 @@ class MonitorRuntime:
         self.params = params
         self.config = config
         self.layout = monitor_layout(params.monitored_groups)
+        self._group_columns = self.layout.monitored_group_columns
+        self.blamed: Optional[Blame] = None  # the group the latched score trip blames (attribution)
         self.names: Tuple[str, ...] = self.layout.monitored_names
         self.horizon = params.tracker.horizon
         try:
@@ -370,7 +373,7 @@ class MonitorRuntime:
         why = (f"no prediction covers the state (newest prediction: step {self.last_prediction_step})"
                if upd.score is None else "")
         verdict = self.decision.update(upd.smoothed, stamp_ns / 1e9, step, stale_why=why)
-        stop = self._stop_change(verdict)
+        stop = self._stop_change(verdict, upd)
         if stop:
             events.append(LogEvent("error", "trip", f"EMERGENCY STOP: {self.trip_reason}"))
             events += self._persist_trip(verdict)
@@ -384,7 +387,9 @@ class MonitorRuntime:
         score = upd.smoothed if upd.score is not None else None
         return StateResult(step, stamp_ns, update=upd, verdict=verdict, score=score, stop=stop, logs=tuple(events))
 
-    def _stop_change(self, verdict: Verdict) -> Optional[bool]:
+    def _stop_change(self, verdict: Verdict, update: Optional[StepUpdate] = None) -> Optional[bool]:
+        """The stop to publish now (True: tripped, False: an unlatched trip cleared), and the trip's
+        reason; ``update``: the state that tripped it, whose per-variable scores name the group blamed."""
         if verdict.tripped and not self._stop_published:
             self._stop_published = True
             self.counters.trips += 1
@@ -393,9 +398,12 @@ class MonitorRuntime:
             where = (f"tripped at step {verdict.trip_step} "
                      f"({clock} {'?' if verdict.trip_time is None else f'{verdict.trip_time:.3f}'} s)")
             if self.decision.trip_reason.startswith("score"):
+                self.blamed = None if update is None else blame(update.per_variable_score, self._group_columns)
+                blamed = ("" if self.blamed is None else f"; largest error: {self.blamed.group} (mean normalised "
+                          f"score {self.blamed.score:.3g})")
                 self.trip_reason = (
                     f"smoothed early score {verdict.score:.3g} above {d.error_threshold:g} for "
-                    f"{d.persistence_steps} steps; {where}")
+                    f"{d.persistence_steps} steps; {where}{blamed}")
             else:
                 self.trip_reason = f"{self.decision.trip_reason}; {where}"
             return True
@@ -584,6 +592,7 @@ class MonitorRuntime:
         self._stop_published = False
         self._trip_by_clock = False
         self.trip_reason = ""
+        self.blamed = None
         message = f"cleared the stop latched at step {trip_step}" if was else "was not tripped"
         if self.config.latch_file:
             try:
@@ -704,6 +713,8 @@ class MonitorRuntime:
             ("warn_threshold", d.warn_threshold), ("error_threshold", d.error_threshold),
             ("persistence_steps", d.persistence_steps), ("calibrated", self.calibrated),
             ("calibrated_model", self.calibrated_model), ("world_model_model", self.world_model_id),
+            ("blamed_group", None if self.blamed is None else self.blamed.group),
+            ("blamed_group_score", None if self.blamed is None else self.blamed.score),
             ("last_state_step", self.newest_step), ("last_prediction_step", self.last_prediction_step),
             ("last_reward_step", self.last_reward_step),
             ("n_predictions", None if upd is None else upd.n_predictions),

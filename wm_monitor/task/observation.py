@@ -26,7 +26,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Dict, Mapping, Sequence, Tuple
+from typing import Any, Dict, List, Mapping, Sequence, Tuple
 
 import numpy as np
 from wm_monitor.common.strict_config import reject_unknown, strict_dataclass
@@ -140,6 +140,18 @@ class ObservationLayout:
         """Names of the monitored variables, in vector order (12 for the default layout)."""
         names = self.names
         return tuple(names[i] for i in self.monitored_indices)
+
+    @property
+    def monitored_group_columns(self) -> Dict[str, List[int]]:
+        """Monitored group -> its columns among the monitored variables (``monitored_names`` order):
+        which errors belong to which group (the monitor's attribution, the benchmark's group errors)."""
+        cols: Dict[str, List[int]] = {}
+        k = 0
+        for g in self.groups:
+            if g in self.monitored:
+                cols[g] = list(range(k, k + self.group_size(g)))
+                k += self.group_size(g)
+        return cols
 
     def index(self, name: str) -> int:
         """Index of a variable name such as ``"velocity.z"``."""
