@@ -30,6 +30,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from benchmarks.proc_stats import cpu_seconds, loadavg  # noqa: E402
+from wm_monitor.common.provenance import git_commit  # noqa: E402
 
 MAX_DELAY_S = 0.2
 """The issue's abrupt-fault target for the stop after the fault's onset."""
@@ -143,6 +144,8 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--json", help="write the results here")
     args = parser.parse_args(argv)
     flights = []
+    commit = git_commit()
+    print(f"commit {commit}", flush=True)
     load_before = loadavg()
     for i in range(args.flights):
         r = fly(Path(args.out))
@@ -161,7 +164,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     print("median CPU share per node in flight: " + ", ".join(f"{n} {v:.2f}" for n, v in medians.items())
           + f"; the suite: {float(np.median(totals)):.2f} of {os.cpu_count()} cores")
     if args.json:
-        Path(args.json).write_text(json.dumps({"flights": flights, "median_cpu_share": medians,
+        Path(args.json).write_text(json.dumps({"git_commit": commit, "flights": flights, "median_cpu_share": medians,
                                                "load_before": load_before, "load_after": loadavg(),
                                                "cores": os.cpu_count()}, indent=2))
     return 0 if passed == len(flights) else 1
