@@ -14,3 +14,13 @@ course:
   max_tilt: 1.0              # rad (57 deg), excessive tilt beyond
 env:
   episode_seconds: 60.0      # 1800 control steps at 30 Hz
+# The course envelope (wm_monitor/task/course_envelope.py): the courses the agent is trained and judged
+# on when training / evaluation / the nominal suite sample it (train.course_envelope, evaluate_agent
+# --envelope). Everything not listed (rewards, reach radius, bounds) is the course section's.
+envelope:
+  side: [0.5, 2.0]           # m
+  altitude: [0.5, 2.0]       # m
+  centre_radius: 1.0         # m, the square's centre within this of the world origin
+  heading_deg: [0.0, 360.0]  # rotation of the square about its centre
+  directions: [counter_clockwise, clockwise]
+  start_radius: 0.3          # m, start hovering within this of the first corner (horizontal), at the altitude

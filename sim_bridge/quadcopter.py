@@ -224,12 +224,20 @@ class QuadcopterSim:
 
     # ------------------------------------------------------------------ lifecycle
 
-    def reset(self, seed: Optional[int] = None) -> VehicleState:
-        """Restart the flight at the configured start pose; ``seed=None`` uses ``config.seed``."""
+    def reset(self, seed: Optional[int] = None,
+              start_position: Optional[Sequence[float]] = None) -> VehicleState:
+        """Restart the flight at the configured start pose, or hovering at ``start_position``
+        (world ENU, m: a course drawn from an envelope starts near its first corner); ``seed=None``
+        uses ``config.seed``."""
         seed = self.config.seed if seed is None else seed
         if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)) or seed < 0:
             raise ValueError(f"seed: must be a non-negative integer, got {seed!r}")
         aviary = self._aviary
+        start = self.config.start_position if start_position is None else start_position
+        start = np.asarray(start, dtype=np.float64)
+        if start.shape != (3,) or not np.all(np.isfinite(start)):
+            raise ValueError(f"start_position: must be 3 finite numbers (x, y, z), got {start_position!r}")
+        aviary.start_pos = start.reshape(1, 3)
         aviary.np_random = np.random.default_rng(seed)
         self._sensor_rng = np.random.default_rng([seed, SENSOR_STREAM])
         # Fault state must be known before aviary.reset() builds the drone (the hook may run).

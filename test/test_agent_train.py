@@ -86,3 +86,29 @@ def test_plot_only(tmp_path, capsys):
     (Path(cfg.run_dir) / "curves.png").unlink()
     assert main(["--plot", cfg.run_dir]) == 0
     assert (Path(cfg.run_dir) / "curves.png").is_file()
+
+
+def test_behaviour_cloning_anneals_from_the_end_of_pretraining_to_its_final_weight(tmp_path):
+    cfg = tiny(tmp_path, pretrain_updates=10, total_updates=50, bc_weight=2.0, bc_weight_final=0.0,
+               bc_anneal_end=0.6)
+    assert [cfg.bc_weight_at(u) for u in (1, 10)] == [2.0, 2.0]  # pretraining: the full weight
+    assert cfg.bc_weight_at(20) == pytest.approx(1.0)  # half-way from update 10 to 30
+    assert [cfg.bc_weight_at(u) for u in (30, 31, 50)] == [0.0, 0.0, 0.0]  # from then on: RL only
+    assert tiny(tmp_path).bc_weight_at(50) == tiny(tmp_path).bc_weight  # no schedule: constant
+    with pytest.raises(ValueError, match="bc_anneal_end"):
+        TrainConfig.from_dict({"pretrain_updates": 600, "total_updates": 1000, "bc_anneal_end": 0.5})
+    with pytest.raises(ValueError, match="bc_weight_final"):
+        TrainConfig.from_dict({"bc_weight_final": -1.0})
+
+
+def test_training_on_the_envelope_draws_a_course_per_episode(tmp_path):
+    from wm_monitor.tools.train import default_env_factory
+
+    env = default_env_factory(tiny(tmp_path, course_envelope=True))()
+    try:
+        env.reset(seed=1)
+        first = env.course.config
+        env.reset(seed=2)
+        assert env.course.config != first and env.course_envelope is not None
+    finally:
+        env.close()

@@ -106,8 +106,8 @@ def evaluate(agent: Agent, make_env: Callable[[], Any], episodes: int, seed_base
     try:
         for i in range(episodes):
             ep = fly_episode(agent, env, seed_base + i)
-            records.append({k: ep[k] for k in ("seed", "completed", "corners", "termination",
-                                               "steps")})
+            records.append({**{k: ep[k] for k in ("seed", "completed", "corners", "termination", "steps")},
+                            "course": env.course.config.to_dict()})
             errs = prediction_errors(agent, ep, n)
             if errs is not None:
                 obs_errs.append(errs["obs"])
@@ -171,6 +171,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--vehicle-file", default="",
                         help="airframe flown: a vehicle file or a shipped name (quad_600g); default: PyFlyt's "
                              "cf2x. Evaluate on the airframe the model was trained on (README 'Your airframe')")
+    parser.add_argument("--envelope", action="store_true",
+                        help="draw each episode's course and start from config/course.yaml's envelope (by its "
+                             "seed) instead of flying the fixed course")
     parser.add_argument("--out", help="write the JSON result here")
     args = parser.parse_args(argv)
     from sim_bridge.airframe import BUILT_IN_AIRFRAME, airframe_id, airframe_mismatch
@@ -182,11 +185,17 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     mismatch = airframe_mismatch(str(agent.provenance.get("airframe", BUILT_IN_AIRFRAME)), flown)
     if mismatch:
         print(f"evaluate_agent: WARNING: {mismatch}", flush=True)
+    envelope = None
+    if args.envelope:
+        from wm_monitor.task.course_envelope import load_course_envelope
+
+        envelope = load_course_envelope()
     result = evaluate(agent, lambda: FlightEnv(SimConfig(vehicle_file=args.vehicle_file),
-                                               episode_seconds=args.episode_seconds),
+                                               episode_seconds=args.episode_seconds, course_envelope=envelope),
                       args.episodes, args.seed_base, args.horizons, args.n)
     result["model"] = str(args.model)
     result["airframe"] = flown
+    result["course_envelope"] = bool(args.envelope)
     result["model_provenance"] = agent.provenance
     print(format_report(result))
     if args.out:

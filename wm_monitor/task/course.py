@@ -14,8 +14,13 @@ step that terminates also receives ``-termination_penalty``.
 Corner order, seen from above (ENU, x east, y north), counter-clockwise from the south-west corner:
 
     3 ---- 2
-    |      |      corner i = origin + side/2 * (sx_i, sy_i), at z = altitude
+    |      |      corner i = origin + R(heading) side/2 * (sx_i, sy_i), at z = altitude
     0 ---- 1
+
+``heading_deg`` turns the square about its centre (counter-clockwise, seen from above); ``clockwise``
+flies it the other way round (0, 3, 2, 1 of the picture: the first corner stays the first).
+:class:`CourseEnvelope` is the set of courses the agent is trained and evaluated on (config/course.yaml
+``envelope``); a course outside it is unfamiliar by definition.
 """
 from __future__ import annotations
 
@@ -64,6 +69,8 @@ class CourseConfig:
         max_altitude: out of bounds above this altitude (m).
         min_altitude: treated as a crash below this altitude (m): the vehicle hit or skims the ground.
         max_tilt: excessive tilt beyond this angle between body z and world z (rad).
+        heading_deg: rotation of the square about its centre, counter-clockwise from above (deg).
+        clockwise: fly the corners clockwise (seen from above) instead of counter-clockwise.
     """
 
     side: float = 1.0
@@ -77,13 +84,19 @@ class CourseConfig:
     max_altitude: float = 3.0
     min_altitude: float = 0.15
     max_tilt: float = 1.0
+    heading_deg: float = 0.0
+    clockwise: bool = False
 
     def __post_init__(self) -> None:
         origin = tuple(float(v) for v in self.origin)
         if len(origin) != 2:
             raise ValueError(f"CourseConfig.origin must have 2 elements (x, y), got {len(origin)}")
         object.__setattr__(self, "origin", origin)
+        if not isinstance(self.clockwise, bool):
+            raise ValueError(f"CourseConfig.clockwise must be true or false, got {self.clockwise!r}")
         for f in dataclasses.fields(self):
+            if f.name == "clockwise":
+                continue
             if f.name == "origin":
                 values = origin
             else:
@@ -103,10 +116,11 @@ class CourseConfig:
                 "CourseConfig needs min_altitude < altitude < max_altitude, got "
                 f"{self.min_altitude} / {self.altitude} / {self.max_altitude}"
             )
-        if self.bound_horizontal <= self.side / 2.0 + self.reach_radius:
+        reach = float(np.max(np.abs(self.corners()[:, :2] - np.asarray(origin)))) + self.reach_radius
+        if self.bound_horizontal <= reach:
             raise ValueError(
-                f"CourseConfig.bound_horizontal ({self.bound_horizontal}) must exceed side/2 + "
-                f"reach_radius ({self.side / 2.0 + self.reach_radius}): corners would be out of bounds"
+                f"CourseConfig.bound_horizontal ({self.bound_horizontal}) must exceed the corners' offset from "
+                f"the origin + reach_radius ({reach:.6g}): corners would be out of bounds"
             )
         if self.reach_radius >= self.side / 2.0:
             raise ValueError(
@@ -128,8 +142,11 @@ class CourseConfig:
     def corners(self) -> np.ndarray:
         """The four corners (4, 3) in flight order, world frame."""
         half = self.side / 2.0
+        signs = CORNER_SIGNS if not self.clockwise else (CORNER_SIGNS[0],) + CORNER_SIGNS[:0:-1]
+        c, s = math.cos(math.radians(self.heading_deg)), math.sin(math.radians(self.heading_deg))
         return np.array(
-            [[self.origin[0] + sx * half, self.origin[1] + sy * half, self.altitude] for sx, sy in CORNER_SIGNS],
+            [[self.origin[0] + half * (c * sx - s * sy), self.origin[1] + half * (s * sx + c * sy), self.altitude]
+             for sx, sy in signs],
             dtype=np.float64,
         )
 

@@ -28,6 +28,7 @@ import numpy as np
 from sim_bridge.quadcopter import LandingPhase, QuadcopterSim, SimConfig, VehicleState
 from wm_monitor.task.course import CourseConfig, SquareCourse, TerminationReason, load_course_yaml
 from wm_monitor.task.observation import ACTION_SIZE, OBS_DTYPE, ActionScaling, ObservationLayout
+from wm_monitor.task.course_envelope import CourseEnvelope
 from wm_monitor.task.sensed_state import SensedState, sensed_from_vehicle
 
 DEFAULT_EPISODE_SECONDS = 60.0
@@ -48,6 +49,8 @@ class FlightEnv:
         episode_seconds: truncation time; 60 s is 1800 steps at 30 Hz.
         layout: observation layout (the default 26-variable one when ``None``).
         scaling: action scaling (from ``sim_config.max_body_rate`` when ``None``).
+        course_envelope: draw each episode's course and start (near its first corner) from this
+            envelope by the episode's seed (``task.course_envelope``); ``course_config`` is then unused.
     """
 
     def __init__(
@@ -58,9 +61,11 @@ class FlightEnv:
         episode_seconds: float = DEFAULT_EPISODE_SECONDS,
         layout: Optional[ObservationLayout] = None,
         scaling: Optional[ActionScaling] = None,
+        course_envelope: Optional[CourseEnvelope] = None,
     ) -> None:
         self.sim_config = sim_config if sim_config is not None else SimConfig()
         self.course = SquareCourse(course_config)
+        self.course_envelope = course_envelope
         self.layout = layout if layout is not None else ObservationLayout()
         self.scaling = scaling if scaling is not None else ActionScaling.from_sim_config(self.sim_config)
         if not episode_seconds > 0.0:
@@ -97,7 +102,11 @@ class FlightEnv:
 
     def reset(self, seed: Optional[int] = None) -> np.ndarray:
         """Start an episode (``seed=None``: the sim config's seed); returns the first observation."""
-        self.state = self.sim.reset(seed=seed)
+        start = None
+        if self.course_envelope is not None:
+            course, start = self.course_envelope.sample(self.sim_config.seed if seed is None else seed)
+            self.course = SquareCourse(course)
+        self.state = self.sim.reset(seed=seed, start_position=start)
         self.course.reset(self.state.position)
         self.steps = 0
         self.last_action = np.zeros(ACTION_SIZE, dtype=np.float64)

@@ -94,6 +94,13 @@ class TrainConfig:
     clip_critic: float = 100.0
     rl_weight: float = 1.0
     bc_weight: float = 1.0
+    # Behaviour-cloning schedule: bc_weight until pretraining ends, then linearly to bc_weight_final at
+    # update bc_anneal_end * total_updates, then bc_weight_final (the agent issue: "anneals to 0 by the
+    # middle of training"). None: bc_weight for the whole run (the shipped models).
+    bc_weight_final: Optional[float] = None
+    bc_anneal_end: float = 0.5
+    # draw each episode's course and start from config/course.yaml's envelope (task.course_envelope)
+    course_envelope: bool = False
     # online collection with the learned actor
     updates_per_collect: int = 50
     collect_steps: int = 300
@@ -135,7 +142,22 @@ class TrainConfig:
             raise ValueError(f"train.dagger_beta_max must be in [0, 1], got {cfg.dagger_beta_max}")
         if not 0.0 <= cfg.noise_correlation < 1.0:
             raise ValueError(f"train.noise_correlation must be in [0, 1), got {cfg.noise_correlation}")
+        if cfg.bc_weight_final is not None and not cfg.bc_weight_final >= 0.0:
+            raise ValueError(f"train.bc_weight_final must be >= 0 (or null), got {cfg.bc_weight_final}")
+        if not cfg.pretrain_updates / cfg.total_updates <= cfg.bc_anneal_end <= 1.0:
+            raise ValueError(f"train.bc_anneal_end must be in [pretrain_updates / total_updates, 1], got "
+                             f"{cfg.bc_anneal_end}")
         return cfg
+
+    def bc_weight_at(self, update: int) -> float:
+        """The behaviour-cloning weight of update ``update`` (1-based), per the schedule above."""
+        if self.bc_weight_final is None or update <= self.pretrain_updates:
+            return self.bc_weight
+        end = self.bc_anneal_end * self.total_updates
+        if update >= end:
+            return self.bc_weight_final
+        frac = (update - self.pretrain_updates) / (end - self.pretrain_updates)
+        return self.bc_weight + frac * (self.bc_weight_final - self.bc_weight)
 
     def model_config(self) -> ModelConfig:
         """The preset with this config's overrides."""
@@ -307,7 +329,13 @@ def default_env_factory(cfg: TrainConfig) -> Callable[[], Any]:
     from sim_bridge.quadcopter import SimConfig
     from wm_monitor.task.flight_env import FlightEnv
 
-    return lambda: FlightEnv(SimConfig(vehicle_file=cfg.vehicle_file), episode_seconds=cfg.episode_seconds)
+    envelope = None
+    if cfg.course_envelope:
+        from wm_monitor.task.course_envelope import load_course_envelope
+
+        envelope = load_course_envelope()
+    return lambda: FlightEnv(SimConfig(vehicle_file=cfg.vehicle_file), episode_seconds=cfg.episode_seconds,
+                             course_envelope=envelope)
 
 
 # ---------------------------------------------------------------------------------------- trainer
@@ -370,8 +398,9 @@ class Trainer:
         candidates = torch.nonzero(informed).squeeze(-1)
         pick = candidates[torch.randperm(candidates.shape[0])[: cfg.imag_starts]]
         pretraining = self.updates < cfg.pretrain_updates
+        bc_weight = cfg.bc_weight_at(self.updates + 1)
         ac_losses = ac.loss(wm, h[pick], z[pick], 0.0 if pretraining else cfg.rl_weight,
-                            bc_input, bc_action, cfg.bc_weight, start_obs=obs_flat[pick])
+                            bc_input, bc_action, bc_weight, start_obs=obs_flat[pick])
         self.opt_actor.zero_grad(set_to_none=True)
         self.opt_critic.zero_grad(set_to_none=True)
         (ac_losses.actor + ac_losses.critic).backward()
@@ -386,7 +415,7 @@ class Trainer:
             "loss_reward": wm_losses.reward, "loss_cont": wm_losses.cont,
             "kl_dyn": wm_losses.kl_dyn, "kl_rep": wm_losses.kl_rep,
             "grad_norm_model": float(model_norm), "loss_actor": ac_losses.actor.item(),
-            "loss_bc": ac_losses.bc, "loss_reinforce": ac_losses.reinforce,
+            "loss_bc": ac_losses.bc, "bc_weight": bc_weight, "loss_reinforce": ac_losses.reinforce,
             "loss_critic": ac_losses.critic.item(), "actor_entropy": ac_losses.entropy,
             "imag_return": ac_losses.imag_return, "return_scale": ac_losses.return_scale,
         }

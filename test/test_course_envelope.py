@@ -1,0 +1,93 @@
+"""The course envelope: rotated / reversed squares, draws per seed, what lies outside, FlightEnv on it."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from wm_monitor.common.paths import REPO_ROOT
+from wm_monitor.task.course import CourseConfig
+from wm_monitor.task.course_envelope import CourseEnvelope, EnvelopeError, load_course_envelope
+
+ENVELOPE = yaml.safe_load((REPO_ROOT / "config" / "course.yaml").read_text())["envelope"]
+
+
+def test_the_default_course_keeps_its_corners():
+    np.testing.assert_array_equal(CourseConfig().corners(),
+                                  [[-0.5, -0.5, 1.0], [0.5, -0.5, 1.0], [0.5, 0.5, 1.0], [-0.5, 0.5, 1.0]])
+
+
+def test_heading_turns_the_square_counter_clockwise_and_clockwise_reverses_the_order():
+    turned = CourseConfig(heading_deg=90.0).corners()
+    np.testing.assert_allclose(turned[0], [0.5, -0.5, 1.0], atol=1e-12)  # (-0.5, -0.5) turned by +90 deg
+    reverse = CourseConfig(clockwise=True).corners()
+    np.testing.assert_array_equal(reverse[0], CourseConfig().corners()[0])  # the first corner stays first
+    np.testing.assert_array_equal(reverse[1:], CourseConfig().corners()[:0:-1])
+    # a 2 m square at 45 deg reaches 1.414 m from its centre: bounds are checked on the turned corners
+    with pytest.raises(ValueError, match="corners' offset from the origin"):
+        CourseConfig(side=2.0, heading_deg=45.0, bound_horizontal=1.5)
+
+
+def test_draws_are_per_seed_inside_the_envelope_and_start_near_the_first_corner():
+    env = load_course_envelope()
+    draws = [env.sample(seed) for seed in range(300)]
+    assert [c for c, _ in draws[:5]] == [env.sample(seed)[0] for seed in range(5)]  # reproducible
+    for course, start in draws:
+        assert env.outside(course) == []
+        assert math.hypot(*(start[:2] - course.corners()[0][:2])) <= env.start_radius + 1e-12
+        assert start[2] == course.altitude
+    sides = np.array([c.side for c, _ in draws])
+    assert sides.min() < 0.6 and sides.max() > 1.9  # spread over the range, not one course
+    assert {c.clockwise for c, _ in draws} == {True, False}
+
+
+def test_outside_names_what_is_unfamiliar():
+    env = load_course_envelope()
+    assert env.outside(CourseConfig()) == []  # the paper's course is inside
+    assert env.outside(CourseConfig(altitude=2.5)) == ["altitude 2.5 m outside [0.5, 2]"]
+    assert env.outside(CourseConfig(side=4.0, bound_horizontal=5.0)) == ["side 4 m outside [0.5, 2]"]
+    assert env.outside(CourseConfig(origin=(1.0, 1.0)))[0].startswith("centre 1.41421 m from the origin")
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"side": [2.0, 0.5]}, r"course.envelope.side: must be finite with 0 <= low <= high"),
+    ({"directions": ["sideways"]}, r"course.envelope.directions"),
+    ({"start_radius": -1.0}, r"course.envelope.start_radius: must be a finite number >= 0"),
+    ({"sides": [0.5, 1.0]}, r"unknown key"),
+    ({"altitude": [0.5, 3.5]}, r"side .* at altitude 3.5 m is not a valid course"),
+])
+def test_a_bad_envelope_names_the_key(change, message):
+    with pytest.raises(EnvelopeError, match=message):
+        CourseEnvelope.from_dict({**ENVELOPE, **change}, CourseConfig())
+
+
+def test_a_missing_key_is_named():
+    data = dict(ENVELOPE)
+    del data["centre_radius"]
+    with pytest.raises(EnvelopeError, match=r"missing key\(s\) \['centre_radius'\]"):
+        CourseEnvelope.from_dict(data, CourseConfig())
+
+
+def test_flight_env_flies_the_drawn_course_from_the_drawn_start():
+    from wm_monitor.task.flight_env import FlightEnv
+
+    envelope = load_course_envelope()
+    env = FlightEnv(course_envelope=envelope, episode_seconds=1.0)
+    try:
+        for seed in (7, 8):
+            course, start = envelope.sample(seed)
+            env.reset(seed=seed)
+            assert env.course.config == course
+            np.testing.assert_allclose(env.state.position, start, atol=1e-6)
+            np.testing.assert_allclose(env.course.current_waypoint, course.corners()[0])
+    finally:
+        env.close()
+    plain = FlightEnv(episode_seconds=1.0)
+    try:
+        plain.reset(seed=7)
+        assert plain.course.config == CourseConfig()
+        np.testing.assert_allclose(plain.state.position, [0.0, 0.0, 1.0], atol=1e-6)
+    finally:
+        plain.close()
