@@ -38,7 +38,7 @@ DESCRIPTIONS: Dict[str, str] = {
     "course_file": "YAML with the 'course' section (same as training); empty: share/wm_monitor/config/course.yaml",
     "gravity": "nominal g (m/s^2): world acceleration = R * imu specific force - g",
     "pairing_depth": "odometry / imu messages buffered per topic while waiting for the same-stamp partner",
-    "inference_backend": "numpy (fp32 reference) | jit_fp32 | jit_int16 | jit_int8; empty: the default (docs/inference_speed.md)",
+    "inference_backend": "numpy (fp32 reference) | jit_fp32 | jit_int16 | jit_int8 | ort_fp32 | ort_int8; empty: the default (docs/inference_speed.md)",
 }
 
 

@@ -88,17 +88,19 @@ class Agent:
 
     def set_backend(self, backend: str) -> None:
         """Select the inference backend (``jit_kernel.BACKENDS``; docs/inference_speed.md). A
-        compiled backend that cannot run here (numba missing or disabled) raises RuntimeError."""
+        backend that cannot run here (numba missing or disabled for ``jit_*``, onnxruntime or onnx
+        missing for ``ort_*``) raises RuntimeError naming the package."""
         if backend not in jit_kernel.BACKENDS:
             raise ValueError(f"inference backend must be one of {list(jit_kernel.BACKENDS)}, got {backend!r}")
-        if backend != jit_kernel.REFERENCE_BACKEND and jit_kernel.available() is not None:
-            raise RuntimeError(f"inference backend {backend!r}: {jit_kernel.available()}")
+        missing = jit_kernel.backend_unavailable(backend)
+        if missing is not None:
+            raise RuntimeError(f"inference backend {backend!r}: {missing}")
         self.backend = backend
         self._fast = None
 
     @property
     def compiled(self) -> bool:
-        """A compiled (numba) backend is selected."""
+        """A backend other than the numpy reference (numba or onnxruntime) is selected."""
         return self.backend != jit_kernel.REFERENCE_BACKEND
 
     # ------------------------------------------------------------------ inference
@@ -119,7 +121,7 @@ class Agent:
 
     def fast_kernel(self) -> Any:
         """The selected backend's kernel (``InferenceKernel`` for "numpy", else a
-        ``jit_kernel.JitKernel``), rebuilt with the reference kernel."""
+        ``jit_kernel.JitKernel`` or ``ort_kernel.OrtKernel``), rebuilt with the reference kernel."""
         ref = self.inference()
         if self._fast is None:
             self._fast = jit_kernel.make_kernel(ref, self.backend)
@@ -272,7 +274,7 @@ def resolve_backend(backend: Optional[str] = None) -> str:
     named = jit_kernel.env_backend()
     if named:
         return named
-    if jit_kernel.available() is not None:
+    if jit_kernel.backend_unavailable(jit_kernel.DEFAULT_BACKEND) is not None:
         return jit_kernel.REFERENCE_BACKEND
     return jit_kernel.DEFAULT_BACKEND
 

@@ -14,7 +14,7 @@ call, with every weight packed into one contiguous buffer:
   int16 twice that.
 
 Backends (``BACKENDS``): ``numpy`` (the reference, ``fast_rollout``), ``jit_fp32``, ``jit_int16``,
-``jit_int8``.
+``jit_int8``, and the onnxruntime backends ``ort_fp32``, ``ort_int8`` (``ort_kernel``, imported on use).
 The accuracy rule that a backend must pass and the measurements: docs/inference_speed.md.
 
 Layout of the packed weights (``_Packed``): ``f32`` (float32: biases, LayerNorm gains / shifts /
@@ -42,7 +42,8 @@ except ImportError as exc:  # pragma: no cover - numba is a dependency
     def njit(*args, **kwargs):  # type: ignore[no-redef]
         return (lambda f: f) if not args or not callable(args[0]) else args[0]
 
-BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8")
+BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8", "ort_fp32", "ort_int8")
+ORT_BACKENDS = {"ort_fp32": "fp32", "ort_int8": "int8"}  # backend -> ort_kernel quantisation
 REFERENCE_BACKEND = "numpy"
 DEFAULT_BACKEND = "numpy"
 """The fastest backend that passed the accuracy rule of docs/inference_speed.md: on 2026-12-16 only
@@ -62,7 +63,18 @@ _FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
 
 
 def available() -> Optional[str]:
-    """None when the compiled backends can run here, else why not."""
+    """None when the compiled (numba) backends can run here, else why not."""
+    return NUMBA_ERROR
+
+
+def backend_unavailable(backend: str) -> Optional[str]:
+    """None when ``backend`` (one of ``BACKENDS``) can run here, else why not (naming the package)."""
+    if backend == REFERENCE_BACKEND:
+        return None
+    if backend in ORT_BACKENDS:
+        from wm_monitor.agent import ort_kernel
+
+        return ort_kernel.available()
     return NUMBA_ERROR
 
 
@@ -529,6 +541,10 @@ def make_kernel(ref, backend: str):
         return JitKernel(ref, quantise=np.int16)
     if backend == "jit_int8":
         return JitKernel(ref, quantise=np.int8)
+    if backend in ORT_BACKENDS:
+        from wm_monitor.agent.ort_kernel import OrtKernel
+
+        return OrtKernel(ref, quantise=ORT_BACKENDS[backend])
     raise ValueError(f"inference backend must be one of {list(BACKENDS)}, got {backend!r}")
 
 
@@ -538,4 +554,5 @@ def env_backend() -> Optional[str]:
     return value or None
 
 
-__all__ = ["BACKENDS", "DEFAULT_BACKEND", "REFERENCE_BACKEND", "JitKernel", "available", "make_kernel"]
+__all__ = ["BACKENDS", "DEFAULT_BACKEND", "ORT_BACKENDS", "REFERENCE_BACKEND", "JitKernel", "available",
+           "backend_unavailable", "make_kernel"]

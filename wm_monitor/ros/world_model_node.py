@@ -55,7 +55,7 @@ DESCRIPTIONS: Dict[str, str] = {
     "control_hz": "control rate; prediction row i has time_from_start (i + 1) / control_hz",
     "command_wait_s": "wall s to wait for the command stamped t before predicting with the actor's action (counted)",
     "publish_path": "also publish world_model/predicted_path (nav_msgs/Path) for RViz",
-    "inference_backend": "numpy (fp32 reference) | jit_fp32 | jit_int16 | jit_int8; empty: the default (docs/inference_speed.md)",
+    "inference_backend": "numpy (fp32 reference) | jit_fp32 | jit_int16 | jit_int8 | ort_fp32 | ort_int8; empty: the default (docs/inference_speed.md)",
 }
 
 

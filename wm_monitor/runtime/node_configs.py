@@ -24,8 +24,9 @@ class PolicyNodeConfig:
         course_file: YAML with a ``course`` section; empty = the package's config/course.yaml.
         gravity: nominal g (m/s^2) to turn the IMU's specific force into world acceleration.
         pairing_depth: odometry / IMU messages kept per topic while waiting for their partner.
-        inference_backend: ``numpy`` (the fp32 reference), ``jit_fp32``, ``jit_int16`` or ``jit_int8``
-            (wm_monitor.agent.jit_kernel; docs/inference_speed.md); empty = the default there.
+        inference_backend: ``numpy`` (the fp32 reference), ``jit_fp32``, ``jit_int16``, ``jit_int8``,
+            ``ort_fp32`` or ``ort_int8`` (wm_monitor.agent.jit_kernel, ort_kernel;
+            docs/inference_speed.md); empty = the default there.
     """
 
     model_path: str = ""
@@ -72,8 +73,9 @@ class WorldModelNodeConfig:
             raise ValueError(f"publish_path: must be a bool, got {self.publish_path!r}")
 
 
-INFERENCE_BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8")
-"""= wm_monitor.agent.jit_kernel.BACKENDS (not imported here: this module stays free of numba)."""
+INFERENCE_BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8", "ort_fp32", "ort_int8")
+"""= wm_monitor.agent.jit_kernel.BACKENDS (not imported here: this module stays free of numba and
+onnxruntime; test_inference_backends checks that the two agree)."""
 
 
 def _check_common(cfg: Any) -> None:
