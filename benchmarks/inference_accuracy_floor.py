@@ -126,7 +126,10 @@ def summarise(parts: List[Dict[str, np.ndarray]], trips: Trips) -> Dict[str, Any
             "action_p99": float(np.percentile(action, P99)), "trips": trips,
             "latent_flip_fraction": float(flips.mean()), "state_with_flip_fraction": float(flips.any(-1).mean()),
             "pred_diff_mad_mean_by_horizon": pred.mean((0, 2)).tolist(),
-            "pred_diff_mad_p99_by_horizon": np.percentile(pred, P99, axis=(0, 2)).tolist()}
+            "pred_diff_mad_p99_by_horizon": np.percentile(pred, P99, axis=(0, 2)).tolist(),
+            "per_flight": [{"score_max": float(p["score"].max()) if p["score"].size else None,
+                            "action_max": float(p["action"].max()),
+                            "policy_latent_flip_fraction": float(p["flips"].mean())} for p in parts]}
 
 
 def trips_pass(truth_ref: Trips, truth_b: Trips) -> bool:

@@ -51,6 +51,9 @@ OPSET = 17  # LayerNormalization
 THREADS = 1
 # ops whose constant weights the int8 backend quantises (Gather of the one-hot rows stays float32)
 QUANTISED_OPS = ["MatMul"]
+# the networks whose first layers read the same z (one shared gather of their one-hot rows): at an
+# imagined step the decoder, the actor and img_in; the reward head (batched after the loop) alone
+Z_GROUPS = (("dec", "actor", "img"), ("rew",))
 ORT_LOG_ERRORS_ONLY = 3  # onnxruntime's severity levels: 0 verbose, 1 info, 2 warning, 3 error
 
 
@@ -110,21 +113,47 @@ class _Nets:
                         "logit_shape": np.array([-1, self.stoch, self.classes], np.int64),
                         "gru_split": np.array([n, n, n], np.int64)}
 
+        self._first_layers = {"img": ref.img_in.layers[0], "actor": ref.actor.layers[0],
+                              "dec": ref.decoder.layers[0], "rew": ref.reward.layers[0]}
+        self._z_parts: Dict[Tuple[str, Tuple[str, ...]], Dict[str, str]] = {}
+
     def c(self, name: str) -> str:
         """A shared constant of the graph (registered on first use)."""
         return self.g.const(name, self._consts[name])
 
     def linear(self, name: str, x: str, weight: np.ndarray, bias: np.ndarray,
                z_rows: Optional[np.ndarray], z: Optional[str]) -> str:
+        """x @ weight + bias (+ the gathered one-hot rows of z, bias folded in: :meth:`z_part`)."""
         g = self.g
         y = g.op("MatMul", [x, g.const(f"{name}.w", weight)])
-        y = g.op("Add", [y, g.const(f"{name}.b", bias)])
         if z_rows is not None and z is not None:
-            # one zero row appended: index -1 (no class set) gathers zeros
-            rows = np.concatenate([z_rows, np.zeros((1, z_rows.shape[1]), np.float32)])
-            gathered = g.op("Gather", [g.const(f"{name}.zrows", rows), z])  # (B, S, out)
-            y = g.op("Add", [y, g.op("ReduceSum", [gathered, self.c("zsum_axes")], keepdims=0)])
-        return y
+            return g.op("Add", [y, self.z_part(name.split(".")[0], z)])
+        return g.op("Add", [y, g.const(f"{name}.b", bias)])
+
+    def z_part(self, net: str, z: str) -> str:
+        """bias + sum of the one-hot rows of z (B, S) for the first layer of network ``net``.
+
+        The networks that read the same z at an imagined step (``Z_GROUPS``) share one Gather and
+        one ReduceSum over a table with their columns side by side, split afterwards. Each table row
+        carries bias / S (every latent contributes one row), and one row of bias / S alone is
+        appended, which index -1 (no class set) reaches."""
+        group = next(grp for grp in Z_GROUPS if net in grp)
+        key = (z, group)
+        if key not in self._z_parts:
+            g, s = self.g, self.stoch
+            layers = [self._first_layers[m] for m in group]
+            table = np.concatenate([np.concatenate([l.z_rows, np.zeros((1, l.z_rows.shape[1]), np.float32)])
+                                    + (l.bias / s)[None] for l in layers], axis=1).astype(np.float32)
+            gathered = g.op("Gather", [g.const("ztable." + "+".join(group), table), z])  # (B, S, sum out)
+            total = g.op("ReduceSum", [gathered, self.c("zsum_axes")], keepdims=0)
+            if len(group) == 1:
+                parts = [total]
+            else:
+                sizes = np.array([l.z_rows.shape[1] for l in layers], np.int64)
+                parts = g.op("Split", [total, g.const("zsplit." + "+".join(group), sizes)],
+                             outputs=len(group), axis=1)
+            self._z_parts[key] = dict(zip(group, parts))
+        return self._z_parts[key][net]
 
     def mlp(self, name: str, net, x: str, z: Optional[str] = None, out_columns: Optional[int] = None) -> str:
         """``fast_rollout._MLP`` ``net`` on x (B, in); z (B, S) flat indices for its one-hot block."""
