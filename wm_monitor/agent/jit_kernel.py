@@ -46,9 +46,11 @@ BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8", "ort_fp32", "ort_int8"
 ORT_BACKENDS = {"ort_fp32": "fp32", "ort_int8": "int8"}  # backend -> ort_kernel quantisation
 REFERENCE_BACKEND = "numpy"
 DEFAULT_BACKEND = "numpy"
-"""The fastest backend that passed the accuracy rule of docs/inference_speed.md: on 2026-12-16 only
-the reference did (jit_fp32 failed R3, the action limit, by a latent flip at float32 rounding;
-jit_int16 and jit_int8 failed R1, the score limit)."""
+"""The default backend. On 2026-12-16 only the reference passed the old accuracy rule R1-R3 (jit_fp32
+failed R3, the action limit, by a latent flip at float32 rounding; jit_int16 and jit_int8 failed R1,
+the score limit). On 2026-12-17, under rule F (float64 truth, the reference's deviation as the noise
+floor), jit_fp32 and ort_fp32 pass and the quantised backends fail; whether to switch is the issue
+owner's decision (docs/inference_speed.md)."""
 
 # columns of a ``lin`` row
 _KIND, _W, _NIN, _NOUT, _SCALE, _BIAS, _ZROWS, _GAIN, _SHIFT, _EPS = range(10)
