@@ -14,7 +14,7 @@ call, with every weight packed into one contiguous buffer:
   int16 twice that.
 
 Backends (``BACKENDS``): ``numpy`` (the reference, ``fast_rollout``), ``jit_fp32``, ``jit_int16``,
-``jit_int8``.
+``jit_int8``, and the onnxruntime backends ``ort_fp32``, ``ort_int8`` (``ort_kernel``, imported on use).
 The accuracy rule that a backend must pass and the measurements: docs/inference_speed.md.
 
 Layout of the packed weights (``_Packed``): ``f32`` (float32: biases, LayerNorm gains / shifts /
@@ -42,12 +42,15 @@ except ImportError as exc:  # pragma: no cover - numba is a dependency
     def njit(*args, **kwargs):  # type: ignore[no-redef]
         return (lambda f: f) if not args or not callable(args[0]) else args[0]
 
-BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8")
+BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8", "ort_fp32", "ort_int8")
+ORT_BACKENDS = {"ort_fp32": "fp32", "ort_int8": "int8"}  # backend -> ort_kernel quantisation
 REFERENCE_BACKEND = "numpy"
 DEFAULT_BACKEND = "numpy"
-"""The fastest backend that passed the accuracy rule of docs/inference_speed.md: on 2026-12-16 only
-the reference did (jit_fp32 failed R3, the action limit, by a latent flip at float32 rounding;
-jit_int16 and jit_int8 failed R1, the score limit)."""
+"""The default backend. On 2026-12-16 only the reference passed the old accuracy rule R1-R3 (jit_fp32
+failed R3, the action limit, by a latent flip at float32 rounding; jit_int16 and jit_int8 failed R1,
+the score limit). On 2026-12-17, under rule F (float64 truth, the reference's deviation as the noise
+floor), jit_fp32 and ort_fp32 pass and the quantised backends fail; whether to switch is the issue
+owner's decision (docs/inference_speed.md)."""
 
 # columns of a ``lin`` row
 _KIND, _W, _NIN, _NOUT, _SCALE, _BIAS, _ZROWS, _GAIN, _SHIFT, _EPS = range(10)
@@ -62,7 +65,18 @@ _FASTMATH = {"reassoc", "contract", "nsz", "arcp"}
 
 
 def available() -> Optional[str]:
-    """None when the compiled backends can run here, else why not."""
+    """None when the compiled (numba) backends can run here, else why not."""
+    return NUMBA_ERROR
+
+
+def backend_unavailable(backend: str) -> Optional[str]:
+    """None when ``backend`` (one of ``BACKENDS``) can run here, else why not (naming the package)."""
+    if backend == REFERENCE_BACKEND:
+        return None
+    if backend in ORT_BACKENDS:
+        from wm_monitor.agent import ort_kernel
+
+        return ort_kernel.available()
     return NUMBA_ERROR
 
 
@@ -529,6 +543,10 @@ def make_kernel(ref, backend: str):
         return JitKernel(ref, quantise=np.int16)
     if backend == "jit_int8":
         return JitKernel(ref, quantise=np.int8)
+    if backend in ORT_BACKENDS:
+        from wm_monitor.agent.ort_kernel import OrtKernel
+
+        return OrtKernel(ref, quantise=ORT_BACKENDS[backend])
     raise ValueError(f"inference backend must be one of {list(BACKENDS)}, got {backend!r}")
 
 
@@ -538,4 +556,5 @@ def env_backend() -> Optional[str]:
     return value or None
 
 
-__all__ = ["BACKENDS", "DEFAULT_BACKEND", "REFERENCE_BACKEND", "JitKernel", "available", "make_kernel"]
+__all__ = ["BACKENDS", "DEFAULT_BACKEND", "ORT_BACKENDS", "REFERENCE_BACKEND", "JitKernel", "available",
+           "backend_unavailable", "make_kernel"]
