@@ -3,42 +3,19 @@ import numpy as np
 import pytest
 import torch
 
+from backend_helpers import FP32_TOL, agent_pair, assert_matches_reference
 from wm_monitor.agent import Agent, preset
 from wm_monitor.agent.agent import resolve_backend
 from wm_monitor.agent.jit_kernel import DEFAULT_BACKEND, available
 from wm_monitor.task.observation import ActionScaling, default_layout
 
 pytestmark = pytest.mark.skipif(available() is not None, reason=f"numba: {available()}")
-FP32_TOL = 1e-4  # float32 rounding in another summation order, through 16 recurrent steps
-
-
-def agent_pair(actor_obs_input: bool, backend: str, name: str = "tiny"):
-    torch.manual_seed(3)
-    ref = Agent(preset(name, actor_obs_input=actor_obs_input), default_layout(), ActionScaling())
-    fast = Agent(preset(name, actor_obs_input=actor_obs_input), default_layout(), ActionScaling(), backend=backend)
-    for a, b in zip(ref.modules().values(), fast.modules().values()):
-        b.load_state_dict(a.state_dict())
-    return ref, fast
 
 
 @pytest.mark.parametrize("actor_obs_input", [False, True])
 @pytest.mark.parametrize("name", ["tiny", "default"])
 def test_jit_fp32_filter_actor_and_imagination_equal_the_reference(actor_obs_input, name):
-    ref, fast = agent_pair(actor_obs_input, "jit_fp32", name)
-    rng = np.random.default_rng(0)
-    fr, ff = ref.new_filter(), fast.new_filter()
-    for t in range(12):
-        obs = rng.normal(0.0, 0.5, ref.obs_dim)
-        act = rng.uniform(-1.0, 1.0, 4)
-        lr, lf = fr.update(obs, act), ff.update(obs, act)
-        np.testing.assert_allclose(lf.h.numpy(), lr.h.numpy(), atol=FP32_TOL)
-        assert torch.equal(lf.z, lr.z)
-        np.testing.assert_allclose(fast.act(lf), ref.act(lr), atol=FP32_TOL)
-        for first in (None, act):
-            ir, i_f = ref.imagine(lr, 16, first), fast.imagine(lf, 16, first)
-            np.testing.assert_allclose(i_f.obs, ir.obs, rtol=FP32_TOL, atol=FP32_TOL)
-            np.testing.assert_allclose(i_f.reward, ir.reward, rtol=FP32_TOL, atol=FP32_TOL)
-            np.testing.assert_allclose(i_f.action, ir.action, atol=FP32_TOL)
+    assert_matches_reference(*agent_pair(actor_obs_input, "jit_fp32", name), steps=12, horizon=16)
 
 
 def test_jit_batched_imagination_equals_the_reference():

@@ -410,7 +410,67 @@ class _Packer:
         return first, len(self.lin) - first
 
 
-class JitKernel:
+def one_hot_indices(z: np.ndarray, stoch: int, classes: int) -> np.ndarray:
+    """One-hot z (S * C,) -> flat indices (S,); a latent with no class set (the zero state) -> -1.
+    Raises ValueError for a z that is not one-hot (a soft z: use the numpy kernel)."""
+    grid = np.asarray(z, np.float32).reshape(stoch, classes)
+    hot = grid.argmax(-1)
+    on = grid[np.arange(stoch), hot]
+    if not (np.all((on == 1.0) | (on == 0.0)) and np.count_nonzero(grid) == np.count_nonzero(on)):
+        raise ValueError("z is not one-hot")
+    return np.where(on == 1.0, hot + np.arange(stoch) * classes, -1).astype(np.int64)
+
+
+class IndexedKernel:
+    """What the compiled kernels (numba, onnxruntime) share: latents as class indices and the
+    batched rollout as one ``rollout_index`` per start state, the actor on a normalised observation
+    as ``act_index`` on the raw one. Subclasses set ``ref`` (the reference kernel), ``stoch``,
+    ``classes``, ``obs_dim``, ``act_dim`` and define ``act_index`` and ``rollout_index``."""
+
+    stoch: int
+    classes: int
+    obs_dim: int
+    act_dim: int
+
+    def indices(self, z: np.ndarray) -> np.ndarray:
+        """One-hot z (S * C,) -> flat indices (S,) (:func:`one_hot_indices`)."""
+        return one_hot_indices(z, self.stoch, self.classes)
+
+    def act_index(self, h: np.ndarray, z_index: np.ndarray, obs: Optional[np.ndarray]) -> np.ndarray:
+        raise NotImplementedError
+
+    def rollout_index(self, h: np.ndarray, z_index: np.ndarray, first_action: Optional[np.ndarray], n: int,
+                      start_obs: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+    def act(self, h: np.ndarray, obs_in: Optional[np.ndarray], z: Optional[np.ndarray] = None,
+            z_index: Optional[np.ndarray] = None) -> np.ndarray:
+        """As ``InferenceKernel.act`` for a single state (``obs_in`` normalised: used as given)."""
+        zi = self.indices(z) if z_index is None else np.asarray(z_index, np.int64)
+        if obs_in is None:
+            return self.act_index(h, zi, None)
+        # the compiled call normalises a raw observation; invert the caller's normalisation
+        raw = np.sign(obs_in) * np.expm1(np.abs(obs_in)) * self.ref.obs_std + self.ref.obs_mean
+        return self.act_index(h, zi, raw.astype(np.float32))
+
+    def rollout(self, h: np.ndarray, z: np.ndarray, first_action: Optional[np.ndarray], n: int,
+                start_obs: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As ``InferenceKernel.rollout``: 1-D (one state) or batched (K, .) inputs; z one-hot."""
+        if np.ndim(h) == 1:
+            return self.rollout_index(h, self.indices(z), first_action, n, start_obs)
+        k = h.shape[0]
+        obs = np.empty((n, k, self.obs_dim), np.float32)
+        rew = np.empty((n, k), np.float32)
+        act = np.empty((n, k, self.act_dim), np.float32)
+        for i in range(k):
+            o, r, a = self.rollout_index(h[i], self.indices(z[i]),
+                                         None if first_action is None else first_action[i], n,
+                                         None if start_obs is None else start_obs[i])
+            obs[:, i], rew[:, i], act[:, i] = o, r, a
+        return obs, rew, act
+
+
+class JitKernel(IndexedKernel):
     """The compiled counterpart of ``fast_rollout.InferenceKernel`` (same methods the agent uses),
     built from it (its folded weights). ``quantise``: None (fp32 weights), np.int8 or np.int16
     (weight-only quantisation, see the module doc)."""
@@ -444,7 +504,6 @@ class JitKernel:
         width = int(self.lin[:, _NOUT].max())
         self.dims = np.array([self.deter, self.stoch, self.classes, width, self.obs_dim, norm_off,
                               self.act_dim, int(self.use_obs), bins_off], np.int64)
-        self._offsets = np.arange(self.stoch) * self.classes
         self._no_obs = np.zeros(self.obs_dim, np.float32)
         self._no_action = np.zeros(self.act_dim, np.float32)
 
@@ -454,17 +513,6 @@ class JitKernel:
         return int(self.f.nbytes + self.q.nbytes)
 
     # ------------------------------------------------------------------ conversions
-    def indices(self, z: np.ndarray) -> np.ndarray:
-        """One-hot z (S * C,) -> flat indices (S,); a latent with no class set (the zero state)
-        -> -1. Raises ValueError for a z that is not one-hot (a soft z: use the numpy kernel)."""
-        grid = np.asarray(z, np.float32).reshape(self.stoch, self.classes)
-        hot = grid.argmax(-1)
-        rows = np.arange(self.stoch)
-        on = grid[rows, hot]
-        if not (np.all((on == 1.0) | (on == 0.0)) and np.count_nonzero(grid) == np.count_nonzero(on)):
-            raise ValueError("z is not one-hot")
-        return np.where(on == 1.0, hot + self._offsets, -1).astype(np.int64)
-
     def onehot(self, index: np.ndarray) -> np.ndarray:
         return self.ref.onehot(index)
 
@@ -491,16 +539,6 @@ class JitKernel:
                   action)
         return action
 
-    def act(self, h: np.ndarray, obs_in: Optional[np.ndarray], z: Optional[np.ndarray] = None,
-            z_index: Optional[np.ndarray] = None) -> np.ndarray:
-        """As ``InferenceKernel.act`` for a single state (``obs_in`` normalised: used as given)."""
-        zi = self.indices(z) if z_index is None else np.asarray(z_index, np.int64)
-        if obs_in is None:
-            return self.act_index(h, zi, None)
-        # the compiled call normalises a raw observation; invert the caller's normalisation
-        raw = np.sign(obs_in) * np.expm1(np.abs(obs_in)) * self.ref.obs_std + self.ref.obs_mean
-        return self.act_index(h, zi, raw.astype(np.float32))
-
     def rollout_index(self, h: np.ndarray, z_index: np.ndarray, first_action: Optional[np.ndarray], n: int,
                       start_obs: Optional[np.ndarray] = None
                       ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -514,22 +552,6 @@ class JitKernel:
                  first_action is not None,
                  self._no_obs if start_obs is None else np.ascontiguousarray(start_obs, np.float32),
                  start_obs is not None, int(n), obs, rew, act)
-        return obs, rew, act
-
-    def rollout(self, h: np.ndarray, z: np.ndarray, first_action: Optional[np.ndarray], n: int,
-                start_obs: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """As ``InferenceKernel.rollout``: 1-D (one state) or batched (K, .) inputs; z one-hot."""
-        if np.ndim(h) == 1:
-            return self.rollout_index(h, self.indices(z), first_action, n, start_obs)
-        k = h.shape[0]
-        obs = np.empty((n, k, self.obs_dim), np.float32)
-        rew = np.empty((n, k), np.float32)
-        act = np.empty((n, k, self.act_dim), np.float32)
-        for i in range(k):
-            o, r, a = self.rollout_index(h[i], self.indices(z[i]),
-                                         None if first_action is None else first_action[i], n,
-                                         None if start_obs is None else start_obs[i])
-            obs[:, i], rew[:, i], act[:, i] = o, r, a
         return obs, rew, act
 
 

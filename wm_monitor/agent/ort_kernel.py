@@ -35,6 +35,8 @@ from typing import Dict, List, Optional, Sequence, Tuple
 
 import numpy as np
 
+from wm_monitor.agent.jit_kernel import IndexedKernel
+
 try:  # pinned in requirements-core.txt
     import onnx
     from onnx import TensorProto, helper, numpy_helper
@@ -60,17 +62,6 @@ ORT_LOG_ERRORS_ONLY = 3  # onnxruntime's severity levels: 0 verbose, 1 info, 2 w
 def available() -> Optional[str]:
     """None when the onnxruntime backends can run here, else why not (naming the package)."""
     return ORT_ERROR
-
-
-def one_hot_indices(z: np.ndarray, stoch: int, classes: int) -> np.ndarray:
-    """One-hot z (S * C,) -> flat indices (S,); a latent with no class set -> -1. Raises ValueError
-    for a z that is not one-hot."""
-    grid = np.asarray(z, np.float32).reshape(stoch, classes)
-    hot = grid.argmax(-1)
-    on = grid[np.arange(stoch), hot]
-    if not (np.all((on == 1.0) | (on == 0.0)) and np.count_nonzero(grid) == np.count_nonzero(on)):
-        raise ValueError("z is not one-hot")
-    return np.where(on == 1.0, hot + np.arange(stoch) * classes, -1).astype(np.int64)
 
 
 class _GraphBuilder:
@@ -225,7 +216,7 @@ def _tensor(name: str, dtype: int, shape: Sequence[int]) -> object:
     return helper.make_tensor_value_info(name, dtype, list(shape))
 
 
-class OrtKernel:
+class OrtKernel(IndexedKernel):
     """The onnxruntime counterpart of ``fast_rollout.InferenceKernel`` (the methods the agent uses, as
     ``jit_kernel.JitKernel``), built from the reference kernel ``ref`` (its folded weights).
     ``quantise``: "fp32" or "int8" (see the module doc)."""
@@ -357,10 +348,6 @@ class OrtKernel:
             return dst.read_bytes()
 
     # ------------------------------------------------------------------ conversions
-    def indices(self, z: np.ndarray) -> np.ndarray:
-        """One-hot z (S * C,) -> flat indices (S,) (-1: no class set)."""
-        return one_hot_indices(z, self.stoch, self.classes)
-
     def onehot(self, index: np.ndarray) -> np.ndarray:
         return self.ref.onehot(index)
 
@@ -387,15 +374,6 @@ class OrtKernel:
             feed["obs"] = self._row(obs, np.float32)
         return self._session(("act", has_obs)).run(None, feed)[0][0]
 
-    def act(self, h: np.ndarray, obs_in: Optional[np.ndarray], z: Optional[np.ndarray] = None,
-            z_index: Optional[np.ndarray] = None) -> np.ndarray:
-        """As ``InferenceKernel.act`` for a single state (``obs_in`` normalised: used as given)."""
-        zi = self.indices(z) if z_index is None else np.asarray(z_index, np.int64)
-        if obs_in is None:
-            return self.act_index(h, zi, None)
-        raw = np.sign(obs_in) * np.expm1(np.abs(obs_in)) * self.ref.obs_std + self.ref.obs_mean
-        return self.act_index(h, zi, raw.astype(np.float32))
-
     def rollout_index(self, h: np.ndarray, z_index: np.ndarray, first_action: Optional[np.ndarray], n: int,
                       start_obs: Optional[np.ndarray] = None
                       ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -410,21 +388,5 @@ class OrtKernel:
         obs, rew, act = self._session(("rollout", int(n), has_first, has_start)).run(None, feed)
         return obs, rew, act
 
-    def rollout(self, h: np.ndarray, z: np.ndarray, first_action: Optional[np.ndarray], n: int,
-                start_obs: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """As ``InferenceKernel.rollout``: 1-D (one state) or batched (K, .) inputs; z one-hot."""
-        if np.ndim(h) == 1:
-            return self.rollout_index(h, self.indices(z), first_action, n, start_obs)
-        k = h.shape[0]
-        obs = np.empty((n, k, self.obs_dim), np.float32)
-        rew = np.empty((n, k), np.float32)
-        act = np.empty((n, k, self.act_dim), np.float32)
-        for i in range(k):
-            o, r, a = self.rollout_index(h[i], self.indices(z[i]),
-                                         None if first_action is None else first_action[i], n,
-                                         None if start_obs is None else start_obs[i])
-            obs[:, i], rew[:, i], act[:, i] = o, r, a
-        return obs, rew, act
 
-
-__all__ = ["ORT_ERROR", "OrtKernel", "QUANTISATIONS", "available", "one_hot_indices"]
+__all__ = ["ORT_ERROR", "OrtKernel", "QUANTISATIONS", "available"]
