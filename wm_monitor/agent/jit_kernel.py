@@ -48,7 +48,7 @@ REFERENCE_BACKEND = "numpy"
 DEFAULT_BACKEND = "numpy"
 """The default backend. On 2026-12-16 only the reference passed the old accuracy rule R1-R3 (jit_fp32
 failed R3, the action limit, by a latent flip at float32 rounding; jit_int16 and jit_int8 failed R1,
-the score limit). On 2026-12-17, under rule F (float64 truth, the reference's deviation as the noise
+the score limit). On 2026-12-16, under rule F (float64 truth, the reference's deviation as the noise
 floor), jit_fp32 and ort_fp32 pass and the quantised backends fail; whether to switch is the issue
 owner's decision (docs/inference_speed.md)."""
 
