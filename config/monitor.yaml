@@ -33,6 +33,7 @@ monitor:
       false_trip_rate_upper_per_hour: 1.4970344509709002
       confidence: 0.95
       target_verified: false
+      model: 2026-12-12T14:55:16Z@3d7b4f537fa1cc34cdaeaa4ea774115b449deb08
     normaliser:
       variables: [position.x, position.y, position.z, velocity.x, velocity.y, velocity.z,
         acceleration.x, acceleration.y, acceleration.z, angular_velocity.x, angular_velocity.y,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import yaml
 
 from headless_helpers import FLIGHT_S, hovering_checkpoint, tiny_suite
 from wm_monitor.tools import calibrate
@@ -96,3 +97,18 @@ def test_overlapping_seed_sets_are_rejected(tmp_path):
     ckpt = tmp_path / "none.pt"
     with pytest.raises(SuiteError, match="seed 400000"):
         load_suite(tiny_suite(tmp_path, ckpt, seed_base=399999, flights=2))
+
+
+def test_a_new_monitor_out_file_is_a_complete_parameters_file(tmp_path):
+    ckpt = hovering_checkpoint(tmp_path / "hover.pt")
+    suite = tiny_suite(tmp_path, ckpt, flights=2, holdout_flights=0)
+    out = tmp_path / "own" / "monitor_own.yaml"
+    before = (tmp_path / "monitor.yaml").read_text()
+    assert calibrate.main(["--suite", str(suite), "--monitor-out", str(out)]) == 0
+    written = yaml.safe_load(out.read_text())["monitor"]["ros__parameters"]
+    source = yaml.safe_load(before)["monitor"]["ros__parameters"]
+    assert written["monitored_groups"] == source["monitored_groups"]
+    assert written["decision"]["stale_trip_s"] == source["decision"]["stale_trip_s"]
+    assert load_monitor_params(str(out)).calibration.seeds == (200000, 200001)
+    # the suite's own monitor config is left as it was (not calibrated by this run)
+    assert (tmp_path / "monitor.yaml").read_text() == before

@@ -24,6 +24,7 @@ import argparse
 import dataclasses
 import json
 import math
+import shutil
 import sys
 import time
 from pathlib import Path
@@ -266,10 +267,17 @@ def format_summary(out: Dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def write_outputs(out: Dict[str, Any], monitor_out: str, detectors_out: str) -> None:
-    """Ours into config/monitor.yaml (Calibration.save), all detectors into the JSON file."""
+def write_outputs(out: Dict[str, Any], monitor_out: str, detectors_out: str,
+                  monitor_config: Optional[str] = None) -> None:
+    """Ours into config/monitor.yaml (Calibration.save), all detectors into the JSON file. A new
+    ``monitor_out`` starts as a copy of ``monitor_config`` (the monitor parameters the flights were
+    scored with: groups, timeouts, latch), so it is a complete parameters file."""
     ours: Calibration = out["ours"]
-    ours.save(str(repo_path(monitor_out)))
+    target = repo_path(monitor_out)
+    if monitor_config is not None and not target.exists():
+        target.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copyfile(repo_path(monitor_config), target)
+    ours.save(str(target))
     DetectorCalibration({k: r.thresholds for k, r in out["results"].items()}, out["linear_model"],
                         out["info"]).save(detectors_out)
 
@@ -303,7 +311,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if not args.dry_run:
         monitor_out = args.monitor_out or args.monitor_config or suite.settings.monitor_config
         detectors_out = args.detectors_out or suite.settings.detector_calibration
-        write_outputs(out, monitor_out, detectors_out)
+        write_outputs(out, monitor_out, detectors_out, args.monitor_config or suite.settings.monitor_config)
         print(f"wrote {repo_path(monitor_out)} and {repo_path(detectors_out)}")
     if args.summary_out:
         p = Path(args.summary_out)
