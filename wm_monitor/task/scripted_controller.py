@@ -255,12 +255,15 @@ def evaluate_completion(
     params: Optional[ControllerParams] = None,
     sim_config: Any = None,
     course_config: Any = None,
+    course_envelope: Any = None,
 ) -> CompletionReport:
     """Fly one full episode per seed; an episode succeeds when it completes the square and never
-    crashes, leaves bounds or over-tilts (the episode runs on after completion to check that)."""
+    crashes, leaves bounds or over-tilts (the episode runs on after completion to check that).
+    ``course_envelope``: each seed's course and start drawn from it (``task.course_envelope``)."""
     from wm_monitor.task.flight_env import FlightEnv, rollout  # here: flight_env imports the sim
 
-    env = FlightEnv(sim_config=sim_config, course_config=course_config, episode_seconds=episode_seconds)
+    env = FlightEnv(sim_config=sim_config, course_config=course_config, episode_seconds=episode_seconds,
+                    course_envelope=course_envelope)
     controller = make_controller(env, params)
     report = CompletionReport([], [], [], [], float(episode_seconds))
     try:
@@ -277,17 +280,26 @@ def evaluate_completion(
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    """``python -m wm_monitor.task.scripted_controller --seeds 20``: completion rate over seeds 0..N-1."""
+    """``python -m wm_monitor.task.scripted_controller --seeds 20``: completion rate over seeds 0..N-1
+    (``--seed-base B``: B..B+N-1; ``--envelope``: each seed's course drawn from config/course.yaml's envelope)."""
     import argparse
 
     parser = argparse.ArgumentParser(description=main.__doc__)
-    parser.add_argument("--seeds", type=int, default=20, help="number of seeds (0..N-1)")
+    parser.add_argument("--seeds", type=int, default=20, help="number of seeds")
+    parser.add_argument("--seed-base", type=int, default=0, help="first seed")
+    parser.add_argument("--envelope", action="store_true", help="courses drawn from the course envelope")
     parser.add_argument("--episode-seconds", type=float, default=60.0)
     parser.add_argument("--noise-std", type=float, default=0.0, help="exploration noise std, rates")
     parser.add_argument("--thrust-noise-std", type=float, default=0.0, help="exploration noise std, thrust")
     args = parser.parse_args(argv)
     params = ControllerParams(noise_std=args.noise_std, thrust_noise_std=args.thrust_noise_std)
-    report = evaluate_completion(range(args.seeds), args.episode_seconds, params)
+    envelope = None
+    if args.envelope:
+        from wm_monitor.task.course_envelope import load_course_envelope
+
+        envelope = load_course_envelope()
+    report = evaluate_completion(range(args.seed_base, args.seed_base + args.seeds), args.episode_seconds, params,
+                                 course_envelope=envelope)
     for seed, done, corners, reason in zip(report.seeds, report.completed, report.corners_reached,
                                            report.termination_reasons):
         print(f"seed {seed:3d}: completed={done} corners={corners} termination={reason}")
