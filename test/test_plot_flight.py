@@ -99,3 +99,16 @@ def test_cli_writes_png_and_reports_bad_bags(tmp_path, capsys):
     assert "not a readable MCAP" in capsys.readouterr().err
     with pytest.raises(BagError, match="cannot open"):
         load_flight(str(tmp_path / "missing.mcap"))
+
+
+def test_a_fault_window_the_bag_does_not_carry_is_marked(tmp_path, capsys, monkeypatch):
+    from wm_monitor.tools import plot_flight
+
+    bag = tmp_path / "f.mcap"
+    write_bag(bag)
+    drawn = []
+    monkeypatch.setattr(plot_flight, "draw_flight_figure", lambda trace, *a, **k: drawn.append(trace))
+    assert main([str(bag), "--out", str(tmp_path / "f.png"), "--horizon", "4", "--fault", "0.5", "0.6"]) == 0
+    assert drawn[0].fault_intervals[-1] == (0.5, 0.6)
+    assert main([str(bag), "--fault", "0.6", "0.5"]) == 2
+    assert "--fault: START <= END" in capsys.readouterr().err

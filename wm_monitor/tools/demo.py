@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import math
 import random
 import re
 import socket
@@ -35,7 +36,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Dict, List, Optional
+from typing import Dict, List, Optional, Tuple
 
 from wm_monitor.tools import launching
 
@@ -391,7 +392,11 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
 
             png = str(out / "flight.png")
             title = f"wm_monitor demo: {', '.join(timeline.fault_names) or 'no fault'} ({os.path.basename(faults)})"
-            if plot_flight.main([bag, "--out", png, "--title", title]) != 0:
+            marks: List[str] = []
+            if mavlink and timeline.fault_onset is not None:  # the bag has no fault state: mark it
+                for start, end in _fault_windows(faults, timeline):
+                    marks += ["--fault", f"{start:.6f}", f"{end:.6f}"]
+            if plot_flight.main([bag, "--out", png, "--title", title, *marks]) != 0:
                 status = status or 1
     return status
 
@@ -410,6 +415,17 @@ def _free_udp_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("127.0.0.1", 0))
         return int(sock.getsockname()[1])
+
+
+def _fault_windows(faults: str, timeline: Timeline) -> List[Tuple[float, float]]:
+    """The scheduled faults' windows on the flight's clock (shifted as the onset the watcher placed;
+    an open-ended fault runs to the end of the flight seen)."""
+    from sim_bridge.faults import FaultSchedule
+
+    schedule = FaultSchedule.from_yaml(faults).faults
+    shift = timeline.fault_onset - min(f.start for f in schedule)
+    return [(f.start + shift, (timeline.sim_time if f.end is None or not math.isfinite(f.end) else f.end) + shift)
+            for f in schedule]
 
 
 def _fault_starts(faults: str) -> Dict[str, float]:

@@ -204,11 +204,18 @@ def main(argv: Optional[List[str]] = None) -> int:
     parser.add_argument("--variables", nargs="+", default=list(DEFAULT_VARIABLES), help="state rows to draw")
     parser.add_argument("--gravity", type=float, default=DEFAULT_GRAVITY, help="nominal g to undo the IMU's")
     parser.add_argument("--title", default="", help="figure title")
+    parser.add_argument("--fault", nargs=2, type=float, action="append", default=[], metavar=("START", "END"),
+                        help="mark a fault window (flight s) the bag does not carry (a MAVLink vehicle sends no "
+                             "fault state); repeatable")
     args = parser.parse_args(argv)
     out = args.out or (args.bag.rsplit(".", 1)[0] + ".png")
     try:
+        bad = [w for w in args.fault if not (np.all(np.isfinite(w)) and w[0] <= w[1])]
+        if bad:
+            raise ValueError(f"--fault: START <= END, both finite, got {bad[0]}")
         flight = load_flight(args.bag, args.gravity)
         trace = flight_trace(flight, args.horizon)
+        trace.fault_intervals += [tuple(w) for w in args.fault]
         draw_flight_figure(trace, out, args.variables, args.title)
     except (BagError, ValueError) as exc:
         print(f"plot_flight: {exc}", file=sys.stderr)
