@@ -12,9 +12,11 @@ from typing import Any, Callable, Dict, Iterable, Optional, Sequence, Tuple, Typ
 
 import rclpy
 from rclpy.executors import ExternalShutdownException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.logging import get_logger
 from rclpy.node import Node
 
+RCLError = _rclpy.RCLError
 STARTUP_ERROR_STATUS = 2
 WARN_THROTTLE_S = 1.0
 """At most one warning per second per kind of input problem (a broken sender floods)."""
@@ -43,6 +45,11 @@ def run_node(
         rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except RCLError:
+        # a SIGTERM / Ctrl-C shut the context down while a callback was publishing: a shutdown,
+        # not a failure (the exit status must say the node stopped cleanly)
+        if rclpy.ok():
+            raise
     finally:
         if node is not None:
             node.destroy_node()
