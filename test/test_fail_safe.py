@@ -119,7 +119,7 @@ def watcher(rclpy_context):
 
 
 def start_suite(ros_env, monitor_params: Optional[dict] = None, monitor_remap: Optional[dict] = None,
-                mode: str = LOCK_STEP) -> Dict[str, NodeProcess]:
+                mode: str = LOCK_STEP, bridge_params: Optional[dict] = None) -> Dict[str, NodeProcess]:
     """monitor, world_model, policy, then the bridge (which arms on the monitor's heartbeat)."""
     sim_time = {"use_sim_time": True}
     procs: Dict[str, NodeProcess] = {}
@@ -144,6 +144,7 @@ def start_suite(ros_env, monitor_params: Optional[dict] = None, monitor_remap: O
         # the factor does not change them; command_timeout_s (wall) is COMMAND_TIMEOUT_S *
         # REAL_TIME_FACTOR of sim time.
         bridge.update(lock_step=False, real_time_factor=REAL_TIME_FACTOR)
+    bridge.update(bridge_params or {})
     procs["sim_bridge"] = start_node("sim_bridge", env=ros_env, params_files=[CONFIG / "sim_bridge.yaml"],
                                      parameters=bridge)
     return procs
@@ -256,7 +257,11 @@ def test_dead_policy_lands_after_command_loss_land_s(ros_env, watcher, mode):
     # The monitor's own stop goes nowhere here (remapped): this test is about the bridge's rule
     # alone, and a hover fallback can look like a fault to the monitor. Its heartbeat still arms
     # the bridge and feeds the watchdog.
-    procs = start_suite(ros_env, monitor_remap={rt.EMERGENCY_STOP_TOPIC: "unused_emergency_stop"}, mode=mode)
+    # The monitor watchdog has its own test (above); here its limit is above the rule under test, so
+    # that a monitor lagging under a full run's load cannot land the vehicle first (seen once: no
+    # heartbeat for 0.53 s of sim time right after the kill; not reproduced in isolation).
+    procs = start_suite(ros_env, monitor_remap={rt.EMERGENCY_STOP_TOPIC: "unused_emergency_stop"}, mode=mode,
+                        bridge_params={"monitor_timeout_s": 2 * COMMAND_LOSS_LAND_S})
     try:
         killed_at = fly_then_kill(watcher, procs, "policy")
         stop_time = wait_for_landing(watcher, procs, "policy")
