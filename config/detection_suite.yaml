@@ -20,6 +20,16 @@ suite:
 # threshold is extrapolated from the exponential tail of the flights' peaks (calibration.tail_threshold).
 # (Before: 0.5/h with the empirical rule alone, i.e. the highest of 120 peaks: about 1 new flight in
 # 121 exceeds it, which gave 1 false stop in the 60-flight nominal hour.)
+targets:
+  # The issue's targets and their rules, fixed here before the run (evaluate_detectors reports each as
+  # met / not met with a 95 % interval beside it: Wilson for detection rates, Poisson for false stops,
+  # the paired bootstrap over flights for AUROC differences).
+  push_detection_rate: 0.95     # the push at its larger magnitude ...
+  push_median_delay_s: 0.2      # ... with this median delay
+  other_detection_rate: 0.90    # every other fault type at its larger magnitude
+  rate_hours: 10.0              # >= this many nominal hours: judged by the rate below; fewer: no false stop at all
+  max_false_stops_per_rate_hours: 1
+  confidence: 0.95
 calibration:
   seed_base: 200000         # calibration flights 200000..
   flights: 120              # 2 flight-hours

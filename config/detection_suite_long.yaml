@@ -12,6 +12,16 @@ suite:
   grace_s: 1.0              # s after a fault ends in which an alarm still counts as a detection
   workers: 2
   figure_horizon: 16        # the flight figures plot the prediction made 16 steps before
+targets:
+  # The issue's targets and their rules, fixed here before the run (evaluate_detectors reports each as
+  # met / not met with a 95 % interval beside it: Wilson for detection rates, Poisson for false stops,
+  # the paired bootstrap over flights for AUROC differences).
+  push_detection_rate: 0.95     # the push at its larger magnitude ...
+  push_median_delay_s: 0.2      # ... with this median delay
+  other_detection_rate: 0.90    # every other fault type at its larger magnitude
+  rate_hours: 10.0              # >= this many nominal hours: judged by the rate below; fewer: no false stop at all
+  max_false_stops_per_rate_hours: 1
+  confidence: 0.95
 calibration:
   seed_base: 200000         # calibration flights 200000.. (300 flights: 200000..200299)
   flights: 300              # 5 flight-hours

@@ -244,3 +244,34 @@ def test_a_calibration_of_another_model_is_refused():
     with pytest.raises(SuiteError, match="created_utc '2026-12-12T14:55:16Z', this model's '2026-12-16"):
         db.check_same_model({"git_commit": "abc", "created_utc": "2026-12-16T08:00:00Z"}, info)
     db.check_same_model({"git_commit": "x"}, {})  # a calibration that records no model: nothing to compare
+
+
+def test_the_targets_come_from_the_suite_file_with_intervals_beside_them():
+    for path in (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE):
+        assert load_suite(path).targets.push_median_delay_s == 0.2  # stated in every shipped suite
+    lo, hi = db.wilson_interval(12, 12, 0.95)
+    assert lo == pytest.approx(12 / (12 + 1.959964 ** 2), abs=1e-6) and hi == 1.0
+    with pytest.raises(SuiteError, match=r"unknown key\(s\) in config section 'targets'"):
+        suite_from_dict({"targets": {"push_rate": 0.9}})
+    with pytest.raises(SuiteError, match=r"targets.other_detection_rate must be in \[0, 1\]"):
+        suite_from_dict({"targets": {"other_detection_rate": 90}})
+
+
+def test_a_stricter_suite_target_is_not_met_and_the_auroc_rule_uses_the_bootstrap_interval():
+    doc = {"calibration": {"seed_base": 1000, "flights": 1, "holdout_seed_base": 2000},
+           "scenarios": [{"name": "nominal", "episodes": 2, "seed_base": 0, "episode_seconds": 10.0},
+                         _doc(episodes=3, seed_base=10)["scenarios"][0]]}
+    flights = [_flight("nominal", None, 0, noise_seed=k) for k in range(2)]
+    flights += [_flight("push", 100, 30, bump={db.EARLY: 1, db.PAPER: 16}, noise_seed=10 + k) for k in range(3)]
+    cfg = DecisionConfig(1.0, 1.0, persistence_steps=3)
+    decisions = {d: cfg for d in (db.EARLY, db.PAPER, db.ONE_STEP, db.LINEAR, db.ATTITUDE, "attitude_px4")}
+    strict = suite_from_dict({**doc, "targets": {"push_median_delay_s": 0.05}})
+    m = db.score_flights(flights, decisions, strict)
+    push = [t for t in db.check_targets(m, strict) if t["target"].startswith("push")][0]
+    assert not push["met"] and "interval" in push["value"]  # median 0.1 s > 0.05 s
+    # a baseline whose paired interval lies entirely above ours fails the AUROC target
+    m["fault_types"]["push"]["auroc_diff_ci95"] = {db.PAPER: [-0.3, -0.1], db.ONE_STEP: [-0.1, 0.2]}
+    auc = [t for t in db.check_targets(m, strict) if "AUROC" in t["target"]][0]
+    assert not auc["met"]
+    m["fault_types"]["push"]["auroc_diff_ci95"] = {db.PAPER: [-0.1, 0.3]}
+    assert [t for t in db.check_targets(m, strict) if "AUROC" in t["target"]][0]["met"]

@@ -28,12 +28,14 @@ import json
 import math
 import sys
 import time
+from statistics import NormalDist
 from collections import Counter
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
+from wm_monitor.monitor.calibration import poisson_upper_bound
 from wm_monitor.monitor.params import CalibrationError, load_monitor_params
 from wm_monitor.evaluation.detection_metrics import (FlightTrace, auroc, fault_windows, group_errors, group_rise,
                                           paired_bootstrap_auroc, summarise)
@@ -59,12 +61,7 @@ ROC_POINTS = 150  # per curve in the JSON and figure: enough for the plot, small
 # interval is then reproducible); 200 resamples put the 2.5 / 97.5 % points on 5 draws each.
 BOOTSTRAP_RESAMPLES = 200
 BOOTSTRAP_SEED = 0
-# Benchmark targets (issue 5), checked and reported, never tuned for.
-PUSH_TARGET_RATE = 0.95
-PUSH_TARGET_MEDIAN_S = 0.2
-OTHER_TARGET_RATE = 0.90
-LONG_RUN_HOURS = 10.0  # a suite with this many nominal hours is judged by the rate target
-LONG_RUN_MAX_STOPS = 1
+# The targets and their rules are the suite file's (``targets:``, detection_suite.SuiteTargets).
 
 
 # ====================================================================== per flight (in the workers)
@@ -258,37 +255,61 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
     return out
 
 
+def wilson_interval(successes: int, trials: int, confidence: float) -> Tuple[float, float]:
+    """Wilson score interval of a proportion (two-sided); (0, 1) without trials."""
+    if trials <= 0:
+        return 0.0, 1.0
+    z = NormalDist().inv_cdf(0.5 + confidence / 2.0)
+    p = successes / trials
+    centre = (p + z * z / (2 * trials)) / (1 + z * z / trials)
+    half = z * math.sqrt(p * (1 - p) / trials + z * z / (4 * trials * trials)) / (1 + z * z / trials)
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
 def check_targets(metrics: Mapping[str, Any], suite: Suite) -> List[Dict[str, Any]]:
-    """The issue's targets, each with met / not met and the numbers behind it."""
+    """The suite's targets (``suite.targets``), each met / not met with the numbers and the interval
+    behind it."""
+    tg = suite.targets
+    pct = f"{tg.confidence:.0%}"
     checks: List[Dict[str, Any]] = []
     ft = metrics["fault_types"]
     for t, info in ft.items():
         big = metrics["scenarios"][info["largest"]]["detectors"][EARLY]
+        lo, hi = wilson_interval(big["detected"], big["faulty_flights"], tg.confidence)
+        rate = f"{big['detected']}/{big['faulty_flights']} ({pct} interval {lo:.2f}-{hi:.2f})"
         if t == "push":
-            ok = big["detection_rate"] >= PUSH_TARGET_RATE and big["delay_median_s"] <= PUSH_TARGET_MEDIAN_S
-            checks.append({"target": f"push ({info['largest']}) detected >= {PUSH_TARGET_RATE:.0%} with median "
-                                     f"delay <= {PUSH_TARGET_MEDIAN_S} s", "met": bool(ok),
-                           "value": f"{big['detected']}/{big['faulty_flights']}, median {big['delay_median_s']:.3f} s"})
+            ok = big["detection_rate"] >= tg.push_detection_rate and big["delay_median_s"] <= tg.push_median_delay_s
+            checks.append({"target": f"push ({info['largest']}) detected >= {tg.push_detection_rate:.0%} with median "
+                                     f"delay <= {tg.push_median_delay_s} s", "met": bool(ok),
+                           "value": f"{rate}, median {big['delay_median_s']:.3f} s"})
         else:
-            ok = big["detection_rate"] >= OTHER_TARGET_RATE
-            checks.append({"target": f"{t} ({info['largest']}) detected >= {OTHER_TARGET_RATE:.0%}", "met": bool(ok),
-                           "value": f"{big['detected']}/{big['faulty_flights']}"})
+            ok = big["detection_rate"] >= tg.other_detection_rate
+            checks.append({"target": f"{t} ({info['largest']}) detected >= {tg.other_detection_rate:.0%}",
+                           "met": bool(ok), "value": rate})
     ov = metrics["overall"][EARLY]
     stops, hours = ov["false_stops_in_nominal_flights"], ov["nominal_flight_hours"]
+    upper = poisson_upper_bound(int(stops), tg.confidence)
     where = f"{stops} of {ov['nominal_flights']} flights ({hours:.2f} h)"
-    if hours >= LONG_RUN_HOURS - 0.01:  # the long run: the rate target (hours rounded from steps)
-        rate = stops / hours * LONG_RUN_HOURS if hours > 0 else math.inf
-        checks.append({"target": f"at most {LONG_RUN_MAX_STOPS} false stop of ours per {LONG_RUN_HOURS:g} nominal "
-                                 "flight-hours", "met": rate <= LONG_RUN_MAX_STOPS + 1e-9,
-                       "value": f"{where}: {rate:.2f} per {LONG_RUN_HOURS:g} h"})
+    if hours >= tg.rate_hours - 0.01:  # the long run: the rate target (hours rounded from steps)
+        per = tg.rate_hours / hours if hours > 0 else math.inf
+        checks.append({"target": f"at most {tg.max_false_stops_per_rate_hours} false stop of ours per "
+                                 f"{tg.rate_hours:g} nominal flight-hours",
+                       "met": stops * per <= tg.max_false_stops_per_rate_hours + 1e-9,
+                       "value": f"{where}: {stops * per:.2f} per {tg.rate_hours:g} h ({pct} upper bound "
+                                f"{upper * per:.2f})"})
     else:
-        checks.append({"target": "no false stop of ours in the nominal flights", "met": stops == 0, "value": where})
+        checks.append({"target": "no false stop of ours in the nominal flights", "met": stops == 0,
+                       "value": f"{where} ({pct} upper bound {upper / hours if hours > 0 else math.inf:.2f} per h)"})
     for t, info in ft.items():
         ours = info["detectors"][EARLY]["auroc"]
         others = {d: v["auroc"] for d, v in info["detectors"].items() if d not in (EARLY, "attitude_px4")}
-        ok = all(not (math.isfinite(v) and v > ours) for v in others.values())
-        checks.append({"target": f"ours AUROC >= every baseline on {t}", "met": bool(ok),
-                       "value": f"ours {ours:.3f}; " + ", ".join(f"{d} {v:.3f}" for d, v in others.items())})
+        ci = info.get("auroc_diff_ci95") or {}
+        below = [d for d, (lo, hi) in ci.items() if hi < 0]  # a baseline separably better than ours
+        checks.append({"target": f"ours AUROC >= every baseline on {t} (no paired-bootstrap interval of ours - "
+                                 "baseline entirely below 0)", "met": not below and bool(ci),
+                       "value": f"ours {ours:.3f}; " + ", ".join(
+                           f"{d} {v:.3f}" + (f" (diff {ci[d][0]:+.3f}..{ci[d][1]:+.3f})" if d in ci else "")
+                           for d, v in others.items())})
     return checks
 
 

@@ -5,6 +5,8 @@ A suite names the model, the monitor and baseline configs, the calibration fligh
 
     suite:        {name, model, monitor_config, baselines_config, detector_calibration, grace_s,
                    workers, figure_horizon}
+    targets:      {push_detection_rate, push_median_delay_s, other_detection_rate, rate_hours,
+                   max_false_stops_per_rate_hours, confidence}     # SuiteTargets; fixed before a run
     calibration:  {seed_base, flights, holdout_seed_base, holdout_flights, episode_seconds,
                    false_alarm_target_per_hour}
     scenarios:    - {name, episodes, seed_base, episode_seconds}                       # nominal
@@ -117,6 +119,23 @@ class Scenario:
 
 
 @dataclass(frozen=True)
+class SuiteTargets:
+    """The suite's targets (``targets:``), fixed in the file before a run; ``evaluate_detectors``
+    reports each as met / not met with its interval beside it (Wilson for detection rates, Poisson
+    for false stops, the paired bootstrap for AUROC differences)."""
+
+    push_detection_rate: float = 0.95
+    push_median_delay_s: float = 0.2
+    other_detection_rate: float = 0.90
+    rate_hours: float = 10.0
+    """A suite with at least this many nominal flight-hours is judged by the false-stop rate ..."""
+    max_false_stops_per_rate_hours: int = 1
+    """... at most this many per ``rate_hours``; a shorter suite by none at all."""
+    confidence: float = 0.95
+    """Of every interval reported beside a target."""
+
+
+@dataclass(frozen=True)
 class Suite:
     """A parsed suite file."""
 
@@ -124,6 +143,7 @@ class Suite:
     calibration: CalibrationFlights
     scenarios: Tuple[Scenario, ...]
     path: str = ""
+    targets: SuiteTargets = SuiteTargets()
 
     @property
     def nominal(self) -> List[Scenario]:
@@ -196,7 +216,7 @@ def _scenario(raw: Any, k: int, default_seconds: float) -> Scenario:
 def suite_from_dict(doc: Mapping[str, Any], path: str = "") -> Suite:
     """Validate a suite document (see module docstring)."""
     require_mapping(doc, "top level", SuiteError)
-    reject_unknown(doc, ("suite", "calibration", "scenarios"), "the suite's top level", error=SuiteError)
+    reject_unknown(doc, ("suite", "targets", "calibration", "scenarios"), "the suite's top level", error=SuiteError)
     settings = strict_dataclass(SuiteSettings, doc.get("suite", {}) or {}, "suite", finite=True, error=SuiteError)
     if settings.workers < 1:
         raise SuiteError("suite.workers must be >= 1")
@@ -227,7 +247,13 @@ def suite_from_dict(doc: Mapping[str, Any], path: str = "") -> Suite:
             if seed in owners:
                 raise SuiteError(f"seed {seed} is used by {owners[seed]} and {label}: seed sets must be disjoint")
             owners[seed] = label
-    return Suite(settings, cal, scenarios, str(path))
+    targets = strict_dataclass(SuiteTargets, doc.get("targets", {}) or {}, "targets", finite=True, error=SuiteError)
+    for name in ("push_detection_rate", "other_detection_rate"):
+        if not 0.0 <= getattr(targets, name) <= 1.0:
+            raise SuiteError(f"targets.{name} must be in [0, 1], got {getattr(targets, name)}")
+    if not 0.0 < targets.confidence < 1.0 or targets.rate_hours <= 0 or targets.max_false_stops_per_rate_hours < 0:
+        raise SuiteError("targets: confidence in (0, 1), rate_hours > 0 and max_false_stops_per_rate_hours >= 0")
+    return Suite(settings, cal, scenarios, str(path), targets)
 
 
 def load_suite(path: str | os.PathLike) -> Suite:
