@@ -267,6 +267,10 @@ def test_a_world_model_running_another_model_than_the_calibrated_one_trips_the_s
     values = dict(rtm.report(verdict))
     assert values["calibrated_model"] == "2026-12-16T08:00:00Z@abc"
     assert values["world_model_model"] == "2026-12-12T14:55:16Z@3d7b"
+    # a reset does not make another model's predictions judgeable: the stop comes back at once
+    was, message = rtm.reset(3.0)
+    assert was and "tripped again" in message
+    assert rtm.poll_stop(3.0, 3.0)[1] is True
 
 
 def test_a_calibration_that_names_no_model_is_not_checked_and_says_so():

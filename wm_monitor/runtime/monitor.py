@@ -600,9 +600,11 @@ class MonitorRuntime:
                 message += f"; cleared {self.config.latch_file}"
             except OSError as exc:  # the next start-up will come back tripped: safe, but say so
                 message += f"; could NOT clear {self.config.latch_file} ({exc}): a restart comes back tripped"
+        if self.world_model_id is not None and self.calibrated_model and self.world_model_id != self.calibrated_model:
+            self.check_model(self.world_model_id, now_s)  # still another model's predictions: trips again
+            message += f"; the world model still runs {self.world_model_id or '(unnamed model)'}: tripped again"
         return was, message
 
-    # ------------------------------------------------------------------ latch file
     # ------------------------------------------------------------------ the model judged
     @property
     def calibrated_model(self) -> str:
@@ -626,7 +628,7 @@ class MonitorRuntime:
                            f"calibration is for {expected}", now_s, self.newest_step)
         return ()
 
-    # ------------------------------------------------------------------ latch
+    # ------------------------------------------------------------------ latch file
     def _restore_latch(self) -> Tuple[LogEvent, ...]:
         """At start-up: come back tripped when the latch file says so, or cannot be trusted."""
         path = self.config.latch_file
