@@ -292,6 +292,12 @@ def airframe_id(vehicle_file: str) -> str:
     return f"{spec.name}@{spec.digest()}"
 
 
+def trained_airframe(provenance: Mapping[str, Any]) -> str:
+    """The :func:`airframe_id` a checkpoint's provenance records (``train`` writes it; older models,
+    trained before vehicle files existed, flew the built-in cf2x)."""
+    return str(provenance.get("airframe", BUILT_IN_AIRFRAME))
+
+
 def airframe_mismatch(trained_on: str, flown: str) -> Optional[str]:
     """A warning when a model trained on ``trained_on`` flies (or is calibrated on) ``flown``, both
     :func:`airframe_id` strings; None when they are the same airframe."""

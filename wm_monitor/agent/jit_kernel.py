@@ -424,13 +424,16 @@ def one_hot_indices(z: np.ndarray, stoch: int, classes: int) -> np.ndarray:
 class IndexedKernel:
     """What the compiled kernels (numba, onnxruntime) share: latents as class indices and the
     batched rollout as one ``rollout_index`` per start state, the actor on a normalised observation
-    as ``act_index`` on the raw one. Subclasses set ``ref`` (the reference kernel), ``stoch``,
-    ``classes``, ``obs_dim``, ``act_dim`` and define ``act_index`` and ``rollout_index``."""
+    as ``act_index`` on the raw one. Subclasses call ``__init__(ref)`` and define ``act_index`` and
+    ``rollout_index``."""
 
-    stoch: int
-    classes: int
-    obs_dim: int
-    act_dim: int
+    def __init__(self, ref) -> None:
+        """The sizes every compiled kernel reads from the reference kernel ``ref`` it is built from."""
+        self.ref = ref
+        self.stoch, self.classes, self.act_dim = ref.stoch, ref.classes, ref.act_dim
+        self.use_obs = ref.use_obs
+        self.deter = ref.gru.size
+        self.obs_dim = ref.obs_mean.size
 
     def indices(self, z: np.ndarray) -> np.ndarray:
         """One-hot z (S * C,) -> flat indices (S,) (:func:`one_hot_indices`)."""
@@ -478,12 +481,8 @@ class JitKernel(IndexedKernel):
     def __init__(self, ref, quantise: Optional[type] = None) -> None:
         if NUMBA_ERROR is not None:
             raise RuntimeError(f"compiled inference unavailable: {NUMBA_ERROR}")
-        self.ref = ref
+        super().__init__(ref)
         self.quantise = quantise
-        self.stoch, self.classes, self.act_dim = ref.stoch, ref.classes, ref.act_dim
-        self.use_obs = ref.use_obs
-        self.deter = ref.gru.size
-        self.obs_dim = ref.obs_mean.size
         p = _Packer(quantise)
         mlp = np.zeros((8, 2), np.int64)
         mlp[ENC] = p.mlp(ref.encoder)

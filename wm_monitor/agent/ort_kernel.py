@@ -226,12 +226,8 @@ class OrtKernel(IndexedKernel):
             raise RuntimeError(f"onnxruntime inference unavailable: {ORT_ERROR}")
         if quantise not in QUANTISATIONS:
             raise ValueError(f"quantise must be one of {list(QUANTISATIONS)}, got {quantise!r}")
-        self.ref = ref
+        super().__init__(ref)
         self.quantise = quantise
-        self.stoch, self.classes, self.act_dim = ref.stoch, ref.classes, ref.act_dim
-        self.use_obs = ref.use_obs
-        self.deter = ref.gru.size
-        self.obs_dim = ref.obs_mean.size
         self._sessions: Dict[Tuple, object] = {}
         self._no_action = np.zeros((1, self.act_dim), np.float32)
 

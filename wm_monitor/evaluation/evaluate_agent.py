@@ -176,13 +176,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                              "seed) instead of flying the fixed course")
     parser.add_argument("--out", help="write the JSON result here")
     args = parser.parse_args(argv)
-    from sim_bridge.airframe import BUILT_IN_AIRFRAME, airframe_id, airframe_mismatch
+    from sim_bridge.airframe import airframe_id, airframe_mismatch, trained_airframe
     from sim_bridge.quadcopter import SimConfig
     from wm_monitor.task.flight_env import FlightEnv
 
     agent = load_agent(args.model)
     flown = airframe_id(args.vehicle_file)  # a bad vehicle file fails here, naming the key
-    mismatch = airframe_mismatch(str(agent.provenance.get("airframe", BUILT_IN_AIRFRAME)), flown)
+    mismatch = airframe_mismatch(trained_airframe(agent.provenance), flown)
     if mismatch:
         print(f"evaluate_agent: WARNING: {mismatch}", flush=True)
     envelope = None

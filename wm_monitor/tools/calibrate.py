@@ -32,7 +32,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from sim_bridge.airframe import BUILT_IN_AIRFRAME, airframe_id, airframe_mismatch
+from sim_bridge.airframe import airframe_id, airframe_mismatch, trained_airframe
 from wm_monitor.common.provenance import DIRTY_SUFFIX, git_commit
 from wm_monitor.common.units import SECONDS_PER_HOUR
 
@@ -235,7 +235,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
                         "max_prediction_age": tc.max_prediction_age},
             "fly_wall_s": fly_s, "wall_s": time.monotonic() - t0, "workers": workers,
             "airframe": airframe_id(vehicle_file)}
-    mismatch = airframe_mismatch(str(agent.provenance.get("airframe", BUILT_IN_AIRFRAME)), info["airframe"])
+    mismatch = airframe_mismatch(trained_airframe(agent.provenance), info["airframe"])
     if verbose and mismatch:
         print(f"calibrate: WARNING: {mismatch}", file=sys.stderr, flush=True)
     return {"ours": ours, "results": results, "linear_model": lin, "info": jsonable(info)}

@@ -209,11 +209,9 @@ class Watcher:
         if tl.fault_onset is not None or tl.vehicle_to_stamp_ns is None:
             return  # the mapping comes with the bridge's next /diagnostics (1 s), before the fault
         tl.fault_names = names
-        vehicle_onset = min(starts[n] for n in names if n in starts) if any(n in starts for n in names) else None
-        if vehicle_onset is None:
-            tl.fault_onset = tl.sim_time
-        else:
-            tl.fault_onset = tl.flight_time(vehicle_onset + tl.vehicle_to_stamp_ns / 1e9)
+        scheduled = [starts[n] for n in names if n in starts]
+        tl.fault_onset = (tl.flight_time(min(scheduled) + tl.vehicle_to_stamp_ns / 1e9) if scheduled
+                          else tl.sim_time)
         print(f"[{tl.fault_onset:7.3f} s] fault {', '.join(names)} began (step {tl.step(tl.fault_onset)}; "
               f"sim_vehicle's log)", flush=True)
 
@@ -403,11 +401,10 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
 
 def _airframe_mismatch(model: str, vehicle_file: str) -> Optional[str]:
     """The warning of ``sim_bridge.airframe.airframe_mismatch`` for this model and airframe."""
-    from sim_bridge.airframe import BUILT_IN_AIRFRAME, airframe_id, airframe_mismatch
+    from sim_bridge.airframe import airframe_id, airframe_mismatch, trained_airframe
     from wm_monitor.agent.checkpoint import read_checkpoint
 
-    trained_on = str(read_checkpoint(model).get("provenance", {}).get("airframe", BUILT_IN_AIRFRAME))
-    return airframe_mismatch(trained_on, airframe_id(vehicle_file))
+    return airframe_mismatch(trained_airframe(read_checkpoint(model).get("provenance", {})), airframe_id(vehicle_file))
 
 
 def _free_udp_port() -> int:
