@@ -34,12 +34,12 @@ class EnvelopeError(ValueError):
     """A bad envelope section; the message names the key."""
 
 
-def _range(value: Any, name: str, low_bound: float = 0.0) -> Tuple[float, float]:
+def _range(value: Any, name: str) -> Tuple[float, float]:
     if not isinstance(value, (list, tuple)) or len(value) != 2:
         raise EnvelopeError(f"course.envelope.{name}: must be [low, high], got {value!r}")
     lo, hi = (float(v) for v in value)
-    if not (math.isfinite(lo) and math.isfinite(hi) and low_bound <= lo <= hi):
-        raise EnvelopeError(f"course.envelope.{name}: must be finite with {low_bound:g} <= low <= high, got {value!r}")
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0.0 <= lo <= hi):
+        raise EnvelopeError(f"course.envelope.{name}: must be finite with 0 <= low <= high, got {value!r}")
     return lo, hi
 
 
