@@ -1,5 +1,5 @@
-# The agent issue's recipe (not yet run; see docs/agent_progress.md): the default run on the course
-# envelope (config/course.yaml `envelope`: every episode draws its square and start), with the
+# The agent issue's recipe (docs/agent_progress.md): the default run on the course envelope
+# (config/course.yaml `envelope`: every episode draws its square and start), with the
 # behaviour-cloning term annealed from 1 at the end of pretraining to 0 at the middle of training, so
 # the flying policy is the imagination-trained actor. ~45-60 min on 2 CPU cores like the default.
 train:
@@ -8,6 +8,11 @@ train:
   model:
     decoder_scale: 10.0       # reconstruction weight (see ModelConfig); DreamerV3 uses 1
     actor_obs_input: true     # actor reads (h, z) and the current observation (MODEL_CARD.md)
+    # precise short-horizon predictions (agent issue, part 3): the decoder's error is trained to
+    # change little from step to step, and the imagined position and velocity are anchored to the
+    # last measurement (ModelConfig; docs/agent_progress.md "Anchored predictions")
+    decoder_diff_scale: 10.0  # = decoder_scale: a jump in the error costs what the error does
+    anchor_groups: [position, velocity]
   threads: 1
   run_dir: runs/envelope
   output: models/envelope.pt
@@ -45,4 +50,4 @@ train:
   checkpoint_every: 250
   eval_every: 500
   eval_episodes: 3
-  max_wall_minutes: 85.0
+  max_wall_minutes: 110.0    # a cap under the issue's 2 h budget (two runs share the 2 cores)

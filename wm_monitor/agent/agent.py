@@ -83,6 +83,7 @@ class Agent:
         self._fast: Any = None  # the backend's kernel (the reference kernel itself for "numpy")
         self._kernel_version = -1
         self._weights = weight_tensors((self.wm, self.ac.actor))
+        self._anchor = anchor_columns(cfg, layout)
         self.backend = jit_kernel.REFERENCE_BACKEND
         self.set_backend(backend)
 
@@ -141,6 +142,24 @@ class Agent:
             kernel.normalise(latent.obs[0].numpy())
         return kernel.act(latent.h[0].numpy(), obs_in, latent.z[0].numpy()).astype(np.float32)
 
+    def _anchored(self, obs: np.ndarray, h: np.ndarray, z: np.ndarray,
+                  start_obs: Optional[np.ndarray]) -> np.ndarray:
+        """``obs`` (n, ..., O) imagined from (h, z one-hot) (..., ·), with the anchored groups
+        (``ModelConfig.anchor_groups``) shifted by the base step's reconstruction error
+        ``start_obs - D(h, z)``. The base is decoded by the numpy reference kernel whatever the
+        backend (one decoder pass; the predictions' own arithmetic stays the backend's)."""
+        cols = self._anchor
+        if cols.size == 0:
+            return obs
+        if start_obs is None:
+            raise ValueError(f"model.anchor_groups {list(self.cfg.anchor_groups)}: anchored predictions "
+                             "need the observation the start state was filtered from (start_obs)")
+        kernel = self.inference()
+        base = kernel.denormalise(kernel.decode(h, z))
+        out = np.array(obs, dtype=np.float32, copy=True)
+        out[..., cols] += (start_obs[..., cols] - base[..., cols]).astype(np.float32)
+        return out
+
     def imagine(self, latent: Latent, n: int = DEFAULT_HORIZON,
                 first_action: Optional[np.ndarray] = None) -> Imagination:
         """Predict n observations, rewards and the actor's actions after ``latent`` (see module doc)."""
@@ -153,10 +172,11 @@ class Agent:
             fast = self.fast_kernel()
             obs, reward, action = fast.rollout_index(latent.h[0].numpy(), self._z_index(fast, latent), first, n,
                                                      start)
-            return Imagination(obs=obs, reward=reward, action=action)
-        # a batch of one runs on 1-D vectors: the fastest numpy path (see fast_rollout)
-        obs, reward, action = self.inference().rollout(latent.h[0].numpy(), latent.z[0].numpy(),
-                                                       first, n, start)
+        else:
+            # a batch of one runs on 1-D vectors: the fastest numpy path (see fast_rollout)
+            obs, reward, action = self.inference().rollout(latent.h[0].numpy(), latent.z[0].numpy(),
+                                                           first, n, start)
+        obs = self._anchored(obs, latent.h[0].numpy(), latent.z[0].numpy(), start)
         return Imagination(obs=obs, reward=reward, action=action)
 
     def imagine_batch(self, h: torch.Tensor, z: torch.Tensor, n: int,
@@ -172,8 +192,9 @@ class Agent:
         def arr(t: Optional[torch.Tensor]) -> Optional[np.ndarray]:
             return None if t is None else t.detach().numpy().astype(np.float32, copy=False)
 
-        out = self.fast_kernel().rollout(arr(h), arr(z), arr(first_action), n, arr(start_obs))
-        return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in out)
+        obs, reward, action = self.fast_kernel().rollout(arr(h), arr(z), arr(first_action), n, arr(start_obs))
+        obs = self._anchored(obs, arr(h), arr(z), arr(start_obs))
+        return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in (obs, reward, action))
 
     def imagine_reference(self, h: torch.Tensor, z: torch.Tensor, n: int,
                           first_action: Optional[torch.Tensor] = None,
@@ -185,6 +206,13 @@ class Agent:
             feat = traj["feat"][1:]  # (n, K, F): all predicted states decoded in one call
             obs = self.wm.denormalise(self.wm.decoder(feat))
             reward = self.wm.reward.mean(feat)
+            cols = torch.from_numpy(self._anchor)
+            if cols.numel():
+                if start_obs is None:
+                    raise ValueError("anchored predictions need start_obs (model.anchor_groups)")
+                base = self.wm.denormalise(self.wm.decoder(self.wm.features(h, z)))
+                obs = obs.clone()
+                obs[..., cols] += start_obs[..., cols] - base[..., cols]
         return obs, reward, traj["action"]
 
     def warm_up(self, n: int = DEFAULT_HORIZON) -> None:
@@ -223,6 +251,17 @@ class Agent:
     def save(self, path: str | os.PathLike, provenance: Mapping[str, Any]) -> Path:
         """Write a checkpoint atomically."""
         return save_checkpoint(self.checkpoint_payload(provenance), path)
+
+
+def anchor_columns(cfg: ModelConfig, layout: ObservationLayout) -> np.ndarray:
+    """Observation columns (int64, vector order) of ``cfg.anchor_groups``; a group the layout
+    lacks raises ValueError naming it."""
+    unknown = [g for g in cfg.anchor_groups if g not in layout.groups]
+    if unknown:
+        raise ValueError(f"model.anchor_groups {unknown} are not groups of the observation layout "
+                         f"{list(layout.groups)}")
+    return np.array([i for g in layout.groups if g in cfg.anchor_groups
+                     for i in range(*layout.slice(g).indices(layout.size))], dtype=np.int64)
 
 
 class LatentFilter:
@@ -320,7 +359,10 @@ def load_agent(path: str | os.PathLike, expected_layout: Optional[ObservationLay
         scaling = ActionScaling.from_dict(data["action_scaling"])
     except (ValueError, TypeError) as exc:
         raise CheckpointError(f"{path}: bad action_scaling: {exc}") from None
-    agent = Agent(cfg, layout, scaling, int(data["act_dim"]), backend=resolve_backend(backend))
+    try:
+        agent = Agent(cfg, layout, scaling, int(data["act_dim"]), backend=resolve_backend(backend))
+    except ValueError as exc:  # e.g. anchor groups the layout lacks
+        raise CheckpointError(f"{path}: bad model_config: {exc}") from None
     for name, module in agent.modules().items():
         check_state_dict(path, name, module.state_dict(), data["weights"][name])
         module.load_state_dict(data["weights"][name])

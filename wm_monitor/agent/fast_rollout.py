@@ -225,6 +225,10 @@ class InferenceKernel:
         """Decoder output (symlog of the standardised observation) of (h, z)."""
         return self.decoder(h, z, z_index)
 
+    def denormalise(self, decoded: np.ndarray) -> np.ndarray:
+        """Decoder output -> raw observation (the inverse of :meth:`normalise`)."""
+        return _symexp(decoded) * self.obs_std + self.obs_mean
+
     def act(self, h: np.ndarray, obs_in: Optional[np.ndarray], z: Optional[np.ndarray] = None,
             z_index: Optional[np.ndarray] = None) -> np.ndarray:
         """Actor mean in (-1, 1). ``obs_in``: the normalised observation (actor_obs_input), else
@@ -266,7 +270,7 @@ class InferenceKernel:
             dec = np.stack(decoded)
         else:
             dec = self.decode(h_all, z_index=z_all)
-        obs = _symexp(dec) * self.obs_std + self.obs_mean
+        obs = self.denormalise(dec)
         logits = self.reward(h_all, z_index=z_all)
         logits -= logits.max(-1, keepdims=True)
         probs = np.exp(logits)

@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any, Mapping, Tuple
 
 from wm_monitor.common.strict_config import strict_dataclass
 
@@ -29,6 +29,15 @@ class ModelConfig:
     # on symlog targets); a larger weight makes the latent resolve smaller errors, which a
     # precise flight controller acting on the latent needs.
     decoder_scale: float = 1.0
+    # weight of the reconstruction error's step-to-step change: sum_o (e_t - e_{t-1})^2 with
+    # e = decoded - target (normalised units), within an episode. It makes the decoder's error
+    # persistent rather than jumpy, so that anchoring (below) removes it. 0 = off (DreamerV3).
+    decoder_diff_scale: float = 0.0
+    # observation groups whose imagined values are anchored to the last measurement: the base
+    # step's reconstruction error x_t - D(s_t) is added to every predicted x_{t+k} of these
+    # groups. The decoder's error on integrated states (position, velocity) is mostly a slowly
+    # changing offset, which this removes (docs/agent_progress.md, "Anchored predictions").
+    anchor_groups: Tuple[str, ...] = ()
     reward_bins: int = 255
     bin_low: float = -20.0  # bin range in symlog space
     bin_high: float = 20.0
@@ -49,6 +58,17 @@ class ModelConfig:
     return_high_percentile: float = 95.0
     return_limit: float = 1.0
 
+    def __post_init__(self) -> None:
+        groups = self.anchor_groups
+        if isinstance(groups, str) or not isinstance(groups, (list, tuple)) \
+                or not all(isinstance(g, str) and g for g in groups):
+            raise ValueError(f"model.anchor_groups must be a list of group names, got {groups!r}")
+        if len(set(groups)) != len(groups):
+            raise ValueError(f"model.anchor_groups lists a group twice: {list(groups)}")
+        object.__setattr__(self, "anchor_groups", tuple(groups))  # YAML and checkpoints give lists
+        if self.decoder_diff_scale < 0:
+            raise ValueError(f"model.decoder_diff_scale must be >= 0, got {self.decoder_diff_scale}")
+
     @property
     def stoch_flat(self) -> int:
         """Size of the flattened one-hot stochastic state."""
@@ -61,7 +81,9 @@ class ModelConfig:
 
     def to_dict(self) -> dict:
         """Primitive-typed dict (checkpoint-safe)."""
-        return dataclasses.asdict(self)
+        data = dataclasses.asdict(self)
+        data["anchor_groups"] = list(self.anchor_groups)
+        return data
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "ModelConfig":

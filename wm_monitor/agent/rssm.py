@@ -29,6 +29,7 @@ class WorldModelLosses:
 
     total: torch.Tensor
     decoder: float
+    decoder_diff: float  # the reconstruction error's step-to-step change (ModelConfig)
     reward: float
     cont: float
     kl_dyn: float
@@ -182,7 +183,11 @@ class WorldModel(nn.Module):
         out = self.rssm.observe(self.embed(batch["obs"]), batch["prev_action"], batch["is_first"])
         feat = self.features(out["h"], out["z"])
         recon = self.decoder(feat)
-        dec_loss = (recon - self.normalise(batch["obs"])).pow(2).sum(-1)
+        recon_err = recon - self.normalise(batch["obs"])
+        dec_loss = recon_err.pow(2).sum(-1)
+        # the error's change from step t-1 to t, where both steps are in one episode (ModelConfig)
+        same_episode = (~batch["is_first"][:, 1:]).float()
+        diff_loss = (recon_err[:, 1:] - recon_err[:, :-1]).pow(2).sum(-1) * same_episode
         # the reward at an episode's first step is not caused by any action of this episode
         rew_mask = (~batch["is_first"]).float()
         rew_loss = self.reward.loss(feat, batch["reward"]) * rew_mask
@@ -197,7 +202,10 @@ class WorldModel(nn.Module):
         rep = torch.clamp(kl_rep, min=cfg.free_bits)
         total = (cfg.decoder_scale * dec_loss + rew_loss + cont_loss + cfg.kl_dyn_scale * dyn
                  + cfg.kl_rep_scale * rep).mean()
+        if cfg.decoder_diff_scale > 0:
+            total = total + cfg.decoder_diff_scale * diff_loss.mean()
         losses = WorldModelLosses(
-            total=total, decoder=dec_loss.mean().item(), reward=rew_loss.mean().item(),
+            total=total, decoder=dec_loss.mean().item(),
+            decoder_diff=diff_loss.mean().item(), reward=rew_loss.mean().item(),
             cont=cont_loss.mean().item(), kl_dyn=kl_dyn.mean().item(), kl_rep=kl_rep.mean().item())
         return losses, out

@@ -412,6 +412,7 @@ class Trainer:
         self.updates += 1
         return {
             "loss_model": wm_losses.total.item(), "loss_decoder": wm_losses.decoder,
+            "loss_decoder_diff": wm_losses.decoder_diff,
             "loss_reward": wm_losses.reward, "loss_cont": wm_losses.cont,
             "kl_dyn": wm_losses.kl_dyn, "kl_rep": wm_losses.kl_rep,
             "grad_norm_model": float(model_norm), "loss_actor": ac_losses.actor.item(),

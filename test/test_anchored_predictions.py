@@ -1,0 +1,159 @@
+"""Anchored predictions (ModelConfig.anchor_groups) and the reconstruction-difference loss
+(ModelConfig.decoder_diff_scale)."""
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from wm_monitor.agent import Agent, preset
+from wm_monitor.agent.agent import anchor_columns, load_agent
+from wm_monitor.agent.checkpoint import CheckpointError
+from wm_monitor.agent.presets import ModelConfig
+from wm_monitor.task.observation import ActionScaling, default_layout
+
+ANCHORED = ("position", "velocity")
+
+
+def agent_pair(actor_obs_input: bool = True):
+    """The same weights without and with anchoring."""
+    torch.manual_seed(5)
+    plain = Agent(preset("tiny", actor_obs_input=actor_obs_input), default_layout(), ActionScaling())
+    anchored = Agent(preset("tiny", actor_obs_input=actor_obs_input, anchor_groups=list(ANCHORED)),
+                     default_layout(), ActionScaling())
+    for a, b in zip(plain.modules().values(), anchored.modules().values()):
+        b.load_state_dict(a.state_dict())
+    return plain, anchored
+
+
+def base_reconstruction(agent: Agent, h: torch.Tensor, z: torch.Tensor) -> np.ndarray:
+    """D(s_t) in raw units, through the training modules."""
+    with torch.no_grad():
+        return agent.wm.denormalise(agent.wm.decoder(agent.wm.features(h, z))).numpy()
+
+
+@pytest.mark.parametrize("actor_obs_input", [False, True])
+def test_anchored_groups_shift_by_the_base_reconstruction_error_and_nothing_else(actor_obs_input):
+    plain, anchored = agent_pair(actor_obs_input)
+    cols = anchor_columns(anchored.cfg, anchored.layout)
+    layout = anchored.layout
+    assert list(cols) == [i for g in ANCHORED for i in range(*layout.slice(g).indices(layout.size))]
+    rng = np.random.default_rng(0)
+    fp, fa = plain.new_filter(), anchored.new_filter()
+    for _ in range(5):
+        obs = rng.normal(0.0, 0.5, plain.obs_dim)
+        act = rng.uniform(-1.0, 1.0, 4)
+        lp, la = fp.update(obs, act), fa.update(obs, act)
+        ip, ia = plain.imagine(lp, 6, act), anchored.imagine(la, 6, act)
+        offset = obs - base_reconstruction(plain, lp.h, lp.z)[0]
+        expected = ip.obs.copy()
+        expected[:, cols] += offset[cols]
+        np.testing.assert_allclose(ia.obs, expected, atol=1e-5)
+        others = np.setdiff1d(np.arange(plain.obs_dim), cols)
+        assert np.array_equal(ia.obs[:, others], ip.obs[:, others])  # bit-identical elsewhere
+        np.testing.assert_array_equal(ia.action, ip.action)  # the actor reads the unanchored decode
+        np.testing.assert_array_equal(ia.reward, ip.reward)
+
+
+def test_anchoring_agrees_across_single_batched_and_training_code_paths():
+    _, agent = agent_pair(True)
+    rng = np.random.default_rng(1)
+    filt = agent.new_filter()
+    lat, obs = [], []
+    for _ in range(4):
+        x = rng.normal(0.0, 0.5, agent.obs_dim).astype(np.float32)
+        lat.append(filt.update(x, rng.uniform(-1, 1, 4)))
+        obs.append(x)
+    h = torch.cat([l.h for l in lat])
+    z = torch.cat([l.z for l in lat])
+    start = torch.as_tensor(np.stack(obs))
+    batched = agent.imagine_batch(h, z, 5, start_obs=start)
+    reference = agent.imagine_reference(h, z, 5, start_obs=start)
+    for a, b in zip(batched, reference):
+        assert torch.allclose(a, b, atol=1e-5)
+    for k, l in enumerate(lat):
+        single = agent.imagine(l, 5)
+        np.testing.assert_allclose(single.obs, batched[0][:, k].numpy(), atol=1e-5)
+
+
+def test_anchoring_needs_the_start_observation_and_known_groups():
+    _, agent = agent_pair(False)
+    h, z = torch.zeros(2, agent.cfg.deter), torch.zeros(2, agent.cfg.stoch_flat)
+    with pytest.raises(ValueError, match="start_obs"):
+        agent.imagine_batch(h, z, 3)
+    with pytest.raises(ValueError, match="start_obs"):
+        agent.imagine_reference(h, z, 3)
+    with pytest.raises(ValueError, match=r"anchor_groups \['rotor_speed'\]"):
+        Agent(preset("tiny", anchor_groups=["rotor_speed"]), default_layout(), ActionScaling())
+    for bad in ("position", [""], ["position", "position"], [3]):
+        with pytest.raises(ValueError, match="anchor_groups"):
+            preset("tiny", anchor_groups=bad)
+    with pytest.raises(ValueError, match="decoder_diff_scale"):
+        preset("tiny", decoder_diff_scale=-1.0)
+
+
+def test_anchor_groups_survive_a_checkpoint_and_a_bad_one_is_refused(tmp_path):
+    _, agent = agent_pair(True)
+    path = agent.save(tmp_path / "a.pt", {"note": "test"})
+    loaded = load_agent(path, warm_up=False)
+    assert loaded.cfg.anchor_groups == ANCHORED
+    assert loaded.cfg == agent.cfg
+    payload = torch.load(path, weights_only=True)
+    payload["model_config"]["anchor_groups"] = ["rotor_speed"]
+    torch.save(payload, tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError, match="anchor_groups"):
+        load_agent(tmp_path / "bad.pt", warm_up=False)
+
+
+def test_old_configs_read_without_the_new_fields():
+    data = ModelConfig().to_dict()
+    del data["anchor_groups"], data["decoder_diff_scale"]
+    cfg = ModelConfig.from_dict(data)
+    assert cfg.anchor_groups == () and cfg.decoder_diff_scale == 0.0
+
+
+def _batch(agent: Agent, is_first: torch.Tensor) -> dict:
+    torch.manual_seed(0)
+    B, T = is_first.shape
+    return {"obs": torch.randn(B, T, agent.obs_dim), "prev_action": torch.zeros(B, T, 4),
+            "reward": torch.zeros(B, T), "is_first": is_first, "is_terminal": torch.zeros(B, T, dtype=torch.bool)}
+
+
+def test_decoder_diff_loss_counts_steps_within_an_episode_only_and_weights_the_total():
+    torch.manual_seed(2)
+    base = Agent(preset("tiny"), default_layout(), ActionScaling())
+    weighted = Agent(preset("tiny", decoder_diff_scale=2.0), default_layout(), ActionScaling())
+    weighted.wm.load_state_dict(base.wm.state_dict())
+    is_first = torch.zeros(2, 6, dtype=torch.bool)
+    is_first[:, 0] = True
+    batch = _batch(base, is_first)
+    torch.manual_seed(9)
+    lb, _ = base.wm.loss(batch)
+    torch.manual_seed(9)
+    lw, _ = weighted.wm.loss(batch)
+    assert lb.decoder_diff > 0
+    assert lw.total.item() == pytest.approx(lb.total.item() + 2.0 * lb.decoder_diff, rel=1e-5)
+    # by hand: the squared change of the reconstruction error, over pairs inside one episode
+    with torch.no_grad():
+        torch.manual_seed(9)
+        out = base.wm.rssm.observe(base.wm.embed(batch["obs"]), batch["prev_action"], batch["is_first"])
+        err = base.wm.decoder(base.wm.features(out["h"], out["z"])) - base.wm.normalise(batch["obs"])
+    split = is_first.clone()
+    split[:, 3] = True  # a new episode at step 3: the pair (2, 3) no longer counts
+    d = (err[:, 1:] - err[:, :-1]).pow(2).sum(-1)
+    assert lb.decoder_diff == pytest.approx(d.mean().item(), rel=1e-5)
+    torch.manual_seed(9)
+    ls, _ = base.wm.loss(dict(batch, is_first=split))
+    with torch.no_grad():
+        torch.manual_seed(9)
+        out = base.wm.rssm.observe(base.wm.embed(batch["obs"]), batch["prev_action"], split)
+        err = base.wm.decoder(base.wm.features(out["h"], out["z"])) - base.wm.normalise(batch["obs"])
+    d = (err[:, 1:] - err[:, :-1]).pow(2).sum(-1)
+    d[:, 2] = 0.0
+    assert ls.decoder_diff == pytest.approx(d.mean().item(), rel=1e-5)
+
+
+def test_replace_keeps_the_validation():
+    cfg = preset("tiny")
+    with pytest.raises(ValueError, match="anchor_groups"):
+        dataclasses.replace(cfg, anchor_groups="velocity")
