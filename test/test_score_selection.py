@@ -41,7 +41,7 @@ def test_the_rule_picks_the_best_worst_case_k_on_constructed_scores(tmp_path, mo
     owner = {}  # id(error trace) -> (predictor, fault type or None, fault_active)
     flight_of = {}  # a flight's observations (bytes) -> (fault type or None, fault_active)
 
-    def fake_run_flights(setup, jobs, reduce, workers, progress=None):
+    def fake_run_flights(setup, jobs, reduce, workers, progress=None, ray_address=None):
         flights = []
         for job in jobs:
             active = np.zeros(STEPS, bool)

@@ -44,6 +44,7 @@ from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QU
 from wm_monitor.monitor.error_tracker import Decision, DecisionConfig, smooth_trace
 from wm_monitor.evaluation.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, FlightJob, FlightRecord,
                                         WorkerSetup, progress_printer, run_flights)
+from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers, workers_label
 
 # Reported detectors, in table order; attitude_px4 reuses the attitude score with PX4's thresholds.
 REPORTED = (EARLY, PAPER, ONE_STEP, LINEAR, ATTITUDE, "attitude_px4")
@@ -431,8 +432,8 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
     L += [f"- command: `{info['command']}`", f"- git commit: `{info['git_commit']}`",
                     f"- model: `{info['model']}` (training commit `{info.get('model_commit', '?')}`)",
                     f"- flights: {info['flights']} ({info['flight_hours']:.2f} flight-hours, of which "
-                    f"{info['nominal_flight_hours']:.2f} h nominal flights), wall {info['wall_s']:.0f} s with "
-                    f"{info['workers']} workers", f"- grace after a fault ends: {info['grace_s']} s; after a trip "
+                    f"{info['nominal_flight_hours']:.2f} h nominal flights), wall {info['wall_s']:.0f} s, "
+                    f"{info['workers']}", f"- grace after a fault ends: {info['grace_s']} s; after a trip "
                     "the flight goes on (monitor latched), so every flight is scored to its end", "",
                     "## Thresholds (same false-alarm budget and persistence for all calibrated detectors)", "",
                     "| detector | warn | error | persistence | calibrated on | held-out false trips |",
@@ -561,8 +562,9 @@ def check_same_model(model_provenance: Mapping[str, Any], calibration_info: Mapp
 
 def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[str] = None,
                   monitor_config: Optional[str] = None, calibration: Optional[str] = None,
-                  verbose: bool = True) -> Dict[str, Any]:
-    """Fly the suite and compute every metric; returns flights, metrics, targets and info."""
+                  verbose: bool = True, ray_address: Optional[str] = None) -> Dict[str, Any]:
+    """Fly the suite and compute every metric; returns flights, metrics, targets and info.
+    ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`)."""
     from wm_monitor.monitor.baselines import load_baseline_config
     from wm_monitor.common.provenance import DIRTY_SUFFIX, git_commit
 
@@ -570,7 +572,7 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
     st = suite.settings
     params, det_cal, decisions = load_decisions(suite, monitor_config, calibration)
     bcfg = load_baseline_config(str(repo_path(st.baselines_config)))
-    workers = st.workers if workers is None else int(workers)
+    workers = flight_workers(workers, st.workers, ray_address)
     setup = WorkerSetup(
         model=str(repo_path(model or st.model)), monitored_groups=params.monitored_groups,
         tracker_config=params.tracker, baseline_config=bcfg,
@@ -583,8 +585,8 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
     progress = progress_printer(t0, verbose)
     if verbose:
         print(f"evaluate_detectors: suite {st.name!r}, {len(jobs)} flights "
-              f"({sum(j.episode_seconds for j in jobs) / 3600:.2f} flight-hours), {workers} workers", flush=True)
-    flights = run_flights(setup, jobs, _benchmark_reduce, workers, progress)
+              f"({sum(j.episode_seconds for j in jobs) / 3600:.2f} flight-hours), {workers_label(workers, ray_address)}", flush=True)
+    flights = run_flights(setup, jobs, _benchmark_reduce, workers, progress, ray_address=ray_address)
     metrics = score_flights(flights, decisions, suite, paper_lag_steps=params.tracker.horizon)
     targets = check_targets(metrics, suite)
     from wm_monitor.agent.checkpoint import read_checkpoint
@@ -596,7 +598,7 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
             "suite_name": st.name, "suite": suite.path, "command": " ".join(["evaluate_detectors"] + sys.argv[1:]),
             "git_commit": commit, "model": str(model or st.model), "model_commit": prov.get("git_commit", prov.get("commit")),
             "flights": len(flights), "flight_hours": sum(float(f["time"][-1]) for f in flights) / 3600.0,
-            "nominal_flight_hours": suite.nominal_hours(), "workers": workers, "grace_s": st.grace_s,
+            "nominal_flight_hours": suite.nominal_hours(), "workers": workers_label(workers, ray_address), "grace_s": st.grace_s,
             "monitor_config": str(repo_path(monitor_config or st.monitor_config)),
             "detector_calibration": str(repo_path(calibration or st.detector_calibration)),
             "after_trip": "continue", "wall_s": time.monotonic() - t0}
@@ -650,13 +652,15 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--figures", help="folder for the figures (default: next to --out)")
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--workers", type=int, help="worker processes (default: the suite's)")
+    add_ray_argument(ap)
     ap.add_argument("--model", help="checkpoint (default: the suite's)")
     ap.add_argument("--monitor-config", help="calibrated monitor params (default: the suite's)")
     ap.add_argument("--calibration", help="detector calibration JSON (default: the suite's)")
     args = ap.parse_args(argv)
     path = QUICK_SUITE if args.quick else LONG_SUITE if args.long else (args.suite or DEFAULT_SUITE)
     suite = load_suite(path)
-    res = run_benchmark(suite, args.workers, args.model, args.monitor_config, args.calibration)
+    res = run_benchmark(suite, args.workers, args.model, args.monitor_config, args.calibration,
+                        ray_address=args.ray)
     out = Path(args.out)
     figures = None if args.no_figures else Path(args.figures) if args.figures else out.parent / (out.stem + "_figures")
     written = write_outputs(res, suite, out, Path(args.md) if args.md else None, figures)

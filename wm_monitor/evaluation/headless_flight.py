@@ -553,17 +553,24 @@ def progress_printer(started: float, verbose: bool = True) -> Any:
     return progress
 
 
-def run_flights(setup: WorkerSetup, jobs: Sequence[FlightJob], reduce_fn: Any, workers: int = 2,
-                progress: Optional[Any] = None) -> List[Any]:
+def run_flights(setup: WorkerSetup, jobs: Sequence[FlightJob], reduce_fn: Any, workers: Optional[int] = 2,
+                progress: Optional[Any] = None, ray_address: Optional[str] = None) -> List[Any]:
     """Fly ``jobs`` and return ``reduce_fn(record, job, worker)`` for each, in job order.
 
     ``reduce_fn`` must be a module-level function (it is pickled to the workers); it should shrink
     the record to what the caller needs. ``worker`` has ``agent``, ``layout``, ``bank`` and
     ``setup`` (``setup.options`` carries the caller's settings). ``workers`` <= 1 runs in this process. ``progress`` is
-    called with (done, total) after each flight.
+    called with (done, total) after each flight. ``ray_address``: fly on that Ray cluster instead,
+    ``workers`` actors (None: one per CPU of the cluster; :mod:`wm_monitor.evaluation.ray_flights`).
     """
-    if workers < 1:
+    if workers is not None and workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if ray_address:
+        from wm_monitor.evaluation.ray_flights import run_flights_on_ray
+
+        return run_flights_on_ray(setup, jobs, reduce_fn, ray_address, workers, progress)
+    if workers is None:
+        raise ValueError("workers must be given for local worker processes")
     results: List[Any] = [None] * len(jobs)
     if workers == 1 or len(jobs) <= 1:
         worker = _Worker(setup)

@@ -42,6 +42,7 @@ from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QU
 from wm_monitor.monitor.error_tracker import score_error_trace
 from wm_monitor.evaluation.headless_flight import (EARLY, FlightJob, FlightRecord, WorkerSetup, monitored_variables,
                                         progress_printer, replay_errors, run_flights)
+from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers
 
 CANDIDATE_AGES = (1, 2, 4, 8, 16)
 DEV_SEED_OFFSET = 500000  # default suite 6x0000.. -> 11x0000..; quick uses 7x, long 8x
@@ -61,8 +62,10 @@ def _traces(flights: Sequence[Mapping[str, Any]], scores: Sequence[np.ndarray]) 
     return [FlightTrace(f["time"], s, np.zeros(s.size, bool), f["fault_active"]) for f, s in zip(flights, scores)]
 
 
-def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] = None) -> Dict[str, Any]:
-    """Fly the development flights and score every candidate; returns the table and the choice."""
+def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] = None,
+           ray_address: Optional[str] = None) -> Dict[str, Any]:
+    """Fly the development flights and score every candidate; returns the table and the choice.
+    ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`)."""
     suite = load_suite(suite_path)
     st = suite.settings
     params = load_monitor_params(str(repo_path(st.monitor_config)))
@@ -80,7 +83,8 @@ def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] 
                         tracker_config=tc, baseline_config=load_baseline_config(str(repo_path(st.baselines_config))),
                         detectors=(EARLY,))
     t0 = time.monotonic()
-    flights = run_flights(setup, jobs, _reduce, st.workers if workers is None else workers, progress_printer(t0))
+    flights = run_flights(setup, jobs, _reduce, flight_workers(workers, st.workers, ray_address),
+                          progress_printer(t0), ray_address=ray_address)
     from wm_monitor.agent.agent import load_agent
     from wm_monitor.task.observation import default_layout
 
@@ -144,9 +148,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--nominal", type=int, default=40, help="calibration flights used (half fit, half negatives)")
     ap.add_argument("--episodes", type=int, default=6, help="development flights per fault scenario")
     ap.add_argument("--workers", type=int)
+    add_ray_argument(ap)
     ap.add_argument("--out", type=Path, help="write the result as JSON here")
     args = ap.parse_args(argv)
-    res = select(args.suite, args.nominal, args.episodes, args.workers)
+    res = select(args.suite, args.nominal, args.episodes, args.workers, args.ray)
     print(format_table(res))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -46,6 +46,7 @@ from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, DetectorCalibr
 from wm_monitor.monitor.error_tracker import TrackerConfig, score_error_trace
 from wm_monitor.evaluation.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, FlightJob, FlightRecord,
                                         WorkerSetup, progress_printer, replay_errors, run_flights)
+from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers, workers_label
 
 
 
@@ -132,8 +133,10 @@ def _map(fn: Any, items: List[Any], workers: int) -> List[Any]:
 def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights: Optional[int] = None,
                     target_per_hour: Optional[float] = None, workers: Optional[int] = None,
                     model: Optional[str] = None, monitor_config: Optional[str] = None,
-                    verbose: bool = True, vehicle_file: str = "") -> Dict[str, Any]:
-    """Fly, fit and check (steps 1-4 of the module docstring); returns everything, writes nothing."""
+                    verbose: bool = True, vehicle_file: str = "", ray_address: Optional[str] = None
+                    ) -> Dict[str, Any]:
+    """Fly, fit and check (steps 1-4 of the module docstring); returns everything, writes nothing.
+    ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`)."""
     st = suite.settings
     cal_cfg = suite.calibration
     if flights is not None or holdout_flights is not None:
@@ -147,7 +150,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
             raise ValueError(f"calibration seeds overlap evaluation or held-out seeds (e.g. {clash[:3]}): "
                              "choose fewer flights or other seed bases")
     target = cal_cfg.false_alarm_target_per_hour if target_per_hour is None else float(target_per_hour)
-    workers = st.workers if workers is None else int(workers)
+    workers = flight_workers(workers, st.workers, ray_address)
     model = model or st.model
     params = load_monitor_params(str(repo_path(monitor_config or st.monitor_config)))
     bcfg = load_baseline_config(str(repo_path(st.baselines_config)))
@@ -163,8 +166,9 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
     progress = progress_printer(t0, verbose)
     if verbose:
         print(f"calibrate: {len(jobs)} nominal flights of {cal_cfg.episode_seconds:g} s "
-              f"({cal_cfg.flights} calibration, {cal_cfg.holdout_flights} held out), {workers} workers", flush=True)
-    recs = run_flights(setup, jobs, _calibration_reduce, workers, progress)
+              f"({cal_cfg.flights} calibration, {cal_cfg.holdout_flights} held out), "
+              f"{workers_label(workers, ray_address)}", flush=True)
+    recs = run_flights(setup, jobs, _calibration_reduce, workers, progress, ray_address=ray_address)
     fly_s = time.monotonic() - t0
     cal = [r for r in recs if r["key"] == "calibration"]
     hold = [r for r in recs if r["key"] == "holdout"]
@@ -181,7 +185,8 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
     # linear baseline: fit on calibration flights, replay on all (numpy only)
     lin = LinearDynamicsModel.fit([(r["obs"], r["actions"][:-1]) for r in cal], rcond=bcfg.linear_model.rcond)
     tc_lin = dataclasses.replace(tc, ema_alpha=bcfg.linear_model.ema_alpha)
-    lin_errs = _map(_linear_job, [(lin, r["obs"], r["actions"], indices, names, tc_lin) for r in recs], workers)
+    lin_errs = _map(_linear_job, [(lin, r["obs"], r["actions"], indices, names, tc_lin) for r in recs],
+                    workers or suite.settings.workers)  # local processes: light work on recorded flights
     for r, e in zip(recs, lin_errs):
         r["linear_abs_errors"] = e
 
@@ -233,7 +238,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
             "tracker": {"horizon": tc.horizon, "ema_alpha": tc.ema_alpha, "combine": tc.combine,
                         "min_predictions": tc.min_predictions, "warmup_steps": tc.warmup_steps,
                         "max_prediction_age": tc.max_prediction_age},
-            "fly_wall_s": fly_s, "wall_s": time.monotonic() - t0, "workers": workers,
+            "fly_wall_s": fly_s, "wall_s": time.monotonic() - t0, "workers": workers_label(workers, ray_address),
             "airframe": airframe_id(vehicle_file)}
     mismatch = airframe_mismatch(trained_airframe(agent.provenance), info["airframe"])
     if verbose and mismatch:
@@ -291,6 +296,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--holdout-flights", type=int, help="held-out check flights (default: the suite's)")
     ap.add_argument("--target-per-hour", type=float, help="false trips per flight-hour (default: the suite's)")
     ap.add_argument("--workers", type=int, help="worker processes (default: the suite's, 2)")
+    add_ray_argument(ap)
     ap.add_argument("--monitor-config", help="monitor params read (default: the suite's config/monitor.yaml)")
     ap.add_argument("--monitor-out", help="where ours is written (default: the monitor config)")
     ap.add_argument("--detectors-out", help="detector calibration JSON (default: the suite's)")
@@ -306,7 +312,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
         load_vehicle(args.vehicle_file)  # a bad file fails here, naming the key, before any worker starts
     out = run_calibration(suite, args.flights, args.holdout_flights, args.target_per_hour, args.workers,
-                          args.model, args.monitor_config, vehicle_file=args.vehicle_file)
+                          args.model, args.monitor_config, vehicle_file=args.vehicle_file, ray_address=args.ray)
     print(format_summary(out))
     if not args.dry_run:
         monitor_out = args.monitor_out or args.monitor_config or suite.settings.monitor_config
