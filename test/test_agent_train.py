@@ -10,7 +10,7 @@ import yaml
 from wm_monitor.agent import load_agent
 from wm_monitor.evaluation.evaluate_agent import evaluate
 from wm_monitor.task.flight_env import FlightEnv
-from wm_monitor.tools.train import REPO_ROOT, TrainConfig, load_config, main, train
+from wm_monitor.tools.train import REPO_ROOT, TrainConfig, load_config, main, resolve_device, train
 
 TINY = REPO_ROOT / "config" / "train_tiny.yaml"
 
@@ -35,6 +35,7 @@ def test_tiny_train_checkpoint_load_and_evaluate(tmp_path):
     assert prov["updates"] == cfg.total_updates and prov["seed"] == cfg.seed
     assert prov["env_steps"] > 0 and prov["wall_time_s"] > 0 and "val_completion" in prov["metrics"]
     assert json.loads(prov["train_config"])["preset"] == "tiny"
+    assert prov["device"] == "cpu" and json.loads(prov["train_config"])["device"] == "cpu"
     run = Path(cfg.run_dir)
     assert (run / "log.csv").is_file() and (run / "curves.png").is_file()
     assert (run / "train_state.pt").is_file()
@@ -112,3 +113,23 @@ def test_training_on_the_envelope_draws_a_course_per_episode(tmp_path):
         assert env.course.config != first and env.course_envelope is not None
     finally:
         env.close()
+
+
+def test_device_option_names_what_cannot_train_here(tmp_path):
+    assert resolve_device("cpu") == torch.device("cpu")
+    with pytest.raises(ValueError, match="not a torch device"):
+        resolve_device("gpu0")
+    with pytest.raises(ValueError, match="only cpu and cuda"):
+        resolve_device("meta")
+    if not torch.cuda.is_available():
+        with pytest.raises(ValueError, match=r"torch.cuda.is_available\(\) is False"):
+            resolve_device("cuda")
+        # the command fails before any demonstration is flown (no run folder written)
+        cfg = tiny(tmp_path)
+        path = tmp_path / "tiny.yaml"
+        path.write_text(yaml.safe_dump({"train": cfg.to_dict()}))
+        with pytest.raises(ValueError, match="cuda"):
+            main(["--config", str(path), "--device", "cuda", "--no-progress"])
+        assert not Path(cfg.run_dir).exists()
+    else:
+        assert resolve_device("cuda").type == "cuda"

@@ -240,10 +240,10 @@ class Agent:
             "layout": self.layout.to_dict(),
             "action_scaling": self.action_scaling.to_dict(),
             "normalisation": {"observation": OBS_NORMALISATION, "reward": "symlog_twohot",
-                              "obs_mean": self.wm.obs_mean.detach().clone(),
-                              "obs_std": self.wm.obs_std.detach().clone(),
+                              "obs_mean": self.wm.obs_mean.detach().cpu().clone(),
+                              "obs_std": self.wm.obs_std.detach().cpu().clone(),
                               "return": self.ac.returns.state_dict()},
-            "weights": {name: {k: v.detach().clone() for k, v in module.state_dict().items()}
+            "weights": {name: {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
                         for name, module in self.modules().items()},
             "provenance": dict(provenance),
         }

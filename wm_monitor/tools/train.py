@@ -64,6 +64,9 @@ class TrainConfig:
     preset: str = "default"
     model: Dict[str, Any] = field(default_factory=dict)  # overrides of the preset
     threads: int = 1
+    # torch device of the gradient updates ("cpu", "cuda", "cuda:1"); collection and validation fly
+    # the numpy inference kernel on the CPU either way. ``train --device`` overrides it.
+    device: str = "cpu"
     run_dir: str = "runs/default"
     output: str = "models/square_default.pt"
     episode_seconds: float = 60.0
@@ -179,6 +182,30 @@ def load_config(path: str | os.PathLike) -> TrainConfig:
 
 
 # ---------------------------------------------------------------------------------------- helpers
+def resolve_device(name: str) -> torch.device:
+    """The torch device ``name``, or ValueError saying why it cannot train here."""
+    try:
+        device = torch.device(name)
+    except (RuntimeError, TypeError) as exc:
+        raise ValueError(f"train.device {name!r} is not a torch device: {exc}") from None
+    if device.type == "cuda":
+        if not torch.cuda.is_available():
+            raise ValueError(f"train.device {name!r}: torch.cuda.is_available() is False "
+                             f"(torch {torch.__version__}; the pinned wheel is the CPU build)")
+        if device.index is not None and device.index >= torch.cuda.device_count():
+            raise ValueError(f"train.device {name!r}: only {torch.cuda.device_count()} CUDA device(s)")
+    elif device.type != "cpu":
+        raise ValueError(f"train.device {name!r}: only cpu and cuda are supported")
+    return device
+
+
+def device_info(device: torch.device) -> str:
+    """What trained the model, for the provenance ("cpu", or the GPU's name)."""
+    if device.type == "cuda":
+        return f"{device} ({torch.cuda.get_device_name(device)})"
+    return str(device)
+
+
 def machine_info() -> str:
     """One line describing the machine the run used."""
     return (f"{platform.node()} {platform.machine()} {os.cpu_count()} CPUs, "
@@ -350,8 +377,11 @@ class Trainer:
         self.env = make_env()
         from wm_monitor.task.observation import ActionScaling
 
+        self.device = resolve_device(cfg.device)
         self.agent = Agent(cfg.model_config(), self.env.layout,
                            getattr(self.env, "scaling", ActionScaling()))
+        for module in (self.agent.wm, self.agent.ac):
+            module.to(self.device)
         self.replay = ReplayBuffer(cfg.replay_capacity, self.env.obs_dim, self.agent.act_dim)
         self.collector = Collector(self.env, self.agent, self.replay, cfg, self.rng)
         wm, ac = self.agent.wm, self.agent.ac
@@ -377,7 +407,7 @@ class Trainer:
         """World-model step, then actor/critic step on imagined rollouts from its posteriors."""
         cfg, agent = self.cfg, self.agent
         wm, ac = agent.wm, agent.ac
-        batch = self.replay.sample(cfg.batch_size, cfg.seq_len, self.rng)
+        batch = {k: v.to(self.device) for k, v in self.replay.sample(cfg.batch_size, cfg.seq_len, self.rng).items()}
         wm_losses, out = wm.loss(batch)
         self.opt_model.zero_grad(set_to_none=True)
         wm_losses.total.backward()
@@ -388,7 +418,7 @@ class Trainer:
         z = out["z"].detach().reshape(-1, agent.cfg.stoch_flat)
         feat = wm.features(h, z)
         steps = batch["obs"].shape[1]
-        informed = ((torch.arange(steps) >= cfg.burn_in)[None, :]
+        informed = ((torch.arange(steps, device=self.device) >= cfg.burn_in)[None, :]
                     | (torch.cumsum(batch["episode_start"].int(), 1) > 0)).reshape(-1)  # (B*T,)
         expert = batch["has_expert"].reshape(-1) & informed
         obs_flat = batch["obs"].reshape(-1, agent.obs_dim)
@@ -396,7 +426,8 @@ class Trainer:
             bc_input = actor_input(wm, feat[expert], obs_flat[expert], agent.cfg.actor_obs_input)
         bc_action = batch["expert_action"].reshape(-1, agent.act_dim)[expert]
         candidates = torch.nonzero(informed).squeeze(-1)
-        pick = candidates[torch.randperm(candidates.shape[0])[: cfg.imag_starts]]
+        # drawn on the CPU generator whatever the device: the same run on every device
+        pick = candidates[torch.randperm(candidates.shape[0])[: cfg.imag_starts].to(self.device)]
         pretraining = self.updates < cfg.pretrain_updates
         bc_weight = cfg.bc_weight_at(self.updates + 1)
         ac_losses = ac.loss(wm, h[pick], z[pick], 0.0 if pretraining else cfg.rl_weight,
@@ -427,7 +458,7 @@ class Trainer:
         return {
             "git_commit": self.commit, "env_steps": int(self.collector.env_steps),
             "updates": int(self.updates), "seed": int(self.cfg.seed), "wall_time_s": float(wall),
-            "machine": machine_info(), "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
+            "machine": machine_info(), "device": device_info(self.device), "created_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ",
                                                                     time.gmtime()),
             "metrics": {k: float(v) for k, v in metrics.items()},
             "train_config": json.dumps(self.cfg.to_dict(), sort_keys=True),
@@ -674,6 +705,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--vehicle", metavar="VEHICLE_FILE",
                         help="airframe to train on: a vehicle file or a shipped name (quad_600g); "
                              "overrides train.vehicle_file (README 'Your airframe')")
+    parser.add_argument("--device", help="torch device of the updates (cpu, cuda, cuda:1); overrides "
+                                          "train.device")
     parser.add_argument("--plot", metavar="RUN_DIR", help="only redraw RUN_DIR/curves.png")
     args = parser.parse_args(argv)
     if args.plot:
@@ -685,6 +718,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
         load_vehicle(args.vehicle)  # a bad file fails here, naming the key, not after the set-up
         cfg = dataclasses.replace(cfg, vehicle_file=args.vehicle)
+    if args.device is not None:
+        resolve_device(args.device)  # fails here, saying why, before the demonstrations are flown
+        cfg = dataclasses.replace(cfg, device=args.device)
     train(cfg, resume=args.resume, progress=not args.no_progress)
     return 0
 
