@@ -91,3 +91,48 @@ def test_flight_env_flies_the_drawn_course_from_the_drawn_start():
         np.testing.assert_allclose(plain.state.position, [0.0, 0.0, 1.0], atol=1e-6)
     finally:
         plain.close()
+
+
+def test_a_suite_with_course_envelope_flies_every_flight_on_its_seeds_course(tmp_path):
+    from wm_monitor.evaluation.detection_suite import load_suite
+    from wm_monitor.evaluation.headless_flight import WorkerSetup, _Worker
+
+    doc = yaml.safe_load((REPO_ROOT / "config" / "detection_suite_quick.yaml").read_text())
+    doc["suite"]["course_envelope"] = True
+    path = tmp_path / "suite.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    assert load_suite(path).settings.course_envelope
+    assert not load_suite(REPO_ROOT / "config" / "detection_suite_quick.yaml").settings.course_envelope
+    envelope = load_course_envelope()
+    for drawn in (True, False):
+        worker = object.__new__(_Worker)  # the worker's env without loading a model
+        worker.setup, worker.envs = WorkerSetup(model="", monitored_groups=(), course_envelope=drawn), {}
+        try:
+            env = worker.env(1.0)
+            env.reset(seed=11)
+            assert env.course.config == (envelope.sample(11)[0] if drawn else CourseConfig())
+        finally:
+            worker.close()
+
+
+@pytest.mark.parametrize("kind", ["altitude", "side"])
+def test_outside_courses_keep_the_draws_but_leave_the_envelope(kind):
+    from wm_monitor.task.course_envelope import OUTSIDE_ABOVE_M, OUTSIDE_SIDE_FACTOR, outside_envelope
+
+    envelope = load_course_envelope()
+    beyond = outside_envelope(envelope, kind)
+    for seed in range(20):
+        inside, _ = envelope.sample(seed)
+        course, start = beyond.sample(seed)
+        why = envelope.outside(course)
+        assert len(why) == 1 and why[0].startswith(kind)
+        assert (course.heading_deg, course.clockwise, course.origin) == (inside.heading_deg, inside.clockwise,
+                                                                         inside.origin)
+        if kind == "altitude":
+            assert course.altitude == pytest.approx(envelope.altitude[1] + OUTSIDE_ABOVE_M) and start[2] == course.altitude
+        else:
+            assert course.side == pytest.approx(envelope.side[1] * OUTSIDE_SIDE_FACTOR)
+            corners = course.corners()[:, :2] - np.asarray(course.origin)
+            assert np.abs(corners).max() + course.reach_radius < course.bound_horizontal
+    with pytest.raises(ValueError, match="outside kind"):
+        outside_envelope(envelope, "heading")

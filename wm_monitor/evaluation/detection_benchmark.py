@@ -579,7 +579,7 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
         normalisers={EARLY: params.normaliser, ONE_STEP: det_cal.detectors[ONE_STEP].normaliser,
                      LINEAR: det_cal.detectors[LINEAR].normaliser},
         linear_model=det_cal.linear_model, detectors=(EARLY, ONE_STEP, PAPER, LINEAR, ATTITUDE),
-        options={"figure_horizon": st.figure_horizon})
+        options={"figure_horizon": st.figure_horizon}, course_envelope=st.course_envelope)
     jobs = scenario_jobs(suite.scenarios)
 
     progress = progress_printer(t0, verbose)
@@ -599,6 +599,7 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
             "git_commit": commit, "model": str(model or st.model), "model_commit": prov.get("git_commit", prov.get("commit")),
             "flights": len(flights), "flight_hours": sum(float(f["time"][-1]) for f in flights) / 3600.0,
             "nominal_flight_hours": suite.nominal_hours(), "workers": workers_label(workers, ray_address), "grace_s": st.grace_s,
+            "course_envelope": st.course_envelope,
             "monitor_config": str(repo_path(monitor_config or st.monitor_config)),
             "detector_calibration": str(repo_path(calibration or st.detector_calibration)),
             "after_trip": "continue", "wall_s": time.monotonic() - t0}

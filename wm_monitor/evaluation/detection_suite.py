@@ -65,6 +65,10 @@ class SuiteSettings:
     grace_s: float = 1.0          # a detection may come this long after a fault ended
     workers: int = 2
     figure_horizon: int = 16      # which prediction row the paper-style figures plot
+    # every flight (calibration, held-out, scenarios) draws its course and start by seed from
+    # config/course.yaml's envelope (task.course_envelope), as the agent issue's model is trained;
+    # False: the fixed course of config/course.yaml
+    course_envelope: bool = False
 
 
 @dataclass(frozen=True)

@@ -174,8 +174,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--envelope", action="store_true",
                         help="draw each episode's course and start from config/course.yaml's envelope (by its "
                              "seed) instead of flying the fixed course")
+    parser.add_argument("--outside", choices=["altitude", "side"],
+                        help="with --envelope: the same draws on courses just outside the envelope (0.5 m above "
+                             "its top altitude, or a side twice its largest): unfamiliar by definition")
     parser.add_argument("--out", help="write the JSON result here")
     args = parser.parse_args(argv)
+    if args.outside and not args.envelope:
+        parser.error("--outside needs --envelope (it moves the envelope's draws outside it)")
     from sim_bridge.airframe import airframe_id, airframe_mismatch, trained_airframe
     from sim_bridge.quadcopter import SimConfig
     from wm_monitor.task.flight_env import FlightEnv
@@ -187,15 +192,23 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"evaluate_agent: WARNING: {mismatch}", flush=True)
     envelope = None
     if args.envelope:
-        from wm_monitor.task.course_envelope import load_course_envelope
+        from wm_monitor.task.course_envelope import load_course_envelope, outside_envelope
 
         envelope = load_course_envelope()
+        if args.outside:
+            inside, envelope = envelope, outside_envelope(envelope, args.outside)
     result = evaluate(agent, lambda: FlightEnv(SimConfig(vehicle_file=args.vehicle_file),
                                                episode_seconds=args.episode_seconds, course_envelope=envelope),
                       args.episodes, args.seed_base, args.horizons, args.n)
     result["model"] = str(args.model)
     result["airframe"] = flown
     result["course_envelope"] = bool(args.envelope)
+    result["outside"] = args.outside
+    if args.outside:  # what puts each flown course outside the envelope (never empty: tested)
+        from wm_monitor.task.course import CourseConfig
+
+        for rec in result["per_episode"]:
+            rec["outside_because"] = inside.outside(CourseConfig.from_dict(rec["course"]))
     result["model_provenance"] = agent.provenance
     print(format_report(result))
     if args.out:

@@ -494,6 +494,7 @@ class WorkerSetup:
     after_trip: str = "continue"
     options: Mapping[str, Any] = field(default_factory=dict)  # for the caller's reduce_fn
     vehicle_file: str = ""  # the airframe flown (SimConfig.vehicle_file); empty: PyFlyt's cf2x
+    course_envelope: bool = False  # courses drawn by seed from config/course.yaml's envelope (SuiteSettings)
 
 
 class _Worker:
@@ -515,7 +516,13 @@ class _Worker:
 
     def env(self, seconds: float) -> FlightEnv:
         if seconds not in self.envs:
-            self.envs[seconds] = FlightEnv(SimConfig(vehicle_file=self.setup.vehicle_file), episode_seconds=seconds)
+            envelope = None
+            if self.setup.course_envelope:
+                from wm_monitor.task.course_envelope import load_course_envelope
+
+                envelope = load_course_envelope()
+            self.envs[seconds] = FlightEnv(SimConfig(vehicle_file=self.setup.vehicle_file), episode_seconds=seconds,
+                                           course_envelope=envelope)
         return self.envs[seconds]
 
     def fly(self, job: FlightJob) -> FlightRecord:

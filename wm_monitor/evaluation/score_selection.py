@@ -81,7 +81,7 @@ def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] 
     jobs += scenario_jobs(dev)
     setup = WorkerSetup(model=str(repo_path(st.model)), monitored_groups=params.monitored_groups,
                         tracker_config=tc, baseline_config=load_baseline_config(str(repo_path(st.baselines_config))),
-                        detectors=(EARLY,))
+                        detectors=(EARLY,), course_envelope=st.course_envelope)
     t0 = time.monotonic()
     flights = run_flights(setup, jobs, _reduce, flight_workers(workers, st.workers, ray_address),
                           progress_printer(t0), ray_address=ray_address)

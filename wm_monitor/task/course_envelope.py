@@ -26,6 +26,11 @@ from wm_monitor.common.strict_config import strict_dataclass
 from wm_monitor.task.course import CourseConfig, load_course_yaml
 
 DIRECTIONS = ("counter_clockwise", "clockwise")
+# The agent issue's courses outside the envelope (unfamiliar by definition): OUTSIDE_ABOVE_M above its top
+# altitude, or a side OUTSIDE_SIDE_FACTOR times its largest.
+OUTSIDE_ABOVE_M = 0.5
+OUTSIDE_SIDE_FACTOR = 2.0
+OUTSIDE_KINDS = ("altitude", "side")
 COURSE_STREAM = 0x636F75  # "cou": the envelope's draws, apart from the sim's (seed) and faults' streams
 FULL_TURN_DEG = 360.0
 
@@ -123,6 +128,20 @@ class CourseEnvelope:
         return why
 
 
+def outside_envelope(envelope: CourseEnvelope, kind: str) -> CourseEnvelope:
+    """The same draws per seed (centre, heading, direction, start) on courses just outside ``envelope``:
+    ``kind`` "altitude" flies OUTSIDE_ABOVE_M above its top altitude; "side" a side OUTSIDE_SIDE_FACTOR times
+    its largest, with the horizontal bound scaled alike (so that the corners stay inside it)."""
+    if kind == "altitude":
+        top = envelope.altitude[1] + OUTSIDE_ABOVE_M
+        return replace(envelope, altitude=(top, top))
+    if kind == "side":
+        side = envelope.side[1] * OUTSIDE_SIDE_FACTOR
+        base = replace(envelope.base, bound_horizontal=envelope.base.bound_horizontal * OUTSIDE_SIDE_FACTOR)
+        return replace(envelope, side=(side, side), base=base)
+    raise ValueError(f"outside kind must be one of {list(OUTSIDE_KINDS)}, got {kind!r}")
+
+
 def load_course_envelope(path: Optional[str] = None) -> CourseEnvelope:
     """The ``envelope`` section of config/course.yaml (or ``path``), on that file's ``course``."""
     data = load_course_yaml(path)
@@ -138,5 +157,6 @@ def describe(course: CourseConfig) -> str:
             f"{'clockwise' if course.clockwise else 'counter-clockwise'}")
 
 
-__all__ = ["COURSE_STREAM", "CourseEnvelope", "DIRECTIONS", "EnvelopeError", "describe", "load_course_envelope"]
+__all__ = ["COURSE_STREAM", "CourseEnvelope", "DIRECTIONS", "EnvelopeError", "OUTSIDE_ABOVE_M", "OUTSIDE_KINDS",
+           "OUTSIDE_SIDE_FACTOR", "describe", "load_course_envelope", "outside_envelope"]
 

@@ -158,7 +158,8 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
     k = params.decision.persistence_steps
     cfg = CalibrationConfig(false_alarm_target_per_hour=target)
     setup = WorkerSetup(model=str(repo_path(model)), monitored_groups=params.monitored_groups, tracker_config=tc,
-                        baseline_config=bcfg, detectors=(EARLY, PAPER, ATTITUDE), vehicle_file=vehicle_file)
+                        baseline_config=bcfg, detectors=(EARLY, PAPER, ATTITUDE), vehicle_file=vehicle_file,
+                        course_envelope=st.course_envelope)
     jobs = [FlightJob("calibration", i, s, None, cal_cfg.episode_seconds) for i, s in enumerate(cal_cfg.seeds)]
     jobs += [FlightJob("holdout", i, s, None, cal_cfg.episode_seconds) for i, s in enumerate(cal_cfg.holdout_seeds)]
     t0 = time.monotonic()
@@ -239,6 +240,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
                         "min_predictions": tc.min_predictions, "warmup_steps": tc.warmup_steps,
                         "max_prediction_age": tc.max_prediction_age},
             "fly_wall_s": fly_s, "wall_s": time.monotonic() - t0, "workers": workers_label(workers, ray_address),
+            "course_envelope": st.course_envelope,
             "airframe": airframe_id(vehicle_file)}
     mismatch = airframe_mismatch(trained_airframe(agent.provenance), info["airframe"])
     if verbose and mismatch:
