@@ -6,8 +6,15 @@ A schedule is configured as a list of dicts (YAML under ``config/faults/``), one
     - {type: actuator, start: 5.0, end: 9.0, motor: 2, factor: 0.7}
 
 Common fields: ``type``, ``start`` [s since reset], then ``duration`` [s] *or* ``end`` [s]
-(neither: active until the end of the flight, not allowed for ``push``), and an optional unique
-``name`` (default ``<type>_<index>``). Every other field is type-specific; unknown fields are errors.
+(neither: active until the end of the flight, not allowed for ``push``), an optional unique
+``name`` (default ``<type>_<index>``) and an optional ``profile``: how the fault's strength s varies
+over its window (the effect is the configured one scaled by s; see :class:`Profile`)::
+
+    profile: {shape: ramp, ramp_s: 10.0}             # s from 0 to 1 over ramp_s, then 1 (a slow drift)
+    profile: {shape: sine, period_s: 4.0}            # s = sin(2 pi t / period_s) (additive faults only)
+    profile: {shape: bursts, on_s: 0.5, off_s: 1.5}  # intermittent: active on_s, then off_s, repeating
+
+Every other field is type-specific; unknown fields are errors.
 
 Faults never touch pybullet themselves. Physical faults add to a ``PhysicsEffects`` accumulator that
 the simulator applies every physics sub-step; sensor faults corrupt the *reported* state only. So a
@@ -47,7 +54,8 @@ UNREPORTED_FIELDS = {"linear_acceleration": "specific_force"}
 TIME_EPS = 1e-9
 """Slack [s] in window comparisons, so ``k / physics_hz`` round-off never shifts a sub-step."""
 
-_COMMON_FIELDS = ("type", "name", "start", "duration", "end")
+_COMMON_FIELDS = ("type", "name", "start", "duration", "end", "profile")
+PROFILE_SHAPES = ("step", "ramp", "sine", "bursts")
 
 
 class FaultConfigError(ValueError):
@@ -155,6 +163,68 @@ class _Fields:
             raise self.error(unknown[0], "unknown field for this fault type")
 
 
+@dataclass(frozen=True)
+class Profile:
+    """A fault's strength over its window, as a function of ``dt`` = time since its start [s].
+
+    ``step`` (default): 1. ``ramp``: dt / ramp_s up to 1. ``sine``: sin(2 pi dt / period_s), signed
+    (for additive faults: a force or a bias that swings both ways). ``bursts``: 1 while
+    dt mod (on_s + off_s) < on_s, and the fault is *inactive* in between (ground truth included).
+    """
+
+    shape: str = "step"
+    ramp_s: float = 0.0
+    period_s: float = 0.0
+    on_s: float = 0.0
+    off_s: float = 0.0
+
+    @classmethod
+    def parse(cls, raw: Any, where: str) -> "Profile":
+        """From a fault's ``profile`` mapping; errors name ``where.profile.field``."""
+        if not isinstance(raw, Mapping):
+            raise FaultConfigError(f"{where}.profile: must be a mapping with a shape, got {raw!r}")
+        fields = _Fields(raw, f"{where}.profile")
+        shape = fields.choice("shape", PROFILE_SHAPES)
+        needed = {"step": (), "ramp": ("ramp_s",), "sine": ("period_s",), "bursts": ("on_s", "off_s")}[shape]
+        values = {key: fields.number(key, above=0.0) for key in needed}
+        unknown = sorted(set(raw) - fields.used)
+        if unknown:
+            raise fields.error(unknown[0], f"unknown field for a {shape} profile")
+        return cls(shape, **values)
+
+    def strength(self, dt: float) -> float:
+        """The factor on the configured effect at ``dt`` s after the start."""
+        if self.shape == "ramp":
+            return min(1.0, max(0.0, dt) / self.ramp_s)
+        if self.shape == "sine":
+            return math.sin(2.0 * math.pi * dt / self.period_s)
+        return 1.0
+
+    def on(self, dt: float) -> bool:
+        """Whether the fault acts at ``dt`` (False only between bursts)."""
+        if self.shape != "bursts":
+            return True
+        return (dt + TIME_EPS) % (self.on_s + self.off_s) < self.on_s
+
+    def on_during(self, d0: float, d1: float) -> bool:
+        """Whether some burst meets ``[d0, d1)`` (always True for the other shapes)."""
+        if self.shape != "bursts":
+            return True
+        period = self.on_s + self.off_s
+        k = math.floor((d0 + TIME_EPS) / period)  # the burst at or before d0, then the next
+        return any(b < d1 - TIME_EPS and b + self.on_s > d0 + TIME_EPS for b in (k * period, (k + 1) * period))
+
+    def to_config(self) -> Dict[str, Any]:
+        out: Dict[str, Any] = {"shape": self.shape}
+        for key in ("ramp_s", "period_s", "on_s", "off_s"):
+            if getattr(self, key):
+                out[key] = getattr(self, key)
+        return out
+
+
+STEP = Profile()
+
+
 class Fault(ABC):
     """One scheduled fault. Subclasses set ``type_name`` and override ``parse_params`` and
     ``apply`` (physical faults) or ``corrupt`` (sensor faults)."""
@@ -164,6 +234,9 @@ class Fault(ABC):
     """False for faults that only corrupt reports (their activity is judged at report time)."""
     needs_end: ClassVar[bool] = False
     """True where an open-ended window makes no sense (a push must be brief)."""
+    additive: ClassVar[bool] = False
+    """True where the effect adds (a force, a bias): a signed (sine) strength is meaningful. A factor
+    (thrust, mass, gravity) scaled by a negative strength would flip sign, so sine is refused there."""
 
     _registry: ClassVar[Dict[str, Type["Fault"]]] = {}
 
@@ -172,10 +245,11 @@ class Fault(ABC):
         if cls.type_name:
             Fault._registry[cls.type_name] = cls
 
-    def __init__(self, name: str, start: float, end: float, **params: Any) -> None:
+    def __init__(self, name: str, start: float, end: float, profile: Profile = STEP, **params: Any) -> None:
         self.name = name
         self.start = start
         self.end = end
+        self.profile = profile
         for key, value in params.items():
             setattr(self, key, value)
         self._params = params
@@ -190,24 +264,33 @@ class Fault(ABC):
         return self.end - self.start
 
     def is_active(self, t: float) -> bool:
-        """Whether the fault acts at time ``t`` (s since reset): ``start <= t < end``."""
-        return self.start - TIME_EPS <= t < self.end - TIME_EPS
+        """Whether the fault acts at time ``t`` (s since reset): ``start <= t < end``, and in a
+        burst for a ``bursts`` profile."""
+        return self.start - TIME_EPS <= t < self.end - TIME_EPS and self.profile.on(t - self.start)
 
     def overlaps(self, t0: float, t1: float) -> bool:
-        """Whether the window meets the interval ``[t0, t1)``."""
-        return self.start - TIME_EPS < t1 - TIME_EPS and self.end - TIME_EPS > t0 - TIME_EPS
+        """Whether the fault acts at some time of the interval ``[t0, t1)``."""
+        if not (self.start - TIME_EPS < t1 - TIME_EPS and self.end - TIME_EPS > t0 - TIME_EPS):
+            return False
+        return self.profile.on_during(max(t0, self.start) - self.start, min(t1, self.end) - self.start)
 
-    def apply(self, effects: PhysicsEffects) -> None:
-        """Add this fault's physical effect (called only while active)."""
+    def strength(self, t: float) -> float:
+        """The factor on the configured effect at time ``t`` (1 for a step profile)."""
+        return self.profile.strength(t - self.start)
 
-    def corrupt(self, fields: Dict[str, np.ndarray], rng: np.random.Generator) -> None:
-        """Corrupt reported state fields in place (called only while active)."""
+    def apply(self, effects: PhysicsEffects, strength: float = 1.0) -> None:
+        """Add this fault's physical effect at ``strength`` (called only while active)."""
+
+    def corrupt(self, fields: Dict[str, np.ndarray], rng: np.random.Generator, strength: float = 1.0) -> None:
+        """Corrupt reported state fields in place at ``strength`` (called only while active)."""
 
     def to_config(self) -> Dict[str, Any]:
         """The fault as a config dict (round-trips through ``FaultSchedule.from_config``)."""
         out: Dict[str, Any] = {"type": self.type_name, "name": self.name, "start": self.start}
         if math.isfinite(self.end):
             out["end"] = self.end
+        if self.profile != STEP:
+            out["profile"] = self.profile.to_config()
         for key, value in self._params.items():
             if value is not None:
                 out[key] = value.tolist() if isinstance(value, np.ndarray) else value
@@ -223,6 +306,7 @@ class Push(Fault):
 
     type_name = "push"
     needs_end = True
+    additive = True
 
     @classmethod
     def parse_params(cls, fields: _Fields) -> Dict[str, Any]:
@@ -232,24 +316,25 @@ class Push(Fault):
             raise fields.error("force", "give exactly one of force [N] or delta_v [m/s]")
         return {"force": force, "delta_v": delta_v}
 
-    def apply(self, effects: PhysicsEffects) -> None:
+    def apply(self, effects: PhysicsEffects, strength: float = 1.0) -> None:
         if self.force is not None:
-            effects.force_world += self.force
+            effects.force_world += strength * self.force
         else:
-            effects.accel_world += self.delta_v / self.duration
+            effects.accel_world += strength * self.delta_v / self.duration
 
 
 class Wind(Fault):
     """Sustained external force ``force`` [N, world] (e.g. steady wind load)."""
 
     type_name = "wind"
+    additive = True
 
     @classmethod
     def parse_params(cls, fields: _Fields) -> Dict[str, Any]:
         return {"force": fields.vector3("force")}
 
-    def apply(self, effects: PhysicsEffects) -> None:
-        effects.force_world += self.force
+    def apply(self, effects: PhysicsEffects, strength: float = 1.0) -> None:
+        effects.force_world += strength * self.force
 
 
 class Actuator(Fault):
@@ -264,8 +349,8 @@ class Actuator(Fault):
             "factor": fields.number("factor", above=0.0),
         }
 
-    def apply(self, effects: PhysicsEffects) -> None:
-        effects.motor_scale[self.motor] *= self.factor
+    def apply(self, effects: PhysicsEffects, strength: float = 1.0) -> None:
+        effects.motor_scale[self.motor] *= _scaled(self.factor, strength)
 
 
 class Payload(Fault):
@@ -281,9 +366,9 @@ class Payload(Fault):
             "inertia_factor": fields.number("inertia_factor", mass_factor, above=0.0),
         }
 
-    def apply(self, effects: PhysicsEffects) -> None:
-        effects.mass_scale *= self.mass_factor
-        effects.inertia_scale *= self.inertia_factor
+    def apply(self, effects: PhysicsEffects, strength: float = 1.0) -> None:
+        effects.mass_scale *= _scaled(self.mass_factor, strength)
+        effects.inertia_scale *= _scaled(self.inertia_factor, strength)
 
 
 class Gravity(Fault):
@@ -295,8 +380,8 @@ class Gravity(Fault):
     def parse_params(cls, fields: _Fields) -> Dict[str, Any]:
         return {"factor": fields.number("factor", above=0.0)}
 
-    def apply(self, effects: PhysicsEffects) -> None:
-        effects.gravity_scale *= self.factor
+    def apply(self, effects: PhysicsEffects, strength: float = 1.0) -> None:
+        effects.gravity_scale *= _scaled(self.factor, strength)
 
 
 class Sensor(Fault):
@@ -305,6 +390,7 @@ class Sensor(Fault):
 
     type_name = "sensor"
     acts_on_physics = False
+    additive = True
 
     @classmethod
     def parse_params(cls, fields: _Fields) -> Dict[str, Any]:
@@ -330,13 +416,18 @@ class Sensor(Fault):
             raise fields.error("bias", "give bias and/or noise_std")
         return {"field": target, "bias": bias, "noise_std": noise_std}
 
-    def corrupt(self, fields: Dict[str, np.ndarray], rng: np.random.Generator) -> None:
+    def corrupt(self, fields: Dict[str, np.ndarray], rng: np.random.Generator, strength: float = 1.0) -> None:
         value = fields[self.field]
         if self.bias is not None:
-            value = value + self.bias
-        if self.noise_std is not None:
-            value = value + rng.normal(0.0, 1.0, 3) * self.noise_std
+            value = value + strength * self.bias
+        if self.noise_std is not None:  # the noise's std follows |strength| (a signed std means nothing)
+            value = value + rng.normal(0.0, 1.0, 3) * (abs(strength) * self.noise_std)
         fields[self.field] = value
+
+
+def _scaled(factor: float, strength: float) -> float:
+    """A multiplicative effect at ``strength`` in [0, 1]: 1 at 0, ``factor`` at 1."""
+    return 1.0 + strength * (factor - 1.0)
 
 
 FaultConfig = Union[Sequence[Mapping[str, Any]], Mapping[str, Any]]
@@ -371,9 +462,15 @@ def parse_fault(raw: Mapping[str, Any], index: int) -> Fault:
         raise fields.error("duration", f"required for a {type_name} fault (or give end)")
     else:
         end = math.inf
+    profile = STEP
+    if fields.has("profile"):
+        profile = Profile.parse(raw["profile"], where)
+        if profile.shape == "sine" and not cls.additive:
+            raise fields.error("profile", f"a sine profile would turn a {type_name} fault's factor past 1 the "
+                               "other way; use ramp or bursts (sine is for additive faults: push, wind, sensor)")
     params = cls.parse_params(fields)
     fields.check_all_used()
-    return cls(name, start, end, **params)
+    return cls(name, start, end, profile=profile, **params)
 
 
 class FaultSchedule:
@@ -446,14 +543,14 @@ class FaultSchedule:
         effects = PhysicsEffects()
         for fault in self._physical:
             if fault.is_active(t):
-                fault.apply(effects)
+                fault.apply(effects, fault.strength(t))
         return effects
 
     def corrupt(self, t: float, fields: Dict[str, np.ndarray], rng: np.random.Generator) -> None:
         """Apply the sensor faults active at report time ``t`` to ``fields`` in place."""
         for fault in self._sensor:
             if fault.is_active(t):
-                fault.corrupt(fields, rng)
+                fault.corrupt(fields, rng, fault.strength(t))
 
     def to_config(self) -> List[Dict[str, Any]]:
         return [f.to_config() for f in self._faults]

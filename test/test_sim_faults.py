@@ -286,3 +286,74 @@ def test_bad_top_level_config():
         FaultSchedule.from_config({"fault": []})
     assert len(FaultSchedule.from_config(None)) == 0
     assert len(FaultSchedule.from_config({"faults": None})) == 0
+
+
+# ---------------------------------------------------------------- profiles (ramps, sines, bursts)
+
+
+def test_a_ramped_sensor_bias_grows_linearly_then_holds(sim):
+    bias = np.array([0.0, 0.4, 0.0])
+    fault = {"type": "sensor", "start": 0.5, "field": "position", "bias": bias.tolist(),
+             "profile": {"shape": "ramp", "ramp_s": 1.0}}
+    reference = open_loop(sim, [], 75)
+    ramped = open_loop(sim, [fault], 75)
+    error = np.array([d.position - c.position for c, d in zip(reference, ramped)])
+    times = (np.arange(75) + 1) / CONTROL_HZ  # state i is reported at (i + 1) / 30
+    expected = np.clip((times - 0.5) / 1.0, 0.0, 1.0)[:, None] * bias
+    expected[times < 0.5 - 1e-9] = 0.0
+    np.testing.assert_allclose(error, expected, atol=1e-9)
+
+
+def test_a_ramped_motor_loss_loses_thrust_gradually(sim):
+    step = {"type": "actuator", "start": 0.2, "motor": 0, "factor": 0.5}
+    ramp = dict(step, profile={"shape": "ramp", "ramp_s": 2.0})
+    sched = FaultSchedule.from_config([ramp])
+    for t, scale in ((0.2, 1.0), (1.2, 0.75), (2.2, 0.5), (5.0, 0.5)):
+        assert sched.physics_effects(t).motor_scale[0] == pytest.approx(scale)
+    # 0.3 s after the onset the ramped loss has spun the vehicle up far less than the step loss
+    rate = lambda states: float(np.linalg.norm(states[-1].angular_velocity[:2]))  # noqa: E731
+    assert rate(open_loop(sim, [ramp], 15)) < 0.5 * rate(open_loop(sim, [step], 15))
+
+
+def test_bursts_are_intermittent_in_effect_and_in_ground_truth():
+    sched = FaultSchedule.from_config([{"type": "wind", "name": "gust", "start": 1.0, "end": 5.0,
+                                        "force": [0.1, 0, 0], "profile": {"shape": "bursts", "on_s": 0.5,
+                                                                          "off_s": 1.0}}])
+    for t, on in ((0.99, False), (1.0, True), (1.49, True), (1.5, False), (2.49, False), (2.5, True),
+                  (2.99, True), (3.0, False), (4.0, True), (4.6, False), (5.0, False)):
+        assert (sched.active(t) == ["gust"]) is on, t
+        assert sched.physics_effects(t).force_world[0] == pytest.approx(0.1 if on else 0.0), t
+    # a control step over [t0, t1) is faulty when any burst meets it
+    assert sched.active_in_step(1.45, 1.55) == ["gust"]
+    assert sched.active_in_step(1.6, 2.4) == []
+    assert sched.active_in_step(2.4, 2.6) == ["gust"]
+    assert sched.active_in_step(1.5, 2.5) == []  # half-open at both bursts' edges
+
+
+def test_a_sine_drift_swings_an_additive_fault_both_ways():
+    sched = FaultSchedule.from_config([{"type": "wind", "start": 2.0, "force": [0.2, 0.0, 0.0],
+                                        "profile": {"shape": "sine", "period_s": 4.0}}])
+    for t, f in ((2.0, 0.0), (3.0, 0.2), (4.0, 0.0), (5.0, -0.2), (6.0, 0.0)):
+        assert sched.physics_effects(t).force_world[0] == pytest.approx(f, abs=1e-12), t
+
+
+def test_profiles_round_trip_and_bad_ones_name_the_field():
+    config = [{"type": "sensor", "name": "drift", "start": 1.0, "field": "linear_velocity", "bias": [0.1, 0, 0],
+               "profile": {"shape": "ramp", "ramp_s": 10.0}},
+              {"type": "actuator", "name": "flaky", "start": 2.0, "end": 9.0, "motor": 1, "factor": 0.6,
+               "profile": {"shape": "bursts", "on_s": 0.3, "off_s": 0.7}}]
+    sched = FaultSchedule.from_config(config)
+    assert FaultSchedule.from_config(sched.to_config()).to_config() == sched.to_config()
+    assert sched.to_config()[0]["profile"] == {"shape": "ramp", "ramp_s": 10.0}
+    assert "profile" not in FaultSchedule.from_config([{"type": "wind", "start": 0, "force": [1, 0, 0]}]).to_config()[0]
+    bad = [
+        ({"profile": {"shape": "zigzag"}}, r"faults\[0\]\.profile\.shape: must be one of"),
+        ({"profile": {"shape": "ramp"}}, r"faults\[0\]\.profile\.ramp_s: required"),
+        ({"profile": {"shape": "ramp", "ramp_s": 0}}, r"profile\.ramp_s: must be > 0"),
+        ({"profile": {"shape": "ramp", "ramp_s": 1, "period_s": 2}}, r"profile\.period_s: unknown field"),
+        ({"profile": "ramp"}, r"faults\[0\]\.profile: must be a mapping"),
+        ({"profile": {"shape": "sine", "period_s": 2}}, r"faults\[0\]\.profile: a sine profile .* actuator"),
+    ]
+    for change, message in bad:
+        with pytest.raises(FaultConfigError, match=message):
+            FaultSchedule.from_config([{"type": "actuator", "start": 1.0, "motor": 0, "factor": 0.7, **change}])
