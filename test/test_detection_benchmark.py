@@ -27,7 +27,7 @@ SIM_FAULT_TYPES = set(Fault._registry)  # every fault type the sim registers
                                                              (QUICK_SUITE, 1, 0.0)])
 def test_shipped_suites_cover_every_fault_type(path, min_magnitudes, min_hours):
     suite = load_suite(path)  # also checks that all seed sets are disjoint
-    assert set(suite.fault_types) == SIM_FAULT_TYPES
+    assert {s.fault["type"] for s in suite.faulty} == SIM_FAULT_TYPES  # profiled ones are types of their own
     for ft in suite.fault_types:
         assert len([s for s in suite.faulty if s.fault_type == ft]) >= min_magnitudes, ft
     assert suite.nominal_hours() >= min_hours
@@ -275,3 +275,76 @@ def test_a_stricter_suite_target_is_not_met_and_the_auroc_rule_uses_the_bootstra
     assert not auc["met"]
     m["fault_types"]["push"]["auroc_diff_ci95"] = {db.PAPER: [-0.1, 0.3]}
     assert [t for t in db.check_targets(m, strict) if "AUROC" in t["target"]][0]["met"]
+
+
+def test_a_profiled_fault_is_a_type_of_its_own_and_twins_are_flown():
+    from wm_monitor.evaluation.detection_suite import scenario_jobs
+
+    doc = _doc(fault={"type": "wind", "force": [0.02, 0, 0], "profile": {"shape": "ramp", "ramp_s": 2.0}},
+               twin=True)
+    suite = suite_from_dict(doc)
+    sc = suite.scenarios[0]
+    assert sc.fault_type == "wind_ramp" and suite.fault_types == ["wind_ramp"]
+    jobs = scenario_jobs(suite.scenarios)
+    twins = [j for j in jobs if j.key == sc.twin_key]
+    assert [(j.seed, j.faults) for j in sorted(twins, key=lambda j: j.index)] == [(10, None), (11, None)]
+    assert {j.seed for j in jobs if j.key == sc.name} == {10, 11}
+    with pytest.raises(SuiteError, match=r"twin: a nominal scenario"):
+        suite_from_dict({"scenarios": [{"name": "n", "episodes": 1, "seed_base": 0, "twin": True}]})
+    with pytest.raises(SuiteError, match=r"twin must be a bool"):
+        suite_from_dict(_doc(twin="yes"))
+
+
+def test_drift_is_caught_in_time_when_ours_alarms_before_the_vehicle_leaves_its_twin():
+    suite = suite_from_dict({"calibration": {"seed_base": 1000, "flights": 1, "holdout_seed_base": 2000},
+                             "targets": {"drift_tracking_error_m": 0.2, "drift_detection_rate": 0.5},
+                             "scenarios": [{"name": "nominal", "episodes": 1, "seed_base": 0, "episode_seconds": 10.0},
+                                           _doc(episodes=2, seed_base=10, twin=True)["scenarios"][0]]})
+    steps, onset = 300, 100
+    drift = np.zeros((steps, 3))
+    drift[onset:, 0] = 0.01 * np.arange(steps - onset)  # 1 cm per step: beyond 0.2 m from step onset + 21
+    flights = [_flight("nominal", None, 0)]
+    # flight 0: ours alarms 5 steps after the onset (caught); flight 1: 40 steps after (too late)
+    for k, lag in enumerate((5, 40)):
+        f = _flight("push", onset, 200, bump={db.EARLY: lag, db.PAPER: 100}, noise_seed=3 + k)
+        f["index"], f["true_position"] = k, drift + k
+        twin = _flight("push/twin", None, 0, noise_seed=7 + k)
+        twin["index"], twin["true_position"] = k, np.zeros((steps, 3)) + k
+        flights += [f, twin]
+    flights[0]["true_position"] = np.zeros((steps, 3))
+    cfg = DecisionConfig(1.0, 1.0, persistence_steps=1)
+    decisions = {d: cfg for d in (db.EARLY, db.PAPER, db.ONE_STEP, db.LINEAR, db.ATTITUDE, "attitude_px4")}
+    m = db.score_flights(flights, decisions, suite)
+    drift_row = m["scenarios"]["push"]["drift"]
+    ours = drift_row["detectors"][db.EARLY]
+    assert ours["flights"] == 2 and ours["caught_in_time"] == 1 and ours["exceeded_limit"] == 2
+    assert ours["deviation_at_alarm_median_m"] == pytest.approx((0.05 + 0.40) / 2)
+    assert drift_row["detectors"][db.PAPER]["caught_in_time"] == 0
+    assert drift_row["detectors"][db.LINEAR]["alarmed_after_onset"] == 0
+    target = [t for t in db.check_targets(m, suite) if "fault-free twin" in t["target"]]
+    assert len(target) == 1 and target[0]["met"] and target[0]["value"].startswith("1/2")
+    md = db.markdown_summary(m, db.check_targets(m, suite), {"suite_name": "t", "command": "c", "git_commit": "g",
+                                                              "model": "m", "flights": 5, "flight_hours": 0.1,
+                                                              "nominal_flight_hours": 0.1, "wall_s": 1, "workers": "1",
+                                                              "grace_s": 1.0}, {}, [])
+    assert "fault-free twin: alarmed before the vehicle was 0.2 m from it" in md
+
+
+def test_drift_outcome_counts_a_stop_before_the_onset_as_a_false_stop_not_a_catch():
+    from wm_monitor.evaluation.detection_metrics import drift_outcome
+
+    t = np.arange(10) / 10.0
+    active = np.arange(10) >= 4
+    pos, twin = np.zeros((10, 3)), np.zeros((10, 3))
+    pos[4:, 2] = 0.05 * np.arange(1, 7)  # 5 cm per step after the onset: beyond 0.2 m at step 8
+    early = drift_outcome(t, pos, twin, np.arange(10) >= 2, active, 0.2)
+    assert early.false_stop_before_onset and not early.caught_in_time and early.alarm_time is None
+    late = drift_outcome(t, pos, twin, np.arange(10) >= 9, active, 0.2)
+    assert late.exceed_time == pytest.approx(0.8) and late.alarm_time == pytest.approx(0.9) and not late.caught_in_time
+    at_limit = drift_outcome(t, pos, twin, np.arange(10) >= 8, active, 0.2)
+    assert at_limit.caught_in_time and at_limit.deviation_at_alarm_m == pytest.approx(0.25)
+    never = drift_outcome(t, np.zeros((10, 3)), twin, np.arange(10) >= 6, active, 0.2)
+    assert never.exceed_time is None and never.caught_in_time and never.max_deviation_m == 0.0
+    # a crash ends the faulty flight early: scored over the steps both flew
+    short = drift_outcome(t, pos[:7], twin, np.zeros(10, bool), active, 0.2)
+    assert short.exceed_time is None and short.alarm_time is None and not short.caught_in_time

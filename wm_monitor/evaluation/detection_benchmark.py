@@ -37,7 +37,8 @@ import numpy as np
 
 from wm_monitor.monitor.calibration import poisson_upper_bound
 from wm_monitor.monitor.params import CalibrationError, load_monitor_params
-from wm_monitor.evaluation.detection_metrics import (FlightTrace, auroc, fault_windows, group_errors, group_rise,
+from wm_monitor.evaluation.detection_metrics import (FlightTrace, auroc, drift_outcome, fault_windows, group_errors,
+                                                     group_rise,
                                           paired_bootstrap_auroc, summarise)
 from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, DetectorCalibration,
                                         Suite, SuiteError, jsonable, load_suite, repo_path, scenario_jobs)
@@ -83,6 +84,7 @@ def _benchmark_reduce(record: FlightRecord, job: FlightJob, worker: Any) -> Dict
         "groups": {g: v.astype(np.float32) for g, v in groups.items()},
         "termination": record.termination_reason, "corners": record.corners_reached,
         "completed": record.completed_square, "control_hz": record.control_hz,
+        "true_position": record.true_position.astype(np.float32),
     }
     if job.index == 0:
         idx = bank.indices
@@ -219,6 +221,10 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
             row["detectors"][det] = d
         if sc.fault is not None:
             row["groups"] = _group_summary(by_key.get(sc.name, []))
+        if sc.twin:
+            row["drift"] = _drift_summary(by_key.get(sc.name, []), by_key.get(sc.twin_key, []),
+                                          {det: traces[det].get(sc.name, []) for det in decisions},
+                                          suite.targets.drift_tracking_error_m)
         out["scenarios"][sc.name] = row
     for ft in suite.fault_types:
         names = [s.name for s in suite.faulty if s.fault_type == ft]
@@ -253,6 +259,30 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
             "nominal_flights": len(nom), "nominal_flight_hours": s_nom.nominal_hours,
             "false_stops_in_nominal_flights": sum(1 for r in s_nom.flights if r.false_alarms > 0)}
     out["delays"] = delays
+    return out
+
+
+def _drift_summary(faulty: Sequence[Mapping[str, Any]], twins: Sequence[Mapping[str, Any]],
+                   traces: Mapping[str, Sequence[FlightTrace]], limit_m: float) -> Dict[str, Any]:
+    """Per detector: in how many flights it alarmed before the vehicle was ``limit_m`` from its twin."""
+    twin_of = {f["index"]: f for f in twins}
+    out: Dict[str, Any] = {"limit_m": limit_m, "detectors": {}}
+    for det, trs in traces.items():
+        rows = []
+        for f, tr in zip(faulty, trs):
+            twin = twin_of.get(f["index"])
+            if twin is None:
+                raise ValueError(f"scenario flight {f['key']!r} #{f['index']} has no twin flight")
+            rows.append(drift_outcome(f["time"], f["true_position"], twin["true_position"], tr.alarm,
+                                      f["fault_active"], limit_m))
+        dev = [r.deviation_at_alarm_m for r in rows if r.deviation_at_alarm_m is not None]
+        out["detectors"][det] = {
+            "flights": len(rows), "caught_in_time": sum(r.caught_in_time for r in rows),
+            "alarmed_after_onset": sum(r.alarm_time is not None for r in rows),
+            "exceeded_limit": sum(r.exceed_time is not None for r in rows),
+            "false_stops_before_onset": sum(r.false_stop_before_onset for r in rows),
+            "deviation_at_alarm_median_m": float(np.median(dev)) if dev else None,
+            "max_deviation_median_m": float(np.median([r.max_deviation_m for r in rows])) if rows else None}
     return out
 
 
@@ -301,6 +331,18 @@ def check_targets(metrics: Mapping[str, Any], suite: Suite) -> List[Dict[str, An
     else:
         checks.append({"target": "no false stop of ours in the nominal flights", "met": stops == 0,
                        "value": f"{where} ({pct} upper bound {upper / hours if hours > 0 else math.inf:.2f} per h)"})
+    for name, row in metrics["scenarios"].items():
+        if "drift" not in row:
+            continue
+        d = row["drift"]["detectors"][EARLY]
+        lo, hi = wilson_interval(d["caught_in_time"], d["flights"], tg.confidence)
+        rate = d["caught_in_time"] / d["flights"] if d["flights"] else 0.0
+        checks.append({"target": f"{name}: ours alarms before the vehicle is {tg.drift_tracking_error_m:g} m from its "
+                                 f"fault-free twin in >= {tg.drift_detection_rate:.0%} of flights",
+                       "met": bool(d["flights"]) and rate >= tg.drift_detection_rate,
+                       "value": f"{d['caught_in_time']}/{d['flights']} ({pct} interval {lo:.2f}-{hi:.2f}); the limit "
+                                f"was exceeded in {d['exceeded_limit']}, deviation at the alarm median "
+                                f"{_fmt(d['deviation_at_alarm_median_m'])} m"})
     for t, info in ft.items():
         ours = info["detectors"][EARLY]["auroc"]
         others = {d: v["auroc"] for d, v in info["detectors"].items() if d not in (EARLY, "attitude_px4")}
@@ -495,6 +537,15 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
             v = row["detectors"][d]
             L.append(f"| {LABELS[d]} | {v['detected']}/{v['faulty_flights']} | {_fmt(v['delay_median_s'])} | "
                      f"{_fmt(v['delay_p90_s'])} | {v['false_alarms']} | {_fmt(v['auroc'])} |")
+        if "drift" in row:
+            lim = row["drift"]["limit_m"]
+            L += ["", f"Against each seed's fault-free twin: alarmed before the vehicle was {lim:g} m from it", "",
+                  "| detector | caught in time | limit exceeded | deviation at the alarm, median m | "
+                  "largest deviation, median m |", "|---|---|---|---|---|"]
+            for d in dets:
+                v = row["drift"]["detectors"][d]
+                L.append(f"| {LABELS[d]} | {v['caught_in_time']}/{v['flights']} | {v['exceeded_limit']} | "
+                         f"{_fmt(v['deviation_at_alarm_median_m'])} | {_fmt(v['max_deviation_median_m'])} |")
         L.append("")
     if figures:
         L += ["## Figures", ""] + [f"![{Path(p).stem}]({p})" for p in figures]

@@ -12,7 +12,11 @@ detector's latched or unlatched decision) and the ground truth of fault activity
   exposure (whole nominal flights, and the part of faulty flights before the first onset), each
   step counting for the flight's median step interval;
 * AUROC: raw score of fault-active steps (positives) against steps outside fault windows
-  (negatives), by the rank-sum (Mann-Whitney U) formula with mid-ranks for ties.
+  (negatives), by the rank-sum (Mann-Whitney U) formula with mid-ranks for ties;
+* drift caught in time (:func:`drift_outcome`): the detector alarms after the fault's onset and no
+  later than the first step at which the vehicle is more than a limit from where its fault-free
+  twin (the same seed flown without the fault) is at the same step. An alarm already raised before
+  the onset is a false stop, not a catch.
 """
 from __future__ import annotations
 
@@ -266,6 +270,47 @@ def summarise(traces: Sequence[FlightTrace], grace_s: float) -> DetectionSummary
         delays=delay_stats([r.delay_s for r in detected]), false_alarms=fa, nominal_hours=hours,
         false_alarms_per_hour=fa / hours if hours > 0 else math.nan,
         auroc=auroc_from_traces(traces, grace_s), flights=results)
+
+
+@dataclass(frozen=True)
+class DriftOutcome:
+    """How far a fault had pushed the vehicle when the detector alarmed (times in s, None: never)."""
+
+    onset_time: Optional[float]
+    alarm_time: Optional[float]  # the first alarm at or after the onset
+    exceed_time: Optional[float]  # the first time the vehicle is beyond the limit from its twin
+    deviation_at_alarm_m: Optional[float]
+    max_deviation_m: float
+    false_stop_before_onset: bool
+
+    @property
+    def caught_in_time(self) -> bool:
+        """Alarmed after the onset and not after the vehicle left the limit."""
+        return self.alarm_time is not None and (self.exceed_time is None or self.alarm_time <= self.exceed_time)
+
+
+def drift_outcome(time: np.ndarray, true_position: np.ndarray, twin_position: np.ndarray, alarm: np.ndarray,
+                  fault_active: np.ndarray, limit_m: float) -> DriftOutcome:
+    """One faulty flight against its twin, step by step over the steps both flew (a crash ends one)."""
+    steps = min(len(time), len(true_position), len(twin_position), len(alarm), len(fault_active))
+    dev = np.linalg.norm(np.asarray(true_position[:steps], np.float64)
+                         - np.asarray(twin_position[:steps], np.float64), axis=1)
+    active = np.flatnonzero(np.asarray(fault_active[:steps], bool))
+    if active.size == 0:
+        return DriftOutcome(None, None, None, None, float(dev.max(initial=0.0)), False)
+    onset = int(active[0])
+    flags = np.asarray(alarm[:steps], bool)
+    before = bool(flags[:onset].any())
+    after = np.flatnonzero(flags[onset:])
+    alarm_i = None if before or after.size == 0 else onset + int(after[0])
+    beyond = np.flatnonzero(dev[onset:] > limit_m)
+    exceed_i = None if beyond.size == 0 else onset + int(beyond[0])
+    t = np.asarray(time, np.float64)
+    return DriftOutcome(
+        onset_time=float(t[onset]), alarm_time=None if alarm_i is None else float(t[alarm_i]),
+        exceed_time=None if exceed_i is None else float(t[exceed_i]),
+        deviation_at_alarm_m=None if alarm_i is None else float(dev[alarm_i]),
+        max_deviation_m=float(dev[onset:].max()), false_stop_before_onset=before)
 
 
 def group_errors(per_variable: np.ndarray, groups: Mapping[str, Sequence[int]]) -> Dict[str, np.ndarray]:

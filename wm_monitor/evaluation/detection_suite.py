@@ -47,6 +47,7 @@ DETECTOR_CALIBRATION_FORMAT = "wm_monitor.detector_calibration"
 DETECTOR_CALIBRATION_VERSION = 1
 # Stream id mixed into the seed for the fault-start jitter (independent of the sim's streams).
 _JITTER_STREAM = 7
+TWIN_SUFFIX = "/twin"  # job key of a scenario's fault-free twin flights (Scenario.twin)
 
 
 class SuiteError(ValueError):
@@ -103,10 +104,23 @@ class Scenario:
     start: float = 0.0
     start_jitter_s: float = 0.0
     magnitude: str = ""
+    # also fly every seed without the fault (the twin), so that the benchmark measures how far the fault
+    # has pushed the vehicle when a detector alarms (drifts: "detected before the tracking error exceeds ...")
+    twin: bool = False
 
     @property
     def fault_type(self) -> str:
-        return "nominal" if self.fault is None else str(self.fault["type"])
+        """The fault's type, with its profile's shape unless a step (``actuator_ramp``, ``sensor_sine``):
+        a slow or intermittent fault is scored as a type of its own."""
+        if self.fault is None:
+            return "nominal"
+        shape = (self.fault.get("profile") or {}).get("shape", "step")
+        return str(self.fault["type"]) + ("" if shape == "step" else f"_{shape}")
+
+    @property
+    def twin_key(self) -> str:
+        """The job key of this scenario's fault-free twin flights."""
+        return f"{self.name}{TWIN_SUFFIX}"
 
     @property
     def seeds(self) -> List[int]:
@@ -137,6 +151,10 @@ class SuiteTargets:
     """... at most this many per ``rate_hours``; a shorter suite by none at all."""
     confidence: float = 0.95
     """Of every interval reported beside a target."""
+    drift_detection_rate: float = 0.90
+    """A scenario with twins (slow drifts): ours alarms after the onset and before ..."""
+    drift_tracking_error_m: float = 0.2
+    """... the vehicle is this far from where its fault-free twin is, in at least that share of flights."""
 
 
 @dataclass(frozen=True)
@@ -214,7 +232,10 @@ def _scenario(raw: Any, k: int, default_seconds: float) -> Scenario:
     elif "start" in raw or "start_jitter_s" in raw:
         raise SuiteError(f"{where}: start / start_jitter_s given without a fault")
     magnitude = read_key(raw, "magnitude", str, where, "", error=SuiteError)
-    return Scenario(name=name, fault=fault, magnitude=magnitude, **counts, **floats)
+    twin = read_key(raw, "twin", bool, where, False, error=SuiteError)
+    if twin and fault is None:
+        raise SuiteError(f"{where}.twin: a nominal scenario has no fault to fly without")
+    return Scenario(name=name, fault=fault, magnitude=magnitude, twin=twin, **counts, **floats)
 
 
 def suite_from_dict(doc: Mapping[str, Any], path: str = "") -> Suite:
@@ -252,9 +273,11 @@ def suite_from_dict(doc: Mapping[str, Any], path: str = "") -> Suite:
                 raise SuiteError(f"seed {seed} is used by {owners[seed]} and {label}: seed sets must be disjoint")
             owners[seed] = label
     targets = strict_dataclass(SuiteTargets, doc.get("targets", {}) or {}, "targets", finite=True, error=SuiteError)
-    for name in ("push_detection_rate", "other_detection_rate"):
+    for name in ("push_detection_rate", "other_detection_rate", "drift_detection_rate"):
         if not 0.0 <= getattr(targets, name) <= 1.0:
             raise SuiteError(f"targets.{name} must be in [0, 1], got {getattr(targets, name)}")
+    if not targets.drift_tracking_error_m > 0:
+        raise SuiteError(f"targets.drift_tracking_error_m must be > 0, got {targets.drift_tracking_error_m}")
     if not 0.0 < targets.confidence < 1.0 or targets.rate_hours <= 0 or targets.max_false_stops_per_rate_hours < 0:
         raise SuiteError("targets: confidence in (0, 1), rate_hours > 0 and max_false_stops_per_rate_hours >= 0")
     return Suite(settings, cal, scenarios, str(path), targets)
@@ -382,4 +405,6 @@ def scenario_jobs(scenarios: Sequence[Scenario]) -> List[Any]:
 
     jobs = [FlightJob(s.name, k, seed, s.faults_for(seed), s.episode_seconds)
             for s in scenarios for k, seed in enumerate(s.seeds)]
+    jobs += [FlightJob(s.twin_key, k, seed, None, s.episode_seconds)
+             for s in scenarios if s.twin for k, seed in enumerate(s.seeds)]
     return sorted(jobs, key=lambda j: -j.episode_seconds)

@@ -217,6 +217,7 @@ class FlightRecord:
     (raw, normaliser-independent); early_raw / early_smoothed: ours' score; obs_error /
     reward_error / horizon_steps_used: paper eq. 1/2 of base s (NaN / 0 when never completed);
     fault_active: a fault acted during the step that produced x_s (sensor faults: at its report);
+    true_position (T+1, 3): where the vehicle was at state s (the sim's, not the reported one);
     scores: detector -> (T+1,) score trace; detector_abs_errors: linear baseline's abs errors;
     trip_step / trip_time: where ours tripped (only with a decision config).
     """
@@ -236,6 +237,7 @@ class FlightRecord:
     reward_error: np.ndarray
     horizon_steps_used: np.ndarray
     fault_active: np.ndarray
+    true_position: np.ndarray
     scores: Dict[str, np.ndarray]
     detector_abs_errors: Dict[str, np.ndarray]
     termination_reason: Optional[str]
@@ -335,6 +337,7 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
     rew_l: List[float] = []
     fault_l: List[bool] = [bool(schedule.active(float(env.state.time)))]
     readings_l: List[Tuple[OdometryReading, ImuReading]] = []
+    true_l: List[np.ndarray] = []
     act_l: List[np.ndarray] = []
     latents: List[Any] = []
     preds_l: List[np.ndarray] = []
@@ -349,6 +352,7 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
         sensed = sensed_state(odom, imu, gravity, float(env.state.time))
         readings_l.append((odom, imu))
         time_l.append(sensed.time)
+        true_l.append(env.sim.true_position)
 
         def observe(last_action: np.ndarray, course: Any) -> np.ndarray:
             return env.layout.build(sensed, last_action, course)
@@ -413,7 +417,7 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
         reward_predictions=rpreds if keep_predictions else np.empty((0, n)),
         abs_errors=np.asarray(rec.abs_errors), early_raw=np.asarray(rec.early_raw, np.float64),
         early_smoothed=np.asarray(rec.early_smoothed, np.float64), obs_error=obs_err, reward_error=rew_err,
-        horizon_steps_used=used, fault_active=np.asarray(fault_l, bool),
+        horizon_steps_used=used, fault_active=np.asarray(fault_l, bool), true_position=np.asarray(true_l),
         scores={k: np.asarray(v, np.float64) for k, v in rec.scores.items()},
         detector_abs_errors={LINEAR: np.asarray(rec.linear_abs)} if rec.linear_abs else {},
         termination_reason=reason, corners_reached=int(env.course.corners_reached),
