@@ -90,8 +90,11 @@ def _flight(key, onset, fault_len, steps=300, hz=30.0, bump=None, noise_seed=0):
         if onset is not None and bump is not None and det in bump:
             s[onset + bump[det]:onset + fault_len + 10] += 5.0
         scores[det] = s
+    pvs = np.ones((steps, 6))
+    pvs[active, 3:] = 5.0  # the velocity variables carry the largest normalised score while the fault acts
     return {"key": key, "index": 0, "time": t, "fault_active": active, "scores": scores, "termination": None,
-            "groups": {"position": np.where(active, 2.0, 1.0), "velocity": np.where(active, 5.0, 1.0)}}
+            "groups": {"position": np.where(active, 2.0, 1.0), "velocity": np.where(active, 5.0, 1.0)},
+            "per_variable_score": pvs, "group_columns": {"position": [0, 1, 2], "velocity": [3, 4, 5]}}
 
 
 def test_score_flights_detection_delay_false_alarms_auroc():
@@ -117,6 +120,12 @@ def test_score_flights_detection_delay_false_alarms_auroc():
     assert m["overall"][db.EARLY]["false_stops_in_nominal_flights"] == 0
     assert m["overall"][db.EARLY]["nominal_flights"] == 2
     assert m["scenarios"]["push"]["groups"]["top_group"] == "velocity"
+    # ours trips in all 3 push flights and blames velocity; a push is expected as acceleration first
+    assert m["scenarios"]["push"]["attribution"] == {"expected": "acceleration", "attributed": 3, "correct": 0,
+                                                     "blamed_counts": {"velocity": 3}}
+    assert m["fault_types"]["push"]["attribution"]["accuracy"] == 0.0
+    assert db.expected_group({"type": "sensor", "field": "linear_velocity"}) == "velocity"
+    assert db.expected_group({"type": "actuator"}) == "angular_velocity"
     fpr, tpr = np.asarray(m["roc"]["push"][db.EARLY]["fpr"]), np.asarray(m["roc"]["push"][db.EARLY]["tpr"])
     assert np.all(np.diff(fpr) >= 0) and np.all(np.diff(tpr) >= 0)
     assert np.trapz(tpr, fpr) == pytest.approx(m["fault_types"]["push"]["detectors"][db.EARLY]["auroc"], abs=0.02)
@@ -174,7 +183,7 @@ def test_evaluate_detectors_on_a_tiny_suite(tmp_path):
         assert doc["thresholds"][det]["error_threshold"] == det_cal.detectors[det].error_threshold, det
     assert any(t["target"].startswith("push") for t in doc["targets"])
     md = (tmp_path / "out" / "tiny.md").read_text()
-    assert "| ours (early score) |" in md and "## Targets" in md
+    assert "| ours (early score) |" in md and "## Targets" in md and "## Attribution" in md
     # a result made on a modified tree says so at the top (this test runs on either)
     assert doc["info"]["clean_tree"] == (not doc["info"]["git_commit"].endswith("-dirty"))
     assert ("NOT A COMMITTED RESULT" in md) == (not doc["info"]["clean_tree"])

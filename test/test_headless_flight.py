@@ -157,8 +157,17 @@ def test_land_mode_trips_then_lands(agent):
 
 def test_decision_in_continue_mode_records_the_trip_and_flies_on(agent, env):
     eager = DecisionConfig(-1e9, -1e9, persistence_steps=3)
-    rec = fly(agent, env, 4, _bank(agent), decision_config=eager)
+    bank = _bank(agent)
+    rec = fly(agent, env, 4, bank, decision_config=eager)
     assert rec.trip_step == 6 and rec.steps == int(SECONDS * 30) + 1 and not rec.landed
+    # the benchmark's attribution (blame on the recorded per-variable scores of the tripping state) is
+    # the group the monitor runtime blamed, i.e. what the node's /diagnostics say
+    from wm_monitor.monitor.attribution import blame
+
+    runtime = bank.early.runtime
+    assert runtime.blamed is not None and rec.per_variable_score.shape == (rec.steps, len(runtime.names))
+    offline = blame(rec.per_variable_score[rec.trip_step], runtime.layout.monitored_group_columns)
+    assert offline.group == runtime.blamed.group and offline.score == pytest.approx(runtime.blamed.score, rel=1e-6)
 
 
 def test_bank_validation(agent):

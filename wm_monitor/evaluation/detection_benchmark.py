@@ -58,6 +58,14 @@ THRESHOLD_RTOL = 1e-9
 written by one `calibrate` run; YAML and JSON round-trip a float exactly, this allows for nothing else)."""
 MODEL_IDENTITY_KEYS = ("git_commit", "created_utc")
 """Provenance fields that tell one training run from another (train writes both)."""
+# Attribution's ground truth: the observation group a fault shows in first. A sensor fault: the group of
+# the field it corrupts. A physical fault: a force (push, wind, payload, gravity) is felt by the
+# accelerometer (the specific force, group acceleration) before it moves the vehicle; a weak motor is a
+# torque first, so the body rates (angular_velocity).
+SENSOR_FIELD_GROUP = {"position": "position", "linear_velocity": "velocity", "angular_velocity": "angular_velocity",
+                      "specific_force": "acceleration"}
+PHYSICAL_CAUSE_GROUP = {"push": "acceleration", "wind": "acceleration", "payload": "acceleration",
+                        "gravity": "acceleration", "actuator": "angular_velocity"}
 ROC_POINTS = 150  # per curve in the JSON and figure: enough for the plot, small file
 # Paired bootstrap over flights of AUROC(ours) - AUROC(baseline): resamples and a fixed seed (the
 # interval is then reproducible); 200 resamples put the 2.5 / 97.5 % points on 5 draws each.
@@ -72,6 +80,7 @@ def _benchmark_reduce(record: FlightRecord, job: FlightJob, worker: Any) -> Dict
     also keeps what its paper-style figure needs."""
     from wm_monitor.evaluation.flight_figure import aligned_predictions
     from wm_monitor.evaluation.headless_flight import monitored_group_columns
+    from wm_monitor.runtime.monitor import monitor_layout
 
     bank = worker.bank
     n = record.abs_errors.shape[1]
@@ -85,6 +94,9 @@ def _benchmark_reduce(record: FlightRecord, job: FlightJob, worker: Any) -> Dict
         "termination": record.termination_reason, "corners": record.corners_reached,
         "completed": record.completed_square, "control_hz": record.control_hz,
         "true_position": record.true_position.astype(np.float32),
+        "per_variable_score": record.per_variable_score.astype(np.float32),
+        "group_columns": {g: list(c) for g, c in monitor_layout(worker.setup.monitored_groups)
+                          .monitored_group_columns.items()},
     }
     if job.index == 0:
         idx = bank.indices
@@ -221,6 +233,8 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
             row["detectors"][det] = d
         if sc.fault is not None:
             row["groups"] = _group_summary(by_key.get(sc.name, []))
+            row["attribution"] = _attribution_summary(by_key.get(sc.name, []), traces[EARLY].get(sc.name, []),
+                                                      sc.fault) if EARLY in decisions else {}
         if sc.twin:
             row["drift"] = _drift_summary(by_key.get(sc.name, []), by_key.get(sc.twin_key, []),
                                           {det: traces[det].get(sc.name, []) for det in decisions},
@@ -243,6 +257,11 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
                 out["fault_types"][ft]["detectors"][det]["auroc_aligned_to_base"] = auroc(*aligned)
             fpr, tpr = roc_points(neg, pos)
             out["roc"][ft][det] = {"fpr": fpr, "tpr": tpr}
+        rows = [out["scenarios"][n].get("attribution") or {} for n in names]
+        attributed, correct = sum(r.get("attributed", 0) for r in rows), sum(r.get("correct", 0) for r in rows)
+        out["fault_types"][ft]["attribution"] = {
+            "expected": sorted({r["expected"] for r in rows if r.get("expected")}), "attributed": attributed,
+            "correct": correct, "accuracy": correct / attributed if attributed else None}
         # is ours' AUROC really above or below each baseline's, or within what the flights allow?
         scored = [d for d in decisions if SCORE_OF[d] == d]  # attitude_px4 shares attitude's score
         if EARLY in scored:
@@ -260,6 +279,33 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
             "false_stops_in_nominal_flights": sum(1 for r in s_nom.flights if r.false_alarms > 0)}
     out["delays"] = delays
     return out
+
+
+def expected_group(fault: Mapping[str, Any]) -> Optional[str]:
+    """The group a fault should be blamed on (see SENSOR_FIELD_GROUP, PHYSICAL_CAUSE_GROUP)."""
+    if fault["type"] == "sensor":
+        return SENSOR_FIELD_GROUP.get(fault["field"])
+    return PHYSICAL_CAUSE_GROUP.get(fault["type"])
+
+
+def _attribution_summary(flights: Sequence[Mapping[str, Any]], traces: Sequence[FlightTrace],
+                         fault: Mapping[str, Any]) -> Dict[str, Any]:
+    """Which group ours blames when it trips after the onset (``monitor.attribution.blame`` on the
+    tripping state's per-variable scores, as the monitor node does), against the expected group."""
+    from wm_monitor.monitor.attribution import blame
+
+    want = expected_group(fault)
+    counts: Counter = Counter()
+    for f, tr in zip(flights, traces):
+        active = np.flatnonzero(np.asarray(f["fault_active"], bool))
+        trips = np.flatnonzero(tr.alarm)
+        if active.size == 0 or trips.size == 0 or trips[0] < active[0]:
+            continue  # no trip, or a false stop before the fault: nothing to attribute
+        got = blame(np.asarray(f["per_variable_score"][trips[0]], np.float64), f["group_columns"])
+        counts[got.group if got is not None else "none"] += 1
+    attributed = sum(counts.values())
+    return {"expected": want, "attributed": attributed, "correct": counts.get(want, 0),
+            "blamed_counts": dict(counts.most_common())}
 
 
 def _drift_summary(faulty: Sequence[Mapping[str, Any]], twins: Sequence[Mapping[str, Any]],
@@ -506,6 +552,20 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
             v = info_ft["detectors"][d]
             cells.append(f"{v['detected']}/{v['faulty_flights']}, AUROC {_fmt(v['auroc'])}")
         L.append(f"| {ft} | " + " | ".join(cells) + " |")
+    attr = {ft: v.get("attribution") for ft, v in metrics["fault_types"].items() if v.get("attribution")}
+    if attr:
+        L += ["", "## Attribution (the group ours blames when it trips, as /diagnostics `blamed_group` says)", "",
+              "Expected: the corrupted field's group for a sensor fault; for a physical one the group it shows in "
+              "first (a force: acceleration, the accelerometer's specific force; a weak motor: angular_velocity).", "",
+              "| fault type | expected | blamed as expected | accuracy | blamed (all trips after the onset) |",
+              "|---|---|---|---|---|"]
+        for ft, a in attr.items():
+            counts: Counter = Counter()
+            for n in metrics["fault_types"][ft]["scenarios"]:
+                counts.update(metrics["scenarios"][n].get("attribution", {}).get("blamed_counts", {}))
+            L.append(f"| {ft} | {', '.join(a['expected'])} | {a['correct']}/{a['attributed']} | "
+                     f"{_fmt(a['accuracy'], '.0%') if a['accuracy'] is not None else '–'} | "
+                     + ", ".join(f"{g} {c}" for g, c in counts.most_common()) + " |")
     aligned = {ft: v["detectors"][PAPER].get("auroc_aligned_to_base") for ft, v in metrics["fault_types"].items()
                if PAPER in v["detectors"]}
     if any(a is not None for a in aligned.values()):
