@@ -398,6 +398,13 @@ class QuadcopterSim:
         return self._state
 
     @property
+    def true_position(self) -> np.ndarray:
+        """Where the vehicle is (world ENU, m), whatever a sensor fault makes it report: the
+        ground truth for how far a fault has pushed it."""
+        position, _ = self._aviary.getBasePositionAndOrientation(self._drone.Id)
+        return np.array(position, dtype=np.float64)
+
+    @property
     def landed(self) -> bool:
         """True once an emergency landing has touched down and the motors are off."""
         return self._phase is LandingPhase.LANDED
