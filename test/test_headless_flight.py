@@ -207,3 +207,23 @@ def test_two_workers_give_the_same_flights_as_one(ckpt):
         assert a["seed"] == b["seed"]
         np.testing.assert_array_equal(a["obs"], b["obs"])
         np.testing.assert_allclose(a["score"], b["score"], rtol=1e-6, equal_nan=True)
+
+
+def test_a_baselines_stop_can_land_the_vehicle_and_its_trip_matches_the_offline_decision(agent, env):
+    from wm_monitor.evaluation.detection_benchmark import alarm_trace
+
+    eager = DecisionConfig(-1e9, -1e9, persistence_steps=3)
+    bank = _bank(agent)
+    # continue mode: the one-step baseline's decision over its recorded scores, as the benchmark's alarm_trace
+    rec = fly(agent, env, 4, bank, decision_config=eager, stop_on=ONE_STEP)
+    trips = np.flatnonzero(alarm_trace(rec.scores[ONE_STEP], rec.time, eager))
+    assert rec.trip_step == trips[0] and rec.trip_time == pytest.approx(rec.time[trips[0]])
+    assert not bank.early.runtime.tripped  # ours only recorded (no thresholds given to it)
+    landing_env = FlightEnv(episode_seconds=8.0)
+    try:
+        landed = fly(agent, landing_env, 4, _bank(agent), after_trip="land", decision_config=eager, stop_on=ONE_STEP)
+    finally:
+        landing_env.close()
+    assert landed.landed and landed.termination_reason is None and landed.trip_step == rec.trip_step
+    with pytest.raises(ValueError, match="stop_on"):
+        fly(agent, env, 4, _bank(agent, detectors=(EARLY,)), decision_config=eager, stop_on=ONE_STEP)

@@ -217,9 +217,15 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
     nominal_keys = [s.name for s in suite.nominal]
     out: Dict[str, Any] = {"scenarios": {}, "fault_types": {}, "overall": {}, "roc": {}}
     for sc in suite.scenarios:
+        ended = [f for f in by_key.get(sc.name, []) if f["termination"] is not None]
         row: Dict[str, Any] = {"fault_type": sc.fault_type, "magnitude": sc.magnitude, "episodes": sc.episodes,
                                "episode_seconds": sc.episode_seconds, "fault": sc.fault,
-                               "terminated": sum(f["termination"] is not None for f in by_key.get(sc.name, [])),
+                               "terminated": len(ended),
+                               # the flights that end early without a stop (flights_saved flies them again)
+                               "terminated_flights": [{"index": int(f["index"]), "seed": int(f["seed"]),
+                                                       "termination": f["termination"],
+                                                       "end_time_s": float(f["time"][-1])}
+                                                      for f in sorted(ended, key=lambda f: f["index"])],
                                "detectors": {}}
         for det in decisions:
             trs = traces[det].get(sc.name, [])
@@ -671,6 +677,19 @@ def check_same_model(model_provenance: Mapping[str, Any], calibration_info: Mapp
                              f"this model's {model_provenance.get(key)!r}): calibrate this model first")
 
 
+def worker_setup(suite: Suite, params: Any, det_cal: DetectorCalibration, baseline_config: Any,
+                 model: Optional[str] = None) -> WorkerSetup:
+    """What the benchmark's workers build: every detector with its calibrated normaliser."""
+    st = suite.settings
+    return WorkerSetup(
+        model=str(repo_path(model or st.model)), monitored_groups=params.monitored_groups,
+        tracker_config=params.tracker, baseline_config=baseline_config,
+        normalisers={EARLY: params.normaliser, ONE_STEP: det_cal.detectors[ONE_STEP].normaliser,
+                     LINEAR: det_cal.detectors[LINEAR].normaliser},
+        linear_model=det_cal.linear_model, detectors=(EARLY, ONE_STEP, PAPER, LINEAR, ATTITUDE),
+        options={"figure_horizon": st.figure_horizon}, course_envelope=st.course_envelope)
+
+
 def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[str] = None,
                   monitor_config: Optional[str] = None, calibration: Optional[str] = None,
                   verbose: bool = True, ray_address: Optional[str] = None) -> Dict[str, Any]:
@@ -684,13 +703,7 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
     params, det_cal, decisions = load_decisions(suite, monitor_config, calibration)
     bcfg = load_baseline_config(str(repo_path(st.baselines_config)))
     workers = flight_workers(workers, st.workers, ray_address)
-    setup = WorkerSetup(
-        model=str(repo_path(model or st.model)), monitored_groups=params.monitored_groups,
-        tracker_config=params.tracker, baseline_config=bcfg,
-        normalisers={EARLY: params.normaliser, ONE_STEP: det_cal.detectors[ONE_STEP].normaliser,
-                     LINEAR: det_cal.detectors[LINEAR].normaliser},
-        linear_model=det_cal.linear_model, detectors=(EARLY, ONE_STEP, PAPER, LINEAR, ATTITUDE),
-        options={"figure_horizon": st.figure_horizon}, course_envelope=st.course_envelope)
+    setup = worker_setup(suite, params, det_cal, bcfg, model)
     jobs = scenario_jobs(suite.scenarios)
 
     progress = progress_printer(t0, verbose)

@@ -50,7 +50,7 @@ from wm_monitor.monitor.baselines import (AttitudeLimitDetector, BaselineConfig,
                                           LinearDynamicsModel, LinearModelDetector, PaperHorizonDetector,
                                           StepInput, one_step_detector)
 from wm_monitor.monitor.params import MonitorParams
-from wm_monitor.monitor.error_tracker import DecisionConfig, Normaliser, StepUpdate, TrackerConfig
+from wm_monitor.monitor.error_tracker import Decision, DecisionConfig, Normaliser, StepUpdate, TrackerConfig
 from wm_monitor.runtime.monitor import ErrorRow, MonitorNodeConfig, MonitorRuntime, monitor_layout
 from wm_monitor.runtime.policy import PolicyRuntime
 from wm_monitor.runtime.world_model import WorldModelRuntime
@@ -220,7 +220,8 @@ class FlightRecord:
     fault_active: a fault acted during the step that produced x_s (sensor faults: at its report);
     true_position (T+1, 3): where the vehicle was at state s (the sim's, not the reported one);
     scores: detector -> (T+1,) score trace; detector_abs_errors: linear baseline's abs errors;
-    trip_step / trip_time: where ours tripped (only with a decision config).
+    trip_step / trip_time: where the stopping detector (``stop_on``, ours by default) tripped (only
+    with a decision config).
     """
 
     seed: int
@@ -310,16 +311,19 @@ class _Recorder:
 def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optional[Sequence[Mapping]] = None,
         max_steps: Optional[int] = None, after_trip: str = "continue",
         decision_config: Optional[DecisionConfig] = None, keep_predictions: bool = True,
-        imagine_chunk: int = DEFAULT_IMAGINE_CHUNK) -> FlightRecord:
+        imagine_chunk: int = DEFAULT_IMAGINE_CHUNK, stop_on: str = EARLY) -> FlightRecord:
     """Fly one episode (seed, fault list as in config/faults/*.yaml) and run the monitor on it.
 
     ``env`` is reused across flights (its fault schedule is replaced); ``bank`` is reset here.
-    ``decision_config``: ours' calibrated decision; with it the trip step/time are recorded (and
-    ``after_trip="land"`` needs it). ``keep_predictions=False`` drops the (T+1, n, D) predictions
-    from the record (memory) once the monitor has used them.
+    ``decision_config``: the calibrated decision of detector ``stop_on`` (default ours); with it the
+    trip step/time are recorded (and ``after_trip="land"`` needs it: that detector's trip lands the
+    vehicle, so a baseline's stop can be flown in the loop too). ``keep_predictions=False`` drops the
+    (T+1, n, D) predictions from the record (memory) once the monitor has used them.
     """
     if after_trip not in AFTER_TRIP_MODES:
         raise ValueError(f"after_trip must be one of {AFTER_TRIP_MODES}, got {after_trip!r}")
+    if stop_on not in bank.bank:
+        raise ValueError(f"stop_on: {stop_on!r} is not a detector of the bank {list(bank.bank)}")
     if after_trip == "land" and decision_config is None:
         raise ValueError("after_trip='land' needs a decision_config (the thresholds that stop the flight)")
     n = bank.tracker_config.horizon
@@ -330,8 +334,11 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
     policy = PolicyRuntime(agent, env.course.config)
     world_model = WorldModelRuntime(agent, env.course.config, horizon=n) if online else None
     env.reset(seed=seed)
-    bank.reset(decision_config)
+    # ours decides in its runtime (as the node); a baseline's decision runs on its score, as alarm_trace does
+    baseline_stop = Decision(decision_config) if stop_on != EARLY and decision_config is not None else None
+    bank.reset(decision_config if stop_on == EARLY else None)
     monitor = bank.early.runtime
+    baseline_verdict = None
     stamp_ns = bank.early.stamp_ns
     rec = _Recorder(bank)
     limit = env.max_steps if max_steps is None else min(int(max_steps), env.max_steps)
@@ -377,11 +384,15 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
                 pred = world_model.predict()
             preds_l.append(nan_pred if pred is None else pred.obs.astype(np.float64))
             rpreds_l.append(nan_rpred if pred is None else pred.reward.astype(np.float64))
-            rec.feed(StepInput(step=s, obs=obs_l[-1], action=None if done else applied,
-                               reward=None if math.isnan(rew_l[-1]) else rew_l[-1],
-                               obs_pred=None if pred is None else preds_l[-1],
-                               reward_pred=None if pred is None else rpreds_l[-1], odometry=odom, imu=imu))
-            if monitor.tripped and not landing:
+            scores = rec.feed(StepInput(step=s, obs=obs_l[-1], action=None if done else applied,
+                                        reward=None if math.isnan(rew_l[-1]) else rew_l[-1],
+                                        obs_pred=None if pred is None else preds_l[-1],
+                                        reward_pred=None if pred is None else rpreds_l[-1], odometry=odom, imu=imu))
+            if baseline_stop is not None:
+                score = scores[stop_on]
+                baseline_verdict = baseline_stop.update(score if math.isfinite(score) else None, sensed.time, s)
+            tripped = monitor.tripped if baseline_stop is None else baseline_verdict.tripped
+            if tripped and not landing:
                 env.sim.begin_emergency_landing()
                 landing = True
         else:
@@ -405,7 +416,13 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
         preds, rpreds = _batched_predictions(agent, latents, act_arr, n, imagine_chunk)
         for s in range(T1):
             rec.feed(_step_inputs(obs_arr, act_arr, rew_arr, preds, rpreds, s, readings_l))
-    verdict_trip = monitor.decision.poll(time_l[-1]) if decision_config is not None else None
+    if baseline_stop is not None:
+        verdict_trip = baseline_verdict if online else None
+        if not online:  # continue mode: the baseline's decision over its recorded scores
+            for k, (sc, t) in enumerate(zip(rec.scores[stop_on], time_l)):
+                verdict_trip = baseline_stop.update(sc if math.isfinite(sc) else None, t, k)
+    else:
+        verdict_trip = monitor.decision.poll(time_l[-1]) if decision_config is not None else None
     trip_step = verdict_trip.trip_step if verdict_trip is not None and verdict_trip.tripped else None
     trip_time = verdict_trip.trip_time if trip_step is not None else None
     obs_err = np.full(T1, np.nan)
@@ -504,6 +521,7 @@ class WorkerSetup:
     options: Mapping[str, Any] = field(default_factory=dict)  # for the caller's reduce_fn
     vehicle_file: str = ""  # the airframe flown (SimConfig.vehicle_file); empty: PyFlyt's cf2x
     course_envelope: bool = False  # courses drawn by seed from config/course.yaml's envelope (SuiteSettings)
+    stop_on: str = EARLY  # the detector whose decision_config trip lands the vehicle (after_trip "land")
 
 
 class _Worker:
@@ -537,7 +555,7 @@ class _Worker:
     def fly(self, job: FlightJob) -> FlightRecord:
         return fly(self.agent, self.env(job.episode_seconds), job.seed, self.bank,
                    faults=list(job.faults) if job.faults else None, after_trip=self.setup.after_trip,
-                   decision_config=self.setup.decision_config)
+                   decision_config=self.setup.decision_config, stop_on=self.setup.stop_on)
 
     def close(self) -> None:
         for env in self.envs.values():
