@@ -1,0 +1,88 @@
+"""Open-loop prediction error with and without anchoring (ModelConfig.anchor_groups), per horizon.
+
+    python benchmarks/anchored_predictions.py --model models/square_default.pt --groups position velocity
+    python benchmarks/anchored_predictions.py --model models/envelope.pt --envelope
+
+Flies ``--episodes`` nominal episodes with the model's actor (development seeds 130000.. by default:
+no training, validation, evaluation or suite seed), imagines n = 16 steps from every base step as
+``evaluate_agent`` does, and prints the mean absolute error per monitored variable at horizons 1, 4
+and 16 and the paper's eq. 1 (mean over the monitored variables), once with the anchored groups
+shifted by the base step's reconstruction error and once without. ``--groups``: the groups to anchor
+(default: the model's own ``anchor_groups``).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import sys
+from pathlib import Path
+from typing import Dict, List
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from wm_monitor.agent.agent import anchor_columns, load_agent  # noqa: E402
+from wm_monitor.evaluation.evaluate_agent import fly_episode, prediction_errors  # noqa: E402
+
+HORIZONS = (1, 4, 16)
+N = 16
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--model", required=True)
+    ap.add_argument("--groups", nargs="*", help="groups to anchor (default: the model's anchor_groups)")
+    ap.add_argument("--episodes", type=int, default=3)
+    ap.add_argument("--seed-base", type=int, default=130_000)
+    ap.add_argument("--seconds", type=float, default=30.0)
+    ap.add_argument("--envelope", action="store_true", help="courses drawn from config/course.yaml's envelope")
+    ap.add_argument("--json", help="write the figures here")
+    args = ap.parse_args()
+    from sim_bridge.quadcopter import SimConfig
+    from wm_monitor.task.course_envelope import load_course_envelope
+    from wm_monitor.task.flight_env import FlightEnv
+
+    agent = load_agent(args.model)
+    groups = tuple(agent.cfg.anchor_groups if args.groups is None else args.groups)
+    env = FlightEnv(SimConfig(), episode_seconds=args.seconds,
+                    course_envelope=load_course_envelope() if args.envelope else None)
+    layout = agent.layout
+    names, monitored = list(layout.names), layout.monitored_indices
+    errs: Dict[str, List[np.ndarray]] = {"plain": [], "anchored": []}
+    variants = {"plain": (), "anchored": groups}
+    try:
+        for i in range(args.episodes):
+            episode = fly_episode(agent, env, args.seed_base + i)
+            for label, anchored in variants.items():
+                agent.cfg = dataclasses.replace(agent.cfg, anchor_groups=anchored)
+                agent._anchor = anchor_columns(agent.cfg, layout)
+                out = prediction_errors(agent, episode, N)
+                if out is not None:
+                    errs[label].append(out["obs"])
+    finally:
+        env.close()
+    result: Dict[str, object] = {"model": args.model, "anchored_groups": list(groups), "episodes": args.episodes,
+                                 "seed_base": args.seed_base, "envelope": args.envelope}
+    print(f"model {args.model}; anchored groups {list(groups)}; {args.episodes} x {args.seconds:g} s episodes "
+          f"from seed {args.seed_base}{' (envelope)' if args.envelope else ''}")
+    print("variable".ljust(20) + "".join(f"{'h=' + str(k) + ' plain':>14}{'anchored':>10}" for k in HORIZONS))
+    table = {}
+    err = {k: np.concatenate(v) for k, v in errs.items()}
+    for i in monitored:
+        row = []
+        for k in HORIZONS:
+            row += [float(err["plain"][:, k - 1, i].mean()), float(err["anchored"][:, k - 1, i].mean())]
+        table[names[i]] = row
+        print(names[i].ljust(20) + "".join(f"{a:14.4f}{b:10.4f}" for a, b in zip(row[::2], row[1::2])))
+    eq1 = {k: float(v.mean(1).mean(0)[monitored].mean()) for k, v in err.items()}
+    print(f"eq. 1 (n = {N}, mean over the monitored variables): plain {eq1['plain']:.4f}, anchored {eq1['anchored']:.4f}")
+    result.update({"horizons": list(HORIZONS), "mae_plain_anchored": table, "eq1": eq1})
+    if args.json:
+        Path(args.json).write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
