@@ -227,3 +227,31 @@ def test_a_baselines_stop_can_land_the_vehicle_and_its_trip_matches_the_offline_
     assert landed.landed and landed.termination_reason is None and landed.trip_step == rec.trip_step
     with pytest.raises(ValueError, match="stop_on"):
         fly(agent, env, 4, _bank(agent, detectors=(EARLY,)), decision_config=eager, stop_on=ONE_STEP)
+
+
+def test_a_fault_after_a_corner_starts_its_delay_from_the_corner(agent):
+    from wm_monitor.evaluation.detection_suite import scenario_jobs, suite_from_dict
+
+    # the square moved so that its first corner is where the hovering agent starts: reached at once
+    env = FlightEnv(course_config=CourseConfig(origin=(0.5, 0.5)), episode_seconds=6.0)
+    try:
+        plain = fly(agent, env, 5, _bank(agent))
+        assert env.course.corners_reached == 1
+        wind = [{"type": "wind", "start": 0.5, "duration": 0.5, "force": [0.05, 0.0, 0.0]}]
+        rec = fly(agent, env, 5, _bank(agent), faults=wind, after_corner=1)
+        never = fly(agent, env, 5, _bank(agent), faults=wind, after_corner=99)
+    finally:
+        env.close()
+    onset = int(np.flatnonzero(rec.fault_active)[0])
+    (start,) = [f["start"] for f in rec.faults]
+    assert 0.5 <= start <= 0.5 + 1.0 and rec.time[onset] == pytest.approx(start + 1 / 30, abs=1e-6)
+    assert not never.fault_active.any() and never.faults == []
+    np.testing.assert_array_equal(never.obs, plain.obs)  # never armed: the nominal flight, bit for bit
+    doc = {"calibration": {"seed_base": 1000, "flights": 1, "holdout_seed_base": 2000},
+           "scenarios": [{"name": "turn", "episodes": 1, "seed_base": 10, "episode_seconds": 5.0, "start": 0.2,
+                          "start_after_corner": 2, "fault": {"type": "wind", "force": [0.1, 0, 0]}}]}
+    suite = suite_from_dict(doc)
+    (job,) = scenario_jobs(suite.scenarios)
+    assert job.after_corner == 2 and suite.fault_types == ["wind_turn"]
+    with pytest.raises(ValueError, match="after_corner"):
+        fly(agent, FlightEnv(episode_seconds=1.0), 5, _bank(agent), faults=wind, after_corner=-1)

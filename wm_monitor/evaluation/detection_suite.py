@@ -107,15 +107,20 @@ class Scenario:
     # also fly every seed without the fault (the twin), so that the benchmark measures how far the fault
     # has pushed the vehicle when a detector alarms (drifts: "detected before the tracking error exceeds ...")
     twin: bool = False
+    # > 0: the fault starts ``start`` (+ jitter) seconds after the agent reaches this corner: faults in
+    # corner turns (a flight that never reaches it flies without its fault)
+    start_after_corner: int = 0
 
     @property
     def fault_type(self) -> str:
-        """The fault's type, with its profile's shape unless a step (``actuator_ramp``, ``sensor_sine``):
-        a slow or intermittent fault is scored as a type of its own."""
+        """The fault's type, with its profile's shape unless a step (``actuator_ramp``, ``sensor_sine``)
+        and ``_turn`` when it starts after a corner: a slow, intermittent or in-turn fault is scored as a
+        type of its own."""
         if self.fault is None:
             return "nominal"
         shape = (self.fault.get("profile") or {}).get("shape", "step")
-        return str(self.fault["type"]) + ("" if shape == "step" else f"_{shape}")
+        return (str(self.fault["type"]) + ("" if shape == "step" else f"_{shape}")
+                + ("_turn" if self.start_after_corner else ""))
 
     @property
     def twin_key(self) -> str:
@@ -233,9 +238,13 @@ def _scenario(raw: Any, k: int, default_seconds: float) -> Scenario:
         raise SuiteError(f"{where}: start / start_jitter_s given without a fault")
     magnitude = read_key(raw, "magnitude", str, where, "", error=SuiteError)
     twin = read_key(raw, "twin", bool, where, False, error=SuiteError)
+    after_corner = read_key(raw, "start_after_corner", int, where, 0, error=SuiteError)
+    if after_corner < 0 or (after_corner and fault is None):
+        raise SuiteError(f"{where}.start_after_corner must be an int >= 0, and only with a fault")
     if twin and fault is None:
         raise SuiteError(f"{where}.twin: a nominal scenario has no fault to fly without")
-    return Scenario(name=name, fault=fault, magnitude=magnitude, twin=twin, **counts, **floats)
+    return Scenario(name=name, fault=fault, magnitude=magnitude, twin=twin, start_after_corner=after_corner,
+                    **counts, **floats)
 
 
 def suite_from_dict(doc: Mapping[str, Any], path: str = "") -> Suite:
@@ -403,7 +412,7 @@ def scenario_jobs(scenarios: Sequence[Scenario]) -> List[Any]:
     """FlightJobs of scenarios, longest flights first (better balance over workers)."""
     from wm_monitor.evaluation.headless_flight import FlightJob
 
-    jobs = [FlightJob(s.name, k, seed, s.faults_for(seed), s.episode_seconds)
+    jobs = [FlightJob(s.name, k, seed, s.faults_for(seed), s.episode_seconds, s.start_after_corner)
             for s in scenarios for k, seed in enumerate(s.seeds)]
     jobs += [FlightJob(s.twin_key, k, seed, None, s.episode_seconds)
              for s in scenarios if s.twin for k, seed in enumerate(s.seeds)]

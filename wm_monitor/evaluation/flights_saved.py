@@ -68,7 +68,7 @@ def fly_saved(suite: Suite, crashes: Sequence[Mapping[str, Any]], setup: Any, de
     """Each crashing flight again, once per detector with its stop in the loop."""
     by_name = {s.name: s for s in suite.faulty}
     jobs = [FlightJob(c["key"], int(c["index"]), int(c["seed"]), by_name[c["key"]].faults_for(int(c["seed"])),
-                      by_name[c["key"]].episode_seconds) for c in crashes]
+                      by_name[c["key"]].episode_seconds, by_name[c["key"]].start_after_corner) for c in crashes]
     out: Dict[str, List[Dict[str, Any]]] = {}
     for det in REPORTED:
         stop = dataclasses.replace(setup, after_trip="land", decision_config=decisions[det], stop_on=SCORE_OF[det])

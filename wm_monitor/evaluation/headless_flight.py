@@ -311,7 +311,7 @@ class _Recorder:
 def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optional[Sequence[Mapping]] = None,
         max_steps: Optional[int] = None, after_trip: str = "continue",
         decision_config: Optional[DecisionConfig] = None, keep_predictions: bool = True,
-        imagine_chunk: int = DEFAULT_IMAGINE_CHUNK, stop_on: str = EARLY) -> FlightRecord:
+        imagine_chunk: int = DEFAULT_IMAGINE_CHUNK, stop_on: str = EARLY, after_corner: int = 0) -> FlightRecord:
     """Fly one episode (seed, fault list as in config/faults/*.yaml) and run the monitor on it.
 
     ``env`` is reused across flights (its fault schedule is replaced); ``bank`` is reset here.
@@ -319,6 +319,9 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
     trip step/time are recorded (and ``after_trip="land"`` needs it: that detector's trip lands the
     vehicle, so a baseline's stop can be flown in the loop too). ``keep_predictions=False`` drops the
     (T+1, n, D) predictions from the record (memory) once the monitor has used them.
+    ``after_corner`` > 0: the faults' ``start`` times count from the state at which the agent has
+    reached that many corners (a fault in a corner turn); until then no fault acts, and a flight that
+    never gets there flies without its fault.
     """
     if after_trip not in AFTER_TRIP_MODES:
         raise ValueError(f"after_trip must be one of {AFTER_TRIP_MODES}, got {after_trip!r}")
@@ -327,7 +330,10 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
     if after_trip == "land" and decision_config is None:
         raise ValueError("after_trip='land' needs a decision_config (the thresholds that stop the flight)")
     n = bank.tracker_config.horizon
-    schedule = FaultSchedule.from_config(list(faults) if faults else None)
+    if after_corner < 0:
+        raise ValueError(f"after_corner must be >= 0, got {after_corner}")
+    pending = list(faults) if faults and after_corner > 0 else None  # armed at the corner
+    schedule = FaultSchedule.from_config(None if pending else (list(faults) if faults else None))
     env.sim.faults = schedule
     online = after_trip == "land"
     gravity = env.sim_config.gravity
@@ -399,6 +405,10 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
             latents.append(step.latent)
         if done:
             break
+        if pending is not None and env.course.corners_reached >= after_corner:
+            # the corner is reached at this state: the faults start their delays from its time
+            schedule = FaultSchedule.from_config([dict(f, start=float(f["start"]) + sensed.time) for f in pending])
+            env.sim.faults, pending = schedule, None
         _, _, terminated, truncated, info = env.step_command(step.command)  # as the bridge flies it
         steps += 1
         fault_l.append(bool(info["active_faults"]))
@@ -503,6 +513,7 @@ class FlightJob:
     seed: int
     faults: Optional[Tuple[Mapping[str, Any], ...]]
     episode_seconds: float
+    after_corner: int = 0  # > 0: the faults' starts count from the agent reaching this corner (fly())
 
 
 @dataclass(frozen=True)
@@ -555,7 +566,8 @@ class _Worker:
     def fly(self, job: FlightJob) -> FlightRecord:
         return fly(self.agent, self.env(job.episode_seconds), job.seed, self.bank,
                    faults=list(job.faults) if job.faults else None, after_trip=self.setup.after_trip,
-                   decision_config=self.setup.decision_config, stop_on=self.setup.stop_on)
+                   decision_config=self.setup.decision_config, stop_on=self.setup.stop_on,
+                   after_corner=job.after_corner)
 
     def close(self) -> None:
         for env in self.envs.values():

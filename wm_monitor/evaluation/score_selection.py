@@ -45,7 +45,7 @@ from wm_monitor.evaluation.headless_flight import (EARLY, FlightJob, FlightRecor
 from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers
 
 CANDIDATE_AGES = (1, 2, 4, 8, 16)
-DEV_SEED_OFFSET = 500000  # default suite 6x0000.. -> 11x0000..; quick uses 7x, long 8x
+DEV_SEED_OFFSET = 500000  # default suite 14x0000.. -> 19x0000..; quick uses 7x, long 8x (-> 12x, 13x)
 
 
 def _reduce(record: FlightRecord, job: FlightJob, worker: Any) -> Dict[str, Any]:
@@ -72,7 +72,9 @@ def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] 
     tc = params.tracker
     used = {seed for s in {suite_path, str(DEFAULT_SUITE), str(QUICK_SUITE), str(LONG_SUITE)}
             for seed in _test_seeds(load_suite(s))}
-    dev = [dataclasses.replace(s, episodes=episodes, seed_base=s.seed_base + DEV_SEED_OFFSET) for s in suite.faulty]
+    # no twins: selection scores separability, not how far a drift has pushed the vehicle
+    dev = [dataclasses.replace(s, episodes=episodes, seed_base=s.seed_base + DEV_SEED_OFFSET, twin=False)
+           for s in suite.faulty]
     clash = sorted(used & {seed for s in dev for seed in s.seeds})
     if clash:
         raise ValueError(f"development seeds overlap evaluation seeds, e.g. {clash[:3]}")
