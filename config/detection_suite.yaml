@@ -4,17 +4,19 @@
 # start + u * start_jitter_s, u ~ U(0, 1) from the seed, so faults hit different phases of the course.
 # Magnitudes were chosen from physics before any run (not tuned on these seeds). For each fault type
 # the scenario listed LAST is its larger magnitude (the one the targets and the flight figure use).
-# Scenario seeds are 6x0000.. since the observation fix of 2026-12-16 (the nodes' and the benchmark's
-# observation made one): the earlier 4x0000.. seeds scored the earlier design and are development data.
+# Scenario seeds are 14x0000.. since the agent issue's model (models/envelope_bc.pt: the course envelope,
+# anchored predictions) and this suite's harder scenarios: the earlier 4x0000.. and 6x0000.. seeds scored
+# earlier designs and are development data. Every flight draws its course from the envelope (course_envelope).
 suite:
   name: default
-  model: models/square_default.pt
+  model: models/envelope_bc.pt
   monitor_config: config/monitor.yaml              # ours: written by calibrate (Calibration.save)
   baselines_config: config/baselines.yaml
   detector_calibration: config/detector_calibration.json   # baselines: written by calibrate
   grace_s: 1.0              # s after a fault ends in which an alarm still counts as a detection
   workers: 2
   figure_horizon: 16        # the flight figures plot the prediction made 16 steps before
+  course_envelope: true     # every flight's course and start drawn by seed from config/course.yaml's envelope
 # Calibration: the budget is the long-run target, 0.1 false trips per flight-hour (1 per 10 h). 2 h of
 # calibration flights can only show rates down to ~1/2 h (the highest nominal persistent peak), so the
 # threshold is extrapolated from the exponential tail of the flights' peaks (calibration.tail_threshold).
@@ -30,6 +32,8 @@ targets:
   rate_hours: 10.0              # >= this many nominal hours: judged by the rate below; fewer: no false stop at all
   max_false_stops_per_rate_hours: 1
   confidence: 0.95
+  drift_detection_rate: 0.90    # slow drifts (scenarios with twins): ours alarms before the vehicle is ...
+  drift_tracking_error_m: 0.2   # ... this far from where its fault-free twin is, in this share of flights
 calibration:
   seed_base: 200000         # calibration flights 200000..
   flights: 120              # 2 flight-hours
@@ -38,15 +42,24 @@ calibration:
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.1   # stated budget; 2 h of data cannot verify it (evaluate_detectors --long measures it)
 scenarios:
-  - {name: nominal, episodes: 60, seed_base: 600000, episode_seconds: 60.0}   # 1 nominal flight-hour
+  - {name: nominal, episodes: 60, seed_base: 1400000, episode_seconds: 60.0}   # 1 nominal flight-hour
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
+  # near the detection limit (the harder suite): half the smaller magnitude, chosen from physics
+  - name: push_0.25
+    magnitude: "0.25 m/s in 0.1 s"
+    fault: {type: push, duration: 0.1, delta_v: [0.2, 0.15, 0.0]}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1412000
+    episode_seconds: 16.0
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
     fault: {type: push, duration: 0.1, delta_v: [0.4, 0.3, 0.0]}
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 610000
+    seed_base: 1410000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -54,16 +67,24 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 611000
+    seed_base: 1411000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
+  - name: wind_0.015N
+    magnitude: "0.015 N (6 % of weight)"
+    fault: {type: wind, force: [0.0106, 0.0106, 0.0]}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1422000
+    episode_seconds: 16.0
   - name: wind_0.03N
     magnitude: "0.03 N (11 % of weight)"
     fault: {type: wind, force: [0.0212, 0.0212, 0.0]}
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 620000
+    seed_base: 1420000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -71,16 +92,24 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 621000
+    seed_base: 1421000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
+  - name: actuator_0.9
+    magnitude: "motor 2 at 90 % thrust"
+    fault: {type: actuator, motor: 2, factor: 0.9}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1432000
+    episode_seconds: 16.0
   - name: actuator_0.8
     magnitude: "motor 2 at 80 % thrust"
     fault: {type: actuator, motor: 2, factor: 0.8}
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 630000
+    seed_base: 1430000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -88,16 +117,24 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 631000
+    seed_base: 1431000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
+  - name: payload_1.1
+    magnitude: "mass and inertia x1.1"
+    fault: {type: payload, mass_factor: 1.1}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1442000
+    episode_seconds: 16.0
   - name: payload_1.2
     magnitude: "mass and inertia x1.2"
     fault: {type: payload, mass_factor: 1.2}
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 640000
+    seed_base: 1440000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -105,16 +142,24 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 641000
+    seed_base: 1441000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
+  - name: gravity_1.1
+    magnitude: "gravity x1.1"
+    fault: {type: gravity, factor: 1.1}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1452000
+    episode_seconds: 16.0
   - name: gravity_1.2
     magnitude: "gravity x1.2"
     fault: {type: gravity, factor: 1.2}
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 650000
+    seed_base: 1450000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -122,16 +167,24 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 651000
+    seed_base: 1451000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
+  - name: sensor_vel_0.1
+    magnitude: "velocity bias 0.1 m/s + 0.01 m/s noise for 3 s"
+    fault: {type: sensor, field: linear_velocity, bias: [0.1, 0.0, 0.0], noise_std: 0.01, duration: 3.0}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1462000
+    episode_seconds: 16.0
   - name: sensor_vel_0.2
     magnitude: "velocity bias 0.2 m/s + 0.02 m/s noise for 3 s"
     fault: {type: sensor, field: linear_velocity, bias: [0.2, 0.0, 0.0], noise_std: 0.02, duration: 3.0}
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 660000
+    seed_base: 1460000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -139,5 +192,100 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 661000
+    seed_base: 1461000
     episode_seconds: 16.0
+  # Slow drifts (the harder suite): the fault grows over 10 s (profile ramp). Each seed is also flown without
+  # the fault (twin), so the benchmark reports whether a detector alarmed before the vehicle was 0.2 m from
+  # where it would have been. Magnitudes at the end of the ramp are the abrupt scenarios' larger ones.
+  - name: actuator_ramp_0.6
+    magnitude: "motor 2 losing thrust to 60 % over 10 s"
+    fault: {type: actuator, motor: 2, factor: 0.6, profile: {shape: ramp, ramp_s: 10.0}}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1470000
+    episode_seconds: 25.0
+    twin: true
+  - name: wind_ramp_0.06N
+    magnitude: "wind building to 0.06 N over 10 s"
+    fault: {type: wind, force: [0.0424, 0.0424, 0.0], profile: {shape: ramp, ramp_s: 10.0}}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1471000
+    episode_seconds: 25.0
+    twin: true
+  - name: sensor_vel_ramp_0.5
+    magnitude: "velocity bias drifting in to 0.5 m/s over 10 s"
+    fault: {type: sensor, field: linear_velocity, bias: [0.5, 0.0, 0.0], profile: {shape: ramp, ramp_s: 10.0}}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1472000
+    episode_seconds: 25.0
+    twin: true
+  - name: sensor_pos_ramp_0.5
+    magnitude: "position bias drifting in to 0.5 m over 10 s"
+    fault: {type: sensor, field: position, bias: [0.354, 0.354, 0.0], profile: {shape: ramp, ramp_s: 10.0}}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1473000
+    episode_seconds: 25.0
+    twin: true
+  # Intermittent faults (profile bursts): active for on_s, then off for off_s, over 8 s
+  - name: actuator_bursts_0.6
+    magnitude: "motor 2 at 60 % thrust for 0.3 s every 2 s, over 8 s"
+    fault: {type: actuator, motor: 2, factor: 0.6, duration: 8.0, profile: {shape: bursts, on_s: 0.3, off_s: 1.7}}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1480000
+    episode_seconds: 20.0
+  - name: sensor_vel_bursts_0.5
+    magnitude: "velocity bias 0.5 m/s for 0.2 s every 2 s, over 8 s"
+    fault: {type: sensor, field: linear_velocity, bias: [0.5, 0.0, 0.0], duration: 8.0, profile: {shape: bursts, on_s: 0.2, off_s: 1.8}}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1481000
+    episode_seconds: 20.0
+  # Sinusoidal drifts (profile sine; reported as they come, also when nothing catches them)
+  - name: wind_sine_0.06N
+    magnitude: "wind swinging +-0.06 N with a 6 s period"
+    fault: {type: wind, force: [0.0424, 0.0424, 0.0], profile: {shape: sine, period_s: 6.0}}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1490000
+    episode_seconds: 25.0
+    twin: true
+  - name: sensor_pos_sine_0.3
+    magnitude: "position bias swinging +-0.3 m with a 10 s period"
+    fault: {type: sensor, field: position, bias: [0.212, 0.212, 0.0], profile: {shape: sine, period_s: 10.0}}
+    start: 6.0
+    start_jitter_s: 4.0
+    episodes: 12
+    seed_base: 1491000
+    episode_seconds: 25.0
+    twin: true
+  # Faults in a corner turn (start_after_corner): the fault starts 0-0.5 s after the agent reaches its 2nd corner,
+  # when it turns onto the next edge (a flight that never gets there flies without its fault)
+  - name: push_turn_0.5
+    magnitude: "0.5 m/s in 0.1 s, 0-0.5 s after the 2nd corner"
+    fault: {type: push, duration: 0.1, delta_v: [0.4, 0.3, 0.0]}
+    start: 0.0
+    start_jitter_s: 0.5
+    start_after_corner: 2
+    episodes: 12
+    seed_base: 1500000
+    episode_seconds: 25.0
+  - name: actuator_turn_0.8
+    magnitude: "motor 2 at 80 % thrust from 0-0.5 s after the 2nd corner"
+    fault: {type: actuator, motor: 2, factor: 0.8}
+    start: 0.0
+    start_jitter_s: 0.5
+    start_after_corner: 2
+    episodes: 12
+    seed_base: 1501000
+    episode_seconds: 25.0

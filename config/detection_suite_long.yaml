@@ -5,13 +5,14 @@
 # development data now.
 suite:
   name: long
-  model: models/square_default.pt
+  model: models/envelope_bc.pt
   monitor_config: config/monitor.yaml              # ours: written by calibrate (Calibration.save)
   baselines_config: config/baselines.yaml
   detector_calibration: config/detector_calibration.json   # baselines: written by calibrate
   grace_s: 1.0              # s after a fault ends in which an alarm still counts as a detection
   workers: 2
   figure_horizon: 16        # the flight figures plot the prediction made 16 steps before
+  course_envelope: true     # courses drawn by seed from config/course.yaml's envelope (as the default suite)
 targets:
   # The issue's targets and their rules, fixed here before the run (evaluate_detectors reports each as
   # met / not met with a 95 % interval beside it: Wilson for detection rates, Poisson for false stops,

@@ -28,7 +28,7 @@ SIM_FAULT_TYPES = set(Fault._registry)  # every fault type the sim registers
 def test_shipped_suites_cover_every_fault_type(path, min_magnitudes, min_hours):
     suite = load_suite(path)  # also checks that all seed sets are disjoint
     assert {s.fault["type"] for s in suite.faulty} == SIM_FAULT_TYPES  # profiled ones are types of their own
-    for ft in suite.fault_types:
+    for ft in SIM_FAULT_TYPES:  # every abrupt type at min_magnitudes magnitudes (the profiled ones on top)
         assert len([s for s in suite.faulty if s.fault_type == ft]) >= min_magnitudes, ft
     assert suite.nominal_hours() >= min_hours
     cal = set(suite.calibration.seeds) | set(suite.calibration.holdout_seeds)
