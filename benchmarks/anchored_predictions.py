@@ -8,7 +8,9 @@ no training, validation, evaluation or suite seed), imagines n = 16 steps from e
 ``evaluate_agent`` does, and prints the mean absolute error per monitored variable at horizons 1, 4
 and 16 and the paper's eq. 1 (mean over the monitored variables), once with the anchored groups
 shifted by the base step's reconstruction error and once without. ``--groups``: the groups to anchor
-(default: the model's own ``anchor_groups``).
+(default: the model's own ``anchor_groups``). ``--cost``: also the thread CPU time of the anchoring
+alone (one decoder pass of the base state and the shift) against a whole anchored 16-step
+``imagine``, best of 5 x 400 calls (what anchoring adds to the world-model node's step).
 """
 from __future__ import annotations
 
@@ -38,6 +40,7 @@ def main() -> int:
     ap.add_argument("--seed-base", type=int, default=130_000)
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--envelope", action="store_true", help="courses drawn from config/course.yaml's envelope")
+    ap.add_argument("--cost", action="store_true", help="also time the anchoring against a whole imagine")
     ap.add_argument("--json", help="write the figures here")
     args = ap.parse_args()
     from sim_bridge.quadcopter import SimConfig
@@ -79,9 +82,36 @@ def main() -> int:
     eq1 = {k: float(v.mean(1).mean(0)[monitored].mean()) for k, v in err.items()}
     print(f"eq. 1 (n = {N}, mean over the monitored variables): plain {eq1['plain']:.4f}, anchored {eq1['anchored']:.4f}")
     result.update({"horizons": list(HORIZONS), "mae_plain_anchored": table, "eq1": eq1})
+    if args.cost:
+        agent.cfg = dataclasses.replace(agent.cfg, anchor_groups=groups)
+        agent._anchor = anchor_columns(agent.cfg, layout)
+        result["cost_ms"] = anchoring_cost(agent)
+        print("thread CPU per call, best of 5 x 400: " + ", ".join(f"{k} {v:.4f} ms" for k, v in result["cost_ms"].items()))
     if args.json:
         Path(args.json).write_text(json.dumps(result, indent=1) + "\n", encoding="utf-8")
     return 0
+
+
+def anchoring_cost(agent, calls: int = 400, repeats: int = 5) -> Dict[str, float]:
+    """Thread CPU ms per call of the anchoring alone and of a whole anchored imagine (batch of one)."""
+    import time
+
+    latent = agent.new_filter().update(np.zeros(agent.obs_dim, np.float32), np.zeros(agent.act_dim))
+    h, z, x = latent.h[0].numpy(), latent.z[0].numpy(), latent.obs[0].numpy()
+    blank = np.zeros((N, agent.obs_dim), np.float32)
+    work = {"anchoring": lambda: agent._anchored(blank, h, z, x), "imagine": lambda: agent.imagine(latent, N)}
+    out = {}
+    for name, call in work.items():
+        for _ in range(50):
+            call()
+        best = float("inf")
+        for _ in range(repeats):
+            t0 = time.thread_time()
+            for _ in range(calls):
+                call()
+            best = min(best, (time.thread_time() - t0) / calls * 1e3)
+        out[name] = best
+    return out
 
 
 if __name__ == "__main__":
