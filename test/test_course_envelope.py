@@ -136,3 +136,25 @@ def test_outside_courses_keep_the_draws_but_leave_the_envelope(kind):
             assert np.abs(corners).max() + course.reach_radius < course.bound_horizontal
     with pytest.raises(ValueError, match="outside kind"):
         outside_envelope(envelope, "heading")
+
+
+def test_a_headless_flight_on_the_envelope_flies_its_seeds_course(tmp_path):
+    """The node runtimes of a headless flight get the course the reset drew (their waypoints are the
+    observation's), not the previous flight's."""
+    from headless_helpers import hovering_checkpoint
+    from wm_monitor.agent.agent import load_agent
+    from wm_monitor.evaluation.headless_flight import DetectorBank, fly, monitored_variables
+    from wm_monitor.task.flight_env import FlightEnv
+
+    agent = load_agent(hovering_checkpoint(tmp_path / "hover.pt"))
+    idx, names = monitored_variables(agent.layout, ("position", "velocity"))
+    envelope = load_course_envelope()
+    env = FlightEnv(course_envelope=envelope, episode_seconds=0.5)
+    try:
+        for seed in (21, 22):
+            bank = DetectorBank(idx, names, agent.layout.slice("attitude").start, agent_names=agent.layout.names)
+            rec = fly(agent, env, seed, bank)
+            course, _ = envelope.sample(seed)
+            np.testing.assert_allclose(rec.obs[0, agent.layout.slice("waypoint_1")], course.corners()[0], atol=1e-5)
+    finally:
+        env.close()
