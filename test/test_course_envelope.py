@@ -98,11 +98,12 @@ def test_a_suite_with_course_envelope_flies_every_flight_on_its_seeds_course(tmp
     from wm_monitor.evaluation.headless_flight import WorkerSetup, _Worker
 
     doc = yaml.safe_load((REPO_ROOT / "config" / "detection_suite_quick.yaml").read_text())
-    doc["suite"]["course_envelope"] = True
+    doc["suite"].pop("course_envelope", None)
     path = tmp_path / "suite.yaml"
     path.write_text(yaml.safe_dump(doc))
-    assert load_suite(path).settings.course_envelope
-    assert not load_suite(REPO_ROOT / "config" / "detection_suite_quick.yaml").settings.course_envelope
+    assert not load_suite(path).settings.course_envelope  # off unless the suite says so
+    for shipped in ("detection_suite.yaml", "detection_suite_quick.yaml", "detection_suite_long.yaml"):
+        assert load_suite(REPO_ROOT / "config" / shipped).settings.course_envelope, shipped  # the shipped model's
     envelope = load_course_envelope()
     for drawn in (True, False):
         worker = object.__new__(_Worker)  # the worker's env without loading a model
