@@ -2,7 +2,7 @@
 world-model predictions + our monitor + every baseline), and the wall time it implies for the
 default detection suite on 2 workers.
 
-    taskset -c 0 .venv/bin/python benchmarks/bench_headless_flight.py --model models/envelope_bc.pt
+    taskset -c 0 .venv/bin/python benchmarks/bench_headless_flight.py --model models/square_default.pt
 
 Target: the default suite (config/detection_suite.yaml, 1.64 flight-hours) in <= 20 minutes with
 2 workers; the script prints the estimate from the measured cost per step.
@@ -31,7 +31,7 @@ GROUPS = ("position", "velocity", "acceleration", "angular_velocity")
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--model", default=os.path.join(REPO, "models", "envelope_bc.pt"))
+    ap.add_argument("--model", default=os.path.join(REPO, "models", "square_default.pt"))
     ap.add_argument("--seconds", type=float, default=20.0, help="episode length")
     ap.add_argument("--flights", type=int, default=3)
     args = ap.parse_args()

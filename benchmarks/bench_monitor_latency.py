@@ -50,7 +50,7 @@ CONTROL_HZ = 30.0
 HORIZON = 16
 STARTUP_S = 60.0
 SETTLE_S = 2.0  # after the first score: let start-up transients (first callbacks, JIT of numpy paths) pass
-DEFAULT_MODEL = REPO / "models" / "envelope_bc.pt"  # the shipped model
+DEFAULT_MODEL = REPO / "models" / "square_default.pt"
 UNUSED_STOP_TOPIC = "bench/emergency_stop_not_connected"
 
 

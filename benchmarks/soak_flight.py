@@ -426,7 +426,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--after-stop", choices=("end", "reset"), default="end",
                     help="end: the stop lands the vehicle (the soak ends); reset: the monitor's stop is "
                          "detached from the bridge, counted, and reset, so the flight goes on")
-    ap.add_argument("--model", type=Path, default=REPO / "models" / "envelope_bc.pt")
+    ap.add_argument("--model", type=Path, default=REPO / "models" / "square_default.pt")
     ap.add_argument("--faults", type=Path, default=None,
                     help="fault schedule (only to check this script's stop handling; a soak is nominal)")
     ap.add_argument("--json", type=Path, default=None, help="write every number here")

@@ -11,7 +11,7 @@ stamp of the state whose judgement tripped it. The bridge runs lock-step and als
 world model's prediction of each step (``sync_prediction_topic``, as in the demo), so no node can
 fall behind the sim: the verdict for each step is formed before the sim moves on.
 
-Skipped, with the reason, when models/envelope_bc.pt is not there (set WM_MONITOR_E2E_MODEL to
+Skipped, with the reason, when models/square_default.pt is not there (set WM_MONITOR_E2E_MODEL to
 try another checkpoint while developing; the thresholds then may not fit it).
 """
 from __future__ import annotations
@@ -37,7 +37,7 @@ from wm_monitor.tools.launching import NodeProcess, start_node
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
-MODEL = Path(os.environ.get("WM_MONITOR_E2E_MODEL", REPO / "models" / "envelope_bc.pt"))
+MODEL = Path(os.environ.get("WM_MONITOR_E2E_MODEL", REPO / "models" / "square_default.pt"))
 PUSH = CONFIG / "faults" / "push_paper.yaml"
 MAX_DELAY_S = 0.5            # issue: the push trips the stop within 0.5 s of its onset
 NOMINAL_S = 10.0             # sim seconds of the nominal flight
@@ -59,7 +59,7 @@ def held_out_seed() -> int:
 
 
 pytestmark = pytest.mark.skipif(
-    not MODEL.is_file(), reason=f"no trained model at {MODEL} (commit models/envelope_bc.pt to run)")
+    not MODEL.is_file(), reason=f"no trained model at {MODEL} (commit models/square_default.pt to run)")
 
 
 class Watcher(WatcherNode):

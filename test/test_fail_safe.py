@@ -49,7 +49,7 @@ from wm_monitor.tools.launching import NodeProcess, start_node
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
-MODEL = REPO / "models" / "envelope_bc.pt"  # the shipped model (common.paths.SHIPPED_MODEL)
+MODEL = REPO / "models" / "square_default.pt"
 CONTROL_HZ = SimConfig().control_hz
 STARTUP_S = 90.0             # torch import + model load on a loaded 2-core machine
 WAIT_S = 60.0                # wall limit for each phase of a flight

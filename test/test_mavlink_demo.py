@@ -20,7 +20,7 @@ import pytest
 from wm_monitor.tools import replay
 
 REPO = Path(__file__).resolve().parents[1]
-MODEL = REPO / "models" / "envelope_bc.pt"  # the shipped model (common.paths.SHIPPED_MODEL)
+MODEL = REPO / "models" / "square_default.pt"
 DEMO_TIMEOUT_S = 600.0
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 FAULT_STEP = 240

@@ -42,7 +42,7 @@ from wm_monitor.tools.launching import NodeProcess, start_node
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
-MODEL = REPO / "models" / "envelope_bc.pt"  # the shipped model (common.paths.SHIPPED_MODEL)
+MODEL = REPO / "models" / "square_default.pt"
 SECONDS = 4.0
 ONSET_S = 1.5
 CONTROL_HZ = SimConfig().control_hz

@@ -41,7 +41,7 @@ from wm_monitor.tools import replay
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
-MODEL = REPO / "models" / "envelope_bc.pt"  # the shipped model (common.paths.SHIPPED_MODEL)
+MODEL = REPO / "models" / "square_default.pt"
 RTOL, ATOL = 1e-5, 1e-6
 LOOSE_RTOL, LOOSE_ATOL = 1e-3, 1e-3
 DEMO_TIMEOUT_S = 300.0

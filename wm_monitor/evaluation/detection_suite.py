@@ -59,7 +59,7 @@ class SuiteSettings:
     """``suite:`` section."""
 
     name: str = "default"
-    model: str = "models/envelope_bc.pt"
+    model: str = "models/square_default.pt"
     monitor_config: str = "config/monitor.yaml"
     baselines_config: str = "config/baselines.yaml"
     detector_calibration: str = "config/detector_calibration.json"

@@ -99,7 +99,7 @@ def _share(*parts: str) -> str:
 
 def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="demo", description=__doc__.split("\n")[0])
-    parser.add_argument("--model", default=None, help="checkpoint (default: the shipped models/envelope_bc.pt)")
+    parser.add_argument("--model", default=None, help="checkpoint (default: the shipped models/square_default.pt)")
     parser.add_argument("--faults", default=None, help="fault schedule YAML (default: config/faults/push_paper.yaml)")
     parser.add_argument("--duration", type=float, default=20.0, help="sim seconds to fly if no stop fires")
     parser.add_argument("--out", default="runs/demo", help="folder for the bag, logs and figure")
@@ -286,7 +286,7 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
     """The demo flight on ROS domain ``domain``."""
     out = Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
-    model = os.path.abspath(args.model) if args.model else _share("models", "envelope_bc.pt")
+    model = os.path.abspath(args.model) if args.model else _share("models", "square_default.pt")
     faults = os.path.abspath(args.faults) if args.faults else _share("config", "faults", "push_paper.yaml")
     monitor_config = os.path.abspath(args.monitor_config) if args.monitor_config else None
     args.monitor_config = monitor_config  # the nodes run elsewhere
