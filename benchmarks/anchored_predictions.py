@@ -15,7 +15,6 @@ alone (one decoder pass of the base state and the shift) against a whole anchore
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -25,7 +24,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from wm_monitor.agent.agent import anchor_columns, load_agent  # noqa: E402
+from wm_monitor.agent.agent import load_agent  # noqa: E402
 from wm_monitor.evaluation.evaluate_agent import fly_episode, prediction_errors  # noqa: E402
 
 HORIZONS = (1, 4, 16)
@@ -59,8 +58,7 @@ def main() -> int:
         for i in range(args.episodes):
             episode = fly_episode(agent, env, args.seed_base + i)
             for label, anchored in variants.items():
-                agent.cfg = dataclasses.replace(agent.cfg, anchor_groups=anchored)
-                agent._anchor = anchor_columns(agent.cfg, layout)
+                agent.set_anchor_groups(anchored)
                 out = prediction_errors(agent, episode, N)
                 if out is not None:
                     errs[label].append(out["obs"])
@@ -83,8 +81,7 @@ def main() -> int:
     print(f"eq. 1 (n = {N}, mean over the monitored variables): plain {eq1['plain']:.4f}, anchored {eq1['anchored']:.4f}")
     result.update({"horizons": list(HORIZONS), "mae_plain_anchored": table, "eq1": eq1})
     if args.cost:
-        agent.cfg = dataclasses.replace(agent.cfg, anchor_groups=groups)
-        agent._anchor = anchor_columns(agent.cfg, layout)
+        agent.set_anchor_groups(groups)
         result["cost_ms"] = anchoring_cost(agent)
         print("thread CPU per call, best of 5 x 400: " + ", ".join(f"{k} {v:.4f} ms" for k, v in result["cost_ms"].items()))
     if args.json:

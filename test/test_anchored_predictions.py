@@ -157,3 +157,16 @@ def test_replace_keeps_the_validation():
     cfg = preset("tiny")
     with pytest.raises(ValueError, match="anchor_groups"):
         dataclasses.replace(cfg, anchor_groups="velocity")
+
+
+def test_set_anchor_groups_predicts_as_a_model_built_with_them():
+    plain, anchored = agent_pair(True)
+    plain.set_anchor_groups(ANCHORED)
+    assert plain.cfg == anchored.cfg
+    h, z = torch.randn(3, plain.cfg.deter) * 0.3, torch.zeros(3, plain.cfg.stoch_flat)
+    start = torch.randn(3, plain.obs_dim)
+    for a, b in zip(plain.imagine_batch(h, z, 4, start_obs=start), anchored.imagine_batch(h, z, 4, start_obs=start)):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match=r"anchor_groups \['rotor_speed'\]"):
+        plain.set_anchor_groups(["rotor_speed"])
+    assert plain.cfg.anchor_groups == ANCHORED  # unchanged by the refused call

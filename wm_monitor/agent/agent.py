@@ -21,10 +21,11 @@ After ``filt.reset()`` the next update starts from the zero state and ignores ``
 """
 from __future__ import annotations
 
+import dataclasses
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Optional
+from typing import Any, Mapping, Optional, Sequence
 
 import numpy as np
 import torch
@@ -141,6 +142,13 @@ class Agent:
         obs_in = None if latent.obs is None or not self.cfg.actor_obs_input else \
             kernel.normalise(latent.obs[0].numpy())
         return kernel.act(latent.h[0].numpy(), obs_in, latent.z[0].numpy()).astype(np.float32)
+
+    def set_anchor_groups(self, groups: Sequence[str]) -> None:
+        """Anchor these observation groups from now on (``ModelConfig.anchor_groups``; the weights are
+        unchanged, so a model trained with one choice can be predicted with another, e.g. to compare)."""
+        cfg = dataclasses.replace(self.cfg, anchor_groups=tuple(groups))
+        self._anchor = anchor_columns(cfg, self.layout)  # raises naming a group the layout lacks
+        self.cfg = cfg
 
     def _anchored(self, obs: np.ndarray, h: np.ndarray, z: np.ndarray,
                   start_obs: Optional[np.ndarray]) -> np.ndarray:
