@@ -42,7 +42,7 @@ from wm_monitor.evaluation.detection_metrics import (FlightTrace, auroc, drift_o
                                           paired_bootstrap_auroc, summarise)
 from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, DetectorCalibration,
                                         Suite, SuiteError, jsonable, load_suite, repo_path, scenario_jobs)
-from wm_monitor.monitor.error_tracker import Decision, DecisionConfig, smooth_trace
+from wm_monitor.monitor.error_tracker import DecisionConfig, decision_trace, smooth_trace
 from wm_monitor.evaluation.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, FlightJob, FlightRecord,
                                         WorkerSetup, progress_printer, run_flights)
 from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers, workers_label
@@ -120,11 +120,7 @@ def _nanmean_rows(abs_errors: np.ndarray) -> np.ndarray:
 # ====================================================================== scoring
 def alarm_trace(score: np.ndarray, time_s: np.ndarray, cfg: DecisionConfig) -> np.ndarray:
     """Latched trip flags of ``Decision`` fed the score per state (NaN = not judged)."""
-    d = Decision(cfg)
-    out = np.zeros(score.size, dtype=bool)
-    for k, (s, t) in enumerate(zip(score, time_s)):
-        out[k] = d.update(None if not math.isfinite(s) else float(s), float(t), k).tripped
-    return out
+    return np.array([v.tripped for v in decision_trace(score, time_s, cfg)], dtype=bool)
 
 
 def roc_points(neg: np.ndarray, pos: np.ndarray, max_points: int = ROC_POINTS) -> Tuple[np.ndarray, np.ndarray]:

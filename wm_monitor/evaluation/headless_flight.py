@@ -50,7 +50,8 @@ from wm_monitor.monitor.baselines import (AttitudeLimitDetector, BaselineConfig,
                                           LinearDynamicsModel, LinearModelDetector, PaperHorizonDetector,
                                           StepInput, one_step_detector)
 from wm_monitor.monitor.params import MonitorParams
-from wm_monitor.monitor.error_tracker import Decision, DecisionConfig, Normaliser, StepUpdate, TrackerConfig
+from wm_monitor.monitor.error_tracker import (Decision, DecisionConfig, Normaliser, StepUpdate, TrackerConfig,
+                                              decision_trace)
 from wm_monitor.runtime.monitor import ErrorRow, MonitorNodeConfig, MonitorRuntime, monitor_layout
 from wm_monitor.runtime.policy import PolicyRuntime
 from wm_monitor.runtime.world_model import WorldModelRuntime
@@ -427,10 +428,9 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
         for s in range(T1):
             rec.feed(_step_inputs(obs_arr, act_arr, rew_arr, preds, rpreds, s, readings_l))
     if baseline_stop is not None:
-        verdict_trip = baseline_verdict if online else None
+        verdict_trip = baseline_verdict
         if not online:  # continue mode: the baseline's decision over its recorded scores
-            for k, (sc, t) in enumerate(zip(rec.scores[stop_on], time_l)):
-                verdict_trip = baseline_stop.update(sc if math.isfinite(sc) else None, t, k)
+            verdict_trip = decision_trace(rec.scores[stop_on], time_l, decision_config)[-1]
     else:
         verdict_trip = monitor.decision.poll(time_l[-1]) if decision_config is not None else None
     trip_step = verdict_trip.trip_step if verdict_trip is not None and verdict_trip.tripped else None

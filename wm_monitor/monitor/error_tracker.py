@@ -842,6 +842,14 @@ class Decision:
         return v
 
 
+def decision_trace(score: Sequence[float], time_s: Sequence[float], config: DecisionConfig) -> List[Verdict]:
+    """The verdicts of a fresh :class:`Decision` fed ``score`` per state at ``time_s`` (NaN = not
+    judged), exactly as online: the offline benchmark's alarms and a replayed stop come from here."""
+    decision = Decision(config)
+    return [decision.update(float(x) if np.isfinite(x) else None, float(t), k)
+            for k, (x, t) in enumerate(zip(score, time_s))]
+
+
 def score_error_trace(abs_errors: np.ndarray, normaliser: Normaliser, config: TrackerConfig,
                       steps: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray]:
     """Offline re-scoring of recorded early errors, identical to the online tracker.
