@@ -142,3 +142,20 @@ def _alive(pid: int) -> bool:
     except FileNotFoundError:
         return False
     return state != "Z"  # a zombie has exited (its parent, init, reaps it)
+
+
+def test_a_node_whose_launcher_died_before_the_death_signal_was_armed_does_not_start():
+    """The kernel only signals parent deaths after the prctl: a node whose parent is no longer the
+    launcher when the death signal is armed must exit instead of running unwatched."""
+    if not shutil.which("setpriv"):
+        pytest.skip("no setpriv on this machine")
+    from wm_monitor.tools.launching import _die_with_parent
+
+    marker = "started"
+    wrapped = _die_with_parent([sys.executable, "-c", f"print({marker!r})"])
+    # Run through an intermediate shell: the parent is then not this (the launching) process.
+    orphaned = subprocess.run(["sh", "-c", '"$@"', "sh", *wrapped], capture_output=True, text=True,
+                              timeout=30)
+    assert orphaned.returncode == 143 and marker not in orphaned.stdout
+    direct = subprocess.run(wrapped, capture_output=True, text=True, timeout=30)
+    assert direct.returncode == 0 and marker in direct.stdout

@@ -40,7 +40,19 @@ overflow the DDS port range."""
 DOMAIN_LOCK_DIR = Path(tempfile.gettempdir()) / "wm_monitor_ros_domains"
 # util-linux's setpriv sets PR_SET_PDEATHSIG and execs the node (kept across exec): SIGTERM when the
 # launching process dies. Without setpriv (not Linux) nodes still stop at the parent's normal exit.
-_DIE_WITH_PARENT = ["setpriv", "--pdeathsig", "TERM", "--"] if shutil.which("setpriv") else []
+_SETPRIV = shutil.which("setpriv")
+# A parent that dies before setpriv's prctl sends no signal (the kernel only signals deaths after
+# it), so a shell, started after the prctl, checks that its parent is still the launcher and
+# exits otherwise, then execs the node in its place (same pid).
+_PARENT_CHECK = '[ "$PPID" = "$0" ] || exit 143; exec "$@"'
+
+
+def _die_with_parent(argv: Sequence[str]) -> List[str]:
+    """``argv`` wrapped so the node gets SIGTERM when this process dies, however it dies."""
+    if not _SETPRIV:
+        return list(argv)
+    return [_SETPRIV, "--pdeathsig", "TERM", "--", "sh", "-c", _PARENT_CHECK, str(os.getpid()),
+            *argv]
 
 
 class LaunchError(RuntimeError):
@@ -220,7 +232,7 @@ class NodeProcess:
             # a parent killed outright (SIGKILL: atexit never runs) must not leave its nodes flying
             # on a ROS domain id it no longer holds, where the next flight would cross-talk with them.
             self._proc = subprocess.Popen(
-                _DIE_WITH_PARENT + list(self.argv), env=self.env, stdout=self._log_file,
+                _die_with_parent(self.argv), env=self.env, stdout=self._log_file,
                 stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL, start_new_session=True,
             )
         except OSError as exc:
