@@ -1,14 +1,15 @@
 """Open-loop prediction error with and without anchoring (ModelConfig.anchor_groups), per horizon.
 
     python benchmarks/anchored_predictions.py --model models/square_default.pt --groups position velocity
-    python benchmarks/anchored_predictions.py --model models/envelope.pt --envelope
+    python benchmarks/anchored_predictions.py --model models/envelope_bc.pt --envelope --actor-anchored
 
 Flies ``--episodes`` nominal episodes with the model's actor (development seeds 130000.. by default:
 no training, validation, evaluation or suite seed), imagines n = 16 steps from every base step as
 ``evaluate_agent`` does, and prints the mean absolute error per monitored variable at horizons 1, 4
 and 16 and the paper's eq. 1 (mean over the monitored variables), once with the anchored groups
 shifted by the base step's reconstruction error and once without. ``--groups``: the groups to anchor
-(default: the model's own ``anchor_groups``). ``--cost``: also the thread CPU time of the anchoring
+(default: the model's own ``anchor_groups``); ``--actor-anchored``: a third variant whose actor reads
+the anchored prediction in imagination (``ModelConfig.actor_anchored_input``). ``--cost``: also the thread CPU time of the anchoring
 alone (one decoder pass of the base state and the shift) against a whole anchored 16-step
 ``imagine``, best of 5 x 400 calls (what anchoring adds to the world-model node's step).
 """
@@ -39,6 +40,9 @@ def main() -> int:
     ap.add_argument("--seed-base", type=int, default=130_000)
     ap.add_argument("--seconds", type=float, default=30.0)
     ap.add_argument("--envelope", action="store_true", help="courses drawn from config/course.yaml's envelope")
+    ap.add_argument("--actor-anchored", action="store_true",
+                    help="also a third variant: anchored, with the actor reading the anchored prediction "
+                         "in imagination (ModelConfig.actor_anchored_input), whatever the model was trained with")
     ap.add_argument("--cost", action="store_true", help="also time the anchoring against a whole imagine")
     ap.add_argument("--json", help="write the figures here")
     args = ap.parse_args()
@@ -52,13 +56,17 @@ def main() -> int:
                     course_envelope=load_course_envelope() if args.envelope else None)
     layout = agent.layout
     names, monitored = list(layout.names), layout.monitored_indices
-    errs: Dict[str, List[np.ndarray]] = {"plain": [], "anchored": []}
-    variants = {"plain": (), "anchored": groups}
+    trained_reads = agent.cfg.actor_anchored_input
+    variants = {"plain": ((), False), "anchored": (groups, trained_reads)}
+    if args.actor_anchored:
+        variants["actor_anchored"] = (groups, True)
+    errs: Dict[str, List[np.ndarray]] = {label: [] for label in variants}
     try:
         for i in range(args.episodes):
+            agent.set_anchor_groups(groups, trained_reads)  # fly as trained
             episode = fly_episode(agent, env, args.seed_base + i)
-            for label, anchored in variants.items():
-                agent.set_anchor_groups(anchored)
+            for label, (anchored, reads) in variants.items():
+                agent.set_anchor_groups(anchored, reads)
                 out = prediction_errors(agent, episode, N)
                 if out is not None:
                     errs[label].append(out["obs"])
@@ -68,20 +76,22 @@ def main() -> int:
                                  "seed_base": args.seed_base, "envelope": args.envelope}
     print(f"model {args.model}; anchored groups {list(groups)}; {args.episodes} x {args.seconds:g} s episodes "
           f"from seed {args.seed_base}{' (envelope)' if args.envelope else ''}")
-    print("variable".ljust(20) + "".join(f"{'h=' + str(k) + ' plain':>14}{'anchored':>10}" for k in HORIZONS))
+    labels = list(variants)
+    print("variable".ljust(20) + "".join(f"{'h=' + str(k) + ' ' + labels[0]:>14}"
+                                         + "".join(f"{lab:>16}" for lab in labels[1:]) for k in HORIZONS))
     table = {}
     err = {k: np.concatenate(v) for k, v in errs.items()}
     for i in monitored:
-        row = []
-        for k in HORIZONS:
-            row += [float(err["plain"][:, k - 1, i].mean()), float(err["anchored"][:, k - 1, i].mean())]
+        row = [float(err[lab][:, k - 1, i].mean()) for k in HORIZONS for lab in labels]
         table[names[i]] = row
-        print(names[i].ljust(20) + "".join(f"{a:14.4f}{b:10.4f}" for a, b in zip(row[::2], row[1::2])))
+        print(names[i].ljust(20) + "".join(f"{v:14.4f}" if j % len(labels) == 0 else f"{v:16.4f}"
+                                           for j, v in enumerate(row)))
     eq1 = {k: float(v.mean(1).mean(0)[monitored].mean()) for k, v in err.items()}
-    print(f"eq. 1 (n = {N}, mean over the monitored variables): plain {eq1['plain']:.4f}, anchored {eq1['anchored']:.4f}")
-    result.update({"horizons": list(HORIZONS), "mae_plain_anchored": table, "eq1": eq1})
+    print(f"eq. 1 (n = {N}, mean over the monitored variables): "
+          + ", ".join(f"{lab} {eq1[lab]:.4f}" for lab in labels))
+    result.update({"horizons": list(HORIZONS), "variants": labels, "mae_by_horizon_variant": table, "eq1": eq1})
     if args.cost:
-        agent.set_anchor_groups(groups)
+        agent.set_anchor_groups(groups, trained_reads)
         result["cost_ms"] = anchoring_cost(agent)
         print("thread CPU per call, best of 5 x 400: " + ", ".join(f"{k} {v:.4f} ms" for k, v in result["cost_ms"].items()))
     if args.json:

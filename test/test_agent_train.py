@@ -133,3 +133,25 @@ def test_device_option_names_what_cannot_train_here(tmp_path):
         assert not Path(cfg.run_dir).exists()
     else:
         assert resolve_device("cuda").type == "cuda"
+
+
+def test_an_actor_reading_the_anchored_prediction_is_trained_on_it(tmp_path, monkeypatch):
+    """With model.actor_anchored_input the imagination of every actor-critic update gets the anchored
+    columns (so training and inference agree), and the checkpoint says so."""
+    from wm_monitor.agent.actor_critic import ActorCritic
+
+    seen = []
+    loss = ActorCritic.loss
+
+    def spy(self, *args, **kwargs):
+        seen.append(kwargs.get("anchor_cols"))
+        return loss(self, *args, **kwargs)
+
+    monkeypatch.setattr(ActorCritic, "loss", spy)
+    model = {"actor_obs_input": True, "anchor_groups": ["position", "velocity"], "actor_anchored_input": True}
+    cfg = tiny(tmp_path, model=model)
+    agent = load_agent(train(cfg, progress=False), warm_up=False)
+    assert agent.cfg.actor_anchored_input and agent.cfg.anchor_groups == ("position", "velocity")
+    assert len(seen) == cfg.total_updates
+    expected = agent.actor_anchor_columns()
+    assert all(cols is not None and torch.equal(cols, expected) for cols in seen)

@@ -55,8 +55,10 @@ def test_anchored_groups_shift_by_the_base_reconstruction_error_and_nothing_else
         np.testing.assert_array_equal(ia.reward, ip.reward)
 
 
-def test_anchoring_agrees_across_single_batched_and_training_code_paths():
+@pytest.mark.parametrize("actor_anchored_input", [False, True])
+def test_anchoring_agrees_across_single_batched_and_training_code_paths(actor_anchored_input):
     _, agent = agent_pair(True)
+    agent.set_anchor_groups(ANCHORED, actor_anchored_input)
     rng = np.random.default_rng(1)
     filt = agent.new_filter()
     lat, obs = [], []
@@ -107,9 +109,81 @@ def test_anchor_groups_survive_a_checkpoint_and_a_bad_one_is_refused(tmp_path):
 
 def test_old_configs_read_without_the_new_fields():
     data = ModelConfig().to_dict()
-    del data["anchor_groups"], data["decoder_diff_scale"]
+    del data["anchor_groups"], data["decoder_diff_scale"], data["actor_anchored_input"]
     cfg = ModelConfig.from_dict(data)
-    assert cfg.anchor_groups == () and cfg.decoder_diff_scale == 0.0
+    assert cfg.anchor_groups == () and cfg.decoder_diff_scale == 0.0 and not cfg.actor_anchored_input
+
+
+def _started(agent: Agent, k: int = 3, seed: int = 3):
+    """k filtered start states (h, z) and the observations they were filtered from."""
+    rng = np.random.default_rng(seed)
+    filt = agent.new_filter()
+    lat, obs = [], []
+    for _ in range(k):
+        x = rng.normal(0.0, 0.5, agent.obs_dim).astype(np.float32)
+        lat.append(filt.update(x, rng.uniform(-1, 1, 4)))
+        obs.append(x)
+    return torch.cat([l.h for l in lat]), torch.cat([l.z for l in lat]), torch.as_tensor(np.stack(obs))
+
+
+def test_an_actor_reading_the_anchored_prediction_acts_on_what_is_published():
+    """With actor_anchored_input the actor's input at imagined step k is the normalised anchored
+    prediction of that step (the monitor's numbers), not the bare decode; without it, the decode."""
+    from wm_monitor.agent.actor_critic import imagine
+
+    _, agent = agent_pair(True)
+    h, z, start = _started(agent)
+    cols = torch.from_numpy(anchor_columns(agent.cfg, agent.layout))
+    obs_dim = agent.obs_dim
+    for reads in (False, True):
+        agent.set_anchor_groups(ANCHORED, reads)
+        obs, _, action = agent.imagine_reference(h, z, 5, start_obs=start)
+        with torch.no_grad():
+            traj = imagine(agent.wm, agent.ac.actor, h, z, 5, mode=True, start_obs=start,
+                           anchor_cols=agent.actor_anchor_columns())
+            read = traj["actor_in"][1:, :, -obs_dim:]  # what the actor read at steps 1..4
+            decode = agent.wm.decoder(traj["feat"][1:5])
+        assert torch.equal(traj["action"], action)
+        if reads:
+            torch.testing.assert_close(read, agent.wm.normalise(obs[:4]), atol=1e-5, rtol=1e-5)
+            assert not torch.allclose(read[..., cols], decode[..., cols], atol=1e-3)
+        else:
+            assert torch.equal(read, decode)
+        # step 0 reads the measured observation either way
+        torch.testing.assert_close(traj["actor_in"][0, :, -obs_dim:], agent.wm.normalise(start))
+    plain_actions = agent_pair(True)[1].imagine_reference(h, z, 5, start_obs=start)[2]
+    assert not torch.allclose(action[1:], plain_actions[1:], atol=1e-4)  # it changes what is imagined
+
+
+def test_an_actor_reading_the_anchored_prediction_needs_the_start_observation_and_the_numpy_backend():
+    _, agent = agent_pair(True)
+    agent.set_anchor_groups(ANCHORED, True)
+    h, z = torch.zeros(2, agent.cfg.deter), torch.zeros(2, agent.cfg.stoch_flat)
+    with pytest.raises(ValueError, match="start_obs"):
+        agent.inference().rollout(h.numpy(), z.numpy(), None, 3)
+    with pytest.raises(ValueError, match="start_obs"):
+        agent.imagine_reference(h, z, 3)
+    from wm_monitor.agent import jit_kernel
+
+    with pytest.raises(RuntimeError, match="actor_anchored_input"):
+        jit_kernel.make_kernel(agent.inference(), "jit_fp32")
+    plain, _ = agent_pair(False)  # without observation input (or groups) there is nothing to read
+    with pytest.raises(ValueError, match="actor_anchored_input needs"):
+        plain.set_anchor_groups(ANCHORED, True)
+    with pytest.raises(ValueError, match="actor_anchored_input needs"):
+        agent.set_anchor_groups((), True)
+    agent.set_anchor_groups(())  # dropping the groups drops the anchored actor input with them
+    assert not agent.cfg.actor_anchored_input and agent.actor_anchor_columns() is None
+
+
+def test_actor_anchored_input_survives_a_checkpoint(tmp_path):
+    _, agent = agent_pair(True)
+    agent.set_anchor_groups(ANCHORED, True)
+    loaded = load_agent(agent.save(tmp_path / "a.pt", {"note": "test"}), warm_up=False)
+    assert loaded.cfg.actor_anchored_input and loaded.cfg == agent.cfg
+    h, z, start = _started(agent)
+    for a, b in zip(agent.imagine_batch(h, z, 4, start_obs=start), loaded.imagine_batch(h, z, 4, start_obs=start)):
+        assert torch.equal(a, b)
 
 
 def _batch(agent: Agent, is_first: torch.Tensor) -> dict:

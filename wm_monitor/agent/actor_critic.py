@@ -47,9 +47,33 @@ def actor_input(wm: WorldModel, feat: torch.Tensor, obs: torch.Tensor | None,
     return torch.cat([feat, obs_in], -1)
 
 
+def anchor_offset(wm: WorldModel, feat: torch.Tensor, start_obs: torch.Tensor | None,
+                  cols: torch.Tensor | None) -> torch.Tensor | None:
+    """Raw shift (..., len(cols)) of the anchored columns: ``start_obs - D(feat)`` at the base
+    state (``ModelConfig.anchor_groups``); None when nothing is anchored."""
+    if cols is None or cols.numel() == 0:
+        return None
+    if start_obs is None:
+        raise ValueError("anchored predictions need start_obs, the observation the start states "
+                         "were filtered from (model.anchor_groups)")
+    return start_obs[..., cols] - wm.denormalise(wm.decoder(feat))[..., cols]
+
+
+def anchored_actor_obs(wm: WorldModel, feat: torch.Tensor, offset: torch.Tensor | None,
+                       cols: torch.Tensor | None) -> torch.Tensor | None:
+    """The raw anchored prediction of ``feat`` (the decode with ``offset`` added to ``cols``), or
+    None (the actor then reads the bare decode) when ``offset`` is None."""
+    if offset is None:
+        return None
+    raw = wm.denormalise(wm.decoder(feat))
+    raw[..., cols] += offset
+    return raw
+
+
 def imagine(wm: WorldModel, actor: Actor, h: torch.Tensor, z: torch.Tensor, horizon: int,
             mode: bool = False, first_action: torch.Tensor | None = None,
-            start_obs: torch.Tensor | None = None) -> dict:
+            start_obs: torch.Tensor | None = None,
+            anchor_cols: torch.Tensor | None = None) -> dict:
     """Roll the prior forward ``horizon`` steps with the actor choosing actions.
 
     h (K, deter), z (K, Z) -> feat (H + 1, K, F) for steps 0..H, action (H, K, A) where
@@ -57,13 +81,17 @@ def imagine(wm: WorldModel, actor: Actor, h: torch.Tensor, z: torch.Tensor, hori
     ``mode`` uses the actor's mean and the prior's argmax (deterministic prediction); otherwise
     both are sampled. ``first_action`` (K, A) overrides the actor at step 0. ``start_obs`` (K, O):
     the real observation of the start states (for an actor with observation input).
+    ``anchor_cols``: the anchored observation columns, for an actor that reads the anchored
+    prediction (``ModelConfig.actor_anchored_input``; None or empty: the bare decode).
     """
     use_obs = wm.cfg.actor_obs_input
     feats = [wm.features(h, z)]
     actions = []
     inputs = []
+    offset = anchor_offset(wm, feats[0], start_obs, anchor_cols) if use_obs else None
     for step in range(horizon):
-        inp = actor_input(wm, feats[-1], start_obs if step == 0 else None, use_obs)
+        obs = start_obs if step == 0 else anchored_actor_obs(wm, feats[-1], offset, anchor_cols)
+        inp = actor_input(wm, feats[-1], obs, use_obs)
         if step == 0 and first_action is not None:
             action = first_action
         elif mode:
@@ -107,17 +135,19 @@ class ActorCritic(nn.Module):
 
     def loss(self, wm: WorldModel, h: torch.Tensor, z: torch.Tensor, rl_weight: float,
              bc_feat: torch.Tensor | None = None, bc_action: torch.Tensor | None = None,
-             bc_weight: float = 0.0, start_obs: torch.Tensor | None = None) -> ActorCriticLosses:
+             bc_weight: float = 0.0, start_obs: torch.Tensor | None = None,
+             anchor_cols: torch.Tensor | None = None) -> ActorCriticLosses:
         """Imagination losses from start states h (K, deter), z (K, Z) (detached here).
 
         ``bc_feat`` (N, .) / ``bc_action`` (N, A): actor inputs (see :func:`actor_input`) at
         posterior states and expert actions for the behaviour-cloning term (skipped when None or
         ``bc_weight`` is 0). ``start_obs`` (K, O): raw observations of the start states.
+        ``anchor_cols``: see :func:`imagine`.
         """
         cfg = self.cfg
         with torch.no_grad():
             traj = imagine(wm, self.actor, h.detach(), z.detach(), cfg.imag_horizon,
-                           start_obs=start_obs)
+                           start_obs=start_obs, anchor_cols=anchor_cols)
             feat, action = traj["feat"], traj["action"]  # (H+1, K, F), (H, K, A)
             reward = wm.reward.mean(feat[1:])  # (H, K)
             cont = torch.sigmoid(wm.cont(feat[1:]).squeeze(-1))  # (H, K)

@@ -116,7 +116,7 @@ class Agent:
         version = weights_version(self._weights)
         if self._kernel is None or version != self._kernel_version:
             with torch.no_grad():
-                self._kernel = InferenceKernel(self.wm, self.ac.actor)
+                self._kernel = InferenceKernel(self.wm, self.ac.actor, self._actor_anchor)
             self._kernel_version = version
             self._fast = None
         return self._kernel
@@ -143,12 +143,30 @@ class Agent:
             kernel.normalise(latent.obs[0].numpy())
         return kernel.act(latent.h[0].numpy(), obs_in, latent.z[0].numpy()).astype(np.float32)
 
-    def set_anchor_groups(self, groups: Sequence[str]) -> None:
-        """Anchor these observation groups from now on (``ModelConfig.anchor_groups``; the weights are
-        unchanged, so a model trained with one choice can be predicted with another, e.g. to compare)."""
-        cfg = dataclasses.replace(self.cfg, anchor_groups=tuple(groups))
+    @property
+    def _actor_anchor(self) -> Optional[np.ndarray]:
+        """The anchored columns the actor reads in imagination (``actor_anchored_input``), or None."""
+        return self._anchor if self.cfg.actor_anchored_input else None  # (validated: obs input, groups)
+
+    def actor_anchor_columns(self, device: Optional[torch.device] = None) -> Optional[torch.Tensor]:
+        """:attr:`_actor_anchor` as a tensor (for ``ActorCritic.loss`` in training), or None."""
+        cols = self._actor_anchor
+        return None if cols is None else torch.from_numpy(cols).to(device)
+
+    def set_anchor_groups(self, groups: Sequence[str],
+                          actor_anchored_input: Optional[bool] = None) -> None:
+        """Anchor these observation groups from now on (``ModelConfig.anchor_groups``), and (when
+        given) whether the actor reads the anchored prediction in imagination. The weights are
+        unchanged, so a model trained with one choice can be predicted with another, e.g. to compare."""
+        if actor_anchored_input is None:  # kept, unless nothing is anchored any more
+            reads = self.cfg.actor_anchored_input and bool(groups)
+        else:
+            reads = bool(actor_anchored_input)
+        cfg = dataclasses.replace(self.cfg, anchor_groups=tuple(groups), actor_anchored_input=reads)
         self._anchor = anchor_columns(cfg, self.layout)  # raises naming a group the layout lacks
         self.cfg = cfg
+        self._kernel = None  # the kernels hold the actor's anchored columns
+        self._fast = None
 
     def _anchored(self, obs: np.ndarray, h: np.ndarray, z: np.ndarray,
                   start_obs: Optional[np.ndarray]) -> np.ndarray:
@@ -210,7 +228,8 @@ class Agent:
         """:meth:`imagine_batch` through the training code path (slower; for tests)."""
         with torch.inference_mode():
             traj = imagine_rollout(self.wm, self.ac.actor, h, z, n, mode=True,
-                                   first_action=first_action, start_obs=start_obs)
+                                   first_action=first_action, start_obs=start_obs,
+                                   anchor_cols=self.actor_anchor_columns())
             feat = traj["feat"][1:]  # (n, K, F): all predicted states decoded in one call
             obs = self.wm.denormalise(self.wm.decoder(feat))
             reward = self.wm.reward.mean(feat)

@@ -174,7 +174,10 @@ class InferenceKernel:
     Inside the rollout the categorical state z travels as flat class indices (..., stoch).
     """
 
-    def __init__(self, wm: nn.Module, actor: nn.Module) -> None:
+    def __init__(self, wm: nn.Module, actor: nn.Module,
+                 actor_anchor_cols: Optional[np.ndarray] = None) -> None:
+        """``actor_anchor_cols``: the anchored observation columns when the actor reads the
+        anchored prediction in imagination (``ModelConfig.actor_anchored_input``), else None."""
         cfg = wm.cfg
         self.stoch = int(cfg.stoch)
         self.classes = int(cfg.classes)
@@ -193,6 +196,8 @@ class InferenceKernel:
         self.obs_mean = _array(wm.obs_mean)
         self.obs_std = _array(wm.obs_std)
         self._offsets = np.arange(self.stoch) * self.classes
+        self.actor_anchor_cols = np.zeros(0, np.int64) if actor_anchor_cols is None or not self.use_obs \
+            else np.asarray(actor_anchor_cols, np.int64)
 
     # ------------------------------------------------------------------ pieces
     def normalise(self, obs: np.ndarray) -> np.ndarray:
@@ -240,6 +245,15 @@ class InferenceKernel:
             dense = np.concatenate([h, obs_in], -1)
         return np.tanh(self.actor(dense, z, z_index)[..., : self.act_dim])
 
+    def _anchored_in(self, decoded: np.ndarray, offset: Optional[np.ndarray]) -> np.ndarray:
+        """The actor's input for an imagined state: the decode, or (``offset`` given) the
+        normalised anchored prediction (the decode shifted by ``offset`` on the anchored columns)."""
+        if offset is None:
+            return decoded
+        raw = self.denormalise(decoded)
+        raw[..., self.actor_anchor_cols] += offset
+        return self.normalise(raw).astype(np.float32, copy=False)
+
     # ------------------------------------------------------------------ rollout
     def rollout(self, h: np.ndarray, z: np.ndarray, first_action: Optional[np.ndarray], n: int,
                 start_obs: Optional[np.ndarray] = None
@@ -247,6 +261,13 @@ class InferenceKernel:
         """(h, z one-hot, a_t or None) -> obs (n, ..., O) raw, reward (n, ...), action (n, ..., A)."""
         hs, zs, decoded, actions = [], [], [], []
         zi: Optional[np.ndarray] = None  # after step 0, z is the prior argmax, passed as indices
+        cols = self.actor_anchor_cols
+        offset = None
+        if cols.size:
+            if start_obs is None:
+                raise ValueError("an actor reading the anchored prediction (model.actor_anchored_input) "
+                                 "needs start_obs, the observation the start state was filtered from")
+            offset = start_obs[..., cols] - self.denormalise(self.decode(h, z))[..., cols]
         for step in range(n):
             if step == 0 and first_action is not None:
                 action = first_action
@@ -256,7 +277,7 @@ class InferenceKernel:
             elif self.use_obs:
                 # the actor reads the decoded state: that is the prediction for this step, kept
                 decoded.append(self.decode(h, z_index=zi))
-                action = self.act(h, decoded[-1], z_index=zi)
+                action = self.act(h, self._anchored_in(decoded[-1], offset), z_index=zi)
             else:
                 action = self.act(h, None, z_index=zi)
             h = self.sequence(h, action, z, zi)

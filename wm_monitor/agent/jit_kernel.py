@@ -558,6 +558,9 @@ def make_kernel(ref, backend: str):
     """The kernel of ``backend`` (``BACKENDS``) from the reference kernel ``ref``."""
     if backend == "numpy":
         return ref
+    if ref.actor_anchor_cols.size:
+        raise RuntimeError(f"inference backend {backend!r} does not implement an actor that reads the "
+                           "anchored prediction (model.actor_anchored_input): use 'numpy'")
     if backend == "jit_fp32":
         return JitKernel(ref)
     if backend == "jit_int16":

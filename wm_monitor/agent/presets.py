@@ -45,6 +45,11 @@ class ModelConfig:
     # state; in imagination it sees the decoded observation of the imagined state. Off = the
     # DreamerV3 actor on (h, z) alone.
     actor_obs_input: bool = False
+    # With actor_obs_input and anchor_groups: in imagination the actor reads the anchored
+    # prediction (what the monitor compares with the measurements) instead of the bare decode,
+    # so imagined actions follow from the state the prediction says the vehicle is in. Off = the
+    # bare decode (how the earlier checkpoints were trained and predict).
+    actor_anchored_input: bool = False
     actor_min_std: float = 0.1
     actor_max_std: float = 1.0
     imag_horizon: int = 15
@@ -68,6 +73,9 @@ class ModelConfig:
         object.__setattr__(self, "anchor_groups", tuple(groups))  # YAML and checkpoints give lists
         if self.decoder_diff_scale < 0:
             raise ValueError(f"model.decoder_diff_scale must be >= 0, got {self.decoder_diff_scale}")
+        if self.actor_anchored_input and not (self.actor_obs_input and self.anchor_groups):
+            raise ValueError("model.actor_anchored_input needs model.actor_obs_input and model.anchor_groups "
+                             f"(got actor_obs_input={self.actor_obs_input}, anchor_groups={list(self.anchor_groups)})")
 
     @property
     def stoch_flat(self) -> int:

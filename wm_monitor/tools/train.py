@@ -431,7 +431,8 @@ class Trainer:
         pretraining = self.updates < cfg.pretrain_updates
         bc_weight = cfg.bc_weight_at(self.updates + 1)
         ac_losses = ac.loss(wm, h[pick], z[pick], 0.0 if pretraining else cfg.rl_weight,
-                            bc_input, bc_action, bc_weight, start_obs=obs_flat[pick])
+                            bc_input, bc_action, bc_weight, start_obs=obs_flat[pick],
+                            anchor_cols=agent.actor_anchor_columns(self.device))
         self.opt_actor.zero_grad(set_to_none=True)
         self.opt_critic.zero_grad(set_to_none=True)
         (ac_losses.actor + ac_losses.critic).backward()
