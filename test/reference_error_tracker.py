@@ -105,6 +105,11 @@ class ReferenceErrorTracker:
         return self._smoother.value
 
     @property
+    def evidence(self) -> np.ndarray:
+        """The last judged state's normalised per-variable scores (the "ema" accumulation's evidence)."""
+        return self._evidence
+
+    @property
     def last_step(self) -> Optional[int]:
         """Newest state step accepted (None before any)."""
         return self._last_obs_step
@@ -118,6 +123,7 @@ class ReferenceErrorTracker:
         self._obs_dim: Optional[int] = None
         self._emitted_on_evict: List[HorizonError] = []  # finalised by eviction, reported with the next state
         self._smoother.reset()
+        self._evidence = np.full(self.indices.size, np.nan)
 
     # ------------------------------------------------------------------ input checks
     def _check_dim(self, field_name: str, dim: int) -> None:
@@ -246,6 +252,8 @@ class ReferenceErrorTracker:
         elif score is None:
             self.counters.uncovered_steps += 1
         smoothed = None if score is None else self._smoother.update(score)
+        if score is not None:
+            self._evidence = per_var_score
         horizon: List[HorizonError] = list(self._emitted_on_evict)
         self._emitted_on_evict = []
         for b in sorted(b for b in self._pending if b + n <= step):

@@ -94,7 +94,7 @@ def _flight(key, onset, fault_len, steps=300, hz=30.0, bump=None, noise_seed=0):
     pvs[active, 3:] = 5.0  # the velocity variables carry the largest normalised score while the fault acts
     return {"key": key, "index": 0, "time": t, "fault_active": active, "scores": scores, "termination": None,
             "groups": {"position": np.where(active, 2.0, 1.0), "velocity": np.where(active, 5.0, 1.0)},
-            "per_variable_score": pvs, "group_columns": {"position": [0, 1, 2], "velocity": [3, 4, 5]}}
+            "per_variable_evidence": pvs, "group_columns": {"position": [0, 1, 2], "velocity": [3, 4, 5]}}
 
 
 def test_score_flights_detection_delay_false_alarms_auroc():

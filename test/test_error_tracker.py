@@ -288,3 +288,71 @@ def test_warmup_steps_are_not_judged_online_or_offline():
                                       tr.config, steps=np.arange(5, 12))
     np.testing.assert_allclose(smoothed[3:], [u.smoothed for u in ups[3:]])
     assert np.isnan(raw[:3]).all()
+
+
+# ---------------------------------------------------------------------- accumulated evidence (CUSUM)
+def test_cusum_adds_up_a_small_persistent_excess_on_one_variable_and_ignores_one_below_the_allowance():
+    """S_v <- max(0, S_v + z_v - k) per variable, combined over variables: an excess of 1.5 units on
+    one variable with k = 1 grows its sum by 0.5 per judged step (the mean over 3 variables by 1/6),
+    where the EMA of the mean score would settle at 0.5; an excess at or below k never accumulates."""
+    for combine, per_step in (("mean", 0.5 / 3), ("max", 0.5)):
+        tr = make(accumulate="cusum", cusum_allowance=1.0, combine=combine)
+        offset = np.zeros(D)
+        offset[IDX[1]] = 1.5  # variable "b" (identity normaliser: z = |error|)
+        values = []
+        for t in range(12):
+            values.append(tr.add_observation(t, truth(t)).smoothed)
+            tr.add_prediction(t, perfect_prediction(t, offset))
+        assert values[0] is None  # nothing covers step 0
+        np.testing.assert_allclose(values[1:], per_step * np.arange(1, 12), rtol=1e-12)
+        np.testing.assert_allclose(tr.evidence, [0.0, 0.5 * 11, 0.0])
+    tr = make(accumulate="cusum", cusum_allowance=1.0)
+    offset = np.full(D, 1.0)
+    for t in range(12):
+        upd = tr.add_observation(t, truth(t))
+        tr.add_prediction(t, perfect_prediction(t, offset))
+    assert upd.smoothed == 0.0 and upd.score == pytest.approx(1.0)
+
+
+def test_cusum_online_equals_offline_rescoring_with_gaps_nonfinite_values_and_warmup():
+    rng = np.random.default_rng(4)
+    center, scale = np.full((N, 3), 0.05), np.full((N, 3), 0.1)
+    nz = Normaliser(tuple(NAMES), center, scale)
+    for age in (0, 1, 2):
+        cfg = TrackerConfig(horizon=N, accumulate="cusum", cusum_allowance=0.5, warmup_steps=3,
+                            max_prediction_age=age, combine="max" if age == 2 else "mean")
+        tr = ErrorTracker(IDX, NAMES, cfg, nz)
+        ups, steps = [], []
+        for t in range(60):
+            if t in (20, 21):
+                continue  # lost states
+            x = truth(t) + rng.normal(0, 0.1 + 0.2 * (t > 40), D)  # more noise later: sums grow
+            if t == 30:
+                x[IDX[0]] = np.nan
+            ups.append(tr.add_observation(t, x))
+            steps.append(t)
+            if t != 33:  # a lost prediction
+                tr.add_prediction(t, perfect_prediction(t))
+        online = np.array([np.nan if u.smoothed is None or u.score is None else u.smoothed for u in ups])
+        raw, offline = score_error_trace(np.stack([u.abs_errors for u in ups]), nz, cfg, np.array(steps))
+        np.testing.assert_array_equal(np.isnan(offline), np.isnan(online))
+        np.testing.assert_allclose(offline[~np.isnan(offline)], online[~np.isnan(online)], rtol=1e-12)
+        assert np.nanmax(offline) > 0.0 and np.isnan(offline[:3]).all()
+        tr.reset()
+        assert tr.smoothed is None and np.isnan(tr.evidence).all()  # nothing judged since
+
+
+def test_accumulate_settings_are_checked():
+    for bad in ({"accumulate": "sum"}, {"cusum_allowance": -0.1}, {"cusum_allowance": math.nan},
+                {"cusum_allowance": True}):
+        with pytest.raises(ValueError, match="accumulate|cusum_allowance"):
+            TrackerConfig(**bad)
+
+
+def test_the_baselines_stay_ema_detectors_whatever_ours_accumulates():
+    from wm_monitor.monitor.baselines import baseline_tracker_config
+    from wm_monitor.tools.calibrate import one_step_config
+
+    ours = TrackerConfig(accumulate="cusum", cusum_allowance=2.0, ema_alpha=0.3)
+    for cfg in (baseline_tracker_config(ours, 0.5), one_step_config(ours, 0.5)):
+        assert cfg.accumulate == "ema" and cfg.ema_alpha == 0.5 and cfg.horizon == ours.horizon

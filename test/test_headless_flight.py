@@ -165,8 +165,8 @@ def test_decision_in_continue_mode_records_the_trip_and_flies_on(agent, env):
     from wm_monitor.monitor.attribution import blame
 
     runtime = bank.early.runtime
-    assert runtime.blamed is not None and rec.per_variable_score.shape == (rec.steps, len(runtime.names))
-    offline = blame(rec.per_variable_score[rec.trip_step], runtime.layout.monitored_group_columns)
+    assert runtime.blamed is not None and rec.per_variable_evidence.shape == (rec.steps, len(runtime.names))
+    offline = blame(rec.per_variable_evidence[rec.trip_step], runtime.layout.monitored_group_columns)
     assert offline.group == runtime.blamed.group and offline.score == pytest.approx(runtime.blamed.score, rel=1e-6)
 
 

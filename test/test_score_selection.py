@@ -11,12 +11,15 @@ from wm_monitor.evaluation import score_selection
 from wm_monitor.task.observation import default_layout
 
 STEPS, FAULT = 90, slice(40, 50)  # 3-s constructed flights at 30 Hz, the fault over steps 40..49
-# The constructed score of every candidate k (its config's max_prediction_age = k % 16) per fault
-# type: +1 on fault-active steps (0 elsewhere) gives AUROC 1, 0 gives 0.5 (all tie), -1 gives 0.
-OURS = {1: {"push": +1, "sensor": -1}, 2: {"push": 0, "sensor": 0}, 4: {"push": +1, "sensor": 0},
-        8: {"push": 0, "sensor": +1}, 16: {"push": -1, "sensor": +1}}
-LINEAR = {k: {"push": +1 if k == 16 else -1, "sensor": +1 if k == 16 else -1} for k in OURS}
+# The constructed score of every candidate (by its label) per fault type: +1 on fault-active steps
+# (0 elsewhere) gives AUROC 1, 0 gives 0.5 (all tie), -1 gives 0. Candidates not listed: -1 on both.
+OURS = {"k=1 mean ema": {"push": +1, "sensor": -1}, "k=2 mean ema": {"push": 0, "sensor": 0},
+        "k=4 mean ema": {"push": +1, "sensor": 0}, "k=8 mean ema": {"push": 0, "sensor": +1},
+        "k=16 mean ema": {"push": -1, "sensor": +1}, "k=1 max ema": {"push": +1, "sensor": 0},
+        "k=16 mean cusum(2)": {"push": +1, "sensor": +1}, "k=1 max cusum(1)": {"push": +1, "sensor": +1}}
+LINEAR = {k: {"push": +1 if k == 16 else -1, "sensor": +1 if k == 16 else -1} for k in (1, 2, 4, 8, 16)}
 AUROC_OF = {+1: 1.0, 0: 0.5, -1: 0.0}
+WORST = {+1: 1.0, 0: 0.5, -1: 0.0}
 
 
 def _two_type_suite(tmp_path, ckpt):
@@ -29,11 +32,11 @@ def _two_type_suite(tmp_path, ckpt):
     return path
 
 
-def test_the_rule_picks_the_best_worst_case_k_on_constructed_scores(tmp_path, monkeypatch):
-    """Flights and scores constructed so each candidate's AUROC per fault type is known: the worst
-    cases are k=1: 0, k=2: 0.5, k=4: 0.5, k=8: 0.5, k=16: 0, so the rule (highest worst case, ties:
-    the smaller k) must pick 2, where the highest mean (k=4, 8), the highest single AUROC (k=1), a
-    tie to the larger k (8) or the linear baseline's best (k=16) would each pick another."""
+def test_the_rule_picks_the_best_worst_case_candidate_on_constructed_scores(tmp_path, monkeypatch):
+    """Flights and scores constructed so each candidate's AUROC per fault type is known: two
+    candidates have worst case 1 ("k=16 mean cusum(2)" and the later "k=1 max cusum(1)"), so the
+    rule (highest worst case, ties: the earlier candidate) must pick the first, where a tie to the
+    later one, the highest single AUROC, or the linear baseline's best would each pick another."""
     ckpt = hovering_checkpoint(tmp_path / "hover.pt")
     suite = _two_type_suite(tmp_path, ckpt)
     rng = np.random.default_rng(0)
@@ -66,7 +69,13 @@ def test_the_rule_picks_the_best_worst_case_k_on_constructed_scores(tmp_path, mo
     def fake_score(errors, normaliser, config, steps=None):
         who, ft, active = owner[id(errors)]
         k = config.max_prediction_age or 16  # k = 16 is age 16 % horizon = 0: every prediction
-        c = 0 if ft is None else (OURS if who == "ours" else LINEAR)[k][ft]
+        if ft is None:
+            c = 0
+        elif who == "ours":
+            c = OURS.get(score_selection.candidate_label(config), {"push": -1, "sensor": -1})[ft]
+        else:
+            assert config.accumulate == "ema" and config.combine == "mean"
+            c = LINEAR[k][ft]
         return None, np.where(active, float(c), 0.0)
 
     monkeypatch.setattr(score_selection, "run_flights", fake_run_flights)
@@ -74,23 +83,33 @@ def test_the_rule_picks_the_best_worst_case_k_on_constructed_scores(tmp_path, mo
     monkeypatch.setattr(score_selection, "score_error_trace", fake_score)
     res = score_selection.select(str(suite), nominal=2, episodes=2, workers=1)
     assert res["fault_types"] == ["push", "sensor"]
+    labels = list(score_selection.candidate_configs(score_selection.load_monitor_params(
+        str(score_selection.repo_path(score_selection.load_suite(str(suite)).settings.monitor_config))).tracker))
+    # the EMA of the mean at 5 ages, then 8 statistics at 3 ages, of which "mean ema" at 1, 4, 16 again
+    assert len(labels) == len(set(labels)) == 5 + len(score_selection.CANDIDATE_STATISTICS) * 3 - 3
+    for label in labels:
+        want = OURS.get(label, {"push": -1, "sensor": -1})
+        assert res["auroc"][label] == {ft: AUROC_OF[c] for ft, c in want.items()}, label
+        assert res["worst_case_ours"][label] == min(WORST[c] for c in want.values()), label
     for k in score_selection.CANDIDATE_AGES:
-        assert res["auroc"][f"k={k}"] == {ft: AUROC_OF[c] for ft, c in OURS[k].items()}, k
         assert res["auroc"][f"linear k={k}"] == {ft: AUROC_OF[c] for ft, c in LINEAR[k].items()}, k
-    assert res["worst_case_ours"] == {"k=1": 0.0, "k=2": 0.5, "k=4": 0.5, "k=8": 0.5, "k=16": 0.0}
-    assert res["chosen_max_prediction_age"] == 2
+    assert res["chosen"] == "k=16 mean cusum(2)"
+    assert res["chosen_settings"] == {"max_prediction_age": 0, "combine": "mean", "accumulate": "cusum",
+                                      "cusum_allowance": 2.0, "ema_alpha": res["chosen_settings"]["ema_alpha"]}
 
 
 def test_selection_flies_and_scores_every_candidate(tmp_path):
     ckpt = hovering_checkpoint(tmp_path / "hover.pt")
     res = score_selection.select(str(tiny_suite(tmp_path, ckpt)), nominal=2, episodes=1, workers=1)
     ages = score_selection.CANDIDATE_AGES
-    assert set(res["auroc"]) == {f"k={k}" for k in ages} | {f"linear k={k}" for k in ages}
+    ours = {label for label in res["auroc"] if not label.startswith("linear")}
+    assert {f"linear k={k}" for k in ages} <= set(res["auroc"])
+    assert {f"k={k} mean ema" for k in ages} | {"k=1 max cusum(0.5)", "k=16 mean cusum(2)"} <= ours
     assert res["fault_types"] == ["push"]
     # both classes are present (3 push-active steps after the warm-up, nominal steps): defined
     for name, row in res["auroc"].items():
         assert math.isfinite(row["push"]) and 0.0 <= row["push"] <= 1.0, name
-    assert res["chosen_max_prediction_age"] in ages
+    assert res["chosen"] in ours
     assert res["nominal_seeds"] == [200000, 200001] and res["fault_seed_offset"] == score_selection.DEV_SEED_OFFSET
 
 

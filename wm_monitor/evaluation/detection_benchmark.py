@@ -94,7 +94,7 @@ def _benchmark_reduce(record: FlightRecord, job: FlightJob, worker: Any) -> Dict
         "termination": record.termination_reason, "corners": record.corners_reached,
         "completed": record.completed_square, "control_hz": record.control_hz,
         "true_position": record.true_position.astype(np.float32),
-        "per_variable_score": record.per_variable_score.astype(np.float32),
+        "per_variable_evidence": record.per_variable_evidence.astype(np.float32),
         "group_columns": {g: list(c) for g, c in monitor_layout(worker.setup.monitored_groups)
                           .monitored_group_columns.items()},
     }
@@ -293,7 +293,7 @@ def expected_group(fault: Mapping[str, Any]) -> Optional[str]:
 def _attribution_summary(flights: Sequence[Mapping[str, Any]], traces: Sequence[FlightTrace],
                          fault: Mapping[str, Any]) -> Dict[str, Any]:
     """Which group ours blames when it trips after the onset (``monitor.attribution.blame`` on the
-    tripping state's per-variable scores, as the monitor node does), against the expected group."""
+    evidence at the trip (``ErrorTracker.evidence``), as the monitor node does), against the expected group."""
     from wm_monitor.monitor.attribution import blame
 
     want = expected_group(fault)
@@ -303,7 +303,7 @@ def _attribution_summary(flights: Sequence[Mapping[str, Any]], traces: Sequence[
         trips = np.flatnonzero(tr.alarm)
         if active.size == 0 or trips.size == 0 or trips[0] < active[0]:
             continue  # no trip, or a false stop before the fault: nothing to attribute
-        got = blame(np.asarray(f["per_variable_score"][trips[0]], np.float64), f["group_columns"])
+        got = blame(np.asarray(f["per_variable_evidence"][trips[0]], np.float64), f["group_columns"])
         counts[got.group if got is not None else "none"] += 1
     attributed = sum(counts.values())
     return {"expected": want, "attributed": attributed, "correct": counts.get(want, 0),

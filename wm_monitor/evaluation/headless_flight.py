@@ -48,7 +48,7 @@ from sim_bridge.quadcopter import SimConfig
 from wm_monitor.common.units import NANOSECONDS_PER_SECOND
 from wm_monitor.monitor.baselines import (AttitudeLimitDetector, BaselineConfig, EarlyScoreDetector,
                                           LinearDynamicsModel, LinearModelDetector, PaperHorizonDetector,
-                                          StepInput, one_step_detector)
+                                          StepInput, baseline_tracker_config, one_step_detector)
 from wm_monitor.monitor.params import MonitorParams
 from wm_monitor.monitor.error_tracker import (Decision, DecisionConfig, Normaliser, StepUpdate, TrackerConfig,
                                               decision_trace)
@@ -179,7 +179,7 @@ class DetectorBank:
                                                        self.control_hz, self.gravity)}
         if ONE_STEP in wanted:
             made[ONE_STEP] = one_step_detector(
-                self.indices, self.names, dataclasses.replace(tc, ema_alpha=bc.one_step.ema_alpha),
+                self.indices, self.names, baseline_tracker_config(tc, bc.one_step.ema_alpha),
                 nz.get(ONE_STEP))
         if PAPER in wanted:
             made[PAPER] = PaperHorizonDetector(self.indices, self.names, tc.horizon,
@@ -187,7 +187,7 @@ class DetectorBank:
         if LINEAR in wanted:
             made[LINEAR] = LinearModelDetector(
                 self.linear_model, self.indices, self.names,
-                dataclasses.replace(tc, ema_alpha=bc.linear_model.ema_alpha), nz.get(LINEAR))
+                baseline_tracker_config(tc, bc.linear_model.ema_alpha), nz.get(LINEAR))
         if ATTITUDE in wanted:
             a = bc.attitude_limit
             made[ATTITUDE] = AttitudeLimitDetector(self.attitude_index, a.roll_limit_deg, a.pitch_limit_deg,
@@ -215,8 +215,9 @@ class FlightRecord:
     time (s); obs (T+1, D); actions (T+1, A): a_s chosen after x_s (NaN at the last state);
     rewards: r on reaching x_s (NaN at s = 0); predictions (T+1, n, D) / reward_predictions
     (T+1, n): made at base s (NaN where none); abs_errors (T+1, n, m): ours' StepUpdate.abs_errors
-    (raw, normaliser-independent); per_variable_score (T+1, m): ours' normalised score per variable
-    (what the monitor blames a trip on, ``monitor.attribution``); early_raw / early_smoothed: ours' score; obs_error /
+    (raw, normaliser-independent); per_variable_evidence (T+1, m): ours' per-variable evidence after
+    state s (``ErrorTracker.evidence``: what the monitor blames a trip on, ``monitor.attribution``);
+    early_raw / early_smoothed: ours' score; obs_error /
     reward_error / horizon_steps_used: paper eq. 1/2 of base s (NaN / 0 when never completed);
     fault_active: a fault acted during the step that produced x_s (sensor faults: at its report);
     true_position (T+1, 3): where the vehicle was at state s (the sim's, not the reported one);
@@ -234,7 +235,7 @@ class FlightRecord:
     predictions: np.ndarray
     reward_predictions: np.ndarray
     abs_errors: np.ndarray
-    per_variable_score: np.ndarray
+    per_variable_evidence: np.ndarray
     early_raw: np.ndarray
     early_smoothed: np.ndarray
     obs_error: np.ndarray
@@ -282,7 +283,7 @@ class _Recorder:
         self.bank = bank
         self.scores: Dict[str, List[float]] = {k: [] for k in bank.bank}
         self.abs_errors: List[np.ndarray] = []
-        self.per_variable_score: List[np.ndarray] = []
+        self.per_variable_evidence: List[np.ndarray] = []
         self.linear_abs: List[np.ndarray] = []
         self.early_raw: List[float] = []
         self.early_smoothed: List[float] = []
@@ -293,7 +294,7 @@ class _Recorder:
             self.scores[k].append(v)
         upd = self.bank.early.last_update
         self.abs_errors.append(upd.abs_errors.astype(np.float32))
-        self.per_variable_score.append(upd.per_variable_score.astype(np.float32))
+        self.per_variable_evidence.append(self.bank.early.runtime.tracker.evidence.astype(np.float32))
         self.early_raw.append(upd.score if (upd.accepted and upd.score is not None) else math.nan)
         self.early_smoothed.append(out[EARLY])
         if LINEAR in self.bank.bank:
@@ -446,7 +447,7 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
         rewards=rew_arr,
         predictions=preds if keep_predictions else np.empty((0, n, env.obs_dim)),
         reward_predictions=rpreds if keep_predictions else np.empty((0, n)),
-        abs_errors=np.asarray(rec.abs_errors), per_variable_score=np.asarray(rec.per_variable_score),
+        abs_errors=np.asarray(rec.abs_errors), per_variable_evidence=np.asarray(rec.per_variable_evidence),
         early_raw=np.asarray(rec.early_raw, np.float64),
         early_smoothed=np.asarray(rec.early_smoothed, np.float64), obs_error=obs_err, reward_error=rew_err,
         horizon_steps_used=used, fault_active=np.asarray(fault_l, bool), true_position=np.asarray(true_l),

@@ -1,12 +1,16 @@
-"""Choose the early score's prediction age on development flights (never on the test seeds).
+"""Choose the early score and the statistic the decision judges on development flights (never on
+the test seeds).
 
     python -m wm_monitor.evaluation.score_selection [--suite config/detection_suite.yaml] [--nominal 40]
         [--episodes 6] [--out docs/score_selection.json]
 
-The early score of a state averages its errors against every earlier prediction that covered it
-(``TrackerConfig.max_prediction_age`` = k: the predictions made 1..k steps before). Which k
-separates faulty from nominal states best is an empirical question, so it is decided here, on
-flights the benchmark never scores:
+The early score of a state compares it with every earlier prediction that covered it
+(``TrackerConfig.max_prediction_age`` = k: the predictions made 1..k steps before), normalised per
+(age, variable); the per-variable scores are combined over the variables (mean or max) and turned
+into the statistic the decision judges (the EMA of the combined score, or per-variable CUSUMs that
+add up a small persistent excess: ``TrackerConfig.accumulate``). Which combination separates
+faulty from nominal states best is an empirical question, so it is decided here, on flights the
+benchmark never scores:
 
 * nominal: the first ``--nominal`` calibration flights (seeds of the suite's calibration section),
   split in two halves: the first fits the normaliser (and the linear baseline), the second gives
@@ -15,11 +19,11 @@ flights the benchmark never scores:
   ``DEV_SEED_OFFSET`` (checked disjoint from every evaluation and held-out seed of the default,
   quick and long suites).
 
-For each candidate k the raw errors are re-scored exactly as the monitor scores them
+Each candidate (``candidate_configs``) re-scores the raw errors exactly as the monitor scores them
 (``error_tracker.score_error_trace``) and the AUROC per fault type is computed as the benchmark
 does (fault-active steps against steps outside fault windows and nominal steps). The rule, fixed
-before looking: the k with the highest worst-case AUROC over fault types (ties: the smaller k).
-The linear baseline is scored on the same flights for reference.
+before looking: the candidate with the highest worst-case AUROC over fault types (ties: the
+earlier candidate, simplest first). The linear baseline is scored on the same flights for reference.
 """
 from __future__ import annotations
 
@@ -39,12 +43,21 @@ from wm_monitor.evaluation.detection_benchmark import negatives_positives
 from wm_monitor.evaluation.detection_metrics import FlightTrace, auroc
 from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, Suite, jsonable, load_suite,
                                         repo_path, scenario_jobs)
-from wm_monitor.monitor.error_tracker import score_error_trace
+from wm_monitor.monitor.error_tracker import TrackerConfig, score_error_trace
 from wm_monitor.evaluation.headless_flight import (EARLY, FlightJob, FlightRecord, WorkerSetup, monitored_variables,
                                         progress_printer, replay_errors, run_flights)
 from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers
 
 CANDIDATE_AGES = (1, 2, 4, 8, 16)
+# How the per-variable scores become the statistic the decision judges (TrackerConfig: combine,
+# accumulate, cusum_allowance), tried at the ages below: the EMA of the mean (the score so far),
+# the max over variables (a fault on one variable is not averaged with eleven quiet ones), and
+# per-variable CUSUMs (a small persistent excess adds up) at three allowances around the nominal
+# spread of z (median-centred, unit MAD-scale: nominal |z| is mostly below 1).
+CANDIDATE_STATISTICS = (("mean", "ema", 0.0), ("max", "ema", 0.0),
+                        ("mean", "cusum", 0.5), ("mean", "cusum", 1.0), ("mean", "cusum", 2.0),
+                        ("max", "cusum", 0.5), ("max", "cusum", 1.0), ("max", "cusum", 2.0))
+STATISTIC_AGES = (1, 4, 16)  # the new statistics at a fresh, a middle and every prediction age
 DEV_SEED_OFFSET = 500000  # default suite 14x0000.. -> 19x0000..; quick uses 7x, long 8x (-> 12x, 13x)
 
 
@@ -116,12 +129,17 @@ def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] 
         return row
 
     rows: Dict[str, Dict[str, float]] = {}
+    base = dataclasses.replace(tc, combine="mean", accumulate="ema")
     for k in CANDIDATE_AGES:  # the linear baseline is scored exactly like ours (same k), as in the benchmark
-        config = dataclasses.replace(tc, max_prediction_age=k % tc.horizon)
-        rows[f"k={k}"] = table("abs_errors", config)
+        config = dataclasses.replace(base, max_prediction_age=k % tc.horizon)
         rows[f"linear k={k}"] = table("linear", config)
-    worst = {k: min(rows[f"k={k}"].values()) for k in CANDIDATE_AGES}  # ours only decides
-    chosen = max(CANDIDATE_AGES, key=lambda k: (worst[k], -k))
+    candidates = candidate_configs(tc)
+    for label, config in candidates.items():
+        rows[label] = table("abs_errors", config)
+    worst = {label: min(rows[label].values()) for label in candidates}  # ours only decides
+    # ties: the earlier candidate (candidate_configs' order: simplest first)
+    chosen = max(candidates, key=lambda label: (worst[label], -list(candidates).index(label)))
+    pick = candidates[chosen]
     agent = load_agent(str(repo_path(st.model)), threads=1, warm_up=False)
     return jsonable({
         "command": f"python -m wm_monitor.evaluation.score_selection --suite {suite_path} --nominal {nominal} "
@@ -129,18 +147,46 @@ def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] 
         "model": st.model, "model_provenance": agent.provenance.get("git_commit"),
         "nominal_seeds": [cal.seeds[0], cal.seeds[nominal - 1]], "fault_seed_offset": DEV_SEED_OFFSET,
         "episodes_per_scenario": episodes, "fault_types": types, "auroc": rows,
-        "worst_case_ours": {f"k={k}": v for k, v in worst.items()}, "chosen_max_prediction_age": chosen,
-        "rule": "highest worst-case AUROC over fault types; ties: the smaller k",
+        "worst_case_ours": worst, "chosen": chosen,
+        "chosen_settings": {"max_prediction_age": pick.max_prediction_age, "combine": pick.combine,
+                            "accumulate": pick.accumulate, "cusum_allowance": pick.cusum_allowance,
+                            "ema_alpha": pick.ema_alpha},
+        "rule": "highest worst-case AUROC over fault types; ties: the earlier candidate (simplest first)",
         "wall_s": time.monotonic() - t0})
+
+
+def candidate_label(config: TrackerConfig) -> str:
+    """"k=<age> <combine> ema" or "k=<age> <combine> cusum(<allowance>)" (age 16 = all n)."""
+    k = config.max_prediction_age or config.horizon
+    stat = "ema" if config.accumulate == "ema" else f"cusum({config.cusum_allowance:g})"
+    return f"k={k} {config.combine} {stat}"
+
+
+def candidate_configs(tc: TrackerConfig) -> Dict[str, TrackerConfig]:
+    """Every candidate score, simplest first: the EMA of the mean at each of ``CANDIDATE_AGES``
+    (the score so far), then each of ``CANDIDATE_STATISTICS`` at ``STATISTIC_AGES``; ``tc``'s
+    other settings (horizon, warm-up, EMA weight) kept."""
+    configs = [dataclasses.replace(tc, max_prediction_age=k % tc.horizon, combine="mean", accumulate="ema")
+               for k in CANDIDATE_AGES]
+    for combine, accumulate, allowance in CANDIDATE_STATISTICS:
+        for k in STATISTIC_AGES:
+            configs.append(dataclasses.replace(tc, max_prediction_age=k % tc.horizon, combine=combine,
+                                               accumulate=accumulate,
+                                               cusum_allowance=allowance if accumulate == "cusum" else 1.0))
+    out: Dict[str, TrackerConfig] = {}
+    for config in configs:
+        out.setdefault(candidate_label(config), config)  # "k=.. mean ema" appears in both lists
+    return out
 
 
 def format_table(res: Mapping[str, Any]) -> str:
     types = res["fault_types"]
-    lines = [f"{'score':14s} " + " ".join(f"{t:>9s}" for t in types) + f" {'worst':>9s}"]
+    width = max(len(name) for name in res["auroc"])
+    lines = [f"{'score':{width}s} " + " ".join(f"{t[:9]:>9s}" for t in types) + f" {'worst':>9s}"]
     for name, row in res["auroc"].items():
         vals = [row[t] for t in types]
-        lines.append(f"{name:14s} " + " ".join(f"{v:9.4f}" for v in vals) + f" {min(vals):9.4f}")
-    lines.append(f"chosen: max_prediction_age = {res['chosen_max_prediction_age']} ({res['rule']})")
+        lines.append(f"{name:{width}s} " + " ".join(f"{v:9.4f}" for v in vals) + f" {min(vals):9.4f}")
+    lines.append(f"chosen: {res['chosen']} ({res['rule']})")
     return "\n".join(lines)
 
 

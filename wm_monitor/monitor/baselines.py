@@ -84,6 +84,12 @@ class EarlyScoreDetector:
         return upd.smoothed if (upd.accepted and upd.smoothed is not None) else math.nan
 
 
+def baseline_tracker_config(tc: TrackerConfig, ema_alpha: float) -> TrackerConfig:
+    """Ours' tracker settings (horizon, normaliser rows, combine, warm-up) with a baseline's EMA:
+    the baselines are EMA detectors whatever ours accumulates (``TrackerConfig.accumulate``)."""
+    return dataclasses.replace(tc, ema_alpha=ema_alpha, accumulate="ema")
+
+
 def one_step_detector(monitored_indices: Sequence[int], names: Optional[Sequence[str]] = None,
                       config: TrackerConfig = TrackerConfig(),
                       normaliser: Optional[Normaliser] = None) -> EarlyScoreDetector:

@@ -352,6 +352,7 @@ def calibration_record(th: ThresholdResult, config: CalibrationConfig, tracker_c
         persistence_steps=th.persistence_steps, ema_alpha=tracker_config.ema_alpha,
         combine=tracker_config.combine, horizon=tracker_config.horizon, control_hz=float(control_hz),
         warmup_steps=tracker_config.warmup_steps, max_prediction_age=tracker_config.max_prediction_age,
+        accumulate=tracker_config.accumulate, cusum_allowance=tracker_config.cusum_allowance,
         false_alarm_target_per_hour=config.false_alarm_target_per_hour,
         warn_exceedance=config.warn_exceedance, error_exceedance=config.error_exceedance,
         n_flights=st.flights, flight_hours=st.flight_hours, seeds=tuple(int(s) for s in seeds),

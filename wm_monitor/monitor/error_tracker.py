@@ -41,6 +41,7 @@ from typing import Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 COMBINE_METHODS = ("mean", "max")
+ACCUMULATE_METHODS = ("ema", "cusum")
 
 
 class MonitorState(enum.IntEnum):
@@ -67,6 +68,13 @@ class TrackerConfig:
     warmup_steps: states after the first one (of a flight, or after reset) that are not judged: the
         start of a flight (take-off, a filter's recurrent state settling) is not what nominal
         statistics describe, and judging it gave false trips at step 1 on sim flights.
+    accumulate: what the decision judges. "ema": the EMA of the early score (``ema_alpha``).
+        "cusum": evidence accumulated per variable, ``S_v <- max(0, S_v + z_v - cusum_allowance)``
+        on each judged state's normalised per-variable score z_v, combined over the variables
+        (``combine``): a small persistent excess (a drifting sensor, a slow loss of thrust) adds
+        up instead of being averaged away, and an abrupt one shows at once (``ScoreAccumulator``).
+    cusum_allowance: the per-step excess (in nominal-scale units) that "cusum" ignores; above the
+        nominal mean of z, so nominal flights do not accumulate.
     """
 
     horizon: int = 16
@@ -75,6 +83,8 @@ class TrackerConfig:
     min_predictions: int = 1
     max_prediction_age: int = 0
     warmup_steps: int = 16
+    accumulate: str = "ema"
+    cusum_allowance: float = 1.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.horizon, int) or self.horizon < 1:
@@ -94,6 +104,11 @@ class TrackerConfig:
                              f"(0 = all), got {k!r}")
         if k and self.min_predictions > k:
             raise ValueError(f"min_predictions={self.min_predictions} exceeds max_prediction_age={k}")
+        if self.accumulate not in ACCUMULATE_METHODS:
+            raise ValueError(f"accumulate must be one of {ACCUMULATE_METHODS}, got {self.accumulate!r}")
+        a = self.cusum_allowance
+        if isinstance(a, bool) or not isinstance(a, (int, float)) or not math.isfinite(a) or a < 0:
+            raise ValueError(f"cusum_allowance must be a finite number >= 0, got {a!r}")
 
     def horizon_mask(self) -> np.ndarray:
         """Boolean (n,) mask of the prediction rows that enter the early score."""
@@ -240,6 +255,51 @@ def smooth_trace(raw: np.ndarray, alpha: float) -> np.ndarray:
     return out
 
 
+class ScoreAccumulator:
+    """What the decision judges, fed once per judged state (``TrackerConfig.accumulate``).
+
+    ``update(score, per_variable)`` with the early score and its normalised per-variable scores
+    (NaN: a variable not judged this step) returns the statistic: the EMA of ``score`` ("ema"), or
+    the per-variable CUSUMs combined over the variables ("cusum"; a variable with a NaN keeps its
+    sum). ``per_variable``: the per-variable evidence (the CUSUMs; for "ema" the last scores).
+    The online tracker and the offline re-scoring use this one class, so both give the same numbers.
+    """
+
+    def __init__(self, config: TrackerConfig, variables: int) -> None:
+        self.config = config
+        self._ema = ExponentialSmoother(config.ema_alpha)
+        self._cusum = config.accumulate == "cusum"
+        self._allowance = float(config.cusum_allowance)
+        self._sums = np.zeros(int(variables))
+        self.per_variable = np.full(int(variables), np.nan)
+
+    @property
+    def value(self) -> Optional[float]:
+        return self._ema.value
+
+    def reset(self) -> None:
+        self._ema.reset()
+        self._sums[:] = 0.0
+        self.per_variable = np.full(self._sums.size, np.nan)
+
+    def update(self, score: Optional[float], per_variable: np.ndarray) -> Optional[float]:
+        """Feed one judged state (``score`` None: not judged; nothing changes)."""
+        if score is None or not math.isfinite(score):
+            return self._ema.value
+        if not self._cusum:
+            self.per_variable = per_variable
+            return self._ema.update(score)
+        z = np.asarray(per_variable, dtype=np.float64)
+        finite = np.isfinite(z)
+        sums = self._sums
+        sums[finite] = np.maximum(0.0, sums[finite] + z[finite] - self._allowance)
+        self.per_variable = sums.copy()
+        used = sums[finite]
+        value = float(np.add.reduce(used) / used.size) if self.config.combine == "mean" else float(used.max())
+        self._ema.value = value  # the statistic itself (no further smoothing)
+        return value
+
+
 @dataclass(frozen=True)
 class HorizonError:
     """Paper eq. 1/2 for one base step, emitted when state base_step + n has arrived (or was passed).
@@ -261,7 +321,8 @@ class StepUpdate:
 
     accepted: False for duplicate or too-old states (nothing else is then meaningful).
     score: raw early score (None: not judged, e.g. no prediction covers this step).
-    smoothed: EMA of the early score after this step (None when this step was not judged).
+    smoothed: the statistic the decision judges after this step (EMA of the early score, or the
+        combined per-variable CUSUM: ``TrackerConfig.accumulate``); None when this step was not judged.
     abs_errors: (n, m) |x̂ - x| of the predictions made 1..n steps before (NaN where none).
     per_variable_error: (m,) mean absolute early error per variable (raw units).
     per_variable_score: (m,) normalised early score per variable.
@@ -346,7 +407,7 @@ class ErrorTracker:
             raise ValueError(
                 f"normaliser has {self.normaliser.horizon} horizon rows, tracker horizon is {config.horizon}")
         self.counters = TrackerCounters()
-        self._smoother = ExponentialSmoother(config.ema_alpha)
+        self._smoother = ScoreAccumulator(config, idx.size)
         self._max_index = int(idx.max())
         first = int(idx[0])
         # Monitored columns as a slice when they are consecutive (a view, not a fancy-index copy).
@@ -371,8 +432,15 @@ class ErrorTracker:
 
     @property
     def smoothed(self) -> Optional[float]:
-        """Current EMA of the early score (None before the first judged state)."""
+        """Current statistic the decision judges (EMA of the early score, or the combined CUSUM:
+        ``TrackerConfig.accumulate``); None before the first judged state."""
         return self._smoother.value
+
+    @property
+    def evidence(self) -> np.ndarray:
+        """Per-variable evidence behind :attr:`smoothed` (the CUSUMs, or the last judged state's
+        normalised scores for "ema"; NaN where none): what blame reads."""
+        return self._smoother.per_variable
 
     @property
     def last_step(self) -> Optional[int]:
@@ -553,7 +621,7 @@ class ErrorTracker:
             self.counters.warmup_steps += 1
         elif score is None:
             self.counters.uncovered_steps += 1
-        smoothed = None if score is None else self._smoother.update(score)
+        smoothed = None if score is None else self._smoother.update(score, per_var_score)
         horizon: List[HorizonError] = self._emitted_on_evict
         self._emitted_on_evict = []
         done = [b for b in self._pending if b + n <= step]
@@ -856,8 +924,9 @@ def score_error_trace(abs_errors: np.ndarray, normaliser: Normaliser, config: Tr
 
     abs_errors: (T, n, m) = StepUpdate.abs_errors of T accepted states. steps: their step numbers
     (StepUpdate.step), which place the warm-up when steps were lost; default 0..T-1. Returns
-    (raw (T,), smoothed (T,)) with NaN where a state was not judged. Used by calibration (fit the
-    normaliser on raw errors, then score with it) and by the detection benchmark.
+    (raw (T,), smoothed (T,): the statistic the decision judges) with NaN where a state was not
+    judged. Used by calibration (fit the normaliser on raw errors, then score with it) and by the
+    detection benchmark.
     """
     errs = np.asarray(abs_errors, dtype=np.float64)
     if errs.ndim != 3 or errs.shape[1] != config.horizon:
@@ -866,10 +935,21 @@ def score_error_trace(abs_errors: np.ndarray, normaliser: Normaliser, config: Tr
     if steps_arr.shape != (errs.shape[0],):
         raise ValueError(f"steps must have shape ({errs.shape[0]},), got {steps_arr.shape}")
     raw = np.full(errs.shape[0], np.nan)
+    if config.accumulate == "ema":
+        for k in range(errs.shape[0]):
+            if steps_arr[k] - steps_arr[0] < config.warmup_steps:
+                continue
+            score, _, _ = early_score(errs[k], normaliser, config)
+            if score is not None:
+                raw[k] = score
+        return raw, smooth_trace(raw, config.ema_alpha)
+    acc = ScoreAccumulator(config, errs.shape[2])
+    stat = np.full(errs.shape[0], np.nan)
     for k in range(errs.shape[0]):
         if steps_arr[k] - steps_arr[0] < config.warmup_steps:
             continue
-        score, _, _ = early_score(errs[k], normaliser, config)
+        score, per_var, _ = early_score(errs[k], normaliser, config)
         if score is not None:
             raw[k] = score
-    return raw, smooth_trace(raw, config.ema_alpha)
+            stat[k] = acc.update(score, per_var)
+    return raw, stat

@@ -86,6 +86,10 @@ PARAMETERS: Tuple[Param, ...] = (
     Param("score.warmup_steps", int, _T.warmup_steps, "states after the first of a flight that are not judged"),
     Param("score.max_prediction_age", int, _T.max_prediction_age,
           "early score uses predictions made at most this many steps before (0 = all n)"),
+    Param("score.accumulate", str, _T.accumulate,
+          "what the decision judges: ema (EMA of the early score) or cusum (per-variable CUSUM)"),
+    Param("score.cusum_allowance", float, _T.cusum_allowance,
+          "per-step normalised excess the cusum ignores (accumulate: cusum)"),
     Param("decision.warn_threshold", float, REQUIRED, "WARN when the smoothed score exceeds this (calibrated)"),
     Param("decision.error_threshold", float, REQUIRED, "steps above this count towards the trip (calibrated)"),
     Param("decision.persistence_steps", int, _D["persistence_steps"],
@@ -283,6 +287,8 @@ class Calibration:
     normaliser: Optional[Normaliser] = None
     warmup_steps: int = 0
     max_prediction_age: int = 0
+    accumulate: str = "ema"
+    cusum_allowance: float = 1.0
     schema_version: int = SCHEMA_VERSION
     model: str = ""
     """The model the thresholds belong to (``agent.checkpoint.model_id``); "" when not recorded."""
@@ -316,7 +322,8 @@ class Calibration:
     def tracker_config(self, **overrides: Any) -> TrackerConfig:
         """The TrackerConfig (horizon, smoothing, combine) the scores were computed with."""
         kwargs = dict(horizon=self.horizon, ema_alpha=self.ema_alpha, combine=self.combine,
-                      warmup_steps=self.warmup_steps, max_prediction_age=self.max_prediction_age)
+                      warmup_steps=self.warmup_steps, max_prediction_age=self.max_prediction_age,
+                      accumulate=self.accumulate, cusum_allowance=self.cusum_allowance)
         kwargs.update(overrides)
         return TrackerConfig(**kwargs)
 

@@ -389,7 +389,7 @@ class MonitorRuntime:
 
     def _stop_change(self, verdict: Verdict, update: Optional[StepUpdate] = None) -> Optional[bool]:
         """The stop to publish now (True: tripped, False: an unlatched trip cleared), and the trip's
-        reason; ``update``: the state that tripped it, whose per-variable scores name the group blamed."""
+        reason; ``update``: the state that tripped it (None: not a state, no blame)."""
         if verdict.tripped and not self._stop_published:
             self._stop_published = True
             self.counters.trips += 1
@@ -398,7 +398,9 @@ class MonitorRuntime:
             where = (f"tripped at step {verdict.trip_step} "
                      f"({clock} {'?' if verdict.trip_time is None else f'{verdict.trip_time:.3f}'} s)")
             if self.decision.trip_reason.startswith("score"):
-                self.blamed = None if update is None else blame(update.per_variable_score, self._group_columns)
+                # the evidence behind the statistic that tripped (the per-variable CUSUMs, or the
+                # tripping state's normalised scores: TrackerConfig.accumulate)
+                self.blamed = None if update is None else blame(self.tracker.evidence, self._group_columns)
                 blamed = ("" if self.blamed is None else f"; largest error: {self.blamed.group} (mean normalised "
                           f"score {self.blamed.score:.3g})")
                 self.trip_reason = (

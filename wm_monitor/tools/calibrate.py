@@ -37,7 +37,7 @@ from wm_monitor.common.provenance import DIRTY_SUFFIX, git_commit
 from wm_monitor.common.units import SECONDS_PER_HOUR
 
 from wm_monitor.monitor.baselines import (AttitudeLimitDetector, LinearDynamicsModel, LinearModelDetector,
-                                  load_baseline_config)
+                                  baseline_tracker_config, load_baseline_config)
 from wm_monitor.monitor.calibration import (CalibrationConfig, ThresholdResult, calibrate_from_traces,
                                             calibrate_thresholds, false_trip_stats, persistent_peak, tail_threshold)
 from wm_monitor.monitor.params import Calibration, load_monitor_params
@@ -60,7 +60,7 @@ def _calibration_reduce(record: FlightRecord, job: FlightJob, worker: Any) -> Di
 
 def one_step_config(tc: TrackerConfig, ema_alpha: float) -> TrackerConfig:
     """The one-step baseline's TrackerConfig (as ``baselines.one_step_detector`` builds it)."""
-    return dataclasses.replace(tc, ema_alpha=ema_alpha, min_predictions=1, max_prediction_age=1)
+    return dataclasses.replace(baseline_tracker_config(tc, ema_alpha), min_predictions=1, max_prediction_age=1)
 
 
 def _stats_dict(st: Any) -> Dict[str, Any]:
@@ -185,7 +185,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
 
     # linear baseline: fit on calibration flights, replay on all (numpy only)
     lin = LinearDynamicsModel.fit([(r["obs"], r["actions"][:-1]) for r in cal], rcond=bcfg.linear_model.rcond)
-    tc_lin = dataclasses.replace(tc, ema_alpha=bcfg.linear_model.ema_alpha)
+    tc_lin = baseline_tracker_config(tc, bcfg.linear_model.ema_alpha)
     lin_errs = _map(_linear_job, [(lin, r["obs"], r["actions"], indices, names, tc_lin) for r in recs],
                     workers or suite.settings.workers)  # local processes: light work on recorded flights
     for r, e in zip(recs, lin_errs):
