@@ -105,6 +105,21 @@ def test_a_deviation_trips_once_after_the_persistence_steps():
     assert was and "step 22" in message and not rt.tripped and rt.blamed is None
 
 
+def test_accumulated_evidence_trips_on_a_small_persistent_deviation_the_ema_lets_pass():
+    """An offset of 3 on position.x alone: the mean over 12 variables is 0.25, under ERROR 0.5, so
+    the EMA never trips; per-variable CUSUMs (allowance 0.1) add 2.9 per state on position.x, whose
+    mean over the variables passes 0.5 at the 3rd state, and the trip blames the accumulated group."""
+    ema = runtime()
+    assert not any(r.stop for r in fly(ema, range(60), offset_from=20, offset=3.0)) and not ema.tripped
+    cusum = runtime(**{"score.accumulate": "cusum", "score.cusum_allowance": 0.1})
+    results = fly(cusum, range(60), offset_from=20, offset=3.0)
+    assert max(r.score for r in results[:20] if r.score is not None) == 0.0  # exact predictions add nothing
+    stops = [r.step for r in results if r.stop]
+    # states 20, 21, 22 carry 0.242, 0.483, 0.725: 22 is the first above 0.5, the trip needs 3 in a row
+    assert stops == [24] and cusum.blamed is not None and cusum.blamed.group == "position"
+    np.testing.assert_allclose(results[22].score, 3 * 2.9 / 12, rtol=1e-6)
+
+
 def test_a_prediction_before_its_state_is_held_and_pairing_works_in_either_order():
     rt = runtime()
     for k in range(10):
