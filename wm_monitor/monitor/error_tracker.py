@@ -935,14 +935,6 @@ def score_error_trace(abs_errors: np.ndarray, normaliser: Normaliser, config: Tr
     if steps_arr.shape != (errs.shape[0],):
         raise ValueError(f"steps must have shape ({errs.shape[0]},), got {steps_arr.shape}")
     raw = np.full(errs.shape[0], np.nan)
-    if config.accumulate == "ema":
-        for k in range(errs.shape[0]):
-            if steps_arr[k] - steps_arr[0] < config.warmup_steps:
-                continue
-            score, _, _ = early_score(errs[k], normaliser, config)
-            if score is not None:
-                raw[k] = score
-        return raw, smooth_trace(raw, config.ema_alpha)
     acc = ScoreAccumulator(config, errs.shape[2])
     stat = np.full(errs.shape[0], np.nan)
     for k in range(errs.shape[0]):
