@@ -271,33 +271,35 @@ class ScoreAccumulator:
         self._cusum = config.accumulate == "cusum"
         self._allowance = float(config.cusum_allowance)
         self._sums = np.zeros(int(variables))
-        self.per_variable = np.full(int(variables), np.nan)
+        self.reset()
 
     @property
     def value(self) -> Optional[float]:
-        return self._ema.value
+        """The statistic after the last judged state (None before the first)."""
+        return self._value
 
     def reset(self) -> None:
         self._ema.reset()
+        self._value: Optional[float] = None
         self._sums[:] = 0.0
         self.per_variable = np.full(self._sums.size, np.nan)
 
     def update(self, score: Optional[float], per_variable: np.ndarray) -> Optional[float]:
         """Feed one judged state (``score`` None: not judged; nothing changes)."""
         if score is None or not math.isfinite(score):
-            return self._ema.value
+            return self._value
         if not self._cusum:
             self.per_variable = per_variable
-            return self._ema.update(score)
+            self._value = self._ema.update(score)
+            return self._value
         z = np.asarray(per_variable, dtype=np.float64)
         finite = np.isfinite(z)
         sums = self._sums
         sums[finite] = np.maximum(0.0, sums[finite] + z[finite] - self._allowance)
         self.per_variable = sums.copy()
-        used = sums[finite]
-        value = float(np.add.reduce(used) / used.size) if self.config.combine == "mean" else float(used.max())
-        self._ema.value = value  # the statistic itself (no further smoothing)
-        return value
+        used = sums[finite]  # the variables judged now (the early score combines the same ones)
+        self._value = float(np.add.reduce(used) / used.size) if self.config.combine == "mean" else float(used.max())
+        return self._value
 
 
 @dataclass(frozen=True)
