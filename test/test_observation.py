@@ -130,3 +130,61 @@ def test_action_scaling_rejects_bad_input():
         ActionScaling.from_dict({"max_rate": 1.0})
     # Tiny rounding beyond the range is clipped, not rejected.
     assert ActionScaling().to_command([0.0, 0.0, 0.0, 1.0 + 1e-9])[3] == pytest.approx(1.0)
+
+
+# ---------------------------------------------------------------- generic layouts (other environments)
+from wm_monitor.task.observation import vector_layout  # noqa: E402
+
+
+def test_vector_layout_places_any_groups_and_round_trips():
+    layout = vector_layout({"orientations": 14, "height": 1, "velocity": 9}, ("height", "velocity"))
+    assert layout.generic and layout.size == 24
+    assert layout.slices == {"orientations": slice(0, 14), "height": slice(14, 15), "velocity": slice(15, 24)}
+    assert layout.names[14] == "height.0" and layout.names[-1] == "velocity.8"
+    np.testing.assert_array_equal(layout.monitored_indices, np.arange(14, 24))
+    assert layout.monitored_group_columns == {"height": [0], "velocity": list(range(1, 10))}
+    data = layout.to_dict()
+    assert data["generic"] is True and data["groups"][1] == {"name": "height", "size": 1}
+    assert ObservationLayout.from_dict(data) == layout
+    assert ObservationLayout.from_dict(data) != vector_layout({"orientations": 14, "height": 1, "velocity": 9},
+                                                              ("velocity",))
+
+
+def test_quadcopter_layout_serialises_exactly_as_before_generic_layouts():
+    data = ObservationLayout().to_dict()
+    assert set(data) == {"schema_version", "groups", "monitored", "names"}
+    # a generic layout with the quadcopter's group names is still a different layout
+    generic = vector_layout({g: ObservationLayout().group_size(g) for g in ObservationLayout().groups},
+                            ObservationLayout().monitored)
+    assert generic != ObservationLayout() and generic.size == 26
+    assert ObservationLayout.from_dict(generic.to_dict()) == generic
+
+
+@pytest.mark.parametrize(
+    "build, message",
+    [
+        (lambda: vector_layout({}, ()), "non-empty"),
+        (lambda: vector_layout({"a": 0}, ()), "size"),
+        (lambda: vector_layout({"a": 2.5}, ()), "size"),
+        (lambda: vector_layout({"a.b": 2}, ()), "'.'"),
+        (lambda: vector_layout({"a": 2}, ("b",)), "'b'"),
+        (lambda: vector_layout({"a": 2}, "a"), "string"),
+        (lambda: ObservationLayout(groups=("a", "b"), sizes=(2,)), "one int size"),
+    ],
+)
+def test_vector_layout_names_what_is_wrong(build, message):
+    with pytest.raises(LayoutError, match=message):
+        build()
+
+
+def test_generic_layout_from_dict_and_build_name_what_is_wrong():
+    data = vector_layout({"a": 2}, ("a",)).to_dict()
+    data["generic"] = "yes"
+    with pytest.raises(LayoutError, match="generic"):
+        ObservationLayout.from_dict(data)
+    data = vector_layout({"a": 2}, ("a",)).to_dict()
+    data.pop("generic")  # read as the quadcopter's groups: 'a' is not one
+    with pytest.raises(LayoutError, match="unknown group 'a'"):
+        ObservationLayout.from_dict(data)
+    with pytest.raises(ValueError, match="generic"):
+        vector_layout({"a": 2}, ("a",)).build(_state(), np.zeros(4), None)

@@ -327,14 +327,17 @@ def resolve_backend(backend: Optional[str] = None) -> str:
 
 
 def load_agent(path: str | os.PathLike, expected_layout: Optional[ObservationLayout] = None,
-               threads: Optional[int] = 1, warm_up: bool = True, backend: Optional[str] = None) -> Agent:
+               threads: Optional[int] = 1, warm_up: bool = True, backend: Optional[str] = None,
+               act_dim: int = ACTION_SIZE) -> Agent:
     """Load and validate a checkpoint; raises :class:`CheckpointError` naming what is wrong.
 
     ``expected_layout``: the layout the caller will feed (default: this code's default layout);
     a checkpoint trained on another layout is refused. ``threads``: torch intra-op and BLAS
     threads (1 by default: the nodes share a small CPU); None leaves the settings alone. ``warm_up``
     runs the inference path a few times so that the first control step is not slow. ``backend``:
-    the inference backend (see :func:`resolve_backend`; None / "" = the default).
+    the inference backend (see :func:`resolve_backend`; None / "" = the default). ``act_dim``: the
+    action size the caller will feed (the quadcopter's 4 by default; another environment's, e.g.
+    ``wm_monitor.envs``, with its ``expected_layout``).
     """
     from wm_monitor.task.observation import default_layout
 
@@ -361,8 +364,8 @@ def load_agent(path: str | os.PathLike, expected_layout: Optional[ObservationLay
     if data["obs_dim"] != layout.size:
         raise CheckpointError(f"{path}: obs_dim {data['obs_dim']!r} does not match the layout "
                               f"size {layout.size}")
-    if data["act_dim"] != ACTION_SIZE:
-        raise CheckpointError(f"{path}: act_dim {data['act_dim']!r}, expected {ACTION_SIZE}")
+    if data["act_dim"] != act_dim:
+        raise CheckpointError(f"{path}: act_dim {data['act_dim']!r}, expected {act_dim}")
     try:
         scaling = ActionScaling.from_dict(data["action_scaling"])
     except (ValueError, TypeError) as exc:

@@ -17,6 +17,11 @@ Observation vector (ARCHITECTURE.md, "Observation contract"), in this order:
 Monitored groups (enter the observation error, paper eq. 1): position, velocity, acceleration,
 angular_velocity (12 variables); the paper leaves last action and waypoints out of the error.
 
+Another environment's vector observation (the paper's other systems, ``wm_monitor.envs``) is a
+*generic* layout: ``vector_layout({"orientations": 14, "height": 1, "velocity": 9}, monitored)``,
+groups of any name and size whose variables are named by index ("height.0"). It serialises with
+``"generic": true``; a layout without that key is read against ``KNOWN_GROUPS`` exactly as before.
+
 Actions: the actor outputs a in [-1, 1]^4 = (roll rate, pitch rate, yaw rate, thrust). Commands
 (PyFlyt QuadX mode 0) are rates = a[:3] * max_body_rate (rad/s) and
 thrust = thrust_min + (a[3] + 1) / 2 * (thrust_max - thrust_min), normalised thrust in [0, 1].
@@ -71,21 +76,38 @@ class ObservationLayout:
     """Names, groups and slices of the observation vector; builds it from sim state.
 
     Attributes:
-        groups: group names in vector order (each one of ``KNOWN_GROUPS``).
+        groups: group names in vector order (each one of ``KNOWN_GROUPS`` unless ``sizes`` is given).
         monitored: groups that enter the observation error (subset of ``groups``).
+        sizes: the groups' sizes, for a generic layout (any names, variables named by index; see
+            :func:`vector_layout`); empty: the quadcopter's groups, sized by ``KNOWN_GROUPS``.
     """
 
     groups: Tuple[str, ...] = DEFAULT_GROUPS
     monitored: Tuple[str, ...] = DEFAULT_MONITORED
+    sizes: Tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         groups = tuple(self.groups)
         monitored = tuple(self.monitored)
+        sizes = tuple(self.sizes)
         object.__setattr__(self, "groups", groups)
         object.__setattr__(self, "monitored", monitored)
-        unknown = [g for g in groups if g not in KNOWN_GROUPS]
-        if unknown:
-            raise LayoutError(f"unknown observation group(s) {unknown}; known: {list(KNOWN_GROUPS)}")
+        if sizes:
+            bad = [(g, n) for g, n in zip(groups, sizes)
+                   if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1]
+            if len(sizes) != len(groups) or bad:
+                raise LayoutError(f"generic observation layout needs one int size >= 1 per group; groups "
+                                  f"{list(groups)}, sizes {list(sizes)}")
+            empty = [g for g in groups if not isinstance(g, str) or not g or "." in g]
+            if empty:
+                raise LayoutError(f"generic observation group names must be non-empty strings without '.', "
+                                  f"got {empty}")
+            sizes = tuple(int(n) for n in sizes)
+        else:
+            unknown = [g for g in groups if g not in KNOWN_GROUPS]
+            if unknown:
+                raise LayoutError(f"unknown observation group(s) {unknown}; known: {list(KNOWN_GROUPS)}")
+        object.__setattr__(self, "sizes", sizes)
         dup = sorted({g for g in groups if groups.count(g) > 1})
         if dup:
             raise LayoutError(f"duplicate observation group(s) {dup}")
@@ -98,22 +120,33 @@ class ObservationLayout:
             raise LayoutError("observation layout needs at least one group")
 
     # ------------------------------------------------------------------ geometry
+    @property
+    def generic(self) -> bool:
+        """A layout of another environment's groups (``sizes`` given), not the quadcopter's."""
+        return bool(self.sizes)
+
+    def components(self, group: str) -> Tuple[str, ...]:
+        """Component names of ``group`` ("x", "y", ... for the quadcopter; "0", "1", ... generic)."""
+        self._check_group(group)
+        if self.sizes:
+            return tuple(str(i) for i in range(self.sizes[self.groups.index(group)]))
+        return KNOWN_GROUPS[group]
+
     def group_size(self, group: str) -> int:
         """Number of variables in ``group``."""
-        self._check_group(group)
-        return len(KNOWN_GROUPS[group])
+        return len(self.components(group))
 
     @property
     def size(self) -> int:
         """Length of the observation vector (26 for the default layout)."""
-        return sum(len(KNOWN_GROUPS[g]) for g in self.groups)
+        return sum(self.group_size(g) for g in self.groups)
 
     def slice(self, group: str) -> slice:
         """Slice of ``group`` within the observation vector."""
         self._check_group(group)
         start = 0
         for g in self.groups:
-            stop = start + len(KNOWN_GROUPS[g])
+            stop = start + self.group_size(g)
             if g == group:
                 return slice(start, stop)
             start = stop
@@ -127,7 +160,7 @@ class ObservationLayout:
     @property
     def names(self) -> Tuple[str, ...]:
         """Variable names in vector order, e.g. ``"position.x"``, ``"last_action.thrust"``."""
-        return tuple(f"{g}.{c}" for g in self.groups for c in KNOWN_GROUPS[g])
+        return tuple(f"{g}.{c}" for g in self.groups for c in self.components(g))
 
     @property
     def monitored_indices(self) -> np.ndarray:
@@ -182,8 +215,12 @@ class ObservationLayout:
             course: anything with ``current_waypoint`` and ``next_waypoint`` (3,), e.g. ``SquareCourse``.
 
         Raises:
-            ValueError naming the field if any input is missing, mis-shaped or non-finite.
+            ValueError naming the field if any input is missing, mis-shaped or non-finite, or if
+            this is a generic layout (its environment builds its own observations).
         """
+        if self.generic:
+            raise ValueError(f"a generic observation layout {list(self.groups)} is not built from "
+                             "quadcopter state; its environment flattens its own observations")
         sources = {
             "position": lambda: state.position,
             "velocity": lambda: state.linear_velocity,
@@ -200,18 +237,22 @@ class ObservationLayout:
                 value = sources[group]()
             except AttributeError as exc:
                 raise ValueError(f"cannot build observation group {group!r}: {exc}") from None
-            out[self.slice(group)] = finite_vector(value, len(KNOWN_GROUPS[group]), group)
+            out[self.slice(group)] = finite_vector(value, self.group_size(group), group)
         return out
 
     # ------------------------------------------------------------------ serialisation
     def to_dict(self) -> dict:
-        """Plain-python form for checkpoints: schema version, groups with sizes and names, monitored."""
-        return {
+        """Plain-python form for checkpoints: schema version, groups with sizes and names, monitored
+        (and ``"generic": True`` for a generic layout; the quadcopter's form is unchanged)."""
+        out = {
             "schema_version": SCHEMA_VERSION,
-            "groups": [{"name": g, "size": len(KNOWN_GROUPS[g])} for g in self.groups],
+            "groups": [{"name": g, "size": self.group_size(g)} for g in self.groups],
             "monitored": list(self.monitored),
             "names": list(self.names),
         }
+        if self.generic:
+            out["generic"] = True
+        return out
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "ObservationLayout":
@@ -219,7 +260,7 @@ class ObservationLayout:
         if not isinstance(data, Mapping):
             raise LayoutError(f"observation layout must be a mapping, got {type(data).__name__}")
         required = {"schema_version", "groups", "monitored"}
-        allowed = required | {"names"}
+        allowed = required | {"names", "generic"}
         missing = sorted(required - set(data))
         if missing:
             raise LayoutError(f"observation layout is missing key(s) {missing}")
@@ -232,16 +273,21 @@ class ObservationLayout:
         entries = data["groups"]
         if not isinstance(entries, (list, tuple)):
             raise LayoutError(f"observation layout 'groups' must be a list, got {type(entries).__name__}")
-        groups = []
+        generic = data.get("generic", False)
+        if not isinstance(generic, bool):
+            raise LayoutError(f"observation layout 'generic' must be true or false, got {generic!r}")
+        groups, sizes = [], []
         for i, entry in enumerate(entries):
             if not isinstance(entry, Mapping) or set(entry) != {"name", "size"}:
                 raise LayoutError(f"observation layout groups[{i}] must be {{name, size}}, got {entry!r}")
             name, size = entry["name"], entry["size"]
-            if name not in KNOWN_GROUPS:
+            if generic:
+                sizes.append(size)
+            elif name not in KNOWN_GROUPS:
                 raise LayoutError(
                     f"observation layout groups[{i}]: unknown group {name!r}; known: {list(KNOWN_GROUPS)}"
                 )
-            if size != len(KNOWN_GROUPS[name]):
+            elif size != len(KNOWN_GROUPS[name]):
                 raise LayoutError(
                     f"observation layout groups[{i}] {name!r}: size {size!r}, expected {len(KNOWN_GROUPS[name])}"
                 )
@@ -249,7 +295,7 @@ class ObservationLayout:
         monitored = data["monitored"]
         if not isinstance(monitored, (list, tuple)):
             raise LayoutError(f"observation layout 'monitored' must be a list, got {type(monitored).__name__}")
-        layout = cls(groups=tuple(groups), monitored=tuple(monitored))
+        layout = cls(groups=tuple(groups), monitored=tuple(monitored), sizes=tuple(sizes))
         if "names" in data and list(data["names"]) != list(layout.names):
             raise LayoutError("observation layout 'names' do not match its groups (corrupt or hand-edited)")
         return layout
@@ -342,6 +388,17 @@ def default_layout() -> ObservationLayout:
     return ObservationLayout()
 
 
+def vector_layout(group_sizes: Mapping[str, int], monitored: Sequence[str]) -> ObservationLayout:
+    """A generic layout: ``group_sizes`` (name -> size, in vector order) with ``monitored`` groups;
+    raises ``LayoutError`` naming a bad size, name or monitored group."""
+    if not isinstance(group_sizes, Mapping) or not group_sizes:
+        raise LayoutError(f"group_sizes must be a non-empty mapping of group name -> size, got {group_sizes!r}")
+    if isinstance(monitored, str):
+        raise LayoutError(f"monitored must be a list of group names, got the string {monitored!r}")
+    return ObservationLayout(groups=tuple(group_sizes), monitored=tuple(monitored),
+                             sizes=tuple(group_sizes.values()))
+
+
 __all__ = [
     "ACTION_SIZE",
     "ActionScaling",
@@ -354,4 +411,5 @@ __all__ = [
     "ObservationLayout",
     "SCHEMA_VERSION",
     "default_layout",
+    "vector_layout",
 ]
