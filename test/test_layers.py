@@ -9,6 +9,7 @@ LAYERS = [
     ("common", ["wm_monitor.common"]),
     ("sim core", ["sim_bridge.airframe", "sim_bridge.faults", "sim_bridge.quadcopter", "sim_bridge.stepping", "sim_bridge.failsafe"]),
     ("task", ["wm_monitor.task"]),
+    ("envs", ["wm_monitor.envs"]),
     ("agent", ["wm_monitor.agent"]),
     ("monitor", ["wm_monitor.monitor"]),
     ("runtime", ["wm_monitor.runtime"]),

@@ -38,9 +38,9 @@ import numpy as np
 import torch
 import yaml
 
-from wm_monitor.agent.actor_critic import actor_input
 from wm_monitor.agent.agent import Agent
 from wm_monitor.agent.checkpoint import save_checkpoint
+from wm_monitor.agent.learner import Learner, UpdateSettings, fit_observation_normaliser
 from wm_monitor.agent.presets import ModelConfig, preset
 from wm_monitor.common.strict_config import reject_unknown, strict_dataclass
 from wm_monitor.agent.replay import ReplayBuffer
@@ -165,6 +165,10 @@ class TrainConfig:
     def model_config(self) -> ModelConfig:
         """The preset with this config's overrides."""
         return preset(self.preset, **self.model)
+
+    def update_settings(self) -> UpdateSettings:
+        """Batch shape, optimisers and clipping of one gradient step."""
+        return UpdateSettings(**{f.name: getattr(self, f.name) for f in dataclasses.fields(UpdateSettings)})
 
     def to_dict(self) -> dict:
         """Primitive-typed form (checkpoint provenance)."""
@@ -384,11 +388,10 @@ class Trainer:
             module.to(self.device)
         self.replay = ReplayBuffer(cfg.replay_capacity, self.env.obs_dim, self.agent.act_dim)
         self.collector = Collector(self.env, self.agent, self.replay, cfg, self.rng)
-        wm, ac = self.agent.wm, self.agent.ac
-        self.opt_model = torch.optim.Adam(wm.parameters(), lr=cfg.lr_model, eps=cfg.adam_eps)
-        self.opt_actor = torch.optim.Adam(ac.actor.parameters(), lr=cfg.lr_actor, eps=cfg.adam_eps)
-        self.opt_critic = torch.optim.Adam(ac.critic.parameters(), lr=cfg.lr_critic,
-                                           eps=cfg.adam_eps)
+        self.learner = Learner(self.agent, cfg.update_settings(), self.device)
+        self.opt_model = self.learner.opt_model
+        self.opt_actor = self.learner.opt_actor
+        self.opt_critic = self.learner.opt_critic
         self.updates = 0
         self.wall_before = 0.0  # wall time of earlier sessions (resume)
         self.best_completion = -1.0
@@ -397,60 +400,18 @@ class Trainer:
 
     def fit_normaliser(self) -> None:
         """Observation mean / std over the replay (the demonstrations), std floored."""
-        obs = torch.from_numpy(self.replay.data["obs"][: len(self.replay)]).double()
-        mean = obs.mean(0)
-        std = obs.std(0).clamp_min(self.cfg.obs_std_min)
-        self.agent.wm.set_normaliser(mean.float(), std.float())
+        fit_observation_normaliser(self.agent, self.replay, self.cfg.obs_std_min)
 
     # -------------------------------------------------------------- one gradient step
     def update(self) -> dict:
-        """World-model step, then actor/critic step on imagined rollouts from its posteriors."""
-        cfg, agent = self.cfg, self.agent
-        wm, ac = agent.wm, agent.ac
-        batch = {k: v.to(self.device) for k, v in self.replay.sample(cfg.batch_size, cfg.seq_len, self.rng).items()}
-        wm_losses, out = wm.loss(batch)
-        self.opt_model.zero_grad(set_to_none=True)
-        wm_losses.total.backward()
-        model_norm = torch.nn.utils.clip_grad_norm_(wm.parameters(), cfg.clip_model)
-        self.opt_model.step()
-
-        h = out["h"].detach().reshape(-1, agent.cfg.deter)
-        z = out["z"].detach().reshape(-1, agent.cfg.stoch_flat)
-        feat = wm.features(h, z)
-        steps = batch["obs"].shape[1]
-        informed = ((torch.arange(steps, device=self.device) >= cfg.burn_in)[None, :]
-                    | (torch.cumsum(batch["episode_start"].int(), 1) > 0)).reshape(-1)  # (B*T,)
-        expert = batch["has_expert"].reshape(-1) & informed
-        obs_flat = batch["obs"].reshape(-1, agent.obs_dim)
-        with torch.no_grad():
-            bc_input = actor_input(wm, feat[expert], obs_flat[expert], agent.cfg.actor_obs_input)
-        bc_action = batch["expert_action"].reshape(-1, agent.act_dim)[expert]
-        candidates = torch.nonzero(informed).squeeze(-1)
-        # drawn on the CPU generator whatever the device: the same run on every device
-        pick = candidates[torch.randperm(candidates.shape[0])[: cfg.imag_starts].to(self.device)]
+        """World-model step, then actor/critic step on imagined rollouts from its posteriors
+        (``agent.learner``): no RL gradient while pretraining, BC weight per the schedule."""
+        cfg = self.cfg
         pretraining = self.updates < cfg.pretrain_updates
-        bc_weight = cfg.bc_weight_at(self.updates + 1)
-        ac_losses = ac.loss(wm, h[pick], z[pick], 0.0 if pretraining else cfg.rl_weight,
-                            bc_input, bc_action, bc_weight, start_obs=obs_flat[pick])
-        self.opt_actor.zero_grad(set_to_none=True)
-        self.opt_critic.zero_grad(set_to_none=True)
-        (ac_losses.actor + ac_losses.critic).backward()
-        torch.nn.utils.clip_grad_norm_(ac.actor.parameters(), cfg.clip_actor)
-        torch.nn.utils.clip_grad_norm_(ac.critic.parameters(), cfg.clip_critic)
-        self.opt_actor.step()
-        self.opt_critic.step()
-        ac.update_slow_critic()
+        row = self.learner.update(self.replay, self.rng, 0.0 if pretraining else cfg.rl_weight,
+                                  cfg.bc_weight_at(self.updates + 1))
         self.updates += 1
-        return {
-            "loss_model": wm_losses.total.item(), "loss_decoder": wm_losses.decoder,
-            "loss_decoder_diff": wm_losses.decoder_diff,
-            "loss_reward": wm_losses.reward, "loss_cont": wm_losses.cont,
-            "kl_dyn": wm_losses.kl_dyn, "kl_rep": wm_losses.kl_rep,
-            "grad_norm_model": float(model_norm), "loss_actor": ac_losses.actor.item(),
-            "loss_bc": ac_losses.bc, "bc_weight": bc_weight, "loss_reinforce": ac_losses.reinforce,
-            "loss_critic": ac_losses.critic.item(), "actor_entropy": ac_losses.entropy,
-            "imag_return": ac_losses.imag_return, "return_scale": ac_losses.return_scale,
-        }
+        return row
 
     # -------------------------------------------------------------- persistence
     def provenance(self, wall: float, metrics: Mapping[str, Any]) -> dict:

@@ -1,0 +1,1 @@
+"""Environments other than the quadcopter (the paper's other systems), gym-like, vector observations."""
