@@ -50,6 +50,7 @@ setup(
             "replay = wm_monitor.tools.replay:main",
             "mavlink_bridge = wm_monitor.ros.mavlink_bridge_node:main",
             "sim_vehicle = sim_bridge.entry_points:sim_vehicle",
+            "reproduce_paper = wm_monitor.tools.reproduce_paper:main",
         ],
     },
 )

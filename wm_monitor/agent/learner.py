@@ -23,19 +23,27 @@ from wm_monitor.agent.replay import ReplayBuffer
 
 @dataclass(frozen=True)
 class UpdateSettings:
-    """Batch shape, optimisers and gradient clipping of one update (each trainer's YAML sets them)."""
+    """Batch shape, optimisers and gradient clipping of one update; the defaults of every trainer's
+    config (``train.TrainConfig`` flat, ``train_env.EnvTrainConfig`` under ``update``)."""
 
-    batch_size: int
-    seq_len: int
-    imag_starts: int
-    burn_in: int
-    lr_model: float
-    lr_actor: float
-    lr_critic: float
-    adam_eps: float
-    clip_model: float
-    clip_actor: float
-    clip_critic: float
+    batch_size: int = 16
+    seq_len: int = 64
+    imag_starts: int = 256  # imagination start states drawn from the batch's posteriors
+    burn_in: int = 8
+    lr_model: float = 3e-4
+    lr_actor: float = 1e-4
+    lr_critic: float = 1e-4
+    adam_eps: float = 1e-6
+    clip_model: float = 1000.0
+    clip_actor: float = 100.0
+    clip_critic: float = 100.0
+
+    def __post_init__(self) -> None:
+        for name in ("batch_size", "seq_len", "imag_starts"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"update.{name} must be >= 1, got {getattr(self, name)}")
+        if not 0 <= self.burn_in < self.seq_len:
+            raise ValueError(f"update.burn_in must be in [0, seq_len), got {self.burn_in}")
 
 
 class Learner:

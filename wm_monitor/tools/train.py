@@ -81,20 +81,20 @@ class TrainConfig:
     # updates
     pretrain_updates: int = 1000
     total_updates: int = 5000
-    batch_size: int = 16
-    seq_len: int = 64
-    imag_starts: int = 256  # imagination start states drawn from the batch's posteriors
+    batch_size: int = UpdateSettings.batch_size
+    seq_len: int = UpdateSettings.seq_len
+    imag_starts: int = UpdateSettings.imag_starts  # imagination start states drawn from the batch's posteriors
     # A window that starts mid-episode begins from the zero state: its first steps' latents know
     # little (unlike a real episode start, which is the same state every time). They are kept out
     # of behaviour cloning and imagination starts for ``burn_in`` steps (R2D2-style burn-in).
-    burn_in: int = 8
-    lr_model: float = 3e-4
-    lr_actor: float = 1e-4
-    lr_critic: float = 1e-4
-    adam_eps: float = 1e-6
-    clip_model: float = 1000.0
-    clip_actor: float = 100.0
-    clip_critic: float = 100.0
+    burn_in: int = UpdateSettings.burn_in
+    lr_model: float = UpdateSettings.lr_model
+    lr_actor: float = UpdateSettings.lr_actor
+    lr_critic: float = UpdateSettings.lr_critic
+    adam_eps: float = UpdateSettings.adam_eps
+    clip_model: float = UpdateSettings.clip_model
+    clip_actor: float = UpdateSettings.clip_actor
+    clip_critic: float = UpdateSettings.clip_critic
     rl_weight: float = 1.0
     bc_weight: float = 1.0
     # Behaviour-cloning schedule: bc_weight until pretraining ends, then linearly to bc_weight_final at
