@@ -8,7 +8,8 @@ Trains the agent on the environment (``tools.train_env``: RL in imagination, no 
 loads ``reproduce.model``; runs nominal and changed episodes with the monitor (``evaluation.
 paper_episodes``); calibrates the early score on other nominal seeds; writes DIR/results.json
 (eq. 1 / eq. 2 and early-score series per episode, change step, thresholds, detection numbers) and
-DIR/figure.png (predicted vs measured, eq. 1 and eq. 2 smoothed, early score, change marked).
+DIR/figure.png (``evaluation.flight_figure``: predicted vs measured, eq. 1 and eq. 2 smoothed, early
+score, change and stop marked).
 """
 from __future__ import annotations
 
@@ -27,6 +28,7 @@ from wm_monitor.agent.agent import Agent, load_agent
 from wm_monitor.common.paths import REPO_ROOT
 from wm_monitor.common.strict_config import reject_unknown, require_mapping, strict_dataclass
 from wm_monitor.envs.dmc import DmcChange, DmcEnv, DmcEnvConfig
+from wm_monitor.evaluation.flight_figure import FlightFigureData, draw_flight_figure
 from wm_monitor.evaluation.paper_episodes import (EpisodeTrace, calibrate, detection_numbers, early_trip,
                                                   finite_list, run_episode, smoothed)
 from wm_monitor.monitor.calibration import CalibrationConfig
@@ -127,44 +129,26 @@ def obtain_agent(cfg: PaperConfig, out: Path, quick: bool, train: bool, model: O
     return agent, path, trained
 
 
-def draw_figure(path: Path, nominal: EpisodeTrace, changed: EpisodeTrace, scores: Mapping[str, np.ndarray],
-                cfg: PaperConfig, agent: Agent, dt: float, error_threshold: float) -> Path:
-    """The paper-style figure: predicted vs measured per variable, eq. 1 and eq. 2 smoothed, the
-    early score with its threshold; the change marked."""
-    import matplotlib
+def draw_figure(path: Path, trace: EpisodeTrace, score: np.ndarray, trip: Optional[int], cfg: PaperConfig,
+                agent: Agent, dt: float, error_threshold: float) -> Path:
+    """The paper's figure (``evaluation.flight_figure``) of one changed episode: predicted vs measured
+    for ``reproduce.figure_variables``, eq. 1 and eq. 2 smoothed (at their base steps), the early
+    score with its threshold, the change and the stop marked."""
+    steps = trace.measured.shape[0]
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    def at_base(series: np.ndarray) -> np.ndarray:  # (T - n + 1,) per base step -> (T + 1,)
+        out = np.full(steps, np.nan)
+        out[: series.size] = smoothed(series, cfg.reproduce.figure_ema_alpha)
+        return out
 
-    rep = cfg.reproduce
-    names = agent.layout.monitored_names
-    panels = len(rep.figure_variables) + 3
-    fig, axes = plt.subplots(panels, 1, figsize=(8, 2.0 * panels), sharex=True)
-    t_state = np.arange(changed.measured.shape[0]) * dt
-    t_base = np.arange(changed.eq1.size) * dt
-    for ax, var in zip(axes, rep.figure_variables):
-        j = names.index(var)
-        ax.plot(t_state, changed.measured[:, j], label="measured")
-        ax.plot(t_state, changed.predicted[:, j], label=f"predicted {rep.figure_age} steps before", alpha=0.8)
-        ax.set_ylabel(var)
-    for ax, key, label in ((axes[-3], "eq1", "eq. 1 (obs)"), (axes[-2], "eq2", "eq. 2 (reward)")):
-        for trace, style in ((nominal, "nominal"), (changed, "changed")):
-            ax.plot(t_base, smoothed(getattr(trace, key), rep.figure_ema_alpha), label=style)
-        ax.set_ylabel(label)
-    for style, score in scores.items():
-        axes[-1].plot(t_state, score, label=style)
-    axes[-1].axhline(error_threshold, color="k", ls=":", label="error threshold")
-    axes[-1].set_ylabel("early score")
-    axes[-1].set_xlabel("time (s)")
-    for ax in axes:
-        ax.axvline(cfg.change.at_step * dt, color="r", ls="--", lw=1)
-        ax.legend(fontsize=7, loc="upper left")
-        ax.grid(alpha=0.3)
-    axes[0].set_title(f"{cfg.env.name}: {cfg.change.kind} x{cfg.change.factor:g} at step {cfg.change.at_step} (red)")
-    fig.tight_layout()
-    fig.savefig(path, dpi=100)
-    plt.close(fig)
-    return path
+    data = FlightFigureData(
+        time=np.arange(steps) * dt, names=list(agent.layout.monitored_names), measured=trace.measured,
+        predicted=trace.predicted, obs_error=at_base(trace.eq1), reward_error=at_base(trace.eq2), score=score,
+        score_threshold=error_threshold, fault_intervals=[(cfg.change.at_step * dt, None)],
+        stop_time=None if trip is None else trip * dt, horizon_label=f"{cfg.reproduce.figure_age} steps ahead")
+    title = (f"{cfg.env.name}: {cfg.change.kind} x{cfg.change.factor:g} from step {cfg.change.at_step} "
+             f"(seed {trace.seed})")
+    return Path(draw_flight_figure(data, str(path), cfg.reproduce.figure_variables, title))
 
 
 def reproduce(env_name: str, out: Path, quick: bool = False, train: bool = False,
@@ -206,8 +190,8 @@ def reproduce(env_name: str, out: Path, quick: bool = False, train: bool = False
             records[kind].append({"seed": trace.seed, "return": trace.ret, "steps": int(trace.measured.shape[0] - 1),
                                   "eq1": finite_list(trace.eq1), "eq2": finite_list(trace.eq2),
                                   "early_score": finite_list(score), "trip_step": trip})
-    figure = draw_figure(out / "figure.png", groups["nominal"][0], groups["changed"][0], scores, cfg, agent, dt,
-                         calib.error_threshold)
+    figure = draw_figure(out / "figure.png", groups["changed"][0], scores["changed"], trips["changed"][0], cfg,
+                         agent, dt, calib.error_threshold)
     prov = agent.provenance
     results = {
         "env": cfg.env.name, "quick": quick, "config": str(config), "dt_s": dt,
