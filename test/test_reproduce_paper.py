@@ -1,7 +1,6 @@
 """The paper's other systems: the DMC walker adapter, its change hook, the generic trainer's config,
 and ``reproduce_paper --env walker --quick`` end to end (real dm_control, tiny model)."""
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
