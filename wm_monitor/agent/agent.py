@@ -35,8 +35,8 @@ from wm_monitor.agent.actor_critic import ActorCritic, imagine as imagine_rollou
 from wm_monitor.agent.checkpoint import (FORMAT, SCHEMA_VERSION, CheckpointError,
                                          check_state_dict, read_checkpoint, save_checkpoint)
 from wm_monitor.agent.fast_rollout import InferenceKernel, weight_tensors, weights_version
-from wm_monitor.agent import jit_kernel
-from wm_monitor.agent.presets import ModelConfig
+from wm_monitor.agent import jit_kernel, torch_inference
+from wm_monitor.agent.presets import OBS_VECTOR, ModelConfig
 from wm_monitor.agent.rssm import WorldModel
 from wm_monitor.task.observation import ACTION_SIZE, ActionScaling, LayoutError, ObservationLayout, finite_vector
 
@@ -85,6 +85,8 @@ class Agent:
         self._kernel_version = -1
         self._weights = weight_tensors((self.wm, self.ac.actor))
         self._anchor = anchor_columns(cfg, layout)
+        # image models run through torch (agent.torch_inference), not the numpy / compiled kernels
+        self.torch_path = cfg.obs_kind != OBS_VECTOR
         self.backend = jit_kernel.REFERENCE_BACKEND
         self.set_backend(backend)
 
@@ -94,6 +96,9 @@ class Agent:
         missing for ``ort_*``) raises RuntimeError naming the package."""
         if backend not in jit_kernel.BACKENDS:
             raise ValueError(f"inference backend must be one of {list(jit_kernel.BACKENDS)}, got {backend!r}")
+        if self.torch_path and backend != jit_kernel.REFERENCE_BACKEND:
+            raise RuntimeError(f"inference backend {backend!r}: "
+                               + torch_inference.KERNEL_REFUSAL.format(kind=self.cfg.obs_kind))
         missing = jit_kernel.backend_unavailable(backend)
         if missing is not None:
             raise RuntimeError(f"inference backend {backend!r}: {missing}")
@@ -113,6 +118,8 @@ class Agent:
     def inference(self) -> InferenceKernel:
         """The numpy inference kernel (filter step, actor, imagination) of the current weights;
         rebuilt when a parameter or buffer changed in place since it was made."""
+        if self.torch_path:
+            raise RuntimeError(torch_inference.KERNEL_REFUSAL.format(kind=self.cfg.obs_kind))
         version = weights_version(self._weights)
         if self._kernel is None or version != self._kernel_version:
             with torch.no_grad():
@@ -134,6 +141,8 @@ class Agent:
 
     def act(self, latent: Latent) -> np.ndarray:
         """Deterministic action (actor mean) (act_dim,) in [-1, 1] for ``latent``."""
+        if self.torch_path:
+            return torch_inference.act(self.wm, self.ac.actor, latent.h, latent.z)
         if self.compiled:
             fast = self.fast_kernel()
             obs = None if latent.obs is None or not self.cfg.actor_obs_input else latent.obs[0].numpy()
@@ -194,6 +203,10 @@ class Agent:
         first = None if first_action is None else np.clip(
             finite_vector(first_action, self.act_dim, "first_action").astype(np.float32), -1.0, 1.0)
         start = None if latent.obs is None else latent.obs[0].numpy()
+        if self.torch_path:
+            obs, reward, action = self.imagine_reference(
+                latent.h, latent.z, n, None if first is None else torch.from_numpy(first)[None], None)
+            return Imagination(obs=obs[:, 0].numpy(), reward=reward[:, 0].numpy(), action=action[:, 0].numpy())
         if self.compiled:
             fast = self.fast_kernel()
             obs, reward, action = fast.rollout_index(latent.h[0].numpy(), self._z_index(fast, latent), first, n,
@@ -214,6 +227,8 @@ class Agent:
         an actor with observation input; the decoded observation otherwise)."""
         if n < 1:
             raise ValueError(f"imagination horizon n must be >= 1, got {n}")
+        if self.torch_path:
+            return self.imagine_reference(h, z, n, first_action, start_obs)
 
         def arr(t: Optional[torch.Tensor]) -> Optional[np.ndarray]:
             return None if t is None else t.detach().numpy().astype(np.float32, copy=False)
@@ -315,7 +330,9 @@ class LatentFilter:
         if self._first:
             a = np.zeros_like(a)
         zi = None
-        if agent.compiled:
+        if agent.torch_path:
+            h, z = torch_inference.filter_step(agent.wm, self._h, self._z, a, x)
+        elif agent.compiled:
             fast = agent.fast_kernel()
             h, zi = fast.filter_step(self._h, self._zi, a, x)
             z = fast.onehot(zi)
@@ -390,7 +407,9 @@ def load_agent(path: str | os.PathLike, expected_layout: Optional[ObservationLay
     except (ValueError, TypeError) as exc:
         raise CheckpointError(f"{path}: bad action_scaling: {exc}") from None
     try:
-        agent = Agent(cfg, layout, scaling, int(data["act_dim"]), backend=resolve_backend(backend))
+        chosen = jit_kernel.REFERENCE_BACKEND if cfg.obs_kind != OBS_VECTOR and not backend else \
+            resolve_backend(backend)  # image models: the reference (torch) path unless one is named
+        agent = Agent(cfg, layout, scaling, int(data["act_dim"]), backend=chosen)
     except ValueError as exc:  # e.g. anchor groups the layout lacks
         raise CheckpointError(f"{path}: bad model_config: {exc}") from None
     for name, module in agent.modules().items():

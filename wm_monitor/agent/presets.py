@@ -11,6 +11,10 @@ from typing import Any, Mapping, Tuple
 
 from wm_monitor.common.strict_config import strict_dataclass
 
+# What the encoder reads and the decoder predicts: a vector (MLPs) or an image (CNNs, agent.conv).
+OBS_VECTOR, OBS_IMAGE = "vector", "image"
+OBS_KINDS = (OBS_VECTOR, OBS_IMAGE)
+
 
 @dataclass(frozen=True)
 class ModelConfig:
@@ -62,8 +66,30 @@ class ModelConfig:
     return_low_percentile: float = 5.0
     return_high_percentile: float = 95.0
     return_limit: float = 1.0
+    # "vector": MLP encoder / decoder (every checkpoint before the image option). "image": the
+    # observation is an image_size x image_size x image_channels image, flattened (row, column,
+    # channel), read by a CNN (cnn_layers stride-2 convolutions, cnn_depth channels doubling per
+    # layer) and predicted by a transposed CNN (DreamerV3's, smaller).
+    obs_kind: str = OBS_VECTOR
+    image_size: int = 64
+    image_channels: int = 3
+    cnn_depth: int = 16
+    cnn_layers: int = 4
 
     def __post_init__(self) -> None:
+        if self.obs_kind not in OBS_KINDS:
+            raise ValueError(f"model.obs_kind must be one of {list(OBS_KINDS)}, got {self.obs_kind!r}")
+        for name in ("image_size", "image_channels", "cnn_depth", "cnn_layers"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+                raise ValueError(f"model.{name} must be an int >= 1, got {value!r}")
+        if self.obs_kind == OBS_IMAGE:
+            if self.image_size % (2 ** self.cnn_layers):
+                raise ValueError(f"model.image_size {self.image_size} must be divisible by 2 ** cnn_layers "
+                                 f"= {2 ** self.cnn_layers} (each layer halves it)")
+            if self.actor_obs_input or self.anchor_groups:
+                raise ValueError("model.obs_kind 'image' reads observations through the CNN only: "
+                                 "actor_obs_input and anchor_groups need vector observations")
         groups = self.anchor_groups
         if isinstance(groups, str) or not isinstance(groups, (list, tuple)) \
                 or not all(isinstance(g, str) and g for g in groups):
@@ -81,6 +107,11 @@ class ModelConfig:
     def stoch_flat(self) -> int:
         """Size of the flattened one-hot stochastic state."""
         return self.stoch * self.classes
+
+    @property
+    def image_shape(self) -> Tuple[int, int, int]:
+        """(height, width, channels) of an image observation."""
+        return (self.image_size, self.image_size, self.image_channels)
 
     @property
     def feat_dim(self) -> int:
@@ -103,6 +134,10 @@ PRESETS: dict = {
     "tiny": dict(deter=32, hidden=32, stoch=4, classes=4, mlp_layers=1, reward_bins=41),
     "default": dict(),
     "gpu": dict(deter=512, hidden=512, stoch=32, classes=16, mlp_layers=3),
+    # images on a CPU: DreamerV3's CNN at depth 16 (its smallest is 32)
+    "image": dict(obs_kind=OBS_IMAGE, cnn_depth=16),
+    "image_tiny": dict(deter=32, hidden=32, stoch=4, classes=4, mlp_layers=1, reward_bins=41,
+                       obs_kind=OBS_IMAGE, cnn_depth=4),
 }
 
 
@@ -115,4 +150,4 @@ def preset(name: str, **overrides: Any) -> ModelConfig:
     return ModelConfig.from_dict(merged)
 
 
-__all__ = ["ModelConfig", "PRESETS", "preset"]
+__all__ = ["ModelConfig", "OBS_IMAGE", "OBS_KINDS", "OBS_VECTOR", "PRESETS", "preset"]

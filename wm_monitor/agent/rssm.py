@@ -18,9 +18,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from wm_monitor.agent.conv import ConvDecoder, ConvEncoder
 from wm_monitor.agent.dreamer_math import make_bins, symexp, symlog
 from wm_monitor.agent.networks import MLP, TwoHotHead
-from wm_monitor.agent.presets import ModelConfig
+from wm_monitor.agent.presets import OBS_IMAGE, ModelConfig
 
 
 @dataclass
@@ -125,16 +126,28 @@ class RSSM(nn.Module):
 
 
 class WorldModel(nn.Module):
-    """Encoder, RSSM, decoder (standardised symlog observation), reward (two-hot), continue."""
+    """Encoder, RSSM, decoder (standardised symlog observation), reward (two-hot), continue.
+
+    The encoder and decoder are MLPs, or CNNs for ``cfg.obs_kind`` "image" (``agent.conv``;
+    ``obs_dim`` must then be the flattened image's size)."""
 
     def __init__(self, cfg: ModelConfig, obs_dim: int, act_dim: int) -> None:
         super().__init__()
         self.cfg = cfg
         self.obs_dim = obs_dim
         self.act_dim = act_dim
-        self.encoder = MLP(obs_dim, cfg.hidden, cfg.mlp_layers)
+        shape = cfg.image_shape
+        if cfg.obs_kind == OBS_IMAGE:
+            if obs_dim != shape[0] * shape[1] * shape[2]:
+                raise ValueError(f"model.obs_kind 'image' of {shape[0]}x{shape[1]}x{shape[2]} (model.image_size, "
+                                 f"image_channels) needs obs_dim {shape[0] * shape[1] * shape[2]}, got {obs_dim}")
+        # made in this order (encoder, RSSM, decoder) so that a seed initialises vector models as before
+        image = cfg.obs_kind == OBS_IMAGE
+        self.encoder = ConvEncoder(shape, cfg.cnn_depth, cfg.cnn_layers) if image else \
+            MLP(obs_dim, cfg.hidden, cfg.mlp_layers)
         self.rssm = RSSM(cfg, self.encoder.out_dim, act_dim)
-        self.decoder = MLP(cfg.feat_dim, cfg.hidden, cfg.mlp_layers, obs_dim)
+        self.decoder = ConvDecoder(cfg.feat_dim, shape, cfg.cnn_depth, cfg.cnn_layers) if image else \
+            MLP(cfg.feat_dim, cfg.hidden, cfg.mlp_layers, obs_dim)
         bins = make_bins(cfg.reward_bins, cfg.bin_low, cfg.bin_high)
         self.reward = TwoHotHead(cfg.feat_dim, cfg.hidden, cfg.mlp_layers, bins)
         self.cont = MLP(cfg.feat_dim, cfg.hidden, cfg.mlp_layers, 1)

@@ -1,7 +1,8 @@
 """``DmcEnv``: a DeepMind Control Suite task as a gym-like vector environment with a change hook.
 
 The paper's other systems (Domberg & Schildbach, sec. V): DMC walker-walk whose gravity is scaled
-by 1.5 during an episode. State observations only (no rendering, so no GL is needed).
+by 1.5 during an episode, and manipulator-bring_ball whose elbow actuator's gear is tripled. State
+observations only (no rendering, so no GL is needed).
 
 Step timeline (one control step = ``action_repeat`` physics control steps of DMC)::
 
@@ -29,20 +30,24 @@ from wm_monitor.task.observation import OBS_DTYPE, ObservationLayout, finite_vec
 # MuJoCo's renderer for dm_control when the caller chose none: state observations need no GL (and
 # dm_control otherwise tries GLFW, which warns without a display).
 STATE_ONLY_GL = "disable"
-# Physics quantities a change may scale: name -> what it scales (documented in DmcChange).
-CHANGE_KINDS = ("gravity",)
+# Physics quantities a change may scale (documented in DmcChange).
+GRAVITY, ACTUATOR_GEAR = "gravity", "actuator_gear"
+CHANGE_KINDS = (GRAVITY, ACTUATOR_GEAR)
 
 
 @dataclass(frozen=True)
 class DmcChange:
     """A change of the system from control step ``at_step`` of an episode on (the paper's anomaly).
 
-    kind "gravity": ``physics.model.opt.gravity *= factor`` (walker-walk: 1.5).
+    kind "gravity": ``physics.model.opt.gravity *= factor`` (walker-walk: 1.5);
+    kind "actuator_gear": ``physics.named.model.actuator_gear[actuator] *= factor`` (manipulator-
+    bring_ball: "elbow", 3), the actuator found by name (``DmcEnv`` refuses a name the model lacks).
     """
 
     at_step: int
-    kind: str = "gravity"
+    kind: str = GRAVITY
     factor: float = 1.5
+    actuator: str = ""  # kind "actuator_gear" only
 
     def __post_init__(self) -> None:
         if isinstance(self.at_step, bool) or not isinstance(self.at_step, int) or self.at_step < 1:
@@ -52,11 +57,26 @@ class DmcChange:
         if isinstance(self.factor, bool) or not isinstance(self.factor, (int, float)) \
                 or not math.isfinite(self.factor) or self.factor <= 0:
             raise ValueError(f"change.factor must be a finite number > 0, got {self.factor!r}")
+        if not isinstance(self.actuator, str) or (self.kind == ACTUATOR_GEAR) != bool(self.actuator):
+            raise ValueError(f"change.actuator names the actuator of kind {ACTUATOR_GEAR!r} (and only of it); "
+                             f"got kind {self.kind!r} with actuator {self.actuator!r}")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "DmcChange":
         """Strict constructor (unknown keys raise ValueError naming them)."""
         return strict_dataclass(cls, data, "change")
+
+    def to_dict(self) -> Dict[str, Any]:
+        """The change as results.json states it (``actuator`` only where it applies)."""
+        out: Dict[str, Any] = {"at_step": self.at_step, "kind": self.kind, "factor": self.factor}
+        if self.actuator:
+            out["actuator"] = self.actuator
+        return out
+
+    def describe(self) -> str:
+        """One line for a figure title, e.g. "elbow actuator_gear x3 from step 240"."""
+        what = f"{self.actuator} {self.kind}" if self.actuator else self.kind
+        return f"{what} x{self.factor:g} from step {self.at_step}"
 
 
 @dataclass(frozen=True)
@@ -125,6 +145,9 @@ class DmcEnv:
                              f"[{action_spec.minimum}, {action_spec.maximum}]")
         self.act_dim = int(np.prod(action_spec.shape))
         self._nominal_gravity = np.array(self._env.physics.model.opt.gravity, dtype=np.float64)
+        self._nominal_gear = np.array(self._env.physics.model.actuator_gear, dtype=np.float64)
+        self._actuator = None if change is None or change.kind != ACTUATOR_GEAR else \
+            actuator_index(self._env.physics, change.actuator, config.name)
         self.last_action = np.zeros(self.act_dim, dtype=np.float64)
         self.step_count = 0
         self.changed = False
@@ -155,6 +178,7 @@ class DmcEnv:
         if seed is not None:
             self._env.task.random.seed(seed)
         self._env.physics.model.opt.gravity[:] = self._nominal_gravity
+        self._env.physics.model.actuator_gear[:] = self._nominal_gear
         self.changed = False
         self.step_count = 0
         self.last_action = np.zeros(self.act_dim, dtype=np.float64)
@@ -162,8 +186,11 @@ class DmcEnv:
 
     def _apply_change(self) -> None:
         change = self.change
-        if change.kind == "gravity":
-            self._env.physics.model.opt.gravity[:] = self._nominal_gravity * change.factor
+        model = self._env.physics.model
+        if change.kind == GRAVITY:
+            model.opt.gravity[:] = self._nominal_gravity * change.factor
+        elif change.kind == ACTUATOR_GEAR:
+            model.actuator_gear[self._actuator] = self._nominal_gear[self._actuator] * change.factor
         self.changed = True
 
     def step(self, action: Sequence[float]) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
@@ -185,3 +212,12 @@ class DmcEnv:
     def close(self) -> None:
         """Release the simulation."""
         self._env.close()
+
+
+def actuator_index(physics: Any, name: str, env_name: str) -> int:
+    """Row of actuator ``name`` in ``physics.model.actuator_gear`` (dm_control's named indexing);
+    a name the model lacks raises ValueError listing those it has."""
+    names = list(physics.named.model.actuator_gear.axes.row.names)
+    if name not in names:
+        raise ValueError(f"change.actuator {name!r} is not an actuator of {env_name}; it has {names}")
+    return int(physics.named.model.actuator_gear.axes.row.convert_key_item(name))

@@ -3,7 +3,8 @@
 RL in imagination only (no demonstrations, no behaviour cloning), as DreamerV3:
 
   1. prefill: ``prefill_steps`` env steps of uniform random actions seed the replay; the observation
-     standardisation (``WorldModel.set_normaliser``) is fitted on them;
+     standardisation (``WorldModel.set_normaliser``) is fitted on them (image models: the fixed
+     ``agent.conv.image_normaliser``);
   2. loop until ``total_env_steps`` (or ``max_wall_minutes``): ``updates_per_collect`` gradient steps
      (``agent.learner``: world model, then actor + critic on imagined rollouts), then ``collect_steps``
      env steps with actions sampled from the actor's distribution.
@@ -27,8 +28,9 @@ import torch
 
 from wm_monitor.agent.actor_critic import actor_input
 from wm_monitor.agent.agent import Agent
+from wm_monitor.agent.conv import image_normaliser
 from wm_monitor.agent.learner import Learner, UpdateSettings, fit_observation_normaliser
-from wm_monitor.agent.presets import ModelConfig, preset
+from wm_monitor.agent.presets import OBS_IMAGE, ModelConfig, preset
 from wm_monitor.agent.replay import ReplayBuffer
 from wm_monitor.common.provenance import git_commit
 from wm_monitor.common.strict_config import strict_dataclass
@@ -167,7 +169,10 @@ def train_env(cfg: EnvTrainConfig, make_env: Callable[[], Any], out_dir: Path,
     collector = EnvCollector(env, agent, replay, cfg.seed, rng, device)
     start = time.monotonic()
     collector.run(cfg.prefill_steps, random=True)
-    fit_observation_normaliser(agent, replay, cfg.obs_std_min)
+    if agent.cfg.obs_kind == OBS_IMAGE:
+        agent.wm.set_normaliser(*image_normaliser(env.obs_dim))
+    else:
+        fit_observation_normaliser(agent, replay, cfg.obs_std_min)
     for module in (agent.wm, agent.ac):
         module.to(device)
     learner = Learner(agent, cfg.update_settings(), device)
