@@ -1,6 +1,7 @@
 """``reproduce_paper``: the paper's other systems, trained from scratch and monitored (sec. V).
 
     reproduce_paper --env walker --out DIR            # load the shipped model, or train one
+    reproduce_paper --env manipulator|lunarlander --out DIR [--quick]
     reproduce_paper --env walker --out DIR --train    # train from scratch even if a model is shipped
     reproduce_paper --env walker --out DIR --quick    # tiny end-to-end run (tests; not a result)
 
@@ -9,7 +10,12 @@ loads ``reproduce.model``; runs nominal and changed episodes with the monitor (`
 paper_episodes``); calibrates the early score on other nominal seeds; writes DIR/results.json
 (eq. 1 / eq. 2 and early-score series per episode, change step, thresholds, detection numbers) and
 DIR/figure.png (``evaluation.flight_figure``: predicted vs measured, eq. 1 and eq. 2 smoothed, early
-score, change and stop marked).
+score, change and stop marked; for an image model ``evaluation.image_figure``: frames, predicted
+frames and their per-pixel error heatmaps, and DIR/heatmap.png, the heatmap of the changed episode's
+step with the largest eq. 1 after the change, at the frame's size).
+
+Systems: walker (DMC walker-walk, gravity x1.5), manipulator (DMC manipulator-bring_ball, elbow
+actuator gear x3), lunarlander (LunarLander-v3 from 64x64 pixels, a push); ``envs.families``.
 """
 from __future__ import annotations
 
@@ -27,8 +33,11 @@ import yaml
 from wm_monitor.agent.agent import Agent, load_agent
 from wm_monitor.common.paths import REPO_ROOT
 from wm_monitor.common.strict_config import reject_unknown, require_mapping, strict_dataclass
-from wm_monitor.envs.dmc import DmcChange, DmcEnv, DmcEnvConfig
+from wm_monitor.agent.presets import OBS_IMAGE
+from wm_monitor.envs.families import EnvFamily, families
 from wm_monitor.evaluation.flight_figure import FlightFigureData, draw_flight_figure
+from wm_monitor.evaluation.image_figure import ImageFigureData, draw_image_figure, error_heatmap, save_heatmap, \
+    shown_steps
 from wm_monitor.evaluation.paper_episodes import (EpisodeTrace, calibrate, detection_numbers, early_trip,
                                                   finite_list, run_episode, smoothed)
 from wm_monitor.monitor.calibration import CalibrationConfig
@@ -36,8 +45,10 @@ from wm_monitor.monitor.error_tracker import DecisionConfig, TrackerConfig
 from wm_monitor.tools.train import EVAL_SEED_BASE
 from wm_monitor.tools.train_env import EnvTrainConfig, train_env
 
-# --env name -> its config file under config/
-PAPER_ENVS: Dict[str, str] = {"walker": "paper_walker.yaml"}
+# --env name -> (its config file under config/, its envs.families family)
+PAPER_ENVS: Dict[str, tuple] = {"walker": ("paper_walker.yaml", "dmc"),
+                                "manipulator": ("paper_manipulator.yaml", "dmc"),
+                                "lunarlander": ("paper_lunarlander.yaml", "lunarlander")}
 SECTIONS = ("env", "change", "train", "monitor", "reproduce", "quick")
 # Seed offsets from EVAL_SEED_BASE: calibration, nominal test and changed episodes never share a seed.
 CALIBRATION_SEEDS, NOMINAL_SEEDS, CHANGED_SEEDS = 0, 1_000, 2_000
@@ -54,6 +65,8 @@ class ReproduceConfig:
     figure_variables: tuple = ("height.0",)
     figure_age: int = 8
     figure_ema_alpha: float = 0.1
+    # image models: the frames shown, as steps after the change (before it where negative)
+    figure_frame_offsets: tuple = (-1, 2, 4, 8)
 
     def __post_init__(self) -> None:
         for name in ("calibration_episodes", "nominal_episodes", "changed_episodes", "figure_age"):
@@ -61,6 +74,10 @@ class ReproduceConfig:
             if isinstance(value, bool) or not isinstance(value, int) or value < 1:
                 raise ValueError(f"reproduce.{name} must be an int >= 1, got {value!r}")
         object.__setattr__(self, "figure_variables", tuple(self.figure_variables))
+        offsets = self.figure_frame_offsets
+        if isinstance(offsets, str) or not all(isinstance(o, int) and not isinstance(o, bool) for o in offsets):
+            raise ValueError(f"reproduce.figure_frame_offsets must be a list of ints, got {offsets!r}")
+        object.__setattr__(self, "figure_frame_offsets", tuple(offsets))
         if not 0.0 < self.figure_ema_alpha <= 1.0:
             raise ValueError(f"reproduce.figure_ema_alpha must be in (0, 1], got {self.figure_ema_alpha!r}")
 
@@ -69,8 +86,9 @@ class ReproduceConfig:
 class PaperConfig:
     """One reproduction's settings, every section read strictly."""
 
-    env: DmcEnvConfig
-    change: DmcChange
+    family: EnvFamily
+    env: Any  # family.config_type
+    change: Any  # family.change_type
     train: EnvTrainConfig
     tracker: TrackerConfig
     persistence_steps: int
@@ -86,8 +104,13 @@ def _merged(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict:
     return out
 
 
-def load_paper_config(path: Path, quick: bool = False) -> PaperConfig:
-    """Read a reproduction's YAML (``quick``: with its ``quick`` overrides); errors name the key."""
+def load_paper_config(path: Path, quick: bool = False, family: str = "dmc") -> PaperConfig:
+    """Read a reproduction's YAML of an ``envs.families`` family (``quick``: with its ``quick``
+    overrides); errors name the key."""
+    known = families()
+    if family not in known:
+        raise ValueError(f"env family must be one of {sorted(known)}, got {family!r}")
+    kind = known[family]
     with open(path, "r", encoding="utf-8") as stream:
         data = require_mapping(yaml.safe_load(stream), str(path))
     reject_unknown(data, SECTIONS, f"{path} (top level)")
@@ -101,8 +124,9 @@ def load_paper_config(path: Path, quick: bool = False) -> PaperConfig:
     if "change" not in data:
         raise ValueError(f"{path}: missing section 'change' (the step and kind of the system change)")
     return PaperConfig(
-        env=DmcEnvConfig.from_dict(data.get("env") or {}),
-        change=DmcChange.from_dict(data["change"]),
+        family=kind,
+        env=kind.config_type.from_dict(data.get("env") or {}),
+        change=kind.change_type.from_dict(data["change"]),
         train=EnvTrainConfig.from_dict(data.get("train") or {}),
         tracker=strict_dataclass(TrackerConfig, monitor.get("score") or {}, "monitor.score"),
         persistence_steps=persistence,
@@ -111,7 +135,7 @@ def load_paper_config(path: Path, quick: bool = False) -> PaperConfig:
 
 
 def obtain_agent(cfg: PaperConfig, out: Path, quick: bool, train: bool, model: Optional[str],
-                 layout_env: DmcEnv) -> tuple:
+                 layout_env: Any) -> tuple:
     """(agent, model path, trained here?): ``model`` if given, else the shipped model unless
     ``quick``/``train``, else a model trained now into ``out``."""
     shipped = Path(cfg.reproduce.model) if cfg.reproduce.model else None
@@ -122,7 +146,7 @@ def obtain_agent(cfg: PaperConfig, out: Path, quick: bool, train: bool, model: O
     trained = path is None
     if trained:
         print(f"training {cfg.env.name} from scratch into {out} ...", file=sys.stderr)
-        path = train_env(cfg.train, lambda: DmcEnv(cfg.env), out,
+        path = train_env(cfg.train, lambda: cfg.family.make(cfg.env, None), out,
                          {"env": cfg.env.name, "env_config": json.dumps(asdict(cfg.env), sort_keys=True)},
                          progress=not quick)
     agent = load_agent(path, layout_env.layout, act_dim=layout_env.act_dim)
@@ -146,9 +170,31 @@ def draw_figure(path: Path, trace: EpisodeTrace, score: np.ndarray, trip: Option
         predicted=trace.predicted, obs_error=at_base(trace.eq1), reward_error=at_base(trace.eq2), score=score,
         score_threshold=error_threshold, fault_intervals=[(cfg.change.at_step * dt, None)],
         stop_time=None if trip is None else trip * dt, horizon_label=f"{cfg.reproduce.figure_age} steps ahead")
-    title = (f"{cfg.env.name}: {cfg.change.kind} x{cfg.change.factor:g} from step {cfg.change.at_step} "
-             f"(seed {trace.seed})")
+    title = f"{cfg.env.name}: {cfg.change.describe()} (seed {trace.seed})"
     return Path(draw_flight_figure(data, str(path), cfg.reproduce.figure_variables, title))
+
+
+def draw_frames(out: Path, trace: EpisodeTrace, trip: Optional[int], cfg: PaperConfig, agent: Agent,
+                dt: float) -> tuple:
+    """An image model's figure (``evaluation.image_figure``) of one changed episode, and the heatmap
+    of its step with the largest eq. 1 after the change (or anywhere, if the episode ended before
+    it) as out/heatmap.png; returns (figure path, heatmap path, that step)."""
+    steps = trace.measured.shape[0]
+    eq1 = np.full(steps, np.nan)
+    eq1[: trace.eq1.size] = smoothed(trace.eq1, cfg.reproduce.figure_ema_alpha)
+    data = ImageFigureData(shape=agent.cfg.image_shape, measured=trace.measured, predicted=trace.predicted,
+                           eq1=eq1, dt=dt, change_step=trace.change_step if trace.change_step < steps else None,
+                           stop_step=trip, horizon_label=f"{cfg.reproduce.figure_age} steps ahead")
+    covered = [s for s in range(steps) if np.isfinite(trace.predicted[s]).all()]
+    after = [s for s in covered if s >= cfg.change.at_step] or covered
+    errors = {s: float(np.abs(trace.predicted[s] - trace.measured[s]).mean()) for s in after}
+    worst = max(errors, key=errors.get)
+    heatmap = save_heatmap(error_heatmap(data.frame("measured", worst), data.frame("predicted", worst)),
+                           out / "heatmap.png")
+    title = f"{cfg.env.name}: {cfg.change.describe()} (seed {trace.seed})"
+    figure = draw_image_figure(data, out / "figure.png", shown_steps(data, cfg.reproduce.figure_frame_offsets),
+                               title)
+    return Path(figure), Path(heatmap), worst
 
 
 def reproduce(env_name: str, out: Path, quick: bool = False, train: bool = False,
@@ -156,20 +202,21 @@ def reproduce(env_name: str, out: Path, quick: bool = False, train: bool = False
     """Run one reproduction; writes ``out``/results.json and ``out``/figure.png; returns the results."""
     if env_name not in PAPER_ENVS:
         raise ValueError(f"--env must be one of {sorted(PAPER_ENVS)}, got {env_name!r}")
-    config = config or REPO_ROOT / "config" / PAPER_ENVS[env_name]
-    cfg = load_paper_config(config, quick)
-    missing = [v for v in cfg.reproduce.figure_variables if v not in DmcEnv(cfg.env).layout.monitored_names]
+    config_file, family = PAPER_ENVS[env_name]
+    config = config or REPO_ROOT / "config" / config_file
+    cfg = load_paper_config(config, quick, family)
+    nominal_env, changed_env = cfg.family.make(cfg.env, None), cfg.family.make(cfg.env, cfg.change)
+    missing = [v for v in cfg.reproduce.figure_variables if v not in nominal_env.layout.monitored_names]
     if missing:
         raise ValueError(f"reproduce.figure_variables {missing} are not monitored variables")
     if cfg.reproduce.figure_age > cfg.tracker.horizon:
         raise ValueError(f"reproduce.figure_age {cfg.reproduce.figure_age} exceeds monitor.score.horizon "
                          f"{cfg.tracker.horizon}")
     out.mkdir(parents=True, exist_ok=True)
-    nominal_env, changed_env = DmcEnv(cfg.env), DmcEnv(cfg.env, cfg.change)
     agent, model_path, trained = obtain_agent(cfg, out, quick, train, model, nominal_env)
     dt, rep = nominal_env.dt, cfg.reproduce
 
-    def episodes(env: DmcEnv, offset: int, count: int) -> List[EpisodeTrace]:
+    def episodes(env: Any, offset: int, count: int) -> List[EpisodeTrace]:
         return [run_episode(agent, env, EVAL_SEED_BASE + offset + i, cfg.tracker, rep.figure_age)
                 for i in range(count)]
 
@@ -190,13 +237,21 @@ def reproduce(env_name: str, out: Path, quick: bool = False, train: bool = False
             records[kind].append({"seed": trace.seed, "return": trace.ret, "steps": int(trace.measured.shape[0] - 1),
                                   "eq1": finite_list(trace.eq1), "eq2": finite_list(trace.eq2),
                                   "early_score": finite_list(score), "trip_step": trip})
-    figure = draw_figure(out / "figure.png", groups["changed"][0], scores["changed"], trips["changed"][0], cfg,
-                         agent, dt, calib.error_threshold)
+    heatmap = None
+    if agent.cfg.obs_kind == OBS_IMAGE:
+        figure, heatmap_path, heatmap_step = draw_frames(out, groups["changed"][0], trips["changed"][0], cfg, agent,
+                                                         dt)
+        heatmap = {"file": heatmap_path.name, "step": heatmap_step, "seed": groups["changed"][0].seed}
+    else:
+        figure = draw_figure(out / "figure.png", groups["changed"][0], scores["changed"], trips["changed"][0], cfg,
+                             agent, dt, calib.error_threshold)
+    for env in (nominal_env, changed_env):
+        env.close()
     prov = agent.provenance
     results = {
         "env": cfg.env.name, "quick": quick, "config": str(config), "dt_s": dt,
         "horizon": cfg.tracker.horizon, "episode_steps": cfg.env.episode_steps,
-        "change": {"at_step": cfg.change.at_step, "kind": cfg.change.kind, "factor": cfg.change.factor},
+        "change": cfg.change.to_dict(),
         "monitored": list(agent.layout.monitored_names),
         "model": {"path": str(model_path), "trained_here": trained, "env_steps": prov.get("env_steps"),
                   "updates": prov.get("updates"), "wall_time_s": prov.get("wall_time_s"),
@@ -208,6 +263,8 @@ def reproduce(env_name: str, out: Path, quick: bool = False, train: bool = False
                                        sum(r["steps"] for r in records["nominal"])),
         "figure": figure.name,
     }
+    if heatmap is not None:
+        results["heatmap"] = heatmap
     with open(out / "results.json", "w", encoding="utf-8") as stream:
         json.dump(results, stream, indent=1, allow_nan=False)
     return results
