@@ -1,21 +1,27 @@
-"""The paper's other systems: the DMC walker adapter, its change hook, the generic trainer's config,
-and ``reproduce_paper --env walker --quick`` end to end (real dm_control, tiny model)."""
+"""The paper's other systems: the DMC adapters and their change hooks (walker gravity, manipulator
+elbow gear), the generic trainer's config, and ``reproduce_paper --env E --quick`` end to end for
+walker, manipulator and lunarlander (real dm_control and Box2D, tiny models), timed together."""
 import json
+import time
 
 import numpy as np
 import pytest
 import yaml
 
 pytest.importorskip("dm_control")
+pytest.importorskip("Box2D")
 
 from wm_monitor.agent.agent import load_agent  # noqa: E402
 from wm_monitor.agent.checkpoint import CheckpointError  # noqa: E402
 from wm_monitor.envs.dmc import DmcChange, DmcEnv, DmcEnvConfig  # noqa: E402
-from wm_monitor.tools.reproduce_paper import REPO_ROOT, load_paper_config, main  # noqa: E402
+from wm_monitor.tools.reproduce_paper import PAPER_ENVS, REPO_ROOT, load_paper_config, main  # noqa: E402
 from wm_monitor.tools.train_env import EnvTrainConfig  # noqa: E402
 
 WALKER = REPO_ROOT / "config" / "paper_walker.yaml"
 SHORT = DmcEnvConfig(episode_steps=30)
+MANIPULATOR = DmcEnvConfig(domain="manipulator", task="bring_ball", episode_steps=30,
+                           groups=("arm_pos", "arm_vel", "touch", "hand_pos", "object_pos", "object_vel", "target_pos"),
+                           monitored=("arm_vel", "touch", "object_vel"))
 
 
 def test_walker_observation_is_flattened_in_the_stated_group_order():
@@ -58,6 +64,10 @@ def test_gravity_change_acts_from_its_step_and_reset_restores_it():
     (lambda: DmcChange(at_step=0), "at_step"),
     (lambda: DmcChange(at_step=5, kind="wind"), "kind"),
     (lambda: DmcChange(at_step=5, factor=-1.0), "factor"),
+    (lambda: DmcChange(at_step=5, kind="actuator_gear"), "actuator"),
+    (lambda: DmcChange(at_step=5, actuator="elbow"), "actuator"),
+    (lambda: DmcEnv(MANIPULATOR, DmcChange(at_step=5, kind="actuator_gear", actuator="knee", factor=3.0)),
+     "'knee' is not an actuator of manipulator-bring_ball; it has .*elbow"),
     (lambda: DmcEnvConfig.from_dict({"domian": "walker"}), "domian"),
     (lambda: EnvTrainConfig.from_dict({"update": {"batch": 4}}), "batch"),
     (lambda: EnvTrainConfig.from_dict({"prefill_steps": 10}), "prefill_steps"),
@@ -66,6 +76,32 @@ def test_gravity_change_acts_from_its_step_and_reset_restores_it():
 def test_bad_settings_name_what_is_wrong(build, message):
     with pytest.raises(ValueError, match=message):
         build()
+
+
+def test_elbow_gear_change_acts_from_its_step_and_reset_restores_it():
+    change = DmcChange(at_step=10, kind="actuator_gear", actuator="elbow", factor=3.0)
+    nominal, changed = DmcEnv(MANIPULATOR), DmcEnv(MANIPULATOR, change)
+    gear = changed.physics.named.model.actuator_gear
+    nominal_gear = np.array(gear)
+    elbow = list(gear.axes.row.names).index("elbow")
+    actions = np.random.default_rng(0).uniform(-1, 1, (MANIPULATOR.episode_steps, nominal.act_dim))
+    a, b = [nominal.reset(seed=1)], [changed.reset(seed=1)]
+    for k, act in enumerate(actions):
+        a.append(nominal.step(act)[0])
+        obs, _, _, truncated, info = changed.step(act)
+        b.append(obs)
+        assert info["changed"] == (k + 1 >= change.at_step)
+        expected = nominal_gear.copy()
+        if k + 1 >= change.at_step:
+            expected[elbow] *= 3.0
+        np.testing.assert_array_equal(np.array(gear), expected)  # the elbow's row only, from the step on
+    assert truncated
+    np.testing.assert_array_equal(np.array(a[:change.at_step]), np.array(b[:change.at_step]))
+    elbow_velocity = changed.layout.slice("arm_vel").start + elbow  # arm_vel: root, shoulder, elbow, ...
+    assert not np.isclose(a[change.at_step + 1][elbow_velocity], b[change.at_step + 1][elbow_velocity])
+    changed.reset(seed=1)
+    np.testing.assert_array_equal(np.array(gear), nominal_gear)
+    np.testing.assert_array_equal(changed.reset(seed=1), nominal.reset(seed=1))
 
 
 def test_paper_config_is_strict(tmp_path):
@@ -81,43 +117,94 @@ def test_paper_config_is_strict(tmp_path):
     assert quick.env.groups == full.env.groups  # quick overrides only what it names
 
 
-def test_quick_reproduction_writes_results_and_figure(tmp_path):
-    out = tmp_path / "walker"
-    assert main(["--env", "walker", "--quick", "--out", str(out)]) == 0
-    cfg = load_paper_config(WALKER, quick=True)
+QUICK_BUDGET_S = 120.0  # the three quick reproductions together (issue 15)
+
+
+@pytest.fixture(scope="module")
+def quick_runs(tmp_path_factory):
+    """``reproduce_paper --env E --quick`` for each system once: E -> (out dir, wall seconds)."""
+    runs = {}
+    for env_name in PAPER_ENVS:
+        out = tmp_path_factory.mktemp(env_name)
+        start = time.monotonic()
+        assert main(["--env", env_name, "--quick", "--out", str(out)]) == 0
+        runs[env_name] = (out, time.monotonic() - start)
+    return runs
+
+
+def test_quick_reproductions_fit_the_budget(quick_runs):
+    walls = {name: round(wall, 1) for name, (_, wall) in quick_runs.items()}
+    assert sum(walls.values()) < QUICK_BUDGET_S, walls
+
+
+def check_quick_results(out, env_name):
+    """What every quick reproduction's results.json states; returns (results, cfg)."""
+    config_file, family = PAPER_ENVS[env_name]
+    cfg = load_paper_config(REPO_ROOT / "config" / config_file, quick=True, family=family)
     results = json.loads((out / "results.json").read_text())
     steps, n = cfg.env.episode_steps, cfg.tracker.horizon
-    assert results["env"] == "walker-walk" and results["quick"] is True and results["horizon"] == n
-    assert results["change"] == {"at_step": cfg.change.at_step, "kind": "gravity", "factor": 1.5}
+    assert results["env"] == cfg.env.name and results["quick"] is True and results["horizon"] == n
+    assert results["change"] == cfg.change.to_dict()
     assert results["model"]["trained_here"] is True and results["model"]["env_steps"] == cfg.train.total_env_steps
-    assert len(results["monitored"]) == 24
     episodes = results["episodes"]
     assert len(episodes["nominal"]) == cfg.reproduce.nominal_episodes
     assert len(episodes["changed"]) == cfg.reproduce.changed_episodes
     for record in episodes["nominal"] + episodes["changed"]:
-        assert record["steps"] == steps
-        assert len(record["eq1"]) == len(record["eq2"]) == steps - n + 1  # bases 0 .. T - n
+        taken = record["steps"]  # a lander's episode may end early (landed, crashed)
+        assert taken == steps if family == "dmc" else 0 < taken <= steps
+        assert len(record["eq1"]) == len(record["eq2"]) == taken - n + 1  # bases 0 .. T - n
         assert all(isinstance(v, float) and v >= 0 for v in record["eq1"])
-        assert len(record["early_score"]) == steps + 1
+        assert len(record["early_score"]) == taken + 1
         assert record["early_score"][:cfg.tracker.warmup_steps] == [None] * cfg.tracker.warmup_steps
-        assert record["trip_step"] is None or 0 <= record["trip_step"] <= steps
+        assert record["trip_step"] is None or 0 <= record["trip_step"] <= taken
     seeds = [set(r["seed"] for r in episodes[k]) for k in ("nominal", "changed")]
     assert not seeds[0] & seeds[1] and not set(results["calibration"]["seeds"]) & (seeds[0] | seeds[1])
     calib = results["calibration"]
-    assert 0 < calib["warn_threshold"] <= calib["error_threshold"] and calib["persistence_steps"] == 3
+    assert calib["warn_threshold"] <= calib["error_threshold"] and calib["persistence_steps"] == 3
     det = results["detection"]
     assert det["detected"] + det["missed"] + det["false_alarms_before_change"] == det["changed_episodes"]
     assert len(det["delay_steps"]) == det["detected"] and all(d >= 0 for d in det["delay_steps"])
     assert isinstance(det["nominal_false_alarms"], int) and det["nominal_episodes"] == 1
-    assert det["nominal_hours"] == pytest.approx(steps * results["dt_s"] / 3600.0)
-    assert (out / "figure.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    nominal_steps = sum(r["steps"] for r in episodes["nominal"])
+    assert det["nominal_hours"] == pytest.approx(nominal_steps * results["dt_s"] / 3600.0)
+    assert (out / results["figure"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    return results, cfg
+
+
+@pytest.mark.parametrize("env_name, monitored, act_dim", [("walker", 24, 6), ("manipulator", 44, 5)])
+def test_quick_dmc_reproduction_writes_results_and_figure(quick_runs, env_name, monitored, act_dim):
+    out = quick_runs[env_name][0]
+    results, cfg = check_quick_results(out, env_name)
+    assert len(results["monitored"]) == monitored and "heatmap" not in results
+    calib = results["calibration"]
+    assert 0 < calib["warn_threshold"]
     env = DmcEnv(cfg.env)
     agent = load_agent(out / "model.pt", env.layout, act_dim=env.act_dim)
-    assert agent.act_dim == 6 and agent.provenance["env"] == "walker-walk"
-    with pytest.raises(CheckpointError, match="act_dim 6, expected 4"):
+    assert agent.act_dim == act_dim and agent.provenance["env"] == cfg.env.name
+    with pytest.raises(CheckpointError, match=f"act_dim {act_dim}, expected 4"):
         load_agent(out / "model.pt", env.layout)
     with pytest.raises(CheckpointError, match="layout mismatch"):
-        load_agent(out / "model.pt", act_dim=6)  # the quadcopter's layout
+        load_agent(out / "model.pt", act_dim=act_dim)  # the quadcopter's layout
+
+
+def test_quick_lunarlander_reproduction_writes_frames_and_heatmap(quick_runs):
+    from PIL import Image
+
+    from wm_monitor.envs.lunar_lander import LanderEnv
+
+    out = quick_runs["lunarlander"][0]
+    results, cfg = check_quick_results(out, "lunarlander")
+    size = cfg.env.image_size
+    assert results["change"] == {"at_step": cfg.change.at_step, "kind": "push", "impulse": list(cfg.change.impulse)}
+    assert len(results["monitored"]) == size * size * 3
+    heatmap = results["heatmap"]
+    assert heatmap["seed"] == results["episodes"]["changed"][0]["seed"]
+    with Image.open(out / heatmap["file"]) as image:
+        assert image.size == (size, size) and image.mode == "RGB"  # the frame's size
+    env = LanderEnv(cfg.env)
+    agent = load_agent(out / "model.pt", env.layout, act_dim=env.act_dim)
+    assert agent.cfg.obs_kind == "image" and agent.torch_path and agent.provenance["env"] == "LunarLander-v3"
+    env.close()
 
 
 def test_unknown_env_is_refused(tmp_path, capsys):
