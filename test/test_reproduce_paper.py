@@ -111,6 +111,10 @@ def test_paper_config_is_strict(tmp_path):
     bad.write_text(yaml.safe_dump(data))
     with pytest.raises(ValueError, match="horizn"):
         load_paper_config(bad)
+    with pytest.raises(ValueError, match="image_size"):  # the lander's env section is no DMC env
+        load_paper_config(REPO_ROOT / "config" / "paper_lunarlander.yaml", family="dmc")
+    with pytest.raises(ValueError, match="family must be one of"):
+        load_paper_config(WALKER, family="atari")
     quick = load_paper_config(WALKER, quick=True)
     full = load_paper_config(WALKER)
     assert quick.env.episode_steps < full.env.episode_steps and quick.train.preset == "tiny"

@@ -183,9 +183,13 @@ def draw_frames(out: Path, trace: EpisodeTrace, trip: Optional[int], cfg: PaperC
     eq1 = np.full(steps, np.nan)
     eq1[: trace.eq1.size] = smoothed(trace.eq1, cfg.reproduce.figure_ema_alpha)
     data = ImageFigureData(shape=agent.cfg.image_shape, measured=trace.measured, predicted=trace.predicted,
-                           eq1=eq1, dt=dt, change_step=trace.change_step if trace.change_step < steps else None,
+                           eq1=eq1, dt=dt, change_step=trace.change_step if trace.change_step is not None
+                           and trace.change_step < steps else None,
                            stop_step=trip, horizon_label=f"{cfg.reproduce.figure_age} steps ahead")
     covered = [s for s in range(steps) if np.isfinite(trace.predicted[s]).all()]
+    if not covered:
+        raise ValueError(f"changed episode (seed {trace.seed}) ended after {steps - 1} steps, before a prediction "
+                         f"{cfg.reproduce.figure_age} steps ahead (reproduce.figure_age) covered any step")
     after = [s for s in covered if s >= cfg.change.at_step] or covered
     errors = {s: float(np.abs(trace.predicted[s] - trace.measured[s]).mean()) for s in after}
     worst = max(errors, key=errors.get)
