@@ -43,7 +43,7 @@ class LanderPush:
     mass just before the step that produces x_{at_step} (Box2D units: kg m/s; +x right, +y up)."""
 
     at_step: int
-    impulse: Tuple[float, float] = (6.0, 6.0)
+    impulse: Tuple[float, float] = (8.0, 8.0)
 
     def __post_init__(self) -> None:
         if isinstance(self.at_step, bool) or not isinstance(self.at_step, int) or self.at_step < 1:
