@@ -175,10 +175,13 @@ def check_quick_results(out, env_name):
     return results, cfg
 
 
-@pytest.mark.parametrize("env_name, monitored, act_dim", [("walker", 24, 6), ("manipulator", 44, 5)])
-def test_quick_dmc_reproduction_writes_results_and_figure(quick_runs, env_name, monitored, act_dim):
+@pytest.mark.parametrize("env_name, monitored, act_dim, change", [
+    ("walker", 24, 6, {"kind": "gravity", "factor": 1.5}),
+    ("manipulator", 44, 5, {"kind": "actuator_gear", "actuator": "elbow", "factor": 3.0})])
+def test_quick_dmc_reproduction_writes_results_and_figure(quick_runs, env_name, monitored, act_dim, change):
     out = quick_runs[env_name][0]
     results, cfg = check_quick_results(out, env_name)
+    assert results["change"] == {"at_step": cfg.change.at_step, **change}
     assert len(results["monitored"]) == monitored and "heatmap" not in results
     calib = results["calibration"]
     assert 0 < calib["warn_threshold"]
