@@ -9,7 +9,7 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any, Mapping, Tuple
 
-from wm_monitor.common.strict_config import strict_dataclass
+from wm_monitor.common.strict_config import require_positive_ints, strict_dataclass
 
 # What the encoder reads and the decoder predicts: a vector (MLPs) or an image (CNNs, agent.conv).
 OBS_VECTOR, OBS_IMAGE = "vector", "image"
@@ -79,10 +79,7 @@ class ModelConfig:
     def __post_init__(self) -> None:
         if self.obs_kind not in OBS_KINDS:
             raise ValueError(f"model.obs_kind must be one of {list(OBS_KINDS)}, got {self.obs_kind!r}")
-        for name in ("image_size", "image_channels", "cnn_depth", "cnn_layers"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"model.{name} must be an int >= 1, got {value!r}")
+        require_positive_ints(self, ("image_size", "image_channels", "cnn_depth", "cnn_layers"), "model")
         if self.obs_kind == OBS_IMAGE:
             if self.image_size % (2 ** self.cnn_layers):
                 raise ValueError(f"model.image_size {self.image_size} must be divisible by 2 ** cnn_layers "

@@ -26,6 +26,15 @@ class _Required:
 REQUIRED: Any = _Required()
 
 
+def require_positive_ints(obj: Any, names: Collection[str], section: str) -> None:
+    """ValueError naming ``section.name`` for the first attribute of ``obj`` in ``names`` that is not
+    an int >= 1 (bool is not an int here)."""
+    for name in names:
+        value = getattr(obj, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise ValueError(f"{section}.{name} must be an int >= 1, got {value!r}")
+
+
 def require_mapping(data: Any, where: str, error: ErrorType = ValueError) -> Mapping[str, Any]:
     """``data`` itself, or ``error`` naming ``where`` when it is not a mapping."""
     if not isinstance(data, Mapping):

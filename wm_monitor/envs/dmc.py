@@ -24,7 +24,7 @@ from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from wm_monitor.common.strict_config import strict_dataclass
+from wm_monitor.common.strict_config import require_positive_ints, strict_dataclass
 from wm_monitor.task.observation import OBS_DTYPE, ObservationLayout, finite_vector, vector_layout
 
 # MuJoCo's renderer for dm_control when the caller chose none: state observations need no GL (and
@@ -98,10 +98,7 @@ class DmcEnvConfig:
             if isinstance(value, str) or not all(isinstance(v, str) and v for v in value):
                 raise ValueError(f"env.{name} must be a list of observation keys, got {value!r}")
             object.__setattr__(self, name, tuple(value))
-        for name in ("action_repeat", "episode_steps"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"env.{name} must be an int >= 1, got {value!r}")
+        require_positive_ints(self, ("action_repeat", "episode_steps"), "env")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "DmcEnvConfig":

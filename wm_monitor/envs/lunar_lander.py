@@ -26,7 +26,7 @@ from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from wm_monitor.common.strict_config import strict_dataclass
+from wm_monitor.common.strict_config import require_positive_ints, strict_dataclass
 from wm_monitor.task.observation import OBS_DTYPE, ObservationLayout, finite_vector, vector_layout
 
 ENV_ID = "LunarLander-v3"
@@ -82,10 +82,7 @@ class LanderConfig:
     episode_steps: int = 300  # agent steps (the env's own limit is 1000 env steps)
 
     def __post_init__(self) -> None:
-        for name in ("image_size", "action_repeat", "episode_steps"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"env.{name} must be an int >= 1, got {value!r}")
+        require_positive_ints(self, ("image_size", "action_repeat", "episode_steps"), "env")
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "LanderConfig":

@@ -32,7 +32,7 @@ import yaml
 
 from wm_monitor.agent.agent import Agent, load_agent
 from wm_monitor.common.paths import REPO_ROOT
-from wm_monitor.common.strict_config import reject_unknown, require_mapping, strict_dataclass
+from wm_monitor.common.strict_config import reject_unknown, require_mapping, require_positive_ints, strict_dataclass
 from wm_monitor.agent.presets import OBS_IMAGE
 from wm_monitor.envs.families import EnvFamily, families
 from wm_monitor.evaluation.flight_figure import FlightFigureData, draw_flight_figure
@@ -69,10 +69,7 @@ class ReproduceConfig:
     figure_frame_offsets: tuple = (-1, 2, 4, 8)
 
     def __post_init__(self) -> None:
-        for name in ("calibration_episodes", "nominal_episodes", "changed_episodes", "figure_age"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"reproduce.{name} must be an int >= 1, got {value!r}")
+        require_positive_ints(self, ("calibration_episodes", "nominal_episodes", "changed_episodes", "figure_age"), "reproduce")
         object.__setattr__(self, "figure_variables", tuple(self.figure_variables))
         offsets = self.figure_frame_offsets
         if isinstance(offsets, str) or not all(isinstance(o, int) and not isinstance(o, bool) for o in offsets):

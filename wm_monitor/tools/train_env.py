@@ -33,7 +33,7 @@ from wm_monitor.agent.learner import Learner, UpdateSettings, fit_observation_no
 from wm_monitor.agent.presets import OBS_IMAGE, ModelConfig, preset
 from wm_monitor.agent.replay import ReplayBuffer
 from wm_monitor.common.provenance import git_commit
-from wm_monitor.common.strict_config import strict_dataclass
+from wm_monitor.common.strict_config import require_positive_ints, strict_dataclass
 from wm_monitor.task.observation import ActionScaling
 from wm_monitor.tools.train import (TRAIN_SEED_BASE, VALIDATION_SEED_BASE, device_info, machine_info,
                                     resolve_device)
@@ -68,11 +68,8 @@ class EnvTrainConfig:
     obs_std_min: float = 0.01  # floor of the per-variable observation std (constant variables)
 
     def __post_init__(self) -> None:
-        for name in ("threads", "prefill_steps", "total_env_steps", "updates_per_collect", "collect_steps",
-                     "replay_capacity", "log_every", "eval_every", "eval_episodes"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"train.{name} must be an int >= 1, got {value!r}")
+        require_positive_ints(self, ("threads", "prefill_steps", "total_env_steps", "updates_per_collect", "collect_steps",
+                     "replay_capacity", "log_every", "eval_every", "eval_episodes"), "train")
         for name in ("model", "update"):
             if not isinstance(getattr(self, name), dict):
                 raise ValueError(f"train.{name} must be a mapping of overrides, got {getattr(self, name)!r}")
