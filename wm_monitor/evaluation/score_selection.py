@@ -58,7 +58,7 @@ CANDIDATE_STATISTICS = (("mean", "ema", 0.0), ("max", "ema", 0.0),
                         ("mean", "cusum", 0.5), ("mean", "cusum", 1.0), ("mean", "cusum", 2.0),
                         ("max", "cusum", 0.5), ("max", "cusum", 1.0), ("max", "cusum", 2.0))
 STATISTIC_AGES = (1, 4, 16)  # the new statistics at a fresh, a middle and every prediction age
-DEV_SEED_OFFSET = 500000  # default suite 24x0000.. -> 29x0000.. (14x -> 19x before); quick uses 7x, long 8x (-> 12x, 13x)
+DEV_SEED_OFFSET = 500000  # default suite 14x0000.. -> 19x0000..; quick uses 7x, long 8x (-> 12x, 13x)
 
 
 def _reduce(record: FlightRecord, job: FlightJob, worker: Any) -> Dict[str, Any]:

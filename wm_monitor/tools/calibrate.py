@@ -236,9 +236,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
             "holdout_hours": sum(r["time"][-1] - r["time"][0] for r in hold) / SECONDS_PER_HOUR,
             "terminated_flights": len(terminations), "termination_reasons": sorted(set(terminations)),
             "persistence_steps": k, "false_alarm_target_per_hour": target,
-            "tracker": {"horizon": tc.horizon, "ema_alpha": tc.ema_alpha, "combine": tc.combine,
-                        "min_predictions": tc.min_predictions, "warmup_steps": tc.warmup_steps,
-                        "max_prediction_age": tc.max_prediction_age},
+            "tracker": dataclasses.asdict(tc),
             "fly_wall_s": fly_s, "wall_s": time.monotonic() - t0, "workers": workers_label(workers, ray_address),
             "course_envelope": st.course_envelope,
             "airframe": airframe_id(vehicle_file)}
