@@ -12,14 +12,16 @@ from wm_monitor.task.observation import default_layout
 
 STEPS, FAULT = 90, slice(40, 50)  # 3-s constructed flights at 30 Hz, the fault over steps 40..49
 # The constructed score of every candidate (by its label) per fault type: +1 on fault-active steps
-# (0 elsewhere) gives AUROC 1, 0 gives 0.5 (all tie), -1 gives 0. Candidates not listed: -1 on both.
-OURS = {"k=1 mean ema": {"push": +1, "sensor": -1}, "k=2 mean ema": {"push": 0, "sensor": 0},
-        "k=4 mean ema": {"push": +1, "sensor": 0}, "k=8 mean ema": {"push": 0, "sensor": +1},
-        "k=16 mean ema": {"push": -1, "sensor": +1}, "k=1 max ema": {"push": +1, "sensor": 0},
-        "k=16 mean cusum(2)": {"push": +1, "sensor": +1}, "k=1 max cusum(1)": {"push": +1, "sensor": +1}}
+# (0 elsewhere, and 0 on nominal flights) gives AUROC 1 and a detection (the threshold is the nominal
+# peak, 0); 0 gives AUROC 0.5 (all tie) and no detection; -1 gives AUROC 0 and no detection.
+# Candidates not listed: -1 on both.
+OURS = {"k=1 mean ema(0.3)": {"push": +1, "sensor": -1}, "k=2 mean ema(0.3)": {"push": 0, "sensor": 0},
+        "k=4 mean ema(0.3)": {"push": +1, "sensor": 0}, "k=8 mean ema(0.3)": {"push": 0, "sensor": +1},
+        "k=16 mean ema(0.3)": {"push": -1, "sensor": +1}, "k=1 max ema(0.3)": {"push": +1, "sensor": 0},
+        "k=4 mean cusum(2)": {"push": +1, "sensor": +1}, "k=1 max cusum(4)": {"push": +1, "sensor": +1}}
 LINEAR = {k: {"push": +1 if k == 16 else -1, "sensor": +1 if k == 16 else -1} for k in (1, 2, 4, 8, 16)}
 AUROC_OF = {+1: 1.0, 0: 0.5, -1: 0.0}
-WORST = {+1: 1.0, 0: 0.5, -1: 0.0}
+DETECTED = {+1: 1.0, 0: 0.0, -1: 0.0}
 
 
 def _two_type_suite(tmp_path, ckpt):
@@ -33,10 +35,11 @@ def _two_type_suite(tmp_path, ckpt):
 
 
 def test_the_rule_picks_the_best_worst_case_candidate_on_constructed_scores(tmp_path, monkeypatch):
-    """Flights and scores constructed so each candidate's AUROC per fault type is known: two
-    candidates have worst case 1 ("k=16 mean cusum(2)" and the later "k=1 max cusum(1)"), so the
-    rule (highest worst case, ties: the earlier candidate) must pick the first, where a tie to the
-    later one, the highest single AUROC, or the linear baseline's best would each pick another."""
+    """Flights and scores constructed so each candidate's AUROC and detections per fault type are
+    known: two candidates detect every fault type ("k=4 mean cusum(2)" and the later "k=1 max
+    cusum(4)", same delays), so the rule (highest worst-case detection rate; ties: mean rate, delay,
+    then the earlier candidate) must pick the first, where a tie to the later one, the highest
+    single AUROC, or the linear baseline's best would each pick another."""
     ckpt = hovering_checkpoint(tmp_path / "hover.pt")
     suite = _two_type_suite(tmp_path, ckpt)
     rng = np.random.default_rng(0)
@@ -85,16 +88,20 @@ def test_the_rule_picks_the_best_worst_case_candidate_on_constructed_scores(tmp_
     assert res["fault_types"] == ["push", "sensor"]
     labels = list(score_selection.candidate_configs(score_selection.load_monitor_params(
         str(score_selection.repo_path(score_selection.load_suite(str(suite)).settings.monitor_config))).tracker))
-    # the EMA of the mean at 5 ages, then 8 statistics at 3 ages, of which "mean ema" at 1, 4, 16 again
-    assert len(labels) == len(set(labels)) == 5 + len(score_selection.CANDIDATE_STATISTICS) * 3 - 3
+    # the EMA of the mean at 5 ages, then 9 statistics at 2 ages (none of them the first five)
+    assert len(labels) == len(set(labels)) == 5 + len(score_selection.CANDIDATE_STATISTICS) * 2
     for label in labels:
         want = OURS.get(label, {"push": -1, "sensor": -1})
         assert res["auroc"][label] == {ft: AUROC_OF[c] for ft, c in want.items()}, label
-        assert res["worst_case_ours"][label] == min(WORST[c] for c in want.values()), label
+        assert res["detected"][label] == {ft: DETECTED[c] for ft, c in want.items()}, label
+        assert res["worst_case_ours"][label] == min(DETECTED[c] for c in want.values()), label
+        assert res["threshold"][label] == 0.0  # the nominal flights' score is 0 throughout
     for k in score_selection.CANDIDATE_AGES:
         assert res["auroc"][f"linear k={k}"] == {ft: AUROC_OF[c] for ft, c in LINEAR[k].items()}, k
-    assert res["chosen"] == "k=16 mean cusum(2)"
-    assert res["chosen_settings"] == {"max_prediction_age": 0, "combine": "mean", "accumulate": "cusum",
+    # a detection is the 3rd step over the threshold (persistence 3): 2 steps after the onset
+    assert res["median_delay_s"]["k=4 mean cusum(2)"] == pytest.approx(2 / 30.0)
+    assert res["chosen"] == "k=4 mean cusum(2)"
+    assert res["chosen_settings"] == {"max_prediction_age": 4, "combine": "mean", "accumulate": "cusum",
                                       "cusum_allowance": 2.0, "ema_alpha": res["chosen_settings"]["ema_alpha"]}
 
 
@@ -104,7 +111,7 @@ def test_selection_flies_and_scores_every_candidate(tmp_path):
     ages = score_selection.CANDIDATE_AGES
     ours = {label for label in res["auroc"] if not label.startswith("linear")}
     assert {f"linear k={k}" for k in ages} <= set(res["auroc"])
-    assert {f"k={k} mean ema" for k in ages} | {"k=1 max cusum(0.5)", "k=16 mean cusum(2)"} <= ours
+    assert {f"k={k} mean ema(0.3)" for k in ages} | {"k=1 max cusum(4)", "k=4 mean ema(0.03)"} <= ours
     assert res["fault_types"] == ["push"]
     # both classes are present (3 push-active steps after the warm-up, nominal steps): defined
     for name, row in res["auroc"].items():

@@ -20,16 +20,23 @@ benchmark never scores:
   quick and long suites).
 
 Each candidate (``candidate_configs``) re-scores the raw errors exactly as the monitor scores them
-(``error_tracker.score_error_trace``) and the AUROC per fault type is computed as the benchmark
-does (fault-active steps against steps outside fault windows and nominal steps). The rule, fixed
-before looking: the candidate with the highest worst-case AUROC over fault types (ties: the
-earlier candidate, simplest first). The linear baseline is scored on the same flights for reference.
+(``error_tracker.score_error_trace``). Per fault type it gets the AUROC the benchmark computes
+(fault-active steps against steps outside fault windows and nominal steps) and, what decides, the
+share of flights the stop catches (``decision_trace`` with the monitor's persistence, caught as
+the benchmark counts it: within the fault window plus grace) at the threshold that gives no false
+trip on the nominal negatives (their largest persistent peak). The rule, fixed before looking
+(``RULE``): the highest worst-case detection rate over fault types; ties: the higher mean rate,
+then the lower median delay, then the earlier candidate (simplest first). (Until 2026-12-16 the
+rule was the highest worst-case AUROC; it chose a per-variable CUSUM whose nominal values grow
+along a flight, which AUROC over steps does not show and a calibrated threshold does:
+docs/detection_report.md.) The linear baseline is scored on the same flights for reference.
 """
 from __future__ import annotations
 
 import argparse
 import dataclasses
 import json
+import math
 import time
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence
@@ -37,28 +44,30 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 import numpy as np
 
 from wm_monitor.monitor.baselines import LinearDynamicsModel, LinearModelDetector, load_baseline_config
-from wm_monitor.monitor.calibration import fit_normaliser
+from wm_monitor.monitor.calibration import fit_normaliser, persistent_peak
 from wm_monitor.monitor.params import load_monitor_params
 from wm_monitor.evaluation.detection_benchmark import negatives_positives
-from wm_monitor.evaluation.detection_metrics import FlightTrace, auroc
+from wm_monitor.evaluation.detection_metrics import FlightTrace, auroc, evaluate_flight
 from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, Suite, jsonable, load_suite,
                                         repo_path, scenario_jobs)
-from wm_monitor.monitor.error_tracker import TrackerConfig, score_error_trace
+from wm_monitor.monitor.error_tracker import DecisionConfig, TrackerConfig, decision_trace, score_error_trace
 from wm_monitor.evaluation.headless_flight import (EARLY, FlightJob, FlightRecord, WorkerSetup, monitored_variables,
                                         progress_printer, replay_errors, run_flights)
 from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers
 
 CANDIDATE_AGES = (1, 2, 4, 8, 16)
 # How the per-variable scores become the statistic the decision judges (TrackerConfig: combine,
-# accumulate, cusum_allowance), tried at the ages below: the EMA of the mean (the score so far),
-# the max over variables (a fault on one variable is not averaged with eleven quiet ones), and
-# per-variable CUSUMs (a small persistent excess adds up) at three allowances around the nominal
-# spread of z (median-centred, unit MAD-scale: nominal |z| is mostly below 1).
-CANDIDATE_STATISTICS = (("mean", "ema", 0.0), ("max", "ema", 0.0),
-                        ("mean", "cusum", 0.5), ("mean", "cusum", 1.0), ("mean", "cusum", 2.0),
-                        ("max", "cusum", 0.5), ("max", "cusum", 1.0), ("max", "cusum", 2.0))
-STATISTIC_AGES = (1, 4, 16)  # the new statistics at a fresh, a middle and every prediction age
-DEV_SEED_OFFSET = 500000  # default suite 14x0000.. -> 19x0000..; quick uses 7x, long 8x (-> 12x, 13x)
+# accumulate, and the EMA weight or the CUSUM allowance), tried at STATISTIC_AGES: slower EMAs
+# (a small persistent excess is averaged over more states), the max over variables (a fault on one
+# variable is not averaged with eleven quiet ones), and per-variable CUSUMs with allowances from 1
+# to 4 nominal scales (at 1 the nominal CUSUMs grow along a flight: docs/detection_report.md).
+CANDIDATE_STATISTICS = (("mean", "ema", 0.1), ("mean", "ema", 0.03), ("max", "ema", 0.3), ("max", "ema", 0.1),
+                        ("mean", "cusum", 1.0), ("mean", "cusum", 2.0), ("mean", "cusum", 4.0),
+                        ("max", "cusum", 2.0), ("max", "cusum", 4.0))
+STATISTIC_AGES = (1, 4)  # the new statistics at the freshest and a middle prediction age
+# default suite 14x0000.. -> 25x0000..; quick uses 7x, long 8x (-> 18x, 19x). 500000 (-> 19x) until
+# the first selection with CUSUMs had seen those flights; 24x were meant as evaluation seeds once.
+DEV_SEED_OFFSET = 1100000
 
 
 def _reduce(record: FlightRecord, job: FlightJob, worker: Any) -> Dict[str, Any]:
@@ -119,16 +128,30 @@ def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] 
     normaliser = {key: fit_normaliser([f[key][tc.warmup_steps:] for f in fit], names)
                   for key in ("abs_errors", "linear")}
 
-    def table(key: str, config: Any) -> Dict[str, float]:
+    persistence = params.decision.persistence_steps
+
+    def table(key: str, config: Any) -> Dict[str, Any]:
+        """AUROC and detection per fault type; detection at the threshold with no false trip on
+        the nominal negatives (their largest persistent peak), under the monitor's persistence."""
         score = {id(f): score_error_trace(f[key], normaliser[key], config)[1] for f in neg + faulty}
-        row = {}
+        tau = max(persistent_peak(score[id(f)], persistence) for f in neg)
+        decision = DecisionConfig(warn_threshold=tau, error_threshold=tau, persistence_steps=persistence)
+        row: Dict[str, Any] = {"auroc": {}, "detected": {}, "delays_s": [], "threshold": tau}
         for ft in types:
-            fl = [f for f in faulty if type_of[f["key"]] == ft] + neg
-            n_, p_ = negatives_positives(_traces(fl, [score[id(f)] for f in fl]), st.grace_s)
-            row[ft] = auroc(n_, p_)
+            fl = [f for f in faulty if type_of[f["key"]] == ft]
+            n_, p_ = negatives_positives(_traces(fl + neg, [score[id(f)] for f in fl + neg]), st.grace_s)
+            row["auroc"][ft] = auroc(n_, p_)
+            results = []
+            for f in fl:
+                alarm = np.array([v.tripped for v in decision_trace(score[id(f)], f["time"], decision)])
+                results.append(evaluate_flight(FlightTrace(f["time"], score[id(f)], alarm, f["fault_active"]),
+                                               st.grace_s))
+            row["detected"][ft] = float(np.mean([r.detected for r in results]))
+            row["delays_s"] += [r.delay_s for r in results if r.detected]
+        row["median_delay_s"] = float(np.median(row["delays_s"])) if row["delays_s"] else math.inf
         return row
 
-    rows: Dict[str, Dict[str, float]] = {}
+    rows: Dict[str, Dict[str, Any]] = {}
     base = dataclasses.replace(tc, combine="mean", accumulate="ema")
     for k in CANDIDATE_AGES:  # the linear baseline is scored exactly like ours (same k), as in the benchmark
         config = dataclasses.replace(base, max_prediction_age=k % tc.horizon)
@@ -136,9 +159,13 @@ def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] 
     candidates = candidate_configs(tc)
     for label, config in candidates.items():
         rows[label] = table("abs_errors", config)
-    worst = {label: min(rows[label].values()) for label in candidates}  # ours only decides
-    # ties: the earlier candidate (candidate_configs' order: simplest first)
-    chosen = max(candidates, key=lambda label: (worst[label], -list(candidates).index(label)))
+
+    def merit(label: str) -> tuple:
+        det = rows[label]["detected"].values()
+        return (min(det), float(np.mean(list(det))), -rows[label]["median_delay_s"], -list(candidates).index(label))
+
+    worst = {label: min(rows[label]["detected"].values()) for label in candidates}  # ours only decides
+    chosen = max(candidates, key=merit)
     pick = candidates[chosen]
     agent = load_agent(str(repo_path(st.model)), threads=1, warm_up=False)
     return jsonable({
@@ -146,19 +173,28 @@ def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] 
                    f"--episodes {episodes}",
         "model": st.model, "model_provenance": agent.provenance.get("git_commit"),
         "nominal_seeds": [cal.seeds[0], cal.seeds[nominal - 1]], "fault_seed_offset": DEV_SEED_OFFSET,
-        "episodes_per_scenario": episodes, "fault_types": types, "auroc": rows,
-        "worst_case_ours": worst, "chosen": chosen,
+        "episodes_per_scenario": episodes, "fault_types": types,
+        "auroc": {label: row["auroc"] for label, row in rows.items()},
+        "detected": {label: row["detected"] for label, row in rows.items()},
+        "median_delay_s": {label: row["median_delay_s"] for label, row in rows.items()},
+        "threshold": {label: row["threshold"] for label, row in rows.items()},
+        "persistence_steps": persistence, "worst_case_ours": worst, "chosen": chosen,
         "chosen_settings": {"max_prediction_age": pick.max_prediction_age, "combine": pick.combine,
                             "accumulate": pick.accumulate, "cusum_allowance": pick.cusum_allowance,
                             "ema_alpha": pick.ema_alpha},
-        "rule": "highest worst-case AUROC over fault types; ties: the earlier candidate (simplest first)",
+        "rule": RULE,
         "wall_s": time.monotonic() - t0})
 
 
+RULE = ("highest worst-case detection rate over fault types at the threshold with no false trip on the "
+        "nominal negatives (their largest persistent peak); ties: the higher mean detection rate, then the "
+        "lower median delay, then the earlier candidate (simplest first)")
+
+
 def candidate_label(config: TrackerConfig) -> str:
-    """"k=<age> <combine> ema" or "k=<age> <combine> cusum(<allowance>)" (age 16 = all n)."""
+    """"k=<age> <combine> ema(<weight>)" or "k=<age> <combine> cusum(<allowance>)" (age 16 = all n)."""
     k = config.max_prediction_age or config.horizon
-    stat = "ema" if config.accumulate == "ema" else f"cusum({config.cusum_allowance:g})"
+    stat = f"ema({config.ema_alpha:g})" if config.accumulate == "ema" else f"cusum({config.cusum_allowance:g})"
     return f"k={k} {config.combine} {stat}"
 
 
@@ -168,11 +204,11 @@ def candidate_configs(tc: TrackerConfig) -> Dict[str, TrackerConfig]:
     other settings (horizon, warm-up, EMA weight) kept."""
     configs = [dataclasses.replace(tc, max_prediction_age=k % tc.horizon, combine="mean", accumulate="ema")
                for k in CANDIDATE_AGES]
-    for combine, accumulate, allowance in CANDIDATE_STATISTICS:
+    for combine, accumulate, value in CANDIDATE_STATISTICS:
+        param = {"ema_alpha": value} if accumulate == "ema" else {"cusum_allowance": value}
         for k in STATISTIC_AGES:
             configs.append(dataclasses.replace(tc, max_prediction_age=k % tc.horizon, combine=combine,
-                                               accumulate=accumulate,
-                                               cusum_allowance=allowance if accumulate == "cusum" else 1.0))
+                                               accumulate=accumulate, **param))
     out: Dict[str, TrackerConfig] = {}
     for config in configs:
         out.setdefault(candidate_label(config), config)  # "k=.. mean ema" appears in both lists
@@ -182,10 +218,14 @@ def candidate_configs(tc: TrackerConfig) -> Dict[str, TrackerConfig]:
 def format_table(res: Mapping[str, Any]) -> str:
     types = res["fault_types"]
     width = max(len(name) for name in res["auroc"])
-    lines = [f"{'score':{width}s} " + " ".join(f"{t[:9]:>9s}" for t in types) + f" {'worst':>9s}"]
-    for name, row in res["auroc"].items():
-        vals = [row[t] for t in types]
-        lines.append(f"{name:{width}s} " + " ".join(f"{v:9.4f}" for v in vals) + f" {min(vals):9.4f}")
+    lines = []
+    for what in ("auroc", "detected"):
+        lines.append(f"{what:{width}s} " + " ".join(f"{t[:9]:>9s}" for t in types) + f" {'worst':>9s}"
+                     + ("" if what == "auroc" else f" {'delay':>7s}"))
+        for name, row in res[what].items():
+            vals = [row[t] for t in types]
+            extra = "" if what == "auroc" else f" {res['median_delay_s'][name]:7.3f}"
+            lines.append(f"{name:{width}s} " + " ".join(f"{v:9.4f}" for v in vals) + f" {min(vals):9.4f}" + extra)
     lines.append(f"chosen: {res['chosen']} ({res['rule']})")
     return "\n".join(lines)
 
