@@ -25,6 +25,7 @@ from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from wm_monitor.common.strict_config import require_positive_ints, strict_dataclass
+from wm_monitor.envs.episode import ChangedEpisodes
 from wm_monitor.task.observation import OBS_DTYPE, ObservationLayout, finite_vector, vector_layout
 
 # MuJoCo's renderer for dm_control when the caller chose none: state observations need no GL (and
@@ -111,7 +112,7 @@ class DmcEnvConfig:
         return f"{self.domain}-{self.task}"
 
 
-class DmcEnv:
+class DmcEnv(ChangedEpisodes):
     """A DMC task, gym-like: ``reset(seed) -> obs``, ``step(action) -> 5-tuple`` (see module doc).
 
     Args:
@@ -145,14 +146,7 @@ class DmcEnv:
         self._nominal_gear = np.array(self._env.physics.model.actuator_gear, dtype=np.float64)
         self._actuator = None if change is None or change.kind != ACTUATOR_GEAR else \
             actuator_index(self._env.physics, change.actuator, config.name)
-        self.last_action = np.zeros(self.act_dim, dtype=np.float64)
-        self.step_count = 0
-        self.changed = False
-
-    @property
-    def obs_dim(self) -> int:
-        """Length of the observation vector."""
-        return self.layout.size
+        self._start_episode()
 
     @property
     def dt(self) -> float:
@@ -176,9 +170,7 @@ class DmcEnv:
             self._env.task.random.seed(seed)
         self._env.physics.model.opt.gravity[:] = self._nominal_gravity
         self._env.physics.model.actuator_gear[:] = self._nominal_gear
-        self.changed = False
-        self.step_count = 0
-        self.last_action = np.zeros(self.act_dim, dtype=np.float64)
+        self._start_episode()
         return self._flatten(self._env.reset().observation)
 
     def _apply_change(self) -> None:
@@ -192,8 +184,8 @@ class DmcEnv:
 
     def step(self, action: Sequence[float]) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
         """One agent step (``action_repeat`` DMC steps) with ``action`` (act_dim,) in [-1, 1]."""
-        a = np.clip(finite_vector(action, self.act_dim, "action"), -1.0, 1.0)
-        if self.change is not None and self.step_count + 1 == self.change.at_step:
+        a = self._action(action)
+        if self._change_due():
             self._apply_change()
         reward = 0.0
         for _ in range(self.config.action_repeat):
@@ -201,9 +193,7 @@ class DmcEnv:
             reward += float(ts.reward or 0.0)
             if ts.last():
                 break
-        self.step_count += 1
-        self.last_action = a
-        truncated = bool(ts.last()) or self.step_count >= self.config.episode_steps
+        truncated = self._end_step(a, ts.last())
         return self._flatten(ts.observation), reward, False, truncated, {"changed": self.changed}
 
     def close(self) -> None:

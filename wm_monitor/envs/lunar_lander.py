@@ -27,7 +27,8 @@ from typing import Any, Dict, Mapping, Optional, Sequence, Tuple
 import numpy as np
 
 from wm_monitor.common.strict_config import require_positive_ints, strict_dataclass
-from wm_monitor.task.observation import OBS_DTYPE, ObservationLayout, finite_vector, vector_layout
+from wm_monitor.envs.episode import ChangedEpisodes
+from wm_monitor.task.observation import OBS_DTYPE, ObservationLayout, vector_layout
 
 ENV_ID = "LunarLander-v3"
 HEADLESS_SDL = "dummy"  # SDL's video driver when the caller chose none: rendering without a display
@@ -110,7 +111,7 @@ def resize_frame(frame: np.ndarray, size: int) -> np.ndarray:
     return np.asarray(small, dtype=np.float32) / PIXEL_MAX
 
 
-class LanderEnv:
+class LanderEnv(ChangedEpisodes):
     """LunarLander-v3 from pixels, gym-like: ``reset(seed) -> obs``, ``step(action) -> 5-tuple``."""
 
     def __init__(self, config: LanderConfig = LanderConfig(), change: Optional[LanderPush] = None) -> None:
@@ -123,14 +124,7 @@ class LanderEnv:
         self.layout: ObservationLayout = vector_layout({PIXELS: int(np.prod(config.image_shape))}, (PIXELS,))
         self.act_dim = ACT_DIM
         self._fps = float(self._env.metadata["render_fps"])
-        self.last_action = np.zeros(self.act_dim, dtype=np.float64)
-        self.step_count = 0
-        self.changed = False
-
-    @property
-    def obs_dim(self) -> int:
-        """Length of the flattened image."""
-        return self.layout.size
+        self._start_episode()
 
     @property
     def dt(self) -> float:
@@ -148,15 +142,13 @@ class LanderEnv:
     def reset(self, seed: Optional[int] = None) -> np.ndarray:
         """Start an episode (``seed``: terrain, start and initial force)."""
         self._env.reset(seed=seed)
-        self.changed = False
-        self.step_count = 0
-        self.last_action = np.zeros(self.act_dim, dtype=np.float64)
+        self._start_episode()
         return self._observe()
 
     def step(self, action: Sequence[float]) -> Tuple[np.ndarray, float, bool, bool, Dict[str, Any]]:
         """One agent step (``action_repeat`` env steps) with ``action`` (2,) in [-1, 1]."""
-        a = np.clip(finite_vector(action, self.act_dim, "action"), -1.0, 1.0)
-        if self.change is not None and self.step_count + 1 == self.change.at_step:
+        a = self._action(action)
+        if self._change_due():
             body = self.lander
             body.ApplyLinearImpulse(self.change.impulse, body.worldCenter, True)
             self.changed = True
@@ -166,9 +158,7 @@ class LanderEnv:
             reward += float(r)
             if terminated or truncated:
                 break
-        self.step_count += 1
-        self.last_action = a
-        truncated = bool(truncated) or self.step_count >= self.config.episode_steps
+        truncated = self._end_step(a, truncated)
         return self._observe(), reward, bool(terminated), truncated, {"changed": self.changed}
 
     def close(self) -> None:
