@@ -2,12 +2,12 @@ monitor:
   ros__parameters:
     horizon: 16
     monitored_groups: [position, velocity, acceleration, angular_velocity]
-    score: {ema_alpha: 0.1, combine: mean, min_predictions: 1, warmup_steps: 16, max_prediction_age: 1,
+    score: {ema_alpha: 0.3, combine: mean, min_predictions: 1, warmup_steps: 16, max_prediction_age: 1,
       accumulate: ema, cusum_allowance: 1.0}
     decision: {warn_threshold: 1.8114083916636243, error_threshold: 4.150622585450286,
       persistence_steps: 3, state_timeout_s: 0.2, latch: true, stale_trip_s: 0.5}
     calibration:
-      calibrated: false
+      calibrated: true
       schema_version: 1
       score: early
       control_hz: 30.0
