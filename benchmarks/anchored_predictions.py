@@ -106,7 +106,8 @@ def anchoring_cost(agent, calls: int = 400, repeats: int = 5) -> Dict[str, float
     latent = agent.new_filter().update(np.zeros(agent.obs_dim, np.float32), np.zeros(agent.act_dim))
     h, z, x = latent.h[0].numpy(), latent.z[0].numpy(), latent.obs[0].numpy()
     blank = np.zeros((N, agent.obs_dim), np.float32)
-    work = {"anchoring": lambda: agent._anchored(blank, h, z, x), "imagine": lambda: agent.imagine(latent, N)}
+    work = {"anchoring": lambda: agent._anchored(blank, agent._anchor_shift(h, z, x)),
+            "imagine": lambda: agent.imagine(latent, N)}
     out = {}
     for name, call in work.items():
         for _ in range(50):

@@ -177,22 +177,25 @@ class Agent:
         self._kernel = None  # the kernels hold the actor's anchored columns
         self._fast = None
 
-    def _anchored(self, obs: np.ndarray, h: np.ndarray, z: np.ndarray,
-                  start_obs: Optional[np.ndarray]) -> np.ndarray:
-        """``obs`` (n, ..., O) imagined from (h, z one-hot) (..., ·), with the anchored groups
-        (``ModelConfig.anchor_groups``) shifted by the base step's reconstruction error
-        ``start_obs - D(h, z)``. The base is decoded by the numpy reference kernel whatever the
-        backend (one decoder pass; the predictions' own arithmetic stays the backend's)."""
+    def _anchor_shift(self, h: np.ndarray, z: np.ndarray, start_obs: Optional[np.ndarray]) -> Optional[np.ndarray]:
+        """The base step's reconstruction error ``start_obs - D(h, z)`` on the anchored groups
+        (``ModelConfig.anchor_groups``), (..., len(cols)); None when nothing is anchored. Decoded by
+        the numpy reference kernel whatever the backend (one decoder pass; the predictions' own
+        arithmetic stays the backend's), once per prediction: the actor's input reuses it."""
         cols = self._anchor
         if cols.size == 0:
-            return obs
+            return None
         if start_obs is None:
             raise ValueError(f"model.anchor_groups {list(self.cfg.anchor_groups)}: anchored predictions "
                              "need the observation the start state was filtered from (start_obs)")
-        kernel = self.inference()
-        base = kernel.denormalise(kernel.decode(h, z))
+        return self.inference().anchor_shift(h, z, start_obs, cols)
+
+    def _anchored(self, obs: np.ndarray, shift: Optional[np.ndarray]) -> np.ndarray:
+        """``obs`` (n, ..., O) with the anchored groups shifted by ``shift`` (:meth:`_anchor_shift`)."""
+        if shift is None:
+            return obs
         out = np.array(obs, dtype=np.float32, copy=True)
-        out[..., cols] += (start_obs[..., cols] - base[..., cols]).astype(np.float32)
+        out[..., self._anchor] += shift
         return out
 
     def imagine(self, latent: Latent, n: int = DEFAULT_HORIZON,
@@ -207,16 +210,20 @@ class Agent:
             obs, reward, action = self.imagine_reference(
                 latent.h, latent.z, n, None if first is None else torch.from_numpy(first)[None], None)
             return Imagination(obs=obs[:, 0].numpy(), reward=reward[:, 0].numpy(), action=action[:, 0].numpy())
+        h, z = latent.h[0].numpy(), latent.z[0].numpy()
+        shift = self._anchor_shift(h, z, start)
         if self.compiled:
             fast = self.fast_kernel()
-            obs, reward, action = fast.rollout_index(latent.h[0].numpy(), self._z_index(fast, latent), first, n,
-                                                     start)
+            obs, reward, action = fast.rollout_index(h, self._z_index(fast, latent), first, n, start)
         else:
             # a batch of one runs on 1-D vectors: the fastest numpy path (see fast_rollout)
-            obs, reward, action = self.inference().rollout(latent.h[0].numpy(), latent.z[0].numpy(),
-                                                           first, n, start)
-        obs = self._anchored(obs, latent.h[0].numpy(), latent.z[0].numpy(), start)
-        return Imagination(obs=obs, reward=reward, action=action)
+            obs, reward, action = self.inference().rollout(h, z, first, n, start,
+                                                           actor_offset=self._actor_shift(shift))
+        return Imagination(obs=self._anchored(obs, shift), reward=reward, action=action)
+
+    def _actor_shift(self, shift: Optional[np.ndarray]) -> Optional[np.ndarray]:
+        """``shift`` when the actor reads the anchored prediction (the kernel's columns are the same)."""
+        return shift if self._actor_anchor is not None else None
 
     def imagine_batch(self, h: torch.Tensor, z: torch.Tensor, n: int,
                       first_action: Optional[torch.Tensor] = None,
@@ -233,8 +240,12 @@ class Agent:
         def arr(t: Optional[torch.Tensor]) -> Optional[np.ndarray]:
             return None if t is None else t.detach().numpy().astype(np.float32, copy=False)
 
-        obs, reward, action = self.fast_kernel().rollout(arr(h), arr(z), arr(first_action), n, arr(start_obs))
-        obs = self._anchored(obs, arr(h), arr(z), arr(start_obs))
+        hs, zs, x0 = arr(h), arr(z), arr(start_obs)
+        shift = self._anchor_shift(hs, zs, x0)
+        # numpy: the actor's anchored input reuses the shift (the compiled backends refuse that actor)
+        extra = {} if self.compiled else {"actor_offset": self._actor_shift(shift)}
+        obs, reward, action = self.fast_kernel().rollout(hs, zs, arr(first_action), n, x0, **extra)
+        obs = self._anchored(obs, shift)
         return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in (obs, reward, action))
 
     def imagine_reference(self, h: torch.Tensor, z: torch.Tensor, n: int,

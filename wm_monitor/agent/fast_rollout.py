@@ -255,19 +255,25 @@ class InferenceKernel:
         return self.normalise(raw).astype(np.float32, copy=False)
 
     # ------------------------------------------------------------------ rollout
+    def anchor_shift(self, h: np.ndarray, z: np.ndarray, start_obs: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """The base step's reconstruction error on ``cols``, ``start_obs - D(h, z)`` (raw, float32)."""
+        return (start_obs[..., cols] - self.denormalise(self.decode(h, z))[..., cols]).astype(np.float32)
+
     def rollout(self, h: np.ndarray, z: np.ndarray, first_action: Optional[np.ndarray], n: int,
-                start_obs: Optional[np.ndarray] = None
+                start_obs: Optional[np.ndarray] = None, actor_offset: Optional[np.ndarray] = None
                 ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(h, z one-hot, a_t or None) -> obs (n, ..., O) raw, reward (n, ...), action (n, ..., A)."""
+        """(h, z one-hot, a_t or None) -> obs (n, ..., O) raw, reward (n, ...), action (n, ..., A).
+        ``actor_offset``: :meth:`anchor_shift` on ``actor_anchor_cols`` when the caller has it
+        already (else it is computed here from ``start_obs``)."""
         hs, zs, decoded, actions = [], [], [], []
         zi: Optional[np.ndarray] = None  # after step 0, z is the prior argmax, passed as indices
         cols = self.actor_anchor_cols
         offset = None
         if cols.size:
-            if start_obs is None:
+            if actor_offset is None and start_obs is None:
                 raise ValueError("an actor reading the anchored prediction (model.actor_anchored_input) "
                                  "needs start_obs, the observation the start state was filtered from")
-            offset = start_obs[..., cols] - self.denormalise(self.decode(h, z))[..., cols]
+            offset = self.anchor_shift(h, z, start_obs, cols) if actor_offset is None else actor_offset
         for step in range(n):
             if step == 0 and first_action is not None:
                 action = first_action
