@@ -122,6 +122,11 @@ class MonitorDetector:
     def stamp_ns(self, step: int) -> int:
         return int(round(step * NANOSECONDS_PER_SECOND / self._config.control_hz))
 
+    @property
+    def evidence(self) -> np.ndarray:
+        """The per-variable evidence the runtime blames a trip on (``ErrorTracker.evidence``)."""
+        return self.runtime.tracker.evidence
+
     def update(self, inp: StepInput) -> float:
         stamp = self.stamp_ns(inp.step)
         result = self.runtime.add_state(stamp, inp.odometry, inp.imu, wall_s=0.0)
@@ -294,7 +299,7 @@ class _Recorder:
             self.scores[k].append(v)
         upd = self.bank.early.last_update
         self.abs_errors.append(upd.abs_errors.astype(np.float32))
-        self.per_variable_evidence.append(self.bank.early.runtime.tracker.evidence.astype(np.float32))
+        self.per_variable_evidence.append(self.bank.early.evidence.astype(np.float32))
         self.early_raw.append(upd.score if (upd.accepted and upd.score is not None) else math.nan)
         self.early_smoothed.append(out[EARLY])
         if LINEAR in self.bank.bank:

@@ -21,9 +21,10 @@ from typing import Any, Dict, List, Optional, Sequence
 import numpy as np
 
 from wm_monitor.agent.agent import Agent
+from wm_monitor.common.units import SECONDS_PER_HOUR
 from wm_monitor.monitor.calibration import CalibrationConfig, calibrate_from_traces
 from wm_monitor.monitor.error_tracker import (DecisionConfig, ErrorTracker, TrackerConfig, decision_trace,
-                                              score_error_trace, smooth_trace)
+                                              score_error_trace)
 from wm_monitor.monitor.params import Calibration
 
 
@@ -104,7 +105,7 @@ def detection_numbers(nominal_trips: Sequence[Optional[int]], changed_trips: Seq
     delays = [t - change_step for t in changed_trips if t is not None and t >= change_step]
     early = sum(1 for t in changed_trips if t is not None and t < change_step)
     nominal_alarms = sum(1 for t in nominal_trips if t is not None)
-    hours = nominal_steps * dt / 3600.0
+    hours = nominal_steps * dt / SECONDS_PER_HOUR
     return {
         "changed_episodes": len(changed_trips),
         "detected": len(delays),
@@ -118,11 +119,6 @@ def detection_numbers(nominal_trips: Sequence[Optional[int]], changed_trips: Seq
         "nominal_hours": hours,
         "nominal_false_alarms_per_hour": nominal_alarms / hours if hours > 0 else None,
     }
-
-
-def smoothed(series: np.ndarray, alpha: float) -> np.ndarray:
-    """EMA of a series with NaN gaps (the figure's eq. 1 / eq. 2), as the monitor smooths its score."""
-    return smooth_trace(np.asarray(series, dtype=np.float64), alpha)
 
 
 def finite_list(values: np.ndarray) -> List[Optional[float]]:

@@ -278,25 +278,32 @@ class ScoreAccumulator:
         """The statistic after the last judged state (None before the first)."""
         return self._value
 
+    @property
+    def per_variable(self) -> np.ndarray:
+        """The per-variable evidence after the last judged state: a copy of the CUSUMs, or the last
+        judged state's scores ("ema"); NaN before the first."""
+        if self._value is None:
+            return np.full(self._sums.size, np.nan)
+        return self._sums.copy() if self._cusum else self._last
+
     def reset(self) -> None:
         self._ema.reset()
         self._value: Optional[float] = None
         self._sums[:] = 0.0
-        self.per_variable = np.full(self._sums.size, np.nan)
+        self._last = np.full(self._sums.size, np.nan)
 
     def update(self, score: Optional[float], per_variable: np.ndarray) -> Optional[float]:
         """Feed one judged state (``score`` None: not judged; nothing changes)."""
         if score is None or not math.isfinite(score):
             return self._value
         if not self._cusum:
-            self.per_variable = per_variable
+            self._last = per_variable
             self._value = self._ema.update(score)
             return self._value
         z = np.asarray(per_variable, dtype=np.float64)
         finite = np.isfinite(z)
         sums = self._sums
         sums[finite] = np.maximum(0.0, sums[finite] + z[finite] - self._allowance)
-        self.per_variable = sums.copy()
         used = sums[finite]  # the variables judged now (the early score combines the same ones)
         self._value = float(np.add.reduce(used) / used.size) if self.config.combine == "mean" else float(used.max())
         return self._value
@@ -409,7 +416,7 @@ class ErrorTracker:
             raise ValueError(
                 f"normaliser has {self.normaliser.horizon} horizon rows, tracker horizon is {config.horizon}")
         self.counters = TrackerCounters()
-        self._smoother = ScoreAccumulator(config, idx.size)
+        self._accumulator = ScoreAccumulator(config, idx.size)
         self._max_index = int(idx.max())
         first = int(idx[0])
         # Monitored columns as a slice when they are consecutive (a view, not a fancy-index copy).
@@ -436,13 +443,13 @@ class ErrorTracker:
     def smoothed(self) -> Optional[float]:
         """Current statistic the decision judges (EMA of the early score, or the combined CUSUM:
         ``TrackerConfig.accumulate``); None before the first judged state."""
-        return self._smoother.value
+        return self._accumulator.value
 
     @property
     def evidence(self) -> np.ndarray:
         """Per-variable evidence behind :attr:`smoothed` (the CUSUMs, or the last judged state's
         normalised scores for "ema"; NaN where none): what blame reads."""
-        return self._smoother.per_variable
+        return self._accumulator.per_variable
 
     @property
     def last_step(self) -> Optional[int]:
@@ -469,7 +476,7 @@ class ErrorTracker:
         self._first_obs_step: Optional[int] = None
         self._obs_dim: Optional[int] = None
         self._emitted_on_evict: List[HorizonError] = []  # finalised by eviction, reported with the next state
-        self._smoother.reset()
+        self._accumulator.reset()
 
     # ------------------------------------------------------------------ input checks
     def _check_dim(self, field_name: str, dim: int) -> None:
@@ -623,7 +630,7 @@ class ErrorTracker:
             self.counters.warmup_steps += 1
         elif score is None:
             self.counters.uncovered_steps += 1
-        smoothed = None if score is None else self._smoother.update(score, per_var_score)
+        smoothed = None if score is None else self._accumulator.update(score, per_var_score)
         horizon: List[HorizonError] = self._emitted_on_evict
         self._emitted_on_evict = []
         done = [b for b in self._pending if b + n <= step]

@@ -39,9 +39,9 @@ from wm_monitor.evaluation.flight_figure import FlightFigureData, draw_flight_fi
 from wm_monitor.evaluation.image_figure import ImageFigureData, draw_image_figure, error_heatmap, save_heatmap, \
     shown_steps
 from wm_monitor.evaluation.paper_episodes import (EpisodeTrace, calibrate, detection_numbers, early_trip,
-                                                  finite_list, run_episode, smoothed)
+                                                  finite_list, run_episode)
 from wm_monitor.monitor.calibration import CalibrationConfig
-from wm_monitor.monitor.error_tracker import DecisionConfig, TrackerConfig
+from wm_monitor.monitor.error_tracker import DecisionConfig, TrackerConfig, smooth_trace
 from wm_monitor.tools.train import EVAL_SEED_BASE
 from wm_monitor.tools.train_env import EnvTrainConfig, train_env
 
@@ -159,7 +159,7 @@ def draw_figure(path: Path, trace: EpisodeTrace, score: np.ndarray, trip: Option
 
     def at_base(series: np.ndarray) -> np.ndarray:  # (T - n + 1,) per base step -> (T + 1,)
         out = np.full(steps, np.nan)
-        out[: series.size] = smoothed(series, cfg.reproduce.figure_ema_alpha)
+        out[: series.size] = smooth_trace(series, cfg.reproduce.figure_ema_alpha)
         return out
 
     data = FlightFigureData(
@@ -178,7 +178,7 @@ def draw_frames(out: Path, trace: EpisodeTrace, trip: Optional[int], cfg: PaperC
     it) as out/heatmap.png; returns (figure path, heatmap path, that step)."""
     steps = trace.measured.shape[0]
     eq1 = np.full(steps, np.nan)
-    eq1[: trace.eq1.size] = smoothed(trace.eq1, cfg.reproduce.figure_ema_alpha)
+    eq1[: trace.eq1.size] = smooth_trace(trace.eq1, cfg.reproduce.figure_ema_alpha)
     data = ImageFigureData(shape=agent.cfg.image_shape, measured=trace.measured, predicted=trace.predicted,
                            eq1=eq1, dt=dt, change_step=trace.change_step if trace.change_step is not None
                            and trace.change_step < steps else None,
