@@ -26,7 +26,7 @@ train:
   log_every: 100
   eval_every: 2500
   eval_episodes: 1
-  max_wall_minutes: 170.0
+  max_wall_minutes: 105.0     # this session's run (2026-12-16): 105 min on one core of the 2-core VM
 monitor:
   score:
     horizon: 16
@@ -40,9 +40,9 @@ monitor:
     min_scale: 0.001
 reproduce:
   model: models/paper_walker.pt   # loaded when the file exists (not with --quick or --train)
-  calibration_episodes: 5
-  nominal_episodes: 5
-  changed_episodes: 5
+  calibration_episodes: 20    # the issue's rule: >= 90 % of changed episodes tripped, 0 trips on
+  nominal_episodes: 20        # >= 20 nominal ones (thresholds from other nominal seeds)
+  changed_episodes: 20
   figure_variables: [height.0, velocity.0, velocity.2]
   figure_age: 8               # predicted: the value predicted this many steps before
   figure_ema_alpha: 0.1       # smoothing of eq. 1 / eq. 2 in the figure
