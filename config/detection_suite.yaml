@@ -4,15 +4,16 @@
 # start + u * start_jitter_s, u ~ U(0, 1) from the seed, so faults hit different phases of the course.
 # Magnitudes were chosen from physics before any run (not tuned on these seeds). For each fault type
 # the scenario listed LAST is its larger magnitude (the one the targets and the flight figure use).
-# Scenario seeds are 14x0000.. since the agent issue's model (models/envelope_bc.pt: the course envelope,
-# anchored predictions) and this suite's harder scenarios: the earlier 4x0000.. and 6x0000.. seeds scored
-# earlier designs and are development data. Every flight draws its course from the envelope (course_envelope).
+# Scenario seeds are 36x0000.. and 37x0000.. since models/envelope_aa.pt (the agent issue's model whose actor
+# reads the anchored prediction in imagination): the 14x/15x seeds scored models/envelope_bc.pt (its results:
+# docs/detection_results_envelope_bc.json), 34x/35x a rejected score, and the earlier 4x0000.. and 6x0000..
+# seeds earlier designs; all of them are development data now. Every flight draws its course from the envelope (course_envelope).
 suite:
   name: default
-  model: models/envelope_bc.pt
-  monitor_config: config/monitor_envelope_bc.yaml              # ours: written by calibrate (Calibration.save)
+  model: models/envelope_aa.pt
+  monitor_config: config/monitor_envelope_aa.yaml              # ours: written by calibrate (Calibration.save)
   baselines_config: config/baselines.yaml
-  detector_calibration: config/detector_calibration_envelope_bc.json   # baselines: written by calibrate
+  detector_calibration: config/detector_calibration_envelope_aa.json   # baselines: written by calibrate
   grace_s: 1.0              # s after a fault ends in which an alarm still counts as a detection
   workers: 2
   figure_horizon: 16        # the flight figures plot the prediction made 16 steps before
@@ -42,7 +43,7 @@ calibration:
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.1   # stated budget; 2 h of data cannot verify it (evaluate_detectors --long measures it)
 scenarios:
-  - {name: nominal, episodes: 60, seed_base: 1400000, episode_seconds: 60.0}   # 1 nominal flight-hour
+  - {name: nominal, episodes: 60, seed_base: 3600000, episode_seconds: 60.0}   # 1 nominal flight-hour
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   # near the detection limit (the harder suite): half the smaller magnitude, chosen from physics
   - name: push_0.25
@@ -51,7 +52,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1412000
+    seed_base: 3612000
     episode_seconds: 16.0
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -59,7 +60,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1410000
+    seed_base: 3610000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -67,7 +68,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1411000
+    seed_base: 3611000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.015N
@@ -76,7 +77,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1422000
+    seed_base: 3622000
     episode_seconds: 16.0
   - name: wind_0.03N
     magnitude: "0.03 N (11 % of weight)"
@@ -84,7 +85,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1420000
+    seed_base: 3620000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -92,7 +93,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1421000
+    seed_base: 3621000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.9
@@ -101,7 +102,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1432000
+    seed_base: 3632000
     episode_seconds: 16.0
   - name: actuator_0.8
     magnitude: "motor 2 at 80 % thrust"
@@ -109,7 +110,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1430000
+    seed_base: 3630000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -117,7 +118,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1431000
+    seed_base: 3631000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.1
@@ -126,7 +127,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1442000
+    seed_base: 3642000
     episode_seconds: 16.0
   - name: payload_1.2
     magnitude: "mass and inertia x1.2"
@@ -134,7 +135,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1440000
+    seed_base: 3640000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -142,7 +143,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1441000
+    seed_base: 3641000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.1
@@ -151,7 +152,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1452000
+    seed_base: 3652000
     episode_seconds: 16.0
   - name: gravity_1.2
     magnitude: "gravity x1.2"
@@ -159,7 +160,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1450000
+    seed_base: 3650000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -167,7 +168,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1451000
+    seed_base: 3651000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.1
@@ -176,7 +177,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1462000
+    seed_base: 3662000
     episode_seconds: 16.0
   - name: sensor_vel_0.2
     magnitude: "velocity bias 0.2 m/s + 0.02 m/s noise for 3 s"
@@ -184,7 +185,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1460000
+    seed_base: 3660000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -192,7 +193,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1461000
+    seed_base: 3661000
     episode_seconds: 16.0
   # Slow drifts (the harder suite): the fault grows over 10 s (profile ramp). Each seed is also flown without
   # the fault (twin), so the benchmark reports whether a detector alarmed before the vehicle was 0.2 m from
@@ -203,7 +204,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1470000
+    seed_base: 3670000
     episode_seconds: 25.0
     twin: true
   - name: wind_ramp_0.06N
@@ -212,7 +213,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1471000
+    seed_base: 3671000
     episode_seconds: 25.0
     twin: true
   - name: sensor_vel_ramp_0.5
@@ -221,7 +222,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1472000
+    seed_base: 3672000
     episode_seconds: 25.0
     twin: true
   - name: sensor_pos_ramp_0.5
@@ -230,7 +231,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1473000
+    seed_base: 3673000
     episode_seconds: 25.0
     twin: true
   # Intermittent faults (profile bursts): active for on_s, then off for off_s, over 8 s
@@ -240,7 +241,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1480000
+    seed_base: 3680000
     episode_seconds: 20.0
   - name: sensor_vel_bursts_0.5
     magnitude: "velocity bias 0.5 m/s for 0.2 s every 2 s, over 8 s"
@@ -248,7 +249,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1481000
+    seed_base: 3681000
     episode_seconds: 20.0
   # Sinusoidal drifts (profile sine; reported as they come, also when nothing catches them)
   - name: wind_sine_0.06N
@@ -257,7 +258,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1490000
+    seed_base: 3690000
     episode_seconds: 25.0
     twin: true
   - name: sensor_pos_sine_0.3
@@ -266,7 +267,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 1491000
+    seed_base: 3691000
     episode_seconds: 25.0
     twin: true
   # Faults in a corner turn (start_after_corner): the fault starts 0-0.5 s after the agent reaches its 2nd corner,
@@ -278,7 +279,7 @@ scenarios:
     start_jitter_s: 0.5
     start_after_corner: 2
     episodes: 12
-    seed_base: 1500000
+    seed_base: 3700000
     episode_seconds: 25.0
   - name: actuator_turn_0.8
     magnitude: "motor 2 at 80 % thrust from 0-0.5 s after the 2nd corner"
@@ -287,5 +288,5 @@ scenarios:
     start_jitter_s: 0.5
     start_after_corner: 2
     episodes: 12
-    seed_base: 1501000
+    seed_base: 3701000
     episode_seconds: 25.0
