@@ -11,9 +11,9 @@
 suite:
   name: default
   model: models/envelope_aa.pt
-  monitor_config: config/monitor_envelope_aa.yaml              # ours: written by calibrate (Calibration.save)
+  monitor_config: config/monitor.yaml              # ours: written by calibrate (Calibration.save)
   baselines_config: config/baselines.yaml
-  detector_calibration: config/detector_calibration_envelope_aa.json   # baselines: written by calibrate
+  detector_calibration: config/detector_calibration.json   # baselines: written by calibrate
   grace_s: 1.0              # s after a fault ends in which an alarm still counts as a detection
   workers: 2
   figure_horizon: 16        # the flight figures plot the prediction made 16 steps before
