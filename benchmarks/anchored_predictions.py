@@ -1,6 +1,6 @@
 """Open-loop prediction error with and without anchoring (ModelConfig.anchor_groups), per horizon.
 
-    python benchmarks/anchored_predictions.py --model models/square_default.pt --groups position velocity
+    python benchmarks/anchored_predictions.py --model models/envelope_bc.pt --groups position velocity
     python benchmarks/anchored_predictions.py --model models/envelope_bc.pt --envelope --actor-anchored
 
 Flies ``--episodes`` nominal episodes with the model's actor (development seeds 130000.. by default:

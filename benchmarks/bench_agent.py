@@ -1,6 +1,6 @@
 """Inference step latency of the agent: filter update + actor + 16-step imagination + decode.
 
-    python benchmarks/bench_agent.py [--model models/square_default.pt] [--steps 1000]
+    python benchmarks/bench_agent.py [--model models/envelope_aa.pt] [--steps 1000]
 
 One torch thread (as the nodes run). Without a model file, a freshly initialised agent of the
 ``default`` preset is timed (same shapes, so the same cost). Prints p50 / p99 / max in ms.
@@ -18,12 +18,13 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from wm_monitor.agent import Agent, load_agent, preset  # noqa: E402
+from wm_monitor.common.paths import SHIPPED_MODEL  # noqa: E402
 from wm_monitor.task.observation import ActionScaling, default_layout  # noqa: E402
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--model", default="models/square_default.pt")
+    parser.add_argument("--model", default=SHIPPED_MODEL)
     parser.add_argument("--preset", default="default", help="used when --model does not exist")
     parser.add_argument("--steps", type=int, default=1000)
     parser.add_argument("--warmup", type=int, default=50)

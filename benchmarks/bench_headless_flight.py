@@ -2,7 +2,7 @@
 world-model predictions + our monitor + every baseline), and the wall time it implies for the
 default detection suite on 2 workers.
 
-    taskset -c 0 .venv/bin/python benchmarks/bench_headless_flight.py --model models/square_default.pt
+    taskset -c 0 .venv/bin/python benchmarks/bench_headless_flight.py --model models/envelope_aa.pt
 
 Target: the default suite (config/detection_suite.yaml, 1.64 flight-hours) in <= 20 minutes with
 2 workers; the script prints the estimate from the measured cost per step.
@@ -19,6 +19,7 @@ sys.path.insert(0, REPO)
 
 
 from wm_monitor.agent.agent import load_agent  # noqa: E402
+from wm_monitor.common.paths import SHIPPED_MODEL  # noqa: E402
 from wm_monitor.monitor.baselines import LinearDynamicsModel  # noqa: E402
 from wm_monitor.evaluation.detection_suite import DEFAULT_SUITE, load_suite  # noqa: E402
 from wm_monitor.monitor.error_tracker import TrackerConfig  # noqa: E402
@@ -31,7 +32,7 @@ GROUPS = ("position", "velocity", "acceleration", "angular_velocity")
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--model", default=os.path.join(REPO, "models", "square_default.pt"))
+    ap.add_argument("--model", default=os.path.join(REPO, SHIPPED_MODEL))
     ap.add_argument("--seconds", type=float, default=20.0, help="episode length")
     ap.add_argument("--flights", type=int, default=3)
     args = ap.parse_args()

@@ -43,6 +43,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 from machine_jitter import describe_stalls, stalls  # noqa: E402
+from wm_monitor.common.paths import SHIPPED_MODEL  # noqa: E402
 from wm_monitor.tools import launching  # noqa: E402
 
 TARGET_P99_MS = 15.0
@@ -50,7 +51,7 @@ CONTROL_HZ = 30.0
 HORIZON = 16
 STARTUP_S = 60.0
 SETTLE_S = 2.0  # after the first score: let start-up transients (first callbacks, JIT of numpy paths) pass
-DEFAULT_MODEL = REPO / "models" / "square_default.pt"
+DEFAULT_MODEL = REPO / SHIPPED_MODEL
 UNUSED_STOP_TOPIC = "bench/emergency_stop_not_connected"
 
 

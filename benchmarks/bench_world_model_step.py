@@ -1,7 +1,7 @@
 """World-model node step time on one core: filter update + 16-step imagination + decode, as the
 ``world_model`` node runs it (target: p99 <= 5 ms).
 
-    python benchmarks/bench_world_model_step.py [--model models/square_default.pt] [--steps 1000]
+    python benchmarks/bench_world_model_step.py [--model models/envelope_aa.pt] [--steps 1000]
         [--backend numpy|jit_fp32|jit_int16|jit_int8] [--json runs/wm_step.json]
 
 Per part it prints wall p50/p99 (time.perf_counter) and the thread's CPU time p50/p99

@@ -49,6 +49,7 @@ sys.path.insert(0, str(REPO))
 sys.path.insert(0, str(REPO / "benchmarks"))
 
 import proc_stats as ps  # noqa: E402
+from wm_monitor.common.paths import SHIPPED_MODEL  # noqa: E402
 
 CONTROL_HZ = 30.0
 STARTUP_S = 120.0            # model load + warm-up on a loaded 2-core machine
@@ -426,7 +427,7 @@ def main(argv: Optional[List[str]] = None) -> int:
     ap.add_argument("--after-stop", choices=("end", "reset"), default="end",
                     help="end: the stop lands the vehicle (the soak ends); reset: the monitor's stop is "
                          "detached from the bridge, counted, and reset, so the flight goes on")
-    ap.add_argument("--model", type=Path, default=REPO / "models" / "square_default.pt")
+    ap.add_argument("--model", type=Path, default=REPO / SHIPPED_MODEL)
     ap.add_argument("--faults", type=Path, default=None,
                     help="fault schedule (only to check this script's stop handling; a soak is nominal)")
     ap.add_argument("--json", type=Path, default=None, help="write every number here")

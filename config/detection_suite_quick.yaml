@@ -4,13 +4,14 @@
 # are a wiring check, not results (see the default suite for those). Seeds disjoint from calibration.
 suite:
   name: quick
-  model: models/square_default.pt
+  model: models/envelope_aa.pt
   monitor_config: config/monitor.yaml
   baselines_config: config/baselines.yaml
   detector_calibration: config/detector_calibration.json
   grace_s: 1.0
   workers: 2
   figure_horizon: 16
+  course_envelope: true     # courses drawn by seed from config/course.yaml's envelope (as the default suite)
 targets:
   # The issue's targets and their rules, fixed here before the run (evaluate_detectors reports each as
   # met / not met with a 95 % interval beside it: Wilson for detection rates, Poisson for false stops,

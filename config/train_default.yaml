@@ -1,4 +1,5 @@
-# Default training run: the shipped models/square_default.pt. Sized for a 2-core CPU (one torch
+# The square-course model models/square_default.pt (the nodes' default until 2026-12-16; the shipped
+# model is now models/envelope_aa.pt, config/train_envelope_aa.yaml). Sized for a 2-core CPU (one torch
 # thread; measured ~1.7 updates/s of world model + actor + critic on the shared 2-core VM): the
 # shipped run took 45.5 min from scratch (models/MODEL_CARD.md).
 train:

@@ -25,7 +25,7 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("namespace", default_value="", description="namespace of every node"),
         DeclareLaunchArgument("use_sim_time", default_value="true", description="follow /clock of the sim"),
         DeclareLaunchArgument(
-            "model", default_value=os.path.join(share, "models", "square_default.pt"), description="checkpoint"
+            "model", default_value=os.path.join(share, "models", "envelope_aa.pt"), description="checkpoint"
         ),
         DeclareLaunchArgument(
             "faults", default_value=os.path.join(config, "faults", "push_paper.yaml"), description="fault schedule"

@@ -34,7 +34,7 @@ from wm_monitor.runtime.task import resolve_course_config
 NODE_NAME = "policy"
 WARN_THROTTLE_S = 1.0
 DESCRIPTIONS: Dict[str, str] = {
-    "model_path": "agent checkpoint (.pt); empty: the shipped share/wm_monitor/models/square_default.pt",
+    "model_path": "agent checkpoint (.pt); empty: the shipped share/wm_monitor/models/envelope_aa.pt",
     "course_file": "YAML with the 'course' section (same as training); empty: share/wm_monitor/config/course.yaml",
     "gravity": "nominal g (m/s^2): world acceleration = R * imu specific force - g",
     "pairing_depth": "odometry / imu messages buffered per topic while waiting for the same-stamp partner",

@@ -170,9 +170,9 @@ def test_wrong_normalisation(saved, tmp_path):
 
 
 def test_shipped_model_loads_and_is_small():
-    from pathlib import Path
+    from wm_monitor.common.paths import REPO_ROOT, SHIPPED_MODEL
 
-    shipped = Path(__file__).resolve().parents[1] / "models" / "square_default.pt"
+    shipped = REPO_ROOT / SHIPPED_MODEL
     assert shipped.stat().st_size < 10 * 1024 * 1024
     agent = load_agent(shipped)
     assert agent.layout == default_layout()

@@ -102,10 +102,8 @@ def test_a_suite_with_course_envelope_flies_every_flight_on_its_seeds_course(tmp
     path = tmp_path / "suite.yaml"
     path.write_text(yaml.safe_dump(doc))
     assert not load_suite(path).settings.course_envelope  # off unless the suite says so
-    for shipped in ("detection_suite.yaml", "detection_suite_long.yaml"):  # the envelope model's suites
-        assert load_suite(REPO_ROOT / "config" / shipped).settings.course_envelope, shipped
-    # the CI suite flies the default model (models/square_default.pt): its one course
-    assert not load_suite(REPO_ROOT / "config" / "detection_suite_quick.yaml").settings.course_envelope
+    for shipped in ("detection_suite.yaml", "detection_suite_long.yaml", "detection_suite_quick.yaml"):
+        assert load_suite(REPO_ROOT / "config" / shipped).settings.course_envelope, shipped  # envelope models
     envelope = load_course_envelope()
     for drawn in (True, False):
         worker = object.__new__(_Worker)  # the worker's env without loading a model

@@ -14,8 +14,10 @@ from pathlib import Path
 
 import pytest
 
+from wm_monitor.common.paths import SHIPPED_MODEL
+
 REPO = Path(__file__).resolve().parents[1]
-MODEL = REPO / "models" / "square_default.pt"
+MODEL = REPO / SHIPPED_MODEL
 DEMO_TIMEOUT_S = 600.0       # wall: node start-up (torch) + ~13 s of lock-step flight + landing + figure
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 FIRST_STEP_SLACK_S = 3.0     # sim s: the recorder may match late writers after the start (see below)

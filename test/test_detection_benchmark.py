@@ -10,7 +10,7 @@ import pytest
 import yaml
 
 from headless_helpers import hovering_checkpoint, tiny_suite
-from wm_monitor.common.paths import REPO_ROOT
+from wm_monitor.common.paths import REPO_ROOT, SHIPPED_MODEL
 from sim_bridge.faults import Fault
 from wm_monitor.tools import calibrate
 from wm_monitor.evaluation import detection_benchmark as db
@@ -214,7 +214,7 @@ def _shipped_calibration_suite(tmp_path, scenario_seed_base=400000, error_thresh
         doc = yaml.safe_load(monitor.read_text())
         doc["monitor"]["ros__parameters"]["decision"]["error_threshold"] = error_threshold
         monitor.write_text(yaml.safe_dump(doc))
-    suite = {"suite": {"name": "t", "model": "models/square_default.pt", "monitor_config": str(monitor),
+    suite = {"suite": {"name": "t", "model": SHIPPED_MODEL, "monitor_config": str(monitor),
                        "detector_calibration": str(detectors)},
              "calibration": {"seed_base": 1, "flights": 1, "holdout_seed_base": 2, "holdout_flights": 1},
              "scenarios": [{"name": "nominal", "episodes": 2, "seed_base": scenario_seed_base}]}

@@ -11,8 +11,8 @@ stamp of the state whose judgement tripped it. The bridge runs lock-step and als
 world model's prediction of each step (``sync_prediction_topic``, as in the demo), so no node can
 fall behind the sim: the verdict for each step is formed before the sim moves on.
 
-Skipped, with the reason, when models/square_default.pt is not there (set WM_MONITOR_E2E_MODEL to
-try another checkpoint while developing; the thresholds then may not fit it).
+Skipped, with the reason, when the shipped model (common.paths.SHIPPED_MODEL) is not there (set
+WM_MONITOR_E2E_MODEL to try another checkpoint while developing; the thresholds then may not fit it).
 """
 from __future__ import annotations
 
@@ -33,11 +33,12 @@ from wm_monitor.ros import monitor_node as mn
 from wm_monitor.monitor.params import load_monitor_params
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
+from wm_monitor.common.paths import SHIPPED_MODEL
 from wm_monitor.tools.launching import NodeProcess, start_node
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
-MODEL = Path(os.environ.get("WM_MONITOR_E2E_MODEL", REPO / "models" / "square_default.pt"))
+MODEL = Path(os.environ.get("WM_MONITOR_E2E_MODEL", REPO / SHIPPED_MODEL))
 PUSH = CONFIG / "faults" / "push_paper.yaml"
 MAX_DELAY_S = 0.5            # issue: the push trips the stop within 0.5 s of its onset
 NOMINAL_S = 10.0             # sim seconds of the nominal flight
@@ -59,7 +60,7 @@ def held_out_seed() -> int:
 
 
 pytestmark = pytest.mark.skipif(
-    not MODEL.is_file(), reason=f"no trained model at {MODEL} (commit models/square_default.pt to run)")
+    not MODEL.is_file(), reason=f"no trained model at {MODEL} (commit {SHIPPED_MODEL} to run)")
 
 
 class Watcher(WatcherNode):

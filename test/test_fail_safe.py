@@ -40,6 +40,7 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Bool
 
 from sim_bridge.quadcopter import SimConfig
+from wm_monitor.common.paths import SHIPPED_MODEL
 from wm_monitor.monitor.params import load_monitor_params
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import monitor_node as mn
@@ -49,7 +50,7 @@ from wm_monitor.tools.launching import NodeProcess, start_node
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
-MODEL = REPO / "models" / "square_default.pt"
+MODEL = REPO / SHIPPED_MODEL
 CONTROL_HZ = SimConfig().control_hz
 STARTUP_S = 90.0             # torch import + model load on a loaded 2-core machine
 WAIT_S = 60.0                # wall limit for each phase of a flight

@@ -17,10 +17,11 @@ from pathlib import Path
 
 import pytest
 
+from wm_monitor.common.paths import SHIPPED_MODEL
 from wm_monitor.tools import replay
 
 REPO = Path(__file__).resolve().parents[1]
-MODEL = REPO / "models" / "square_default.pt"
+MODEL = REPO / SHIPPED_MODEL
 DEMO_TIMEOUT_S = 600.0
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 FAULT_STEP = 240

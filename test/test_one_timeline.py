@@ -32,6 +32,7 @@ from sensor_msgs.msg import JointState
 
 from sim_bridge.quadcopter import SimConfig
 from wm_monitor.agent.agent import load_agent
+from wm_monitor.common.paths import SHIPPED_MODEL
 from wm_monitor.evaluation.headless_flight import DetectorBank, fly, monitored_variables
 from wm_monitor.monitor.params import load_monitor_params
 from wm_monitor.ros import conversions as rc
@@ -42,7 +43,7 @@ from wm_monitor.tools.launching import NodeProcess, start_node
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
-MODEL = REPO / "models" / "square_default.pt"
+MODEL = REPO / SHIPPED_MODEL
 SECONDS = 4.0
 ONSET_S = 1.5
 CONTROL_HZ = SimConfig().control_hz

@@ -37,11 +37,12 @@ import numpy as np
 import pytest
 from dds_helpers import LOG_TAIL
 
+from wm_monitor.common.paths import SHIPPED_MODEL
 from wm_monitor.tools import replay
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / "config"
-MODEL = REPO / "models" / "square_default.pt"
+MODEL = REPO / SHIPPED_MODEL
 RTOL, ATOL = 1e-5, 1e-6
 LOOSE_RTOL, LOOSE_ATOL = 1e-3, 1e-3
 DEMO_TIMEOUT_S = 300.0

@@ -243,6 +243,6 @@ def test_configs_name_the_bad_parameter(tmp_path):
     assert resolve_course_config("").side == 1.0
     assert resolve_model_path("/x/y.pt").name == "y.pt"
     shipped = resolve_model_path("")
-    assert shipped.name == "square_default.pt" and shipped.parent.name == "models"
+    assert shipped.name == SHIPPED_MODEL.split("/")[-1] and shipped.parent.name == "models"
     if not shipped.is_file():
         assert shipped == REPO_ROOT / SHIPPED_MODEL

@@ -19,6 +19,7 @@ from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.agent import Agent, load_agent, preset
 from wm_monitor.agent.checkpoint import model_id
+from wm_monitor.monitor.params import load_monitor_params
 from wm_monitor.tools.launching import start_node
 from wm_monitor.runtime.world_model import WorldModelRuntime
 from wm_monitor.task.observation import ActionScaling, default_layout
@@ -172,12 +173,18 @@ def test_shipped_model_one_step_prediction_is_close(ros_env, listener):
         errors.append(np.linalg.norm(np.array(msg.points[0].positions)[pos] - [p.x, p.y, p.z]))
     assert len(errors) == steps
     errors = np.array(errors)
+    # The maximum is bounded over the states the monitor judges: its first warmup_steps states
+    # (config/monitor.yaml) are predictions of a filter that has seen few observations (the
+    # envelope models' first one, at take-off, is ~0.5 m off) and are never scored.
+    warmup = load_monitor_params(str(share / "monitor.yaml")).tracker.warmup_steps
+    judged = errors[warmup:]
     print(f"1-step position error: median {np.median(errors):.4f} m, p90 {np.percentile(errors, 90):.4f} m, "
-          f"max {errors.max():.4f} m; step length median {np.median(moved):.4f} m")
+          f"max {errors.max():.4f} m (after the {warmup}-state warm-up {judged.max():.4f} m); "
+          f"step length median {np.median(moved):.4f} m")
     # Loose on purpose: this checks the node (frame, units, stamps, step alignment; the exact
     # numbers are checked against the pure runtime above), not the model's accuracy, which
     # evaluate_agent reports (a run-6 checkpoint at 14:25 had a median of 5 cm at 2 cm per step).
-    assert np.median(errors) < ONE_STEP_MEDIAN_M and errors.max() < ONE_STEP_MAX_M, (np.median(errors), errors.max())
+    assert np.median(errors) < ONE_STEP_MEDIAN_M and judged.max() < ONE_STEP_MAX_M, (np.median(errors), judged.max())
 
     # The bounds above also pass a prediction of "stay where you are" (one step is ~2 cm). At the
     # last horizon point (n steps, ~0.5 s: ~0.3 m of flight) that hold-position predictor's error is

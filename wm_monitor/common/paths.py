@@ -7,7 +7,7 @@ from pathlib import Path
 PACKAGE = "wm_monitor"
 REPO_ROOT = Path(__file__).resolve().parents[2]
 """The source tree (symlink-installed builds resolve here too)."""
-SHIPPED_MODEL = "models/square_default.pt"
+SHIPPED_MODEL = "models/envelope_aa.pt"
 COURSE_FILE = "config/course.yaml"
 
 
@@ -35,7 +35,7 @@ def package_file(relative: str) -> Path:
 
 
 def default_model_path() -> Path:
-    """The shipped checkpoint (``models/square_default.pt``), installed or in the repo."""
+    """The shipped checkpoint (``SHIPPED_MODEL``), installed or in the repo."""
     return package_file(SHIPPED_MODEL)
 
 

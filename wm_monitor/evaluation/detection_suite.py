@@ -35,7 +35,7 @@ import numpy as np
 import yaml
 
 from sim_bridge.faults import FaultSchedule
-from wm_monitor.common.paths import REPO_ROOT, repo_path
+from wm_monitor.common.paths import REPO_ROOT, SHIPPED_MODEL, repo_path
 from wm_monitor.common.strict_config import read_key, reject_unknown, require_mapping, strict_dataclass
 from wm_monitor.monitor.baselines import LinearDynamicsModel
 from wm_monitor.monitor.error_tracker import DecisionConfig, Normaliser
@@ -59,7 +59,7 @@ class SuiteSettings:
     """``suite:`` section."""
 
     name: str = "default"
-    model: str = "models/square_default.pt"
+    model: str = SHIPPED_MODEL
     monitor_config: str = "config/monitor.yaml"
     baselines_config: str = "config/baselines.yaml"
     detector_calibration: str = "config/detector_calibration.json"

@@ -1,6 +1,6 @@
 """``evaluate_agent``: completion rate of the learned policy and world-model accuracy.
 
-    evaluate_agent --model models/square_default.pt --episodes 20 --out runs/eval/square_default.json
+    evaluate_agent --model models/envelope_aa.pt --episodes 20 --out runs/eval/envelope_aa.json
 
 Each episode (nominal, no faults, seeds ``seed_base + i``, disjoint from the training and
 validation seeds of ``train``) is flown by the learned actor exactly as deployed: the stateful

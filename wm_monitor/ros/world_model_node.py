@@ -48,7 +48,7 @@ SUMMARY_PERIOD_S = 10.0
 """Wall seconds between the counter summaries in the log (debugging a flight from its log)."""
 
 DESCRIPTIONS: Dict[str, str] = {
-    "model_path": "agent checkpoint (.pt); empty: the shipped share/wm_monitor/models/square_default.pt",
+    "model_path": "agent checkpoint (.pt); empty: the shipped share/wm_monitor/models/envelope_aa.pt",
     "course_file": "YAML with the 'course' section (same as training); empty: share/wm_monitor/config/course.yaml",
     "gravity": "nominal g (m/s^2): world acceleration = R * imu specific force - g",
     "pairing_depth": "odometry / imu / command messages buffered per topic while waiting for a partner",

@@ -27,8 +27,8 @@ is read from the vehicle's log, the landing from the bridge's e-stop ladder (``/
 from __future__ import annotations
 
 import argparse
-import os
 import math
+import os
 import random
 import re
 import socket
@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Dict, List, Optional, Tuple
 
+from wm_monitor.common.paths import SHIPPED_MODEL
 from wm_monitor.tools import launching
 
 VEHICLES = ("sim", "mavlink")
@@ -99,7 +100,7 @@ def _share(*parts: str) -> str:
 
 def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="demo", description=__doc__.split("\n")[0])
-    parser.add_argument("--model", default=None, help="checkpoint (default: the shipped models/square_default.pt)")
+    parser.add_argument("--model", default=None, help="checkpoint (default: the shipped models/envelope_aa.pt)")
     parser.add_argument("--faults", default=None, help="fault schedule YAML (default: config/faults/push_paper.yaml)")
     parser.add_argument("--duration", type=float, default=20.0, help="sim seconds to fly if no stop fires")
     parser.add_argument("--out", default="runs/demo", help="folder for the bag, logs and figure")
@@ -286,7 +287,7 @@ def run_demo_flight(args: argparse.Namespace, domain: int) -> int:
     """The demo flight on ROS domain ``domain``."""
     out = Path(args.out) / time.strftime("%Y%m%d-%H%M%S")
     out.mkdir(parents=True, exist_ok=True)
-    model = os.path.abspath(args.model) if args.model else _share("models", "square_default.pt")
+    model = os.path.abspath(args.model) if args.model else _share(SHIPPED_MODEL)
     faults = os.path.abspath(args.faults) if args.faults else _share("config", "faults", "push_paper.yaml")
     monitor_config = os.path.abspath(args.monitor_config) if args.monitor_config else None
     args.monitor_config = monitor_config  # the nodes run elsewhere

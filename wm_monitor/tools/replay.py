@@ -735,7 +735,7 @@ def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
     parser.add_argument("bag", help="MCAP bag written by `record` (or `make demo`: runs/demo/<time>/flight.mcap), "
                         "or a .tlog of mavlink_bridge (`demo --vehicle mavlink`: runs/demo/<time>/flight.tlog)")
     parser.add_argument("--model", default=None, help="checkpoint for the world model (default: model_path of "
-                        "config/world_model.yaml, i.e. the shipped models/square_default.pt)")
+                        "config/world_model.yaml, i.e. the shipped models/envelope_aa.pt)")
     parser.add_argument("--params-file", action="append", default=None, metavar="FILE",
                         help="ROS params file on top of config/monitor.yaml + config/world_model.yaml "
                         "(sections monitor:, world_model: or /**:); repeatable")

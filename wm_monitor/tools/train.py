@@ -1,7 +1,7 @@
 """``train``: fit the DreamerV3-style agent on the square course (pure torch + FlightEnv, no rclpy).
 
-    train --config config/train_default.yaml            # from scratch
-    train --config config/train_default.yaml --resume   # continue from <run_dir>/train_state.pt
+    train --config config/train_envelope_aa.yaml            # from scratch (the shipped model)
+    train --config config/train_envelope_aa.yaml --resume   # continue from <run_dir>/train_state.pt
     train --plot runs/default                            # redraw <run_dir>/curves.png from log.csv
 
 Phases (all in one loop, world model trained throughout):
@@ -657,8 +657,8 @@ def plot_curves(log_path: Path, png_path: Path) -> Path:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     """Console script ``train``."""
-    parser = argparse.ArgumentParser(description="Train the DreamerV3-style square-course agent.")
-    parser.add_argument("--config", default=str(REPO_ROOT / "config" / "train_default.yaml"),
+    parser = argparse.ArgumentParser(description="Train the DreamerV3-style quadcopter agent.")
+    parser.add_argument("--config", default=str(REPO_ROOT / "config" / "train_envelope_aa.yaml"),
                         help="YAML file with a top-level 'train' mapping")
     parser.add_argument("--resume", action="store_true",
                         help="continue from <run_dir>/train_state.pt")
