@@ -24,6 +24,26 @@ MANIPULATOR = DmcEnvConfig(domain="manipulator", task="bring_ball", episode_step
                            monitored=("arm_vel", "touch", "object_vel"))
 
 
+def test_eq1_change_ratio_is_the_first_second_after_the_change_over_the_nominal_mean():
+    from wm_monitor.evaluation.paper_episodes import EpisodeTrace, eq1_change_ratios
+
+    def trace(eq1, change_step=None, seed=0):
+        empty = np.zeros((0, 1))
+        return EpisodeTrace(seed, empty, empty, np.asarray(eq1, dtype=float), np.zeros(len(eq1)), np.zeros((0, 1, 1)),
+                            0.0, change_step)
+
+    nominal = [trace([1.0, 1.0, np.nan]), trace([2.0, 2.0])]  # level: the mean of the finite bases, 1.5
+    changed = [trace([1.0, 1.0, 3.0, 6.0, 9.0, 100.0], change_step=2, seed=1),  # window: 3, 6, 9 -> 6 / 1.5
+               trace([1.0, 1.0], change_step=2, seed=2)]                         # ended before a base after it
+    got = eq1_change_ratios(nominal, changed, window_steps=3, target=2.0)
+    assert got["nominal_eq1"] == 1.5 and got["ratios"] == [4.0, None]
+    assert got["median_ratio"] == 4.0 and got["reaching_target"] == 1
+    with pytest.raises(ValueError, match="no change step"):
+        eq1_change_ratios(nominal, [trace([1.0])], window_steps=3, target=2.0)
+    with pytest.raises(ValueError, match="no positive eq. 1"):
+        eq1_change_ratios([trace([np.nan])], changed, window_steps=3, target=2.0)
+
+
 def test_walker_observation_is_flattened_in_the_stated_group_order():
     env = DmcEnv(SHORT)
     obs = env.reset(seed=3)
@@ -172,6 +192,11 @@ def check_quick_results(out, env_name):
     nominal_steps = sum(r["steps"] for r in episodes["nominal"])
     assert det["nominal_hours"] == pytest.approx(nominal_steps * results["dt_s"] / 3600.0)
     assert (out / results["figure"]).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    ratio, targets = results["eq1_ratio"], results["targets"]
+    assert ratio["window_steps"] == max(1, round(1.0 / results["dt_s"])) and ratio["nominal_eq1"] > 0
+    assert len(ratio["ratios"]) == det["changed_episodes"] and ratio["target"] == 2.0
+    assert targets["no_false_alarm_met"] is False  # one nominal episode is fewer than the rule's 20
+    assert targets["eq1_ratio_met"] == (ratio["median_ratio"] is not None and ratio["median_ratio"] >= 2.0)
     return results, cfg
 
 

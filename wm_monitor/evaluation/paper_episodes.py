@@ -121,6 +121,32 @@ def detection_numbers(nominal_trips: Sequence[Optional[int]], changed_trips: Seq
     }
 
 
+def eq1_change_ratios(nominal: Sequence[EpisodeTrace], changed: Sequence[EpisodeTrace], window_steps: int,
+                      target: float) -> dict:
+    """How far the change raises eq. 1: per changed episode, the mean eq. 1 of the base steps in
+    [change, change + window_steps) (predictions made after the change, compared with what the
+    changed system did) over the nominal level (the mean eq. 1 of every base step of the nominal
+    episodes); None where the episode has no such base step. ``reaching_target``: episodes whose
+    ratio is >= ``target``."""
+    if window_steps < 1:
+        raise ValueError(f"window_steps must be >= 1, got {window_steps}")
+    level = np.concatenate([t.eq1[np.isfinite(t.eq1)] for t in nominal]) if nominal else np.zeros(0)
+    if level.size == 0 or not np.mean(level) > 0:
+        raise ValueError("the nominal episodes have no positive eq. 1 to compare with")
+    nominal_level = float(np.mean(level))
+    ratios: List[Optional[float]] = []
+    for trace in changed:
+        if trace.change_step is None:
+            raise ValueError(f"episode (seed {trace.seed}) has no change step")
+        window = trace.eq1[trace.change_step:trace.change_step + window_steps]
+        window = window[np.isfinite(window)]
+        ratios.append(float(np.mean(window)) / nominal_level if window.size else None)
+    known = [r for r in ratios if r is not None]
+    return {"nominal_eq1": nominal_level, "window_steps": int(window_steps), "target": float(target),
+            "ratios": ratios, "median_ratio": float(np.median(known)) if known else None,
+            "reaching_target": sum(1 for r in known if r >= target)}
+
+
 def finite_list(values: np.ndarray) -> List[Optional[float]]:
     """A float array as a JSON list (NaN -> None)."""
     return [float(v) if np.isfinite(v) else None for v in np.asarray(values, dtype=np.float64).reshape(-1)]

@@ -39,7 +39,7 @@ from wm_monitor.evaluation.flight_figure import FlightFigureData, draw_flight_fi
 from wm_monitor.evaluation.image_figure import ImageFigureData, draw_image_figure, error_heatmap, save_heatmap, \
     shown_steps
 from wm_monitor.evaluation.paper_episodes import (EpisodeTrace, calibrate, detection_numbers, early_trip,
-                                                  finite_list, run_episode)
+                                                  eq1_change_ratios, finite_list, run_episode)
 from wm_monitor.monitor.calibration import CalibrationConfig
 from wm_monitor.monitor.error_tracker import DecisionConfig, TrackerConfig, smooth_trace
 from wm_monitor.tools.train import EVAL_SEED_BASE
@@ -52,6 +52,12 @@ PAPER_ENVS: Dict[str, tuple] = {"walker": ("paper_walker.yaml", "dmc"),
 SECTIONS = ("env", "change", "train", "monitor", "reproduce", "quick")
 # Seed offsets from EVAL_SEED_BASE: calibration, nominal test and changed episodes never share a seed.
 CALIBRATION_SEEDS, NOMINAL_SEEDS, CHANGED_SEEDS = 0, 1_000, 2_000
+# The rule for each system, fixed before any trained run: the change raises eq. 1 to >= 2x
+# its nominal level within 1 s (the mean eq. 1 of the bases in [change, change + 1 s), per changed
+# episode, in the median), and the early score trips on >= 90 % of the changed episodes with no trip
+# on >= 20 nominal ones (thresholds calibrated on other nominal seeds).
+EQ1_RATIO_TARGET, EQ1_WINDOW_S = 2.0, 1.0
+DETECTED_SHARE_TARGET, MIN_NOMINAL_EPISODES = 0.9, 20
 
 
 @dataclass(frozen=True)
@@ -249,6 +255,20 @@ def reproduce(env_name: str, out: Path, quick: bool = False, train: bool = False
     for env in (nominal_env, changed_env):
         env.close()
     prov = agent.provenance
+    detection = detection_numbers(trips["nominal"], trips["changed"], cfg.change.at_step, dt,
+                                  sum(r["steps"] for r in records["nominal"]))
+    eq1_ratio = eq1_change_ratios(groups["nominal"], groups["changed"], max(1, round(EQ1_WINDOW_S / dt)),
+                                  EQ1_RATIO_TARGET)
+    targets = {
+        "eq1_ratio_median_at_least": EQ1_RATIO_TARGET,
+        "eq1_ratio_met": eq1_ratio["median_ratio"] is not None and eq1_ratio["median_ratio"] >= EQ1_RATIO_TARGET,
+        "detected_share_at_least": DETECTED_SHARE_TARGET,
+        "detected_share_met": detection["detected"] >= DETECTED_SHARE_TARGET * detection["changed_episodes"],
+        "nominal_episodes_at_least": MIN_NOMINAL_EPISODES,
+        "no_false_alarm_met": (detection["nominal_episodes"] >= MIN_NOMINAL_EPISODES
+                               and detection["nominal_false_alarms"] == 0
+                               and detection["false_alarms_before_change"] == 0),
+    }
     results = {
         "env": cfg.env.name, "quick": quick, "config": str(config), "dt_s": dt,
         "horizon": cfg.tracker.horizon, "episode_steps": cfg.env.episode_steps,
@@ -260,8 +280,9 @@ def reproduce(env_name: str, out: Path, quick: bool = False, train: bool = False
         "calibration": {"seeds": list(calib.seeds), "warn_threshold": calib.warn_threshold,
                         "error_threshold": calib.error_threshold, "persistence_steps": calib.persistence_steps},
         "episodes": records,
-        "detection": detection_numbers(trips["nominal"], trips["changed"], cfg.change.at_step, dt,
-                                       sum(r["steps"] for r in records["nominal"])),
+        "detection": detection,
+        "eq1_ratio": eq1_ratio,
+        "targets": targets,
         "figure": figure.name,
     }
     if heatmap is not None:
@@ -287,10 +308,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     args = parser.parse_args(argv)
     results = reproduce(args.env, Path(args.out), args.quick, args.train, args.model,
                         Path(args.config) if args.config else None)
-    det = results["detection"]
+    det, ratio = results["detection"], results["eq1_ratio"]
     print(f"{results['env']}: detected {det['detected']}/{det['changed_episodes']} changes, delays "
           f"{det['delay_s']} s, false alarms {det['false_alarms_before_change']} before the change and "
-          f"{det['nominal_false_alarms']} on {det['nominal_episodes']} nominal episodes -> {args.out}")
+          f"{det['nominal_false_alarms']} on {det['nominal_episodes']} nominal episodes; eq. 1 in the first "
+          f"{EQ1_WINDOW_S:g} s after the change / nominal: median {ratio['median_ratio']} "
+          f"({ratio['reaching_target']}/{len(ratio['ratios'])} >= {EQ1_RATIO_TARGET:g}); targets {results['targets']} "
+          f"-> {args.out}")
     return 0
 
 
