@@ -155,7 +155,7 @@ def test_an_actor_reading_the_anchored_prediction_acts_on_what_is_published():
     assert not torch.allclose(action[1:], plain_actions[1:], atol=1e-4)  # it changes what is imagined
 
 
-def test_an_actor_reading_the_anchored_prediction_needs_the_start_observation_and_the_numpy_backend():
+def test_an_actor_reading_the_anchored_prediction_needs_the_start_observation():
     _, agent = agent_pair(True)
     agent.set_anchor_groups(ANCHORED, True)
     h, z = torch.zeros(2, agent.cfg.deter), torch.zeros(2, agent.cfg.stoch_flat)
@@ -163,10 +163,6 @@ def test_an_actor_reading_the_anchored_prediction_needs_the_start_observation_an
         agent.inference().rollout(h.numpy(), z.numpy(), None, 3)
     with pytest.raises(ValueError, match="start_obs"):
         agent.imagine_reference(h, z, 3)
-    from wm_monitor.agent import jit_kernel
-
-    with pytest.raises(RuntimeError, match="actor_anchored_input"):
-        jit_kernel.make_kernel(agent.inference(), "jit_fp32")
     plain, _ = agent_pair(False)  # without observation input (or groups) there is nothing to read
     with pytest.raises(ValueError, match="actor_anchored_input needs"):
         plain.set_anchor_groups(ANCHORED, True)

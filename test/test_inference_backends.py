@@ -29,6 +29,48 @@ def test_jit_batched_imagination_equals_the_reference():
         np.testing.assert_allclose(b.numpy(), a.numpy(), rtol=FP32_TOL, atol=FP32_TOL)
 
 
+@pytest.mark.parametrize("name", ["tiny", "default"])
+def test_jit_fp32_actor_reading_the_anchored_prediction_equals_the_reference(name):
+    """model.actor_anchored_input (the shipped model's actor): the compiled rollout shifts the
+    actor's input as the reference does, single and batched; and the shift changes what it imagines."""
+    groups = ("position", "velocity")
+    ref, fast = agent_pair(True, "jit_fp32", name)
+    bare = agent_pair(True, "jit_fp32", name)[1]
+    for agent in (ref, fast):
+        agent.set_anchor_groups(groups, True)
+    bare.set_anchor_groups(groups, False)
+    assert_matches_reference(ref, fast, steps=8, horizon=16)
+    rng = np.random.default_rng(2)
+    filters = [a.new_filter() for a in (ref, fast, bare)]
+    lats, starts = [], []
+    for _ in range(5):
+        obs = rng.normal(0.0, 0.5, ref.obs_dim).astype(np.float32)
+        act = rng.uniform(-1.0, 1.0, 4)
+        lats.append([f.update(obs, act) for f in filters])
+        starts.append(obs)
+    h = torch.cat([l[0].h for l in lats])
+    z = torch.cat([l[0].z for l in lats])
+    start = torch.as_tensor(np.stack(starts))
+    for a, b in zip(ref.imagine_batch(h, z, 8, start_obs=start), fast.imagine_batch(h, z, 8, start_obs=start)):
+        np.testing.assert_allclose(b.numpy(), a.numpy(), rtol=FP32_TOL, atol=FP32_TOL)
+    anchored = fast.imagine(lats[-1][1], 8).action
+    unanchored = bare.imagine(lats[-1][2], 8).action
+    assert np.array_equal(anchored[0], unanchored[0])  # the first action reads the measurement in both
+    assert np.abs(anchored[1:] - unanchored[1:]).max() > 1e-3
+    with pytest.raises(ValueError, match="actor_offset"):
+        fast.fast_kernel().rollout_index(h[0].numpy(), fast.fast_kernel().indices(z[0].numpy()), None, 4,
+                                         start[0].numpy())
+
+
+def test_onnxruntime_refuses_an_actor_reading_the_anchored_prediction():
+    from wm_monitor.agent import jit_kernel
+
+    ref, _ = agent_pair(True, "numpy")
+    ref.set_anchor_groups(("position",), True)
+    with pytest.raises(RuntimeError, match="actor_anchored_input"):
+        jit_kernel.make_kernel(ref.inference(), "ort_fp32")
+
+
 @pytest.mark.parametrize("backend", ["jit_int16", "jit_int8"])
 def test_quantised_backends_run_and_stay_near_the_reference(backend):
     ref, fast = agent_pair(True, backend, "default")

@@ -214,7 +214,8 @@ class Agent:
         shift = self._anchor_shift(h, z, start)
         if self.compiled:
             fast = self.fast_kernel()
-            obs, reward, action = fast.rollout_index(h, self._z_index(fast, latent), first, n, start)
+            obs, reward, action = fast.rollout_index(h, self._z_index(fast, latent), first, n, start,
+                                                     self._actor_shift(shift))
         else:
             # a batch of one runs on 1-D vectors: the fastest numpy path (see fast_rollout)
             obs, reward, action = self.inference().rollout(h, z, first, n, start,
@@ -242,9 +243,8 @@ class Agent:
 
         hs, zs, x0 = arr(h), arr(z), arr(start_obs)
         shift = self._anchor_shift(hs, zs, x0)
-        # numpy: the actor's anchored input reuses the shift (the compiled backends refuse that actor)
-        extra = {} if self.compiled else {"actor_offset": self._actor_shift(shift)}
-        obs, reward, action = self.fast_kernel().rollout(hs, zs, arr(first_action), n, x0, **extra)
+        # the actor's anchored input reuses the shift (onnxruntime refuses that actor)
+        obs, reward, action = self.fast_kernel().rollout(hs, zs, arr(first_action), n, x0, self._actor_shift(shift))
         obs = self._anchored(obs, shift)
         return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in (obs, reward, action))
 

@@ -211,6 +211,20 @@ def _normalise(f, norm_off, obs_dim, x, out):
 
 
 @njit(cache=True, fastmath=_FASTMATH)
+def _anchor_input(f, norm_off, obs_dim, cols, offset, x):
+    """The actor's input for an imagined state when it reads the anchored prediction, in place:
+    x (O,), the decode (symlog of the standardised observation), becomes the normalised decode with
+    ``offset`` added to the raw values of the anchored columns ``cols`` (the reference's
+    denormalise -> shift -> normalise, ``InferenceKernel._anchored_in``)."""
+    raw = np.empty(obs_dim, np.float32)
+    for j in range(obs_dim):
+        raw[j] = _symexp(x[j]) * f[norm_off + obs_dim + j] + f[norm_off + j]
+    for k in range(cols.shape[0]):
+        raw[cols[k]] += offset[k]
+    _normalise(f, norm_off, obs_dim, raw, x)
+
+
+@njit(cache=True, fastmath=_FASTMATH)
 def _filter_step(f, q, lin, mlp, dims, h, z, action, obs, h_out, z_out):
     """One posterior filter step: h_t = GRU(h, img_in([z, a])), z_t = argmax q(z | h_t, e_t).
     h (deter,), z (S,) flat indices (-1 = zero state), action (A,), obs (O,) raw -> h_out, z_out."""
@@ -269,12 +283,13 @@ def _act_step(f, q, lin, mlp, dims, h, z, obs, has_obs, action):
 
 
 @njit(cache=True, fastmath=_FASTMATH)
-def _rollout(f, q, lin, mlp, dims, h0, z0, first, has_first, start_obs, has_start, n,
+def _rollout(f, q, lin, mlp, dims, h0, z0, first, has_first, start_obs, has_start, n, acols, aoffset,
              obs_out, rew_out, act_out):
     """The n-step imagination of ``InferenceKernel.rollout`` for one start state.
 
     h0 (deter,), z0 (S,) flat indices; first (A,) the action a_t when has_first; start_obs (O,) raw
-    when has_start. Writes obs_out (n, O) raw, rew_out (n,), act_out (n, A)."""
+    when has_start; acols (K,) the anchored columns the actor reads shifted by aoffset (K,) (K = 0:
+    the bare decode). Writes obs_out (n, O) raw, rew_out (n,), act_out (n, A)."""
     deter, stoch, classes, width, obs_dim, norm_off, act_dim, use_obs = (
         dims[0], dims[1], dims[2], dims[3], dims[4], dims[5], dims[6], dims[7])
     bins_off = dims[8]
@@ -305,6 +320,8 @@ def _rollout(f, q, lin, mlp, dims, h0, z0, first, has_first, start_obs, has_star
                 d = _mlp(f, q, lin, mlp, DEC, H, Z, True, bufa, bufb)
                 dec[step - 1] = d[0]
                 obs_in[0] = d[0]
+                if acols.shape[0]:
+                    _anchor_input(f, norm_off, obs_dim, acols, aoffset, obs_in[0])
             _act(f, q, lin, mlp, dims, H, obs_in, use_obs == 1, Z, bufa, bufb, action)
         e = _mlp(f, q, lin, mlp, IMG, action.reshape((1, act_dim)), Z, True, bufa, bufb)
         x = e.copy()
@@ -443,7 +460,8 @@ class IndexedKernel:
         raise NotImplementedError
 
     def rollout_index(self, h: np.ndarray, z_index: np.ndarray, first_action: Optional[np.ndarray], n: int,
-                      start_obs: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+                      start_obs: Optional[np.ndarray] = None, actor_offset: Optional[np.ndarray] = None
+                      ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         raise NotImplementedError
 
     def act(self, h: np.ndarray, obs_in: Optional[np.ndarray], z: Optional[np.ndarray] = None,
@@ -457,10 +475,11 @@ class IndexedKernel:
         return self.act_index(h, zi, raw.astype(np.float32))
 
     def rollout(self, h: np.ndarray, z: np.ndarray, first_action: Optional[np.ndarray], n: int,
-                start_obs: Optional[np.ndarray] = None) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+                start_obs: Optional[np.ndarray] = None, actor_offset: Optional[np.ndarray] = None
+                ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
         """As ``InferenceKernel.rollout``: 1-D (one state) or batched (K, .) inputs; z one-hot."""
         if np.ndim(h) == 1:
-            return self.rollout_index(h, self.indices(z), first_action, n, start_obs)
+            return self.rollout_index(h, self.indices(z), first_action, n, start_obs, actor_offset)
         k = h.shape[0]
         obs = np.empty((n, k, self.obs_dim), np.float32)
         rew = np.empty((n, k), np.float32)
@@ -468,7 +487,8 @@ class IndexedKernel:
         for i in range(k):
             o, r, a = self.rollout_index(h[i], self.indices(z[i]),
                                          None if first_action is None else first_action[i], n,
-                                         None if start_obs is None else start_obs[i])
+                                         None if start_obs is None else start_obs[i],
+                                         None if actor_offset is None else actor_offset[i])
             obs[:, i], rew[:, i], act[:, i] = o, r, a
         return obs, rew, act
 
@@ -505,6 +525,7 @@ class JitKernel(IndexedKernel):
                               self.act_dim, int(self.use_obs), bins_off], np.int64)
         self._no_obs = np.zeros(self.obs_dim, np.float32)
         self._no_action = np.zeros(self.act_dim, np.float32)
+        self._actor_cols = np.ascontiguousarray(ref.actor_anchor_cols, np.int64)
 
     @property
     def weight_bytes(self) -> int:
@@ -539,9 +560,19 @@ class JitKernel(IndexedKernel):
         return action
 
     def rollout_index(self, h: np.ndarray, z_index: np.ndarray, first_action: Optional[np.ndarray], n: int,
-                      start_obs: Optional[np.ndarray] = None
+                      start_obs: Optional[np.ndarray] = None, actor_offset: Optional[np.ndarray] = None
                       ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One start state (h (deter,), z indices (S,)) -> obs (n, O), reward (n,), action (n, A)."""
+        """One start state (h (deter,), z indices (S,)) -> obs (n, O), reward (n,), action (n, A).
+        ``actor_offset``: the base step's reconstruction error on the anchored columns
+        (``InferenceKernel.anchor_shift``), required when the actor reads the anchored prediction."""
+        offset = np.zeros(0, np.float32)
+        if self._actor_cols.size:
+            if actor_offset is None:
+                raise ValueError("an actor reading the anchored prediction (model.actor_anchored_input) "
+                                 "needs actor_offset, the start state's anchor shift (Agent passes it)")
+            offset = np.ascontiguousarray(actor_offset, np.float32)
+            if offset.shape != (self._actor_cols.size,):
+                raise ValueError(f"actor_offset must have shape ({self._actor_cols.size},), got {offset.shape}")
         obs = np.empty((n, self.obs_dim), np.float32)
         rew = np.empty(n, np.float32)
         act = np.empty((n, self.act_dim), np.float32)
@@ -550,7 +581,7 @@ class JitKernel(IndexedKernel):
                  self._no_action if first_action is None else np.ascontiguousarray(first_action, np.float32),
                  first_action is not None,
                  self._no_obs if start_obs is None else np.ascontiguousarray(start_obs, np.float32),
-                 start_obs is not None, int(n), obs, rew, act)
+                 start_obs is not None, int(n), self._actor_cols, offset, obs, rew, act)
         return obs, rew, act
 
 
@@ -558,9 +589,9 @@ def make_kernel(ref, backend: str):
     """The kernel of ``backend`` (``BACKENDS``) from the reference kernel ``ref``."""
     if backend == "numpy":
         return ref
-    if ref.actor_anchor_cols.size:
+    if ref.actor_anchor_cols.size and backend in ORT_BACKENDS:
         raise RuntimeError(f"inference backend {backend!r} does not implement an actor that reads the "
-                           "anchored prediction (model.actor_anchored_input): use 'numpy'")
+                           "anchored prediction (model.actor_anchored_input): use 'numpy' or a 'jit_' backend")
     if backend == "jit_fp32":
         return JitKernel(ref)
     if backend == "jit_int16":

@@ -371,9 +371,12 @@ class OrtKernel(IndexedKernel):
         return self._session(("act", has_obs)).run(None, feed)[0][0]
 
     def rollout_index(self, h: np.ndarray, z_index: np.ndarray, first_action: Optional[np.ndarray], n: int,
-                      start_obs: Optional[np.ndarray] = None
+                      start_obs: Optional[np.ndarray] = None, actor_offset: Optional[np.ndarray] = None
                       ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """One start state (h (deter,), z indices (S,)) -> obs (n, O), reward (n,), action (n, A)."""
+        """One start state (h (deter,), z indices (S,)) -> obs (n, O), reward (n,), action (n, A).
+        No actor reading the anchored prediction here (``jit_kernel.make_kernel`` refuses it)."""
+        if actor_offset is not None:
+            raise ValueError("the onnxruntime kernel has no actor that reads the anchored prediction")
         has_first = first_action is not None
         has_start = not has_first and start_obs is not None and self.use_obs
         feed = {"h": self._row(h, np.float32), "z": self._row(z_index, np.int64)}
