@@ -26,7 +26,7 @@ train:
   log_every: 100
   eval_every: 2500
   eval_episodes: 1
-  max_wall_minutes: 170.0
+  max_wall_minutes: 60.0      # this session's run (2026-12-16): the core left after the benchmarks, 60 min
 monitor:
   score:
     horizon: 16
@@ -38,9 +38,9 @@ monitor:
     min_scale: 0.001          # as the walker: still joints have ~0 nominal spread
 reproduce:
   model: models/paper_manipulator.pt   # loaded when the file exists (not with --quick or --train)
-  calibration_episodes: 5
-  nominal_episodes: 5
-  changed_episodes: 5
+  calibration_episodes: 20    # the issue's rule: >= 90 % of changed episodes tripped, 0 trips on
+  nominal_episodes: 20        # >= 20 nominal ones (thresholds from other nominal seeds)
+  changed_episodes: 20
   # the elbow's angular velocity (arm_vel: root, shoulder, elbow, wrist, ...), the ball's x velocity,
   # a fingertip touch sensor (the paper's fig.)
   figure_variables: [arm_vel.2, arm_vel.3, object_vel.0, touch.0]
