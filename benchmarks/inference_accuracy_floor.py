@@ -61,6 +61,7 @@ from wm_monitor.agent import Agent, load_agent  # noqa: E402
 from wm_monitor.agent.fast_rollout import InferenceKernel  # noqa: E402
 from wm_monitor.agent.jit_kernel import BACKENDS, REFERENCE_BACKEND  # noqa: E402
 from wm_monitor.common.paths import default_model_path  # noqa: E402
+from wm_monitor.common.provenance import git_commit  # noqa: E402
 from wm_monitor.evaluation.headless_flight import DetectorBank, monitored_variables  # noqa: E402
 from wm_monitor.monitor.error_tracker import DecisionConfig  # noqa: E402
 from wm_monitor.monitor.params import load_monitor_params  # noqa: E402
@@ -204,7 +205,9 @@ def main() -> int:
     limits = {"score_max": max(FLOOR_MULTIPLE * floor["score_max"], SCORE_MAX_FRACTION * threshold),
               "score_p99": max(FLOOR_MULTIPLE * floor["score_p99"], SCORE_P99_FRACTION * threshold),
               "action_max": max(FLOOR_MULTIPLE * floor["action_max"], ACTION_MAX)}
-    report: Dict[str, Any] = {"rule": "F (docs/inference_speed.md)", "floor_multiple": FLOOR_MULTIPLE,
+    report: Dict[str, Any] = {"command": " ".join(["python", "benchmarks/inference_accuracy_floor.py", *sys.argv[1:]]),
+                              "git_commit": git_commit(), "model": args.model,
+                              "rule": "F (docs/inference_speed.md)", "floor_multiple": FLOOR_MULTIPLE,
                               "flights": [(n, s) for n, _, s in flights], "seconds": args.seconds,
                               "states": states, "error_threshold": threshold, "floor": floor,
                               "limits": limits, "backends": {}}
