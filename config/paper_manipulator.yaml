@@ -26,7 +26,7 @@ train:
   log_every: 100
   eval_every: 2500
   eval_episodes: 1
-  max_wall_minutes: 60.0      # this session's run (2026-12-16): the core left after the benchmarks, 60 min
+  max_wall_minutes: 45.0      # this session's run (2026-12-16): the core left after the benchmarks, 45 min
 monitor:
   score:
     horizon: 16
