@@ -168,6 +168,7 @@ def check_quick_results(out, env_name):
     results = json.loads((out / "results.json").read_text())
     steps, n = cfg.env.episode_steps, cfg.tracker.horizon
     assert results["env"] == cfg.env.name and results["quick"] is True and results["horizon"] == n
+    assert len(results["git_commit"].removesuffix("-dirty")) == 40 or results["git_commit"] == "unknown"
     assert results["change"] == cfg.change.to_dict()
     assert results["model"]["trained_here"] is True and results["model"]["env_steps"] == cfg.train.total_env_steps
     episodes = results["episodes"]

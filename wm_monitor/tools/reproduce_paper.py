@@ -32,6 +32,7 @@ import yaml
 
 from wm_monitor.agent.agent import Agent, load_agent
 from wm_monitor.common.paths import REPO_ROOT
+from wm_monitor.common.provenance import git_commit
 from wm_monitor.common.strict_config import reject_unknown, require_mapping, require_positive_ints, strict_dataclass
 from wm_monitor.agent.presets import OBS_IMAGE
 from wm_monitor.envs.families import EnvFamily, families
@@ -270,7 +271,7 @@ def reproduce(env_name: str, out: Path, quick: bool = False, train: bool = False
                                and detection["false_alarms_before_change"] == 0),
     }
     results = {
-        "env": cfg.env.name, "quick": quick, "config": str(config), "dt_s": dt,
+        "env": cfg.env.name, "quick": quick, "config": str(config), "git_commit": git_commit(), "dt_s": dt,
         "horizon": cfg.tracker.horizon, "episode_steps": cfg.env.episode_steps,
         "change": cfg.change.to_dict(),
         "monitored": list(agent.layout.monitored_names),
