@@ -10,7 +10,7 @@ env:
   groups: [arm_pos, arm_vel, touch, hand_pos, object_pos, object_vel, target_pos]
   monitored: [arm_pos, arm_vel, touch, hand_pos, object_pos, object_vel, target_pos]
   action_repeat: 2
-  episode_steps: 500          # 20 s at 25 agent steps/s (DMC's 1000 control steps / action_repeat)
+  episode_steps: 500          # 10 s at 50 agent steps/s (DMC's 1000 control steps / action_repeat)
 change:
   at_step: 240                # the paper's DMC step 480 at action_repeat 2
   kind: actuator_gear
