@@ -211,12 +211,11 @@ def _normalise(f, norm_off, obs_dim, x, out):
 
 
 @njit(cache=True, fastmath=_FASTMATH)
-def _anchor_input(f, norm_off, obs_dim, cols, offset, x):
+def _anchor_input(f, norm_off, obs_dim, cols, offset, x, raw):
     """The actor's input for an imagined state when it reads the anchored prediction, in place:
     x (O,), the decode (symlog of the standardised observation), becomes the normalised decode with
     ``offset`` added to the raw values of the anchored columns ``cols`` (the reference's
-    denormalise -> shift -> normalise, ``InferenceKernel._anchored_in``)."""
-    raw = np.empty(obs_dim, np.float32)
+    denormalise -> shift -> normalise, ``InferenceKernel._anchored_in``); raw (O,): scratch."""
     for j in range(obs_dim):
         raw[j] = _symexp(x[j]) * f[norm_off + obs_dim + j] + f[norm_off + j]
     for k in range(cols.shape[0]):
@@ -301,6 +300,7 @@ def _rollout(f, q, lin, mlp, dims, h0, z0, first, has_first, start_obs, has_star
     gi = np.empty((1, 3 * deter), np.float32)
     gh = np.empty((1, 3 * deter), np.float32)
     obs_in = np.empty((1, obs_dim), np.float32)
+    anchor_raw = np.empty(obs_dim, np.float32)  # scratch of _anchor_input, allocated once per rollout
     action = np.empty(act_dim, np.float32)
     H = h0.reshape((1, deter)).copy()
     Z = z0.reshape((1, stoch)).copy()
@@ -321,7 +321,7 @@ def _rollout(f, q, lin, mlp, dims, h0, z0, first, has_first, start_obs, has_star
                 dec[step - 1] = d[0]
                 obs_in[0] = d[0]
                 if acols.shape[0]:
-                    _anchor_input(f, norm_off, obs_dim, acols, aoffset, obs_in[0])
+                    _anchor_input(f, norm_off, obs_dim, acols, aoffset, obs_in[0], anchor_raw)
             _act(f, q, lin, mlp, dims, H, obs_in, use_obs == 1, Z, bufa, bufb, action)
         e = _mlp(f, q, lin, mlp, IMG, action.reshape((1, act_dim)), Z, True, bufa, bufb)
         x = e.copy()
