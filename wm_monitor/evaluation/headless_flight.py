@@ -124,8 +124,8 @@ class MonitorDetector:
 
     @property
     def evidence(self) -> np.ndarray:
-        """The per-variable evidence the runtime blames a trip on (``ErrorTracker.evidence``)."""
-        return self.runtime.tracker.evidence
+        """The per-variable evidence the runtime blames a trip on (``MonitorRuntime.evidence``)."""
+        return self.runtime.evidence
 
     def update(self, inp: StepInput) -> float:
         stamp = self.stamp_ns(inp.step)

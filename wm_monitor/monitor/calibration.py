@@ -20,6 +20,7 @@ detector of the benchmark (see baselines.py).
 """
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import List, Optional, Sequence, Tuple
@@ -27,6 +28,7 @@ from typing import List, Optional, Sequence, Tuple
 import numpy as np
 
 from wm_monitor.common.units import SECONDS_PER_HOUR
+from wm_monitor.monitor.consistency import CHANNELS, ConsistencyConfig, combined_statistic, consistency_score
 from wm_monitor.monitor.error_tracker import Normaliser, TrackerConfig, score_error_trace
 # The record and the file format live in params.py; re-exported because calibrate_from_traces
 # returns a Calibration and its callers catch CalibrationError from here.
@@ -342,9 +344,76 @@ def calibrate_from_traces(error_traces: Sequence[np.ndarray], variables: Sequenc
     return calibration_record(th, config, tracker_config, control_hz, seeds, "early", normaliser)
 
 
+def monitor_statistic_traces(world_model: Sequence[np.ndarray], residuals: Sequence[np.ndarray],
+                             config: Optional[ConsistencyConfig]) -> List[np.ndarray]:
+    """Offline, what the monitor's decision judges per state: ``consistency.combined_statistic`` of
+    the world-model statistic (``score_error_trace``'s, NaN = not judged) and the residuals
+    (``consistency.consistency_residuals``, NaN rows = window not full), state by state as the
+    runtime does. ``config`` None: the world-model statistic itself."""
+    out = []
+    for wm, res in zip(world_model, residuals):
+        wm = np.asarray(wm, dtype=np.float64)
+        stat = np.full(wm.shape, np.nan)
+        for k in range(wm.size):
+            r = res[k] if np.isfinite(res[k]).all() else None
+            v, _ = combined_statistic(float(wm[k]) if np.isfinite(wm[k]) else None, r, config)
+            stat[k] = math.nan if v is None else v
+        out.append(stat)
+    return out
+
+
+def calibrate_with_consistency(error_traces: Sequence[np.ndarray], residual_traces: Sequence[np.ndarray],
+                               variables: Sequence[str], seeds: Sequence[int], control_hz: float,
+                               window_steps: int, tracker_config: TrackerConfig = TrackerConfig(),
+                               persistence_steps: int = 3,
+                               config: CalibrationConfig = CalibrationConfig()) -> Calibration:
+    """Calibrate the world-model score and the kinematic consistency term together (nominal flights).
+
+    1. The world-model score alone (``calibrate_from_traces``): its normaliser and its ERROR
+       threshold T_wm.
+    2. The consistency residuals of the judged states (``residual_traces``: per flight (T, 6) |R|
+       from ``consistency_residuals`` with ``window_steps``): their normaliser, and the ERROR
+       threshold T_c of the largest normalised channel score alone, under the same rule and
+       persistence; gain = T_wm / T_c, so each term alone would trip where its own nominal
+       flights put it.
+    3. The thresholds of what the monitor judges, ``max(world-model statistic, gain * c)``
+       (``monitor_statistic_traces``), for the target: two terms that may each trip raise the
+       false-trip rate of either alone, and this step accounts for it.
+    """
+    if len(residual_traces) != len(error_traces):
+        raise CalibrationError(f"residual_traces has {len(residual_traces)} flights, error_traces {len(error_traces)}")
+    wm = calibrate_from_traces(error_traces, variables, seeds, control_hz, tracker_config, persistence_steps, config)
+    wm_stats = [score_error_trace(t, wm.normaliser, tracker_config)[1] for t in error_traces]
+    judged = []
+    for stat, res in zip(wm_stats, residual_traces):
+        res = np.asarray(res, dtype=np.float64)
+        if res.shape != (stat.size, len(CHANNELS)):
+            raise CalibrationError(f"a residual trace has shape {res.shape}; its flight needs ({stat.size}, "
+                                   f"{len(CHANNELS)})")
+        judged.append(res[np.isfinite(stat) & np.isfinite(res).all(axis=1)][:, None, :])
+    normaliser = fit_normaliser(judged, CHANNELS, dataclasses.replace(config, per_horizon=False))
+    unit = ConsistencyConfig(window_steps, 1.0, normaliser)
+    alone = []
+    for stat, res in zip(wm_stats, residual_traces):
+        c = np.full(stat.size, np.nan)
+        for k in np.flatnonzero(np.isfinite(stat)):
+            if np.isfinite(res[k]).all():
+                c[k] = consistency_score(np.asarray(res[k], np.float64), unit)
+        alone.append(c)
+    t_c = calibrate_thresholds(alone, persistence_steps, control_hz, config).error_threshold
+    if not (math.isfinite(t_c) and t_c > 0):
+        raise CalibrationError(f"the consistency term's nominal threshold is {t_c!r}: its residuals do not "
+                               "separate from their own centre (need > 0)")
+    consistency = ConsistencyConfig(window_steps, wm.error_threshold / t_c, normaliser)
+    th = calibrate_thresholds(monitor_statistic_traces(wm_stats, residual_traces, consistency), persistence_steps,
+                              control_hz, config)
+    return calibration_record(th, config, tracker_config, control_hz, seeds, "early", wm.normaliser, consistency)
+
+
 def calibration_record(th: ThresholdResult, config: CalibrationConfig, tracker_config: TrackerConfig,
                        control_hz: float, seeds: Sequence[int], score: str,
-                       normaliser: Optional[Normaliser] = None) -> Calibration:
+                       normaliser: Optional[Normaliser] = None,
+                       consistency: Optional[ConsistencyConfig] = None) -> Calibration:
     """Assemble a Calibration from a ThresholdResult (shared by the baselines)."""
     st = th.stats
     return Calibration(
@@ -358,4 +427,4 @@ def calibration_record(th: ThresholdResult, config: CalibrationConfig, tracker_c
         n_flights=st.flights, flight_hours=st.flight_hours, seeds=tuple(int(s) for s in seeds),
         false_trips=st.tripped_flights, false_trip_rate_per_hour=st.rate_per_hour,
         false_trip_rate_upper_per_hour=st.rate_upper_per_hour, confidence=config.confidence,
-        target_verified=th.target_verified, score=score, normaliser=normaliser)
+        target_verified=th.target_verified, score=score, normaliser=normaliser, consistency=consistency)

@@ -12,9 +12,11 @@ description); everything else is derived from that table:
   :func:`declare_monitor_params` declares them through the node's declarer and reads the values.
 
 Defaults are those of ``TrackerConfig`` / ``DecisionConfig`` (what the node has always declared);
-thresholds, the calibration record and the normaliser have none. The record's keys
-(``calibration.*``) are required only when ``calibration.calibrated`` is true, the normaliser's
-only when the ``normaliser`` section is present.
+thresholds, the calibration record, the normaliser and the consistency term have none. The
+record's keys (``calibration.*``) are required only when ``calibration.calibrated`` is true, the
+normaliser's only when the ``normaliser`` section is present, the consistency term's
+(``monitor.consistency``) only when the ``consistency`` section is: without it the monitor judges
+the world-model score alone.
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ import numpy as np
 import yaml
 
 from wm_monitor.common.strict_config import REQUIRED, read_key, reject_unknown, require_mapping
+from wm_monitor.monitor.consistency import CHANNELS, ConsistencyConfig
 from wm_monitor.monitor.error_tracker import DecisionConfig, Normaliser, TrackerConfig
 from wm_monitor.task.observation import DEFAULT_MONITORED
 
@@ -36,6 +39,7 @@ NODE_NAME = "monitor"
 PARAMS_KEY = "ros__parameters"
 CALIBRATION = "calibration"
 NORMALISER = "normaliser"
+CONSISTENCY = "consistency"
 _CALIBRATED = f"{CALIBRATION}.calibrated"
 
 
@@ -73,6 +77,11 @@ def _record(key: str, kind: type, what: str, item: Optional[type] = None) -> Par
 def _normaliser(key: str, kind: type, what: str, item: Optional[type] = None) -> Param:
     return Param(f"{NORMALISER}.{key}", kind, REQUIRED, f"early-score normaliser: {what} (written by calibrate)",
                  item)
+
+
+def _consistency(key: str, kind: type, what: str, item: Optional[type] = None) -> Param:
+    return Param(f"{CONSISTENCY}.{key}", kind, REQUIRED,
+                 f"kinematic consistency term (monitor.consistency): {what} (written by calibrate)", item)
 
 
 # In file order: calibrate writes new files in this order.
@@ -120,6 +129,10 @@ PARAMETERS: Tuple[Param, ...] = (
     _normaliser("rows", int, "horizon rows (0: per variable only)"),
     _normaliser("center", list, "nominal |error| centre, (rows, m) row-major", float),
     _normaliser("scale", list, "nominal |error| scale, (rows, m) row-major", float),
+    _consistency("window_steps", int, "steps W the residuals integrate over"),
+    _consistency("gain", float, "factor putting the largest normalised residual in the score's units"),
+    _consistency("center", list, "nominal |residual| centre per channel (consistency.CHANNELS)", float),
+    _consistency("scale", list, "nominal |residual| scale per channel (consistency.CHANNELS)", float),
 )
 BY_NAME: Dict[str, Param] = {p.name: p for p in PARAMETERS}
 SECTIONS: Dict[str, Tuple[str, ...]] = {}
@@ -241,6 +254,25 @@ def normaliser_to_params(nz: Normaliser) -> Dict[str, Any]:
             "scale": [float(v) for v in nz.scale.reshape(-1)]}
 
 
+def consistency_from_params(cs: Mapping[str, Any]) -> ConsistencyConfig:
+    """ConsistencyConfig from its ROS-parameter form (window_steps, gain, center, scale per channel)."""
+    p = {CONSISTENCY: cs}
+    check_keys(p, strict=False)
+    values = {k: read(p, f"{CONSISTENCY}.{k}") for k in ("window_steps", "gain", "center", "scale")}
+    try:
+        normaliser = Normaliser(CHANNELS, np.asarray(values["center"], np.float64),
+                                np.asarray(values["scale"], np.float64))
+        return ConsistencyConfig(values["window_steps"], values["gain"], normaliser)
+    except ValueError as exc:
+        raise CalibrationError(f"{CONSISTENCY}: {exc}") from exc
+
+
+def consistency_to_params(cs: ConsistencyConfig) -> Dict[str, Any]:
+    """The ``consistency`` section (the channels are ``consistency.CHANNELS``, in that order)."""
+    return {"window_steps": int(cs.window_steps), "gain": float(cs.gain),
+            "center": [float(v) for v in cs.normaliser.center], "scale": [float(v) for v in cs.normaliser.scale]}
+
+
 def _plain(value: Any, param: Param) -> Any:
     """``value`` as the YAML-safe type of its table row (numpy scalars and tuples are not)."""
     if param.kind is list:
@@ -285,6 +317,7 @@ class Calibration:
     target_verified: bool
     score: str = "early"
     normaliser: Optional[Normaliser] = None
+    consistency: Optional[ConsistencyConfig] = None
     warmup_steps: int = 0
     max_prediction_age: int = 0
     accumulate: str = "ema"
@@ -335,6 +368,8 @@ class Calibration:
         params = _nest(flat)
         if self.normaliser is not None:
             params[NORMALISER] = normaliser_to_params(self.normaliser)
+        if self.consistency is not None:
+            params[CONSISTENCY] = consistency_to_params(self.consistency)
         return params
 
     @classmethod
@@ -347,7 +382,8 @@ class Calibration:
         if not read(p, _CALIBRATED):
             raise CalibrationError("calibration.calibrated is false: this file holds no calibration")
         normaliser = normaliser_from_params(p[NORMALISER]) if NORMALISER in p else None
-        return _read_into(cls, p, _RECORD_KEYS, normaliser=normaliser)
+        consistency = consistency_from_params(p[CONSISTENCY]) if CONSISTENCY in p else None
+        return _read_into(cls, p, _RECORD_KEYS, normaliser=normaliser, consistency=consistency)
 
     def save(self, path: str, node: str = NODE_NAME) -> None:
         """Write into a ROS params YAML file, keeping every other key already there.
@@ -364,6 +400,8 @@ class Calibration:
         _deep_update(params, self.to_params())
         if self.normaliser is None:
             params.pop(NORMALISER, None)
+        if self.consistency is None:  # a calibration without the term: an old one must not stay
+            params.pop(CONSISTENCY, None)
         folder = os.path.dirname(os.path.abspath(path))
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".monitor-", suffix=".yaml")
         try:
@@ -396,6 +434,7 @@ class MonitorParams:
     normaliser: Optional[Normaliser] = None
     calibration: Optional[Calibration] = None
     extra: Dict[str, Any] = field(default_factory=dict)
+    consistency: Optional[ConsistencyConfig] = None
 
 
 def monitor_params_from_dict(params: Mapping[str, Any], strict: bool = True) -> MonitorParams:
@@ -414,7 +453,8 @@ def monitor_params_from_dict(params: Mapping[str, Any], strict: bool = True) -> 
     normaliser = normaliser_from_params(p[NORMALISER]) if NORMALISER in p else None
     if normaliser is not None and normaliser.horizon not in (None, tracker.horizon):
         raise CalibrationError(f"normaliser.rows={normaliser.horizon} differs from horizon={tracker.horizon}")
-    return MonitorParams(tracker, decision, tuple(groups), normaliser, calibration, extra)
+    consistency = consistency_from_params(p[CONSISTENCY]) if CONSISTENCY in p else None
+    return MonitorParams(tracker, decision, tuple(groups), normaliser, calibration, extra, consistency)
 
 
 def monitor_params_to_params(mp: MonitorParams) -> Dict[str, Any]:
@@ -429,6 +469,8 @@ def monitor_params_to_params(mp: MonitorParams) -> Dict[str, Any]:
         params[CALIBRATION] = {"calibrated": False}
     if mp.normaliser is not None:
         params[NORMALISER] = normaliser_to_params(mp.normaliser)
+    if mp.consistency is not None:
+        params[CONSISTENCY] = consistency_to_params(mp.consistency)
     params.update(mp.extra)
     return params
 
@@ -483,4 +525,5 @@ def _from_file(path: str, node: str, parse: Any) -> Any:
 __all__ = ["PARAMETERS", "Calibration", "CalibrationError", "MonitorParams", "Param", "declare_monitor_params",
            "file_parameters",
            "load_monitor_params", "monitor_params_from_dict", "monitor_params_to_params",
+           "consistency_from_params", "consistency_to_params",
            "normaliser_from_params", "normaliser_to_params", "unflatten"]

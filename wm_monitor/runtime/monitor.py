@@ -59,6 +59,8 @@ from wm_monitor.common.units import NANOSECONDS_PER_SECOND
 from wm_monitor.monitor.latch_file import LatchRecord, clear_latch, read_latch, write_latch
 from wm_monitor.monitor.params import MonitorParams
 from wm_monitor.monitor.attribution import Blame, blame
+from wm_monitor.monitor.consistency import (CHANNELS, KinematicConsistency, blamed_group, combined_statistic,
+                                            consistency_score)
 from wm_monitor.monitor.error_tracker import (Decision, ErrorTracker, HorizonError, MonitorState, StepUpdate,
                                               TrackerConfig, Verdict)
 from wm_monitor.runtime.monitor_config import NODE_DESCRIPTIONS, MonitorNodeConfig
@@ -208,6 +210,18 @@ class MonitorRuntime:
         # Rewards arrive on their own topic, after the state (the policy computes them): a second
         # tracker over the 1-variable "observation" reward gives eq. 2 without delaying the state.
         self.reward_tracker = ErrorTracker([0], (REWARD_VARIABLE,), TrackerConfig(horizon=self.horizon, warmup_steps=0))
+        # The kinematic consistency term (monitor.consistency), when the calibration has one: the
+        # decision judges max(world-model statistic, consistency score).
+        self.consistency: Optional[KinematicConsistency] = None
+        if params.consistency is not None:
+            try:
+                self.consistency = KinematicConsistency(self.layout.names, 1.0 / config.control_hz,
+                                                        params.consistency.window_steps)
+            except ValueError as exc:
+                raise ValueError(f"parameter consistency: {exc}") from None
+        self.last_residual: Optional[np.ndarray] = None  # |R| per channel of the newest judged state
+        self._by_consistency = False  # the newest judged statistic was the consistency score
+        self._last_statistic = math.nan
         self.decision = Decision(params.decision)
         self.counters = MonitorCounters()
         self.pairer: StampPairer[OdometryReading, ImuReading] = StampPairer(config.pairing_depth)
@@ -372,7 +386,14 @@ class MonitorRuntime:
             return StateResult(step, stamp_ns, update=upd, logs=tuple(events))
         why = (f"no prediction covers the state (newest prediction: step {self.last_prediction_step})"
                if upd.score is None else "")
-        verdict = self.decision.update(upd.smoothed, stamp_ns / 1e9, step, stale_why=why)
+        statistic = upd.smoothed if upd.score is not None else None
+        if self.consistency is not None:
+            residual = self.consistency.update(step, obs)
+            statistic, by_consistency = combined_statistic(statistic, residual, self.params.consistency)
+            if statistic is not None:
+                self.last_residual, self._by_consistency = residual, by_consistency
+                self._last_statistic = statistic
+        verdict = self.decision.update(statistic, stamp_ns / 1e9, step, stale_why=why)
         stop = self._stop_change(verdict, upd)
         if stop:
             events.append(LogEvent("error", "trip", f"EMERGENCY STOP: {self.trip_reason}"))
@@ -384,8 +405,21 @@ class MonitorRuntime:
         self._early[step] = upd
         for h in upd.horizon:
             self._rows.setdefault(h.base_step, _RowParts()).horizon = h
-        score = upd.smoothed if upd.score is not None else None
-        return StateResult(step, stamp_ns, update=upd, verdict=verdict, score=score, stop=stop, logs=tuple(events))
+        return StateResult(step, stamp_ns, update=upd, verdict=verdict, score=statistic, stop=stop,
+                           logs=tuple(events))
+
+    @property
+    def evidence(self) -> np.ndarray:
+        """Per monitored variable, the evidence behind the newest judged statistic, what a trip
+        blames: the world model's (``ErrorTracker.evidence``), or, when the consistency score was
+        the larger, that score on the blamed reading's variables (``consistency.blamed_group``)."""
+        if not (self._by_consistency and self.last_residual is not None):
+            return self.tracker.evidence
+        out = np.full(len(self.names), np.nan)
+        group = blamed_group(self.last_residual, self.params.consistency.normaliser)
+        cols = list(self._group_columns.get(group, ()))
+        out[cols] = self._last_statistic
+        return out
 
     def _stop_change(self, verdict: Verdict, update: Optional[StepUpdate] = None) -> Optional[bool]:
         """The stop to publish now (True: tripped, False: an unlatched trip cleared), and the trip's
@@ -400,7 +434,7 @@ class MonitorRuntime:
             if self.decision.trip_reason.startswith("score"):
                 # the evidence behind the statistic that tripped (the per-variable CUSUMs, or the
                 # tripping state's normalised scores: TrackerConfig.accumulate)
-                self.blamed = None if update is None else blame(self.tracker.evidence, self._group_columns)
+                self.blamed = None if update is None else blame(self.evidence, self._group_columns)
                 blamed = ("" if self.blamed is None else f"; largest error: {self.blamed.group} (mean normalised "
                           f"score {self.blamed.score:.3g})")
                 self.trip_reason = (
@@ -423,6 +457,9 @@ class MonitorRuntime:
             + (" (the latched stop stays until reset)" if self.decision.tripped else "")))
         self.tracker.reset()
         self.reward_tracker.reset()
+        if self.consistency is not None:
+            self.consistency.reset()
+        self.last_residual, self._by_consistency = None, False
         if not self.decision.tripped:
             self.decision.reset()
         for store in (self._early, self._stamps, self._rows, self._held, self._held_rewards):
@@ -726,6 +763,14 @@ class MonitorRuntime:
         if upd is not None:
             values += [(f"score.{n}", float(v)) for n, v in zip(self.names, upd.per_variable_score)]
             values += [(f"error.{n}", float(v)) for n, v in zip(self.names, upd.per_variable_error)]
+        if self.params.consistency is not None:
+            cs = self.params.consistency
+            res = self.last_residual
+            values += [("consistency.window_steps", cs.window_steps), ("consistency.gain", cs.gain),
+                       ("consistency.drives_score", self._by_consistency),
+                       ("consistency.score", None if res is None else consistency_score(res, cs))]
+            if res is not None:
+                values += [(f"consistency.residual.{n}", float(v)) for n, v in zip(CHANNELS, res)]
         values += list(dataclasses.asdict(self.counters).items())
         values += [(f"tracker.{k}", v) for k, v in self.tracker.counters.as_dict().items()]
         values += [(f"reward_tracker.{k}", v) for k, v in self.reward_tracker.counters.as_dict().items()]

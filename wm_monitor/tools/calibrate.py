@@ -9,10 +9,12 @@
    node classes (``headless_flight``), recording our raw early errors (``normaliser=None``), the
    paper-horizon score, the attitude score and the flight itself. 2 worker processes, 1 torch thread.
 2. Fits the linear dynamics baseline on the calibration flights and replays it on every flight.
-3. Ours: ``calibrate_from_traces`` (normaliser + WARN/ERROR for the target false-trip rate with the
-   persistence of config/monitor.yaml), re-scored on the held-out flights with
-   ``score_error_trace`` and checked with ``false_trip_stats``. Written to config/monitor.yaml
-   with ``Calibration.save``.
+3. Ours: ``calibrate_with_consistency`` (the world-model score's normaliser, the kinematic
+   consistency term's normaliser and gain, and WARN/ERROR of what the monitor judges for the target
+   false-trip rate with the persistence of config/monitor.yaml; ``--consistency-window-steps 0``:
+   the world-model score alone, ``calibrate_from_traces``), re-scored on the held-out flights as
+   the monitor scores them (``monitor_statistic_traces``) and checked with ``false_trip_stats``.
+   Written to config/monitor.yaml with ``Calibration.save``.
 4. Baselines, the same way and to the same budget and persistence: one-step and linear (their own
    normalisers), the paper's horizon error and the attitude score (thresholds only). Also the
    attitude limit as PX4 ships it (60 deg, 0.3 s), checked on the same held-out flights. Written to
@@ -39,7 +41,9 @@ from wm_monitor.common.units import SECONDS_PER_HOUR
 from wm_monitor.monitor.baselines import (AttitudeLimitDetector, LinearDynamicsModel, LinearModelDetector,
                                   baseline_tracker_config, load_baseline_config)
 from wm_monitor.monitor.calibration import (CalibrationConfig, ThresholdResult, calibrate_from_traces,
-                                            calibrate_thresholds, false_trip_stats, persistent_peak, tail_threshold)
+                                            calibrate_thresholds, calibrate_with_consistency, false_trip_stats,
+                                            monitor_statistic_traces, persistent_peak, tail_threshold)
+from wm_monitor.monitor.consistency import DEFAULT_WINDOW_STEPS, consistency_residuals
 from wm_monitor.monitor.params import Calibration, load_monitor_params
 from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, DetectorCalibration, DetectorThresholds, Suite,
                                         jsonable, load_suite, repo_path)
@@ -133,10 +137,15 @@ def _map(fn: Any, items: List[Any], workers: int) -> List[Any]:
 def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights: Optional[int] = None,
                     target_per_hour: Optional[float] = None, workers: Optional[int] = None,
                     model: Optional[str] = None, monitor_config: Optional[str] = None,
-                    verbose: bool = True, vehicle_file: str = "", ray_address: Optional[str] = None
-                    ) -> Dict[str, Any]:
+                    verbose: bool = True, vehicle_file: str = "", ray_address: Optional[str] = None,
+                    consistency_window_steps: int = DEFAULT_WINDOW_STEPS) -> Dict[str, Any]:
     """Fly, fit and check (steps 1-4 of the module docstring); returns everything, writes nothing.
-    ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`)."""
+    ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`).
+    ``consistency_window_steps``: W of ours' kinematic consistency term (0: the world-model score
+    alone, no ``consistency`` section)."""
+    if isinstance(consistency_window_steps, bool) or not isinstance(consistency_window_steps, int) \
+            or consistency_window_steps < 0:
+        raise ValueError(f"consistency_window_steps must be an int >= 0, got {consistency_window_steps!r}")
     st = suite.settings
     cal_cfg = suite.calibration
     if flights is not None or holdout_flights is not None:
@@ -192,14 +201,31 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
         r["linear_abs_errors"] = e
 
     results: Dict[str, DetectorResult] = {}
-    ours = calibrate_from_traces([r["abs_errors"] for r in cal], names, seeds, hz, tc, k, cfg)
-    ours = dataclasses.replace(ours, model=model_id(agent.provenance))  # the monitor checks it in flight
     score = lambda rs, nz, c, key="abs_errors": [score_error_trace(r[key], nz, c)[1] for r in rs]  # noqa: E731
+    if consistency_window_steps:
+        # the monitor's state vector holds these names in the agent's order (one timeline)
+        for r in recs:
+            r["residuals"] = consistency_residuals(r["obs"], agent.layout.names, 1.0 / hz, consistency_window_steps)
+        ours = calibrate_with_consistency([r["abs_errors"] for r in cal], [r["residuals"] for r in cal], names,
+                                          seeds, hz, consistency_window_steps, tc, k, cfg)
+    else:
+        ours = calibrate_from_traces([r["abs_errors"] for r in cal], names, seeds, hz, tc, k, cfg)
+    ours = dataclasses.replace(ours, model=model_id(agent.provenance))  # the monitor checks it in flight
+
+    def ours_score(rs: Sequence[Dict[str, Any]]) -> List[np.ndarray]:
+        """What the monitor judges on these flights (with the consistency term when calibrated)."""
+        wm = score(rs, ours.normaliser, tc)
+        if ours.consistency is None:
+            return wm
+        return monitor_statistic_traces(wm, [r["residuals"] for r in rs], ours.consistency)
+
     ours_th = ThresholdResult(ours.warn_threshold, ours.error_threshold, k,
-                              false_trip_stats(score(cal, ours.normaliser, tc), ours.error_threshold, k, hz,
+                              false_trip_stats(ours_score(cal), ours.error_threshold, k, hz,
                                                cfg.confidence), ours.target_verified)
-    results[EARLY] = _evaluate(EARLY, ours_th, score(cal, ours.normaliser, tc), score(hold, ours.normaliser, tc),
-                               hz, cfg, ours.normaliser)
+    extra = None if ours.consistency is None else {"consistency": {
+        "window_steps": ours.consistency.window_steps, "gain": ours.consistency.gain}}
+    results[EARLY] = _evaluate(EARLY, ours_th, ours_score(cal), ours_score(hold), hz, cfg, ours.normaliser,
+                               extra=extra)
     for name, key, tcd in ((ONE_STEP, "abs_errors", one_step_config(tc, bcfg.one_step.ema_alpha)),
                            (LINEAR, "linear_abs_errors", tc_lin)):
         c = calibrate_from_traces([r[key] for r in cal], names, seeds, hz, tcd, k, cfg)
@@ -236,7 +262,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
             "holdout_hours": sum(r["time"][-1] - r["time"][0] for r in hold) / SECONDS_PER_HOUR,
             "terminated_flights": len(terminations), "termination_reasons": sorted(set(terminations)),
             "persistence_steps": k, "false_alarm_target_per_hour": target,
-            "tracker": dataclasses.asdict(tc),
+            "tracker": dataclasses.asdict(tc), "consistency_window_steps": consistency_window_steps,
             "fly_wall_s": fly_s, "wall_s": time.monotonic() - t0, "workers": workers_label(workers, ray_address),
             "course_envelope": st.course_envelope,
             "airframe": airframe_id(vehicle_file)}
@@ -301,6 +327,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--monitor-out", help="where ours is written (default: the monitor config)")
     ap.add_argument("--detectors-out", help="detector calibration JSON (default: the suite's)")
     ap.add_argument("--summary-out", help="also write the summary and evidence as JSON here")
+    ap.add_argument("--consistency-window-steps", type=int, default=DEFAULT_WINDOW_STEPS,
+                    help="steps W of ours' kinematic consistency term (monitor.consistency; "
+                         f"default {DEFAULT_WINDOW_STEPS}); 0: the world-model score alone")
     ap.add_argument("--dry-run", action="store_true", help="fly and print, write nothing")
     ap.add_argument("--vehicle-file", default="",
                     help="airframe flown: a vehicle file or a shipped name (quad_600g); default: PyFlyt's cf2x. "
@@ -312,7 +341,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
 
         load_vehicle(args.vehicle_file)  # a bad file fails here, naming the key, before any worker starts
     out = run_calibration(suite, args.flights, args.holdout_flights, args.target_per_hour, args.workers,
-                          args.model, args.monitor_config, vehicle_file=args.vehicle_file, ray_address=args.ray)
+                          args.model, args.monitor_config, vehicle_file=args.vehicle_file, ray_address=args.ray,
+                          consistency_window_steps=args.consistency_window_steps)
     print(format_summary(out))
     if not args.dry_run:
         monitor_out = args.monitor_out or args.monitor_config or suite.settings.monitor_config

@@ -1,0 +1,200 @@
+"""The kinematic consistency term: residuals by hand, blame, the file section, online = offline,
+and a calibration that sets its gain."""
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from wm_monitor.monitor.calibration import (CalibrationConfig, calibrate_with_consistency,
+                                            monitor_statistic_traces)
+from wm_monitor.monitor.consistency import (CHANNELS, ConsistencyConfig, KinematicConsistency, blamed_group,
+                                            combined_statistic, consistency_residuals)
+from wm_monitor.monitor.error_tracker import Normaliser, score_error_trace
+from wm_monitor.monitor.params import CalibrationError, monitor_params_from_dict, monitor_params_to_params
+from wm_monitor.runtime.monitor import MonitorNodeConfig, MonitorRuntime
+from wm_monitor.task.observation import ObservationLayout
+from wm_monitor.task.sensed_state import ImuReading, OdometryReading
+
+GROUPS = ("position", "velocity", "acceleration", "angular_velocity")
+NAMES = ObservationLayout(groups=GROUPS, monitored=GROUPS).monitored_names
+CFG = MonitorNodeConfig()
+DT = 1.0 / CFG.control_hz
+N = 16
+W = 5
+
+
+def state(t: float, v_bias=(0.0, 0.0, 0.0), p_bias=(0.0, 0.0, 0.0), a_bias=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """A monitored vector of a constant-acceleration flight (exactly integrable by the trapezoid
+    rule), with biases on the reported position, velocity or acceleration."""
+    a = np.array([0.3, -0.2, 0.1])
+    v0 = np.array([1.0, 0.5, 0.0])
+    p = np.array([0.0, 0.0, 1.0]) + v0 * t + 0.5 * a * t * t
+    v = v0 + a * t
+    return np.concatenate([p + p_bias, v + v_bias, a + a_bias, np.zeros(3)])
+
+
+def test_an_integrable_flight_has_zero_residuals_and_the_window_fills_first():
+    kc = KinematicConsistency(NAMES, DT, W)
+    out = [kc.update(k, state(k * DT)) for k in range(20)]
+    assert all(r is None for r in out[:W]), "W + 1 states make the first window"
+    assert max(float(np.max(r)) for r in out[W:]) < 1e-12
+
+
+def test_a_velocity_bias_grows_the_position_residual_by_bias_times_window():
+    b = np.array([0.2, 0.0, 0.0])
+    kc = KinematicConsistency(NAMES, DT, W)
+    out = [kc.update(k, state(k * DT, v_bias=b if k >= 10 else (0, 0, 0))) for k in range(30)]
+    # window fully inside the bias (states 10 .. 10 + W): R_p = -dt * W * b, R_v = 0
+    np.testing.assert_allclose(out[10 + W][:3], DT * W * np.abs(b), atol=1e-12)
+    np.testing.assert_allclose(out[10 + W][3:], 0.0, atol=1e-12)
+    # the window across the onset: the velocity jumped by b without an acceleration
+    np.testing.assert_allclose(out[10][3:], np.abs(b), atol=1e-12)
+
+
+def test_a_skipped_step_or_a_non_finite_value_restarts_the_window():
+    kc = KinematicConsistency(NAMES, DT, W)
+    for k in range(W + 1):
+        kc.update(k, state(k * DT))
+    assert kc.update(W + 2, state((W + 2) * DT)) is None  # step W + 1 never came
+    bad = state(0.0)
+    bad[4] = np.nan
+    kc2 = KinematicConsistency(NAMES, DT, W)
+    for k in range(W + 1):
+        kc2.update(k, state(k * DT))
+    assert kc2.update(W + 1, bad) is None
+    assert all(kc2.update(k, state(k * DT)) is None for k in range(W + 2, 2 * W + 2))
+    assert kc2.update(2 * W + 2, state((2 * W + 2) * DT)) is not None
+
+
+def test_the_term_names_the_groups_it_needs():
+    with pytest.raises(ValueError, match="acceleration.x"):
+        KinematicConsistency(("position.x", "position.y", "position.z", "velocity.x", "velocity.y", "velocity.z"),
+                             DT, W)
+
+
+def _normaliser(scale: float = 0.01) -> Normaliser:
+    return Normaliser(CHANNELS, np.zeros(6), np.full(6, scale))
+
+
+# nominal spread of |R| over W = 30 on envelope flights (measured 2026-12-16): ~0.7 mm for R_p,
+# ~1 cm/s for R_v; blame compares normalised residuals, so their ratio matters
+NOMINAL = Normaliser(CHANNELS, np.zeros(6), np.array([7e-4] * 3 + [1e-2] * 3))
+
+
+@pytest.mark.parametrize("bias, group", [({"v_bias": (0.5, 0.0, 0.0)}, "velocity"),
+                                         ({"p_bias": (0.5, 0.0, 0.0)}, "position"),
+                                         ({"a_bias": (0.0, 0.0, 4.9)}, "acceleration")])
+def test_blame_follows_the_residuals_that_disagree(bias, group):
+    """A velocity bias breaks both residuals (the reading they share), a position offset only the
+    position one, an accelerometer offset (or a gravity that is not the nominal one) only R_v."""
+    kc = KinematicConsistency(NAMES, DT, W)
+    onset = 10
+    res = None
+    for k in range(onset + 3):  # 3 states into the fault: where a persistence of 3 trips
+        r = kc.update(k, state(k * DT, **bias) if k >= onset else state(k * DT))
+        res = r if r is not None else res
+    assert blamed_group(res, NOMINAL) == group
+
+
+def test_the_combined_statistic_is_the_larger_and_never_judges_what_the_world_model_does_not():
+    cfg = ConsistencyConfig(W, 2.0, _normaliser())
+    res = np.array([0.03, 0, 0, 0, 0, 0])  # z = 3 -> 6 in score units
+    assert combined_statistic(1.0, res, cfg) == (pytest.approx(6.0), True)
+    assert combined_statistic(9.0, res, cfg) == (9.0, False)
+    assert combined_statistic(None, res, cfg) == (None, False)
+    assert combined_statistic(1.0, None, cfg) == (1.0, False)
+    assert combined_statistic(1.0, res, None) == (1.0, False)
+
+
+PARAMS = {
+    "horizon": N, "monitored_groups": list(GROUPS),
+    "score.ema_alpha": 1.0, "score.combine": "mean", "score.min_predictions": 1, "score.warmup_steps": 4,
+    "decision.warn_threshold": 0.5, "decision.error_threshold": 1.0,
+    "decision.persistence_steps": 3, "decision.latch": True,
+    "consistency.window_steps": W, "consistency.gain": 0.5,
+    "consistency.center": [0.0] * 6, "consistency.scale": [float(v) for v in NOMINAL.scale],
+}
+
+
+def test_the_section_round_trips_and_bad_values_name_the_key():
+    mp = monitor_params_from_dict(PARAMS)
+    assert mp.consistency is not None and mp.consistency.window_steps == W and mp.consistency.gain == 0.5
+    again = monitor_params_from_dict(monitor_params_to_params(mp))
+    assert again.consistency == mp.consistency
+    with pytest.raises(CalibrationError, match="consistency.gain"):
+        monitor_params_from_dict({**PARAMS, "consistency.gain": 0.0})
+    with pytest.raises(CalibrationError, match="6 variables|shape"):
+        monitor_params_from_dict({**PARAMS, "consistency.scale": [0.001] * 5})
+    with pytest.raises(CalibrationError, match="consistency.window_steps"):
+        monitor_params_from_dict({k: v for k, v in PARAMS.items() if k != "consistency.window_steps"})
+    assert monitor_params_from_dict({k: v for k, v in PARAMS.items()
+                                     if not k.startswith("consistency.")}).consistency is None
+
+
+def _readings(x: np.ndarray):
+    q = np.array([0.0, 0.0, 0.0, 1.0])  # level: body = world, so the readings carry x's vectors
+    odom = OdometryReading(position=x[0:3], orientation=q, body_velocity=x[3:6], angular_velocity=x[9:12])
+    imu = ImuReading(orientation=q, angular_velocity=x[9:12], specific_force=x[6:9] + np.array([0, 0, CFG.gravity]))
+    return odom, imu
+
+
+def test_a_velocity_bias_the_world_model_carries_trips_the_stop_and_offline_scoring_agrees():
+    """The predictions follow the biased readings exactly (what an anchored world model does), so
+    the world-model score stays 0; the consistency term trips, blames velocity, and the offline
+    re-scoring (calibrate's) gives the runtime's statistic state by state."""
+    params = monitor_params_from_dict(PARAMS)
+    rt = MonitorRuntime(params, CFG)
+    onset = 30
+    bias = (0.05, 0.0, 0.0)
+    xs = [state(k * DT, v_bias=bias if k >= onset else (0, 0, 0)) for k in range(60)]
+    results, abs_errors = [], []
+    for k, x in enumerate(xs):
+        odom, imu = _readings(x)
+        rt.add_imu(int(round(k * 1e9 / CFG.control_hz)), imu, wall_s=0.0)
+        res = rt.add_odometry(int(round(k * 1e9 / CFG.control_hz)), odom, wall_s=0.0)
+        results.append(res)
+        abs_errors.append(res.update.abs_errors)
+        # exact, carrying the bias of the state it is made at (as an anchored world model does)
+        pred = np.array([state((k + i) * DT, v_bias=bias if k >= onset else (0, 0, 0)) for i in range(1, N + 1)])
+        rt.add_prediction(int(round(k * 1e9 / CFG.control_hz)), pred, None)
+    trips = [r.step for r in results if r.stop]
+    assert trips and onset <= trips[0] <= onset + 3
+    assert rt.blamed is not None and rt.blamed.group == "velocity"
+    assert "largest error: velocity" in rt.trip_reason
+    report = dict(rt.report(results[-1].verdict))
+    assert report["consistency.drives_score"] is True and report["consistency.score"] > 1.0
+    # offline, as calibrate scores a recorded flight
+    wm = score_error_trace(np.array(abs_errors), params.normaliser or Normaliser.identity(NAMES),
+                           params.tracker)[1]
+    # the monitor's state vector is float32 (ObservationLayout.build), as calibrate's recorded obs
+    residuals = consistency_residuals(np.array(xs, dtype=np.float32), NAMES, DT, W)
+    offline = monitor_statistic_traces([wm], [residuals], params.consistency)[0]
+    online = np.array([np.nan if r.score is None else r.score for r in results])
+    np.testing.assert_allclose(offline, online, rtol=1e-9, atol=1e-12, equal_nan=True)
+
+
+def test_calibration_sets_the_gain_so_each_term_alone_trips_at_the_world_model_threshold():
+    rng = np.random.default_rng(0)
+    flights = 12
+    errors = [np.abs(rng.normal(0.0, 0.01, (300, N, 12))) for _ in range(flights)]
+    residuals = []
+    for _ in range(flights):
+        r = np.abs(rng.normal(0.0, 0.002, (300, 6)))
+        r[:W] = np.nan
+        residuals.append(r)
+    cfg = CalibrationConfig(false_alarm_target_per_hour=1.0)
+    cal = calibrate_with_consistency(errors, residuals, NAMES, list(range(flights)), CFG.control_hz, W,
+                                     persistence_steps=3, config=cfg)
+    assert cal.consistency is not None and cal.consistency.window_steps == W and cal.consistency.gain > 0
+    assert cal.consistency.normaliser.variables == CHANNELS and cal.consistency.normaliser.horizon is None
+    # the thresholds are those of the combined statistic: at least the world-model score's alone
+    from wm_monitor.monitor.calibration import calibrate_from_traces
+
+    wm_alone = calibrate_from_traces(errors, NAMES, list(range(flights)), CFG.control_hz, persistence_steps=3,
+                                     config=cfg)
+    assert cal.error_threshold >= wm_alone.error_threshold
+    # and the record goes into the parameters file and back
+    again = monitor_params_from_dict(cal.to_params() | {"monitored_groups": list(GROUPS)}, strict=False)
+    assert again.consistency == cal.consistency
+    with pytest.raises(CalibrationError, match="residual_traces"):
+        calibrate_with_consistency(errors, residuals[:-1], NAMES, list(range(flights)), CFG.control_hz, W)
