@@ -160,7 +160,7 @@ def test_a_velocity_bias_the_world_model_carries_trips_the_stop_and_offline_scor
     trips = [r.step for r in results if r.stop]
     assert trips and onset <= trips[0] <= onset + 3
     assert rt.blamed is not None and rt.blamed.group == "velocity"
-    assert "largest error: velocity" in rt.trip_reason
+    assert "largest error: velocity" in rt.trip_reason and "kinematic consistency score" in rt.trip_reason
     report = dict(rt.report(results[-1].verdict))
     assert report["consistency.drives_score"] is True and report["consistency.score"] > 1.0
     # offline, as calibrate scores a recorded flight
@@ -198,3 +198,20 @@ def test_calibration_sets_the_gain_so_each_term_alone_trips_at_the_world_model_t
     assert again.consistency == cal.consistency
     with pytest.raises(CalibrationError, match="residual_traces"):
         calibrate_with_consistency(errors, residuals[:-1], NAMES, list(range(flights)), CFG.control_hz, W)
+
+
+def test_the_one_step_baseline_is_the_world_model_term_of_the_shipped_monitor():
+    """What the docs say: the benchmark's one-step baseline scores the shipped world-model term
+    alone (same predictions and settings), so its row reads as ours without the consistency term."""
+    import dataclasses
+    from pathlib import Path
+
+    from wm_monitor.monitor.baselines import baseline_tracker_config, load_baseline_config
+    from wm_monitor.monitor.params import load_monitor_params
+
+    repo = Path(__file__).resolve().parents[1]
+    params = load_monitor_params(str(repo / "config" / "monitor.yaml"))
+    one_step = load_baseline_config(str(repo / "config" / "baselines.yaml")).one_step
+    cfg = dataclasses.replace(baseline_tracker_config(params.tracker, one_step.ema_alpha), min_predictions=1,
+                              max_prediction_age=1)
+    assert cfg == params.tracker

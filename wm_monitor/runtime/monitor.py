@@ -10,7 +10,8 @@ compared at once with the stored predictions that covered s and are at most
 ``score.max_prediction_age`` steps old (bases s-1 .. s-k; k = 1 in the shipped config, chosen on
 development flights by ``evaluation.score_selection``), each absolute error normalised per (horizon
 row, variable) by nominal statistics from the calibration, averaged per variable, combined over
-variables, then smoothed by an EMA (``monitor.error_tracker``). ``Decision`` compares it with the
+variables, then smoothed by an EMA (``monitor.error_tracker``); with a ``consistency`` section, the
+larger of that and the kinematic consistency score (``monitor.consistency``). ``Decision`` compares it with the
 calibrated thresholds (k consecutive judged steps above ``decision.error_threshold`` trip a latched
 stop). The paper's errors (eq. 1 observation, eq. 2 reward) of base t need x_{t+n}: n steps late,
 they are assembled into :class:`ErrorRow` s for ``/monitor/errors``.
@@ -125,8 +126,9 @@ class ErrorRow:
     """What ``/monitor/errors`` says about base step t (NaN = not available).
 
     obs_error / reward_error / steps_used: paper eq. 1 / eq. 2 of base t and the states that entered
-    eq. 1; early_score / smoothed / n_predictions: the early score of state t, its EMA after t (what
-    drove the stop) and how many predictions covered t; obs_per_variable: eq. 1 per variable;
+    eq. 1; early_score / smoothed / n_predictions: the early score of state t, the statistic the
+    decision judged after t (its EMA, or the consistency score when larger: what drove the stop) and
+    how many predictions covered t; obs_per_variable: eq. 1 per variable;
     early_per_variable: mean |error| of state t per variable over its predictions.
     """
 
@@ -233,6 +235,7 @@ class MonitorRuntime:
         self._held_rewards: Dict[int, np.ndarray] = {}
         self._stamps: Dict[int, int] = {}
         self._early: Dict[int, StepUpdate] = {}
+        self._judged: Dict[int, float] = {}  # step -> the statistic the decision judged (with consistency)
         self._rows: Dict[int, _RowParts] = {}
         self.newest_step: Optional[int] = None
         self.last_prediction_step: Optional[int] = None
@@ -403,6 +406,8 @@ class MonitorRuntime:
         self.last_update = upd
         self._stamps[step] = stamp_ns
         self._early[step] = upd
+        if statistic is not None:
+            self._judged[step] = statistic
         for h in upd.horizon:
             self._rows.setdefault(h.base_step, _RowParts()).horizon = h
         return StateResult(step, stamp_ns, update=upd, verdict=verdict, score=statistic, stop=stop,
@@ -437,8 +442,10 @@ class MonitorRuntime:
                 self.blamed = None if update is None else blame(self.evidence, self._group_columns)
                 blamed = ("" if self.blamed is None else f"; largest error: {self.blamed.group} (mean normalised "
                           f"score {self.blamed.score:.3g})")
+                what = ("kinematic consistency score (position / velocity against the integrated rates)"
+                        if self._by_consistency else "smoothed early score")
                 self.trip_reason = (
-                    f"smoothed early score {verdict.score:.3g} above {d.error_threshold:g} for "
+                    f"{what} {verdict.score:.3g} above {d.error_threshold:g} for "
                     f"{d.persistence_steps} steps; {where}{blamed}")
             else:
                 self.trip_reason = f"{self.decision.trip_reason}; {where}"
@@ -462,7 +469,7 @@ class MonitorRuntime:
         self.last_residual, self._by_consistency = None, False
         if not self.decision.tripped:
             self.decision.reset()
-        for store in (self._early, self._stamps, self._rows, self._held, self._held_rewards):
+        for store in (self._early, self._judged, self._stamps, self._rows, self._held, self._held_rewards):
             store.clear()
         self.pairer.clear()
         self.newest_step = None
@@ -577,6 +584,7 @@ class MonitorRuntime:
         if newest is not None:
             for old in [s for s in self._early if s < newest - 2 * self.horizon]:
                 del self._early[old]
+                self._judged.pop(old, None)
                 self._stamps.pop(old, None)
         self.counters.error_rows_published += len(out)
         return out
@@ -595,7 +603,7 @@ class MonitorRuntime:
             base_step=base, stamp_ns=stamp_ns, obs_error=h.obs_error,
             reward_error=nan if parts.reward_error is None else parts.reward_error, steps_used=h.steps_used,
             early_score=nan if early is None or early.score is None else early.score,
-            smoothed=nan if early is None or early.smoothed is None else early.smoothed,
+            smoothed=self._judged.get(base, nan),
             n_predictions=nan if early is None else float(early.n_predictions),
             obs_per_variable=np.asarray(h.per_variable, np.float64),
             early_per_variable=np.full(m, nan) if early is None else early.per_variable_error)
