@@ -1,14 +1,18 @@
-# Long variant of config/detection_suite.yaml (evaluate_detectors --long): 10 nominal flight-hours and
-# 40 episodes per fault scenario (same faults and magnitudes). Not run in CI: hours of CPU on 2 cores.
-# Calibrating on it (calibrate --suite config/detection_suite_long.yaml) flies 5 + 2.5 nominal hours.
-# Scenario seeds are 8x0000.. since the observation fix of 2026-12-16; the earlier 5x0000.. seeds are
-# development data now.
+# Long variant of config/detection_suite.yaml (evaluate_detectors --long): 20 nominal flight-hours (the
+# issue's false-stop run: <= 1 false stop in >= 20 h) and 40 episodes per fault scenario of the original
+# six fault types. Not run in CI: ~85 min on 2 cores. Ours and the baselines are scored with the default
+# suite's calibration (config/monitor.yaml, config/detector_calibration.json: 2 h of nominal flights on
+# seeds 200000.., held out 300000..); calibrating on this file (calibrate --suite
+# config/detection_suite_long.yaml) would fly 5 + 2.5 nominal hours instead.
+# Scenario seeds are 40x0000.. since the kinematic consistency term (session 14) on models/envelope_aa.pt;
+# the earlier 8x0000.. (envelope_bc.pt, square_default.pt) and 5x0000.. seeds are development data now.
+# The targets and their pass rules below were fixed before this run.
 suite:
   name: long
-  model: models/envelope_bc.pt
-  monitor_config: config/monitor_envelope_bc.yaml              # ours: written by calibrate (Calibration.save)
+  model: models/envelope_aa.pt
+  monitor_config: config/monitor.yaml              # ours: written by calibrate (Calibration.save)
   baselines_config: config/baselines.yaml
-  detector_calibration: config/detector_calibration_envelope_bc.json   # baselines: written by calibrate
+  detector_calibration: config/detector_calibration.json   # baselines: written by calibrate
   grace_s: 1.0              # s after a fault ends in which an alarm still counts as a detection
   workers: 2
   figure_horizon: 16        # the flight figures plot the prediction made 16 steps before
@@ -20,7 +24,7 @@ targets:
   push_detection_rate: 0.95     # the push at its larger magnitude ...
   push_median_delay_s: 0.2      # ... with this median delay
   other_detection_rate: 0.90    # every other fault type at its larger magnitude
-  rate_hours: 10.0              # >= this many nominal hours: judged by the rate below; fewer: no false stop at all
+  rate_hours: 20.0              # >= this many nominal hours: judged by the rate below; fewer: no false stop at all
   max_false_stops_per_rate_hours: 1
   confidence: 0.95
 calibration:
@@ -31,7 +35,7 @@ calibration:
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.1
 scenarios:
-  - {name: nominal, episodes: 600, seed_base: 800000, episode_seconds: 60.0}  # 10 nominal flight-hours
+  - {name: nominal, episodes: 1200, seed_base: 4000000, episode_seconds: 60.0}  # 20 nominal flight-hours
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -39,7 +43,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 810000
+    seed_base: 4010000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -47,7 +51,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 811000
+    seed_base: 4011000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.03N
@@ -56,7 +60,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 820000
+    seed_base: 4020000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -64,7 +68,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 821000
+    seed_base: 4021000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.8
@@ -73,7 +77,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 830000
+    seed_base: 4030000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -81,7 +85,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 831000
+    seed_base: 4031000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.2
@@ -90,7 +94,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 840000
+    seed_base: 4040000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -98,7 +102,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 841000
+    seed_base: 4041000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.2
@@ -107,7 +111,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 850000
+    seed_base: 4050000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -115,7 +119,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 851000
+    seed_base: 4051000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.2
@@ -124,7 +128,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 860000
+    seed_base: 4060000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -132,5 +136,5 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 861000
+    seed_base: 4061000
     episode_seconds: 16.0
