@@ -4,7 +4,7 @@ monitor:
     monitored_groups: [position, velocity, acceleration, angular_velocity]
     score: {ema_alpha: 0.3, combine: mean, min_predictions: 1, warmup_steps: 16, max_prediction_age: 1,
       accumulate: ema, cusum_allowance: 1.0}
-    decision: {warn_threshold: 1.8446467235938722, error_threshold: 4.811719467590402,
+    decision: {warn_threshold: 2.8256888054743614, error_threshold: 5.080152801862994,
       persistence_steps: 3, state_timeout_s: 0.2, latch: true, stale_trip_s: 0.5}
     calibration:
       calibrated: true
@@ -137,3 +137,10 @@ monitor:
         0.05226281082630157, 0.07894975327849388, 0.020678985893726347, 0.059127573799341915,
         0.07179638267196714, 0.03547974975770339, 0.22236725360155105, 0.17151599642336368,
         0.2717295230537653, 0.05922644861117005, 0.056251816024817526, 0.012385034310305491]
+    consistency:
+      window_steps: 30
+      gain: 0.7273308782102239
+      center: [0.0005931782225767623, 0.0005701170613368611, 0.00021478260168805718,
+        0.007832284186345836, 0.007485559832033069, 0.0056950998841784894]
+      scale: [0.0005823151276259819, 0.0005777880140394137, 0.00018889238759875124,
+        0.007956521568090293, 0.007568293290046263, 0.005022838413569554]
