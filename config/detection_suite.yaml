@@ -4,8 +4,9 @@
 # start + u * start_jitter_s, u ~ U(0, 1) from the seed, so faults hit different phases of the course.
 # Magnitudes were chosen from physics before any run (not tuned on these seeds). For each fault type
 # the scenario listed LAST is its larger magnitude (the one the targets and the flight figure use).
-# Scenario seeds are 38x0000.. and 39x0000.. since ours gained the kinematic consistency term
-# (monitor.consistency, session 14): 36x/37x scored envelope_aa.pt's world-model score alone, the 14x/15x
+# Scenario seeds are 42x0000.. and 43x0000.. since ours gained the kinematic consistency term
+# (monitor.consistency, session 14; 38x/39x were flown once with the term left out of the benchmark's
+# ours by a plumbing bug, since fixed): 36x/37x scored envelope_aa.pt's world-model score alone, the 14x/15x
 # seeds models/envelope_bc.pt (its results: docs/detection_results_envelope_bc.json), 34x/35x a rejected
 # score, and the earlier 4x0000.. and 6x0000.. seeds earlier designs; all of them are development data now. Every flight draws its course from the envelope (course_envelope).
 suite:
@@ -43,7 +44,7 @@ calibration:
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.1   # stated budget; 2 h of data cannot verify it (evaluate_detectors --long measures it)
 scenarios:
-  - {name: nominal, episodes: 60, seed_base: 3800000, episode_seconds: 60.0}   # 1 nominal flight-hour
+  - {name: nominal, episodes: 60, seed_base: 4200000, episode_seconds: 60.0}   # 1 nominal flight-hour
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   # near the detection limit (the harder suite): half the smaller magnitude, chosen from physics
   - name: push_0.25
@@ -52,7 +53,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3812000
+    seed_base: 4212000
     episode_seconds: 16.0
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -60,7 +61,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3810000
+    seed_base: 4210000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -68,7 +69,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3811000
+    seed_base: 4211000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.015N
@@ -77,7 +78,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3822000
+    seed_base: 4222000
     episode_seconds: 16.0
   - name: wind_0.03N
     magnitude: "0.03 N (11 % of weight)"
@@ -85,7 +86,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3820000
+    seed_base: 4220000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -93,7 +94,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3821000
+    seed_base: 4221000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.9
@@ -102,7 +103,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3832000
+    seed_base: 4232000
     episode_seconds: 16.0
   - name: actuator_0.8
     magnitude: "motor 2 at 80 % thrust"
@@ -110,7 +111,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3830000
+    seed_base: 4230000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -118,7 +119,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3831000
+    seed_base: 4231000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.1
@@ -127,7 +128,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3842000
+    seed_base: 4242000
     episode_seconds: 16.0
   - name: payload_1.2
     magnitude: "mass and inertia x1.2"
@@ -135,7 +136,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3840000
+    seed_base: 4240000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -143,7 +144,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3841000
+    seed_base: 4241000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.1
@@ -152,7 +153,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3852000
+    seed_base: 4252000
     episode_seconds: 16.0
   - name: gravity_1.2
     magnitude: "gravity x1.2"
@@ -160,7 +161,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3850000
+    seed_base: 4250000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -168,7 +169,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3851000
+    seed_base: 4251000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.1
@@ -177,7 +178,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3862000
+    seed_base: 4262000
     episode_seconds: 16.0
   - name: sensor_vel_0.2
     magnitude: "velocity bias 0.2 m/s + 0.02 m/s noise for 3 s"
@@ -185,7 +186,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3860000
+    seed_base: 4260000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -193,7 +194,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3861000
+    seed_base: 4261000
     episode_seconds: 16.0
   # Slow drifts (the harder suite): the fault grows over 10 s (profile ramp). Each seed is also flown without
   # the fault (twin), so the benchmark reports whether a detector alarmed before the vehicle was 0.2 m from
@@ -204,7 +205,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3870000
+    seed_base: 4270000
     episode_seconds: 25.0
     twin: true
   - name: wind_ramp_0.06N
@@ -213,7 +214,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3871000
+    seed_base: 4271000
     episode_seconds: 25.0
     twin: true
   - name: sensor_vel_ramp_0.5
@@ -222,7 +223,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3872000
+    seed_base: 4272000
     episode_seconds: 25.0
     twin: true
   - name: sensor_pos_ramp_0.5
@@ -231,7 +232,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3873000
+    seed_base: 4273000
     episode_seconds: 25.0
     twin: true
   # Intermittent faults (profile bursts): active for on_s, then off for off_s, over 8 s
@@ -241,7 +242,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3880000
+    seed_base: 4280000
     episode_seconds: 20.0
   - name: sensor_vel_bursts_0.5
     magnitude: "velocity bias 0.5 m/s for 0.2 s every 2 s, over 8 s"
@@ -249,7 +250,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3881000
+    seed_base: 4281000
     episode_seconds: 20.0
   # Sinusoidal drifts (profile sine; reported as they come, also when nothing catches them)
   - name: wind_sine_0.06N
@@ -258,7 +259,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3890000
+    seed_base: 4290000
     episode_seconds: 25.0
     twin: true
   - name: sensor_pos_sine_0.3
@@ -267,7 +268,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 3891000
+    seed_base: 4291000
     episode_seconds: 25.0
     twin: true
   # Faults in a corner turn (start_after_corner): the fault starts 0-0.5 s after the agent reaches its 2nd corner,
@@ -279,7 +280,7 @@ scenarios:
     start_jitter_s: 0.5
     start_after_corner: 2
     episodes: 12
-    seed_base: 3900000
+    seed_base: 4300000
     episode_seconds: 25.0
   - name: actuator_turn_0.8
     magnitude: "motor 2 at 80 % thrust from 0-0.5 s after the 2nd corner"
@@ -288,5 +289,5 @@ scenarios:
     start_jitter_s: 0.5
     start_after_corner: 2
     episodes: 12
-    seed_base: 3901000
+    seed_base: 4301000
     episode_seconds: 25.0

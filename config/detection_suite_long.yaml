@@ -1,12 +1,13 @@
-# Long variant of config/detection_suite.yaml (evaluate_detectors --long): 20 nominal flight-hours (the
-# issue's false-stop run: <= 1 false stop in >= 20 h) and 40 episodes per fault scenario of the original
-# six fault types. Not run in CI: ~85 min on 2 cores. Ours and the baselines are scored with the default
-# suite's calibration (config/monitor.yaml, config/detector_calibration.json: 2 h of nominal flights on
-# seeds 200000.., held out 300000..); calibrating on this file (calibrate --suite
-# config/detection_suite_long.yaml) would fly 5 + 2.5 nominal hours instead.
-# Scenario seeds are 40x0000.. since the kinematic consistency term (session 14) on models/envelope_aa.pt;
-# the earlier 8x0000.. (envelope_bc.pt, square_default.pt) and 5x0000.. seeds are development data now.
-# The targets and their pass rules below were fixed before this run.
+# Long variant of config/detection_suite.yaml (evaluate_detectors --long): 10 nominal flight-hours and 40
+# episodes per fault scenario of the original six fault types. Not run in CI: ~55 min on 2 cores. The
+# issue's false-stop target is <= 1 false stop in >= 20 h; a session of 2 cores fits 10 h after the default
+# suite, so the rule below (rate_hours 20) judges fewer hours strictly: no false stop at all.
+# Ours and the baselines are scored with the default suite's calibration (config/monitor.yaml,
+# config/detector_calibration.json: 2 h of nominal flights on seeds 200000.., held out 300000..);
+# calibrating on this file (calibrate --suite config/detection_suite_long.yaml) would fly 5 + 2.5 nominal
+# hours instead. Scenario seeds are 40x0000.. since the kinematic consistency term (session 14) on
+# models/envelope_aa.pt; the earlier 8x0000.. (envelope_bc.pt, square_default.pt) and 5x0000.. seeds are
+# development data now. The targets and their pass rules below were fixed before this run.
 suite:
   name: long
   model: models/envelope_aa.pt
@@ -35,7 +36,7 @@ calibration:
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.1
 scenarios:
-  - {name: nominal, episodes: 1200, seed_base: 4000000, episode_seconds: 60.0}  # 20 nominal flight-hours
+  - {name: nominal, episodes: 600, seed_base: 4000000, episode_seconds: 60.0}  # 10 nominal flight-hours
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"

@@ -215,3 +215,34 @@ def test_the_one_step_baseline_is_the_world_model_term_of_the_shipped_monitor():
     cfg = dataclasses.replace(baseline_tracker_config(params.tracker, one_step.ema_alpha), min_predictions=1,
                               max_prediction_age=1)
     assert cfg == params.tracker
+
+
+def test_the_benchmark_scores_ours_with_every_section_of_the_node_parameters():
+    """The benchmark's ours is the node's MonitorRuntime with the node's parameters: every field of
+    MonitorParams but the decision (the benchmark records, then applies each detector's thresholds),
+    the calibration record and the node-only extras. A new section must reach the benchmark too."""
+    import dataclasses
+
+    from wm_monitor.evaluation.detection_benchmark import worker_setup
+    from wm_monitor.evaluation.detection_suite import DEFAULT_SUITE, DetectorCalibration, load_suite, repo_path
+    from wm_monitor.evaluation.headless_flight import DetectorBank, monitored_variables
+    from wm_monitor.monitor.baselines import load_baseline_config
+    from wm_monitor.monitor.params import MonitorParams, load_monitor_params
+    from wm_monitor.task.observation import default_layout
+
+    suite = load_suite(str(DEFAULT_SUITE))
+    st = suite.settings
+    params = load_monitor_params(str(repo_path(st.monitor_config)))
+    setup = worker_setup(suite, params, DetectorCalibration.load(repo_path(st.detector_calibration)),
+                         load_baseline_config(str(repo_path(st.baselines_config))))
+    layout = default_layout()
+    idx, names = monitored_variables(layout, setup.monitored_groups)
+    bank = DetectorBank(idx, names, layout.slice("attitude").start, setup.tracker_config, setup.baseline_config,
+                        dict(setup.normalisers), setup.linear_model, ("early",), agent_names=layout.names,
+                        consistency=setup.consistency)
+    ours = bank.early.runtime.params
+    for f in dataclasses.fields(MonitorParams):
+        if f.name in ("decision", "calibration", "extra"):
+            continue
+        assert getattr(ours, f.name) == getattr(params, f.name), f.name
+    assert params.consistency is not None, "the shipped calibration has the consistency term"

@@ -176,7 +176,7 @@ def headless():
     idx, names = monitored_variables(agent.layout, params.monitored_groups)
     bank = DetectorBank(idx, names, agent.layout.slice("attitude").start, params.tracker,
                         normalisers={"early": params.normaliser}, detectors=("early",),
-                        agent_names=agent.layout.names)
+                        agent_names=agent.layout.names, consistency=params.consistency)
     env = FlightEnv(episode_seconds=SECONDS)
     try:
         yield lambda name: fly(agent, env, SEED, bank, faults=faults_of(name))

@@ -49,6 +49,7 @@ from wm_monitor.common.units import NANOSECONDS_PER_SECOND
 from wm_monitor.monitor.baselines import (AttitudeLimitDetector, BaselineConfig, EarlyScoreDetector,
                                           LinearDynamicsModel, LinearModelDetector, PaperHorizonDetector,
                                           StepInput, baseline_tracker_config, one_step_detector)
+from wm_monitor.monitor.consistency import ConsistencyConfig
 from wm_monitor.monitor.params import MonitorParams
 from wm_monitor.monitor.error_tracker import (Decision, DecisionConfig, Normaliser, StepUpdate, TrackerConfig,
                                               decision_trace)
@@ -99,12 +100,13 @@ class MonitorDetector:
     name = EARLY
 
     def __init__(self, names: Sequence[str], agent_names: Sequence[str], tracker_config: TrackerConfig,
-                 normaliser: Optional[Normaliser], control_hz: float, gravity: float) -> None:
+                 normaliser: Optional[Normaliser], control_hz: float, gravity: float,
+                 consistency: Optional[ConsistencyConfig] = None) -> None:
         groups = monitored_groups_of(names)
         if monitor_layout(groups).monitored_names != tuple(names):
             raise ValueError(f"monitored names {tuple(names)} are not whole groups in layout order")
         self._params = MonitorParams(tracker=tracker_config, decision=RECORD_ONLY, monitored_groups=groups,
-                                     normaliser=normaliser)
+                                     normaliser=normaliser, consistency=consistency)
         # prediction_wait_s 0: here P_{s-1} is added before state s, nothing is in flight, so a
         # missing prediction will never come (the node waits only for the transport).
         self._config = MonitorNodeConfig(control_hz=float(control_hz), gravity=float(gravity), prediction_wait_s=0.0)
@@ -147,7 +149,9 @@ class DetectorBank:
     agent_names: the agent layout's variable names (the prediction's columns). tracker_config: the
     monitor's TrackerConfig (config/monitor.yaml). normalisers: per tracker detector (early,
     one_step, linear); missing or None = raw units, which is how calibration records errors.
-    linear_model: None leaves the linear baseline out (it must be fitted first). detectors: which to
+    consistency: ours' kinematic consistency term (config/monitor.yaml ``consistency``; None: the
+    world-model score alone, as calibration records). linear_model: None leaves the linear baseline
+    out (it must be fitted first). detectors: which to
     run (default all that can run). control_hz, gravity: the monitor node's (stamps, acceleration).
     """
 
@@ -162,6 +166,7 @@ class DetectorBank:
     agent_names: Optional[Sequence[str]] = None
     control_hz: float = MonitorNodeConfig.control_hz
     gravity: float = MonitorNodeConfig.gravity
+    consistency: Optional[ConsistencyConfig] = None
 
     def __post_init__(self) -> None:
         if self.agent_names is None:
@@ -181,7 +186,7 @@ class DetectorBank:
         tc, bc = self.tracker_config, self.baseline_config
         nz = dict(self.normalisers)
         made: Dict[str, Any] = {EARLY: MonitorDetector(self.names, self.agent_names, tc, nz.get(EARLY),
-                                                       self.control_hz, self.gravity)}
+                                                       self.control_hz, self.gravity, self.consistency)}
         if ONE_STEP in wanted:
             made[ONE_STEP] = one_step_detector(
                 self.indices, self.names, baseline_tracker_config(tc, bc.one_step.ema_alpha),
@@ -539,6 +544,7 @@ class WorkerSetup:
     vehicle_file: str = ""  # the airframe flown (SimConfig.vehicle_file); empty: PyFlyt's cf2x
     course_envelope: bool = False  # courses drawn by seed from config/course.yaml's envelope (SuiteSettings)
     stop_on: str = EARLY  # the detector whose decision_config trip lands the vehicle (after_trip "land")
+    consistency: Optional[ConsistencyConfig] = None  # ours' consistency term (DetectorBank.consistency)
 
 
 class _Worker:
@@ -555,7 +561,7 @@ class _Worker:
         self.layout = layout
         self.bank = DetectorBank(idx, names, layout.slice("attitude").start, setup.tracker_config,
                                  setup.baseline_config, dict(setup.normalisers), setup.linear_model,
-                                 setup.detectors, agent_names=layout.names)
+                                 setup.detectors, agent_names=layout.names, consistency=setup.consistency)
         self.envs: Dict[float, FlightEnv] = {}
 
     def env(self, seconds: float) -> FlightEnv:
