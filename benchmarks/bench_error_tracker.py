@@ -14,8 +14,9 @@ time, and prints p50/p99 of:
     reward.add_observation    the 1-variable reward tracker (eq. 2): the reward r_t
     monitor.add_prediction    prediction P_t (n x m) stored
     reward.add_prediction     reward prediction (n x 1) stored
+    consistency.update        the kinematic consistency term's residuals (when config/monitor.yaml has one)
     decision.update           the stop decision
-    state                     all five: the trackers' cost per state
+    state                     all of them: the monitor logic's cost per state
 
 Two setups: ``shipped`` is exactly the runtime's (config/monitor.yaml: 12 monitored variables,
 per-(row, variable) normaliser, ``max_prediction_age`` 1, and the reward tracker
@@ -117,9 +118,15 @@ def bench_shipped(steps: int, config: str, seed: int) -> Dict[str, Dict[str, flo
         "reward.add_prediction": lambda t: reward_tracker.add_prediction(t, reward_preds[t][:, None]),
         "decision.update": lambda t: decision.update(last["upd"].smoothed, t / 30.0, t),
     }
-    # the calls in MonitorRuntime's order: state judged, then its decision, reward, prediction
+    # the calls in MonitorRuntime's order: state judged (and its consistency residuals), then its
+    # decision, reward, prediction
     order = ("monitor.add_observation", "decision.update", "reward.add_observation",
              "monitor.add_prediction", "reward.add_prediction")
+    if runtime.consistency is not None:
+        # the runtime feeds it the layout's state vector; here the monitored columns are that vector
+        consistency = runtime.consistency
+        calls["consistency.update"] = lambda t: consistency.update(t, obs[t])
+        order = order[:1] + ("consistency.update",) + order[1:]
     return _timed({name: calls[name] for name in order}, steps)
 
 
