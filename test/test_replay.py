@@ -15,7 +15,9 @@ the float32 of /anomaly_score), compared up to the live monitor's last /monitor/
   differences can still contribute: the EMA is linear, a state judged by one side only changes the
   difference by at most ema_alpha * 2 M (M the largest score so far), and every later common step
   shrinks it by (1 - ema_alpha). With the same judged steps this is RTOL / ATOL exactly. When the
-  two start judging at different steps, the first common step's difference is the start value.
+  two start judging at different steps, the first common step's difference is the start value; with
+  the consistency term, whose window holds the last W states each side received, the W states after
+  the later start count as judged by one side only.
 * /anomaly_score (one Float32 per judged state, in order) equals the live /monitor/errors rows.
 * Trip step: the same as the live monitor's when it judged the ``persistence_steps`` states up to its
   trip; otherwise (a skipped state delays a live trip) the replay's is not later.
@@ -97,14 +99,22 @@ def check_agreement(result: replay.ReplayResult, live: replay.LiveRecord, config
     np.testing.assert_allclose(raw_off, raw_on, rtol=rtol, atol=atol, err_msg="raw early score")
     same_start = union[0] in rows and union[0] in live.errors
     bound: Optional[float] = 0.0 if same_start else None
+    # The consistency term (monitor.consistency) integrates the last W states each side received:
+    # when the two start at different states, for W states after the later start one side may have
+    # a residual the other does not have yet, so those states count as judged by one side only.
+    window = params.consistency.window_steps if params.consistency is not None else 0
+    later_start = max(min(rows), min(live.errors))
+    settled = later_start + (window + 1) * config.monitor_config.period_ns if window and not same_start else 0
     largest, worst = 0.0, 0.0
     for stamp in union:
         mine, theirs = rows.get(stamp), live.errors.get(stamp)
         largest = max([largest] + [abs(v) for v in ((mine.raw, mine.smoothed) if mine is not None else ())]
                       + [abs(v) for v in (theirs or ())])
-        if mine is None or theirs is None:  # judged by one side only
+        if mine is None or theirs is None or stamp < settled:  # judged by one side only (or unsettled)
             if bound is not None:
                 bound = (1.0 - alpha) * bound + alpha * 2.0 * largest
+            elif stamp < settled:
+                bound = 2.0 * largest  # a max() of the two terms can hide the EMA's start difference
             continue
         diff = abs(mine.smoothed - theirs[0])
         bound = diff if bound is None else (1.0 - alpha) * bound

@@ -22,7 +22,9 @@ live run: (1) the live world model predicts with its actor's action when a comma
 (the summary counts the bases whose recomputed prediction differs from the recorded one); (2) the
 live monitor judges what has *arrived*: once the bridge no longer waits for the prediction (after an
 emergency stop it steps on its own) P_s may reach it after x_{s+1}, which then goes unjudged; the
-replay judges every state.
+replay judges every state; (3) the consistency term (``monitor.consistency``) integrates the last W
+states each side received, so when the bag starts at another state than the live monitor did, the
+two may differ by it for W states.
 
 ``--out FILE`` writes the judged steps as CSV: ``step,stamp_s,smoothed_score,raw_score,level``
 (``stamp_s`` the state's stamp in seconds, ``smoothed_score`` what ``/anomaly_score`` carries and the
