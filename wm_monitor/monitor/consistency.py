@@ -56,9 +56,7 @@ class ConsistencyConfig:
     normaliser: Normaliser
 
     def __post_init__(self) -> None:
-        w = self.window_steps
-        if isinstance(w, bool) or not isinstance(w, int) or w < 1:
-            raise ValueError(f"consistency.window_steps must be an int >= 1, got {w!r}")
+        _check_window(self.window_steps, "consistency.window_steps")
         g = self.gain
         if isinstance(g, bool) or not isinstance(g, (int, float)) or not math.isfinite(g) or g <= 0:
             raise ValueError(f"consistency.gain must be a finite number > 0, got {g!r}")
@@ -67,6 +65,11 @@ class ConsistencyConfig:
                              f"got {list(self.normaliser.variables)}")
         if self.normaliser.horizon is not None:
             raise ValueError("consistency.normaliser must have one row per channel (rows: 0)")
+
+
+def _check_window(w: object, name: str) -> None:
+    if isinstance(w, bool) or not isinstance(w, int) or w < 1:
+        raise ValueError(f"{name} must be an int >= 1, got {w!r}")
 
 
 def channel_columns(names: Sequence[str]) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -91,8 +94,7 @@ class KinematicConsistency:
     def __init__(self, names: Sequence[str], dt: float, window_steps: int) -> None:
         if not (math.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a finite number > 0, got {dt!r}")
-        if isinstance(window_steps, bool) or not isinstance(window_steps, int) or window_steps < 1:
-            raise ValueError(f"window_steps must be an int >= 1, got {window_steps!r}")
+        _check_window(window_steps, "window_steps")
         self._p, self._v, self._a = channel_columns(names)
         self.dt = float(dt)
         self.window_steps = window_steps
@@ -104,10 +106,11 @@ class KinematicConsistency:
 
     def update(self, step: int, x: np.ndarray) -> Optional[np.ndarray]:
         row = np.stack((x[self._p], x[self._v], x[self._a])).astype(np.float64)
-        if self._last is None or step != self._last + 1 or not np.isfinite(row).all():
+        finite = bool(np.isfinite(row).all())
+        if self._last is None or step != self._last + 1 or not finite:
             self._window.clear()
         self._last = step
-        if not np.isfinite(row).all():
+        if not finite:
             return None
         self._window.append(row)
         if len(self._window) <= self.window_steps:

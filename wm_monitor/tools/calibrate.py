@@ -219,12 +219,13 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
             return wm
         return monitor_statistic_traces(wm, [r["residuals"] for r in rs], ours.consistency)
 
+    cal_scores = ours_score(cal)  # one re-scoring of the calibration flights for both uses below
     ours_th = ThresholdResult(ours.warn_threshold, ours.error_threshold, k,
-                              false_trip_stats(ours_score(cal), ours.error_threshold, k, hz,
+                              false_trip_stats(cal_scores, ours.error_threshold, k, hz,
                                                cfg.confidence), ours.target_verified)
     extra = None if ours.consistency is None else {"consistency": {
         "window_steps": ours.consistency.window_steps, "gain": ours.consistency.gain}}
-    results[EARLY] = _evaluate(EARLY, ours_th, ours_score(cal), ours_score(hold), hz, cfg, ours.normaliser,
+    results[EARLY] = _evaluate(EARLY, ours_th, cal_scores, ours_score(hold), hz, cfg, ours.normaliser,
                                extra=extra)
     for name, key, tcd in ((ONE_STEP, "abs_errors", one_step_config(tc, bcfg.one_step.ema_alpha)),
                            (LINEAR, "linear_abs_errors", tc_lin)):
