@@ -118,6 +118,8 @@ def main() -> int:
     ref_agent = agents[REFERENCE_BACKEND]
     layout = ref_agent.layout
     indices, names = monitored_variables(layout, params.monitored_groups)
+    # the world-model term alone (no monitor.consistency): the kinematic term does not depend on the
+    # backend, and the max() of the two would hide a backend's score differences
     bank = DetectorBank(indices=indices, names=names, attitude_index=layout.slice("attitude").start,
                         tracker_config=params.tracker, normalisers={"early": params.normaliser},
                         detectors=["early"], agent_names=tuple(layout.names))

@@ -218,16 +218,18 @@ def test_the_one_step_baseline_is_the_world_model_term_of_the_shipped_monitor():
 
 
 def test_the_benchmark_scores_ours_with_every_section_of_the_node_parameters():
-    """The benchmark's ours is the node's MonitorRuntime with the node's parameters: every field of
-    MonitorParams but the decision (the benchmark records, then applies each detector's thresholds),
-    the calibration record and the node-only extras. A new section must reach the benchmark too."""
+    """The benchmark's ours is the node's MonitorRuntime with the node's parameters, whole: the
+    MonitorParams the node loads from config/monitor.yaml, with only the decision replaced (the
+    benchmark records, then applies each detector's thresholds). A new section reaches it by
+    construction; the worker builds its bank from what worker_setup ships."""
     import dataclasses
+    import pickle
 
     from wm_monitor.evaluation.detection_benchmark import worker_setup
     from wm_monitor.evaluation.detection_suite import DEFAULT_SUITE, DetectorCalibration, load_suite, repo_path
-    from wm_monitor.evaluation.headless_flight import DetectorBank, monitored_variables
+    from wm_monitor.evaluation.headless_flight import RECORD_ONLY, DetectorBank, monitored_variables
     from wm_monitor.monitor.baselines import load_baseline_config
-    from wm_monitor.monitor.params import MonitorParams, load_monitor_params
+    from wm_monitor.monitor.params import load_monitor_params
     from wm_monitor.task.observation import default_layout
 
     suite = load_suite(str(DEFAULT_SUITE))
@@ -235,14 +237,37 @@ def test_the_benchmark_scores_ours_with_every_section_of_the_node_parameters():
     params = load_monitor_params(str(repo_path(st.monitor_config)))
     setup = worker_setup(suite, params, DetectorCalibration.load(repo_path(st.detector_calibration)),
                          load_baseline_config(str(repo_path(st.baselines_config))))
+    setup = pickle.loads(pickle.dumps(setup))  # as a worker process receives it
     layout = default_layout()
     idx, names = monitored_variables(layout, setup.monitored_groups)
     bank = DetectorBank(idx, names, layout.slice("attitude").start, setup.tracker_config, setup.baseline_config,
-                        dict(setup.normalisers), setup.linear_model, ("early",), agent_names=layout.names,
-                        consistency=setup.consistency)
-    ours = bank.early.runtime.params
-    for f in dataclasses.fields(MonitorParams):
-        if f.name in ("decision", "calibration", "extra"):
-            continue
-        assert getattr(ours, f.name) == getattr(params, f.name), f.name
+                        dict(setup.normalisers), setup.linear_model, ("early", "one_step"), agent_names=layout.names,
+                        monitor_params=setup.monitor_params)
+    assert bank.early.runtime.params == dataclasses.replace(params, decision=RECORD_ONLY)
+    assert bank.tracker_config == params.tracker  # the baselines' trackers derive from the same config
     assert params.consistency is not None, "the shipped calibration has the consistency term"
+
+
+def test_a_bank_refuses_ours_given_twice():
+    """With the node's parameters, ours' normaliser and tracker are theirs; a second, different copy
+    is refused rather than one silently winning."""
+    import dataclasses
+
+    from wm_monitor.evaluation.detection_suite import DEFAULT_SUITE, load_suite, repo_path
+    from wm_monitor.evaluation.headless_flight import DetectorBank, monitored_variables
+    from wm_monitor.monitor.params import load_monitor_params
+    from wm_monitor.task.observation import default_layout
+
+    params = load_monitor_params(str(repo_path(load_suite(str(DEFAULT_SUITE)).settings.monitor_config)))
+    layout = default_layout()
+    idx, names = monitored_variables(layout, params.monitored_groups)
+    args = (idx, names, layout.slice("attitude").start)
+    with pytest.raises(ValueError, match="normaliser"):
+        DetectorBank(*args, normalisers={"early": params.normaliser}, detectors=("early",),
+                     agent_names=layout.names, monitor_params=params)
+    other = dataclasses.replace(params.tracker, ema_alpha=params.tracker.ema_alpha / 2)
+    with pytest.raises(ValueError, match="tracker"):
+        DetectorBank(*args, other, detectors=("early",), agent_names=layout.names, monitor_params=params)
+    with pytest.raises(ValueError, match="groups"):
+        DetectorBank(*args[:1], names[:3], args[2], detectors=("early",), agent_names=layout.names,
+                     monitor_params=params)

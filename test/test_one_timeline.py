@@ -174,9 +174,8 @@ def headless():
     agent = load_agent(str(MODEL))
     params = load_monitor_params(str(CONFIG / "monitor.yaml"))
     idx, names = monitored_variables(agent.layout, params.monitored_groups)
-    bank = DetectorBank(idx, names, agent.layout.slice("attitude").start, params.tracker,
-                        normalisers={"early": params.normaliser}, detectors=("early",),
-                        agent_names=agent.layout.names, consistency=params.consistency)
+    bank = DetectorBank(idx, names, agent.layout.slice("attitude").start, detectors=("early",),
+                        agent_names=agent.layout.names, monitor_params=params)
     env = FlightEnv(episode_seconds=SECONDS)
     try:
         yield lambda name: fly(agent, env, SEED, bank, faults=faults_of(name))

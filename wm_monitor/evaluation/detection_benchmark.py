@@ -675,17 +675,16 @@ def check_same_model(model_provenance: Mapping[str, Any], calibration_info: Mapp
 
 def worker_setup(suite: Suite, params: Any, det_cal: DetectorCalibration, baseline_config: Any,
                  model: Optional[str] = None) -> WorkerSetup:
-    """What the benchmark's workers build: every detector with its calibrated normaliser, ours with
-    every section of the monitor's parameters the node reads (normaliser, consistency term)."""
+    """What the benchmark's workers build: every baseline with its calibrated normaliser, ours with
+    the monitor node's parameters whole (``params``: every section the node reads)."""
     st = suite.settings
     return WorkerSetup(
         model=str(repo_path(model or st.model)), monitored_groups=params.monitored_groups,
-        tracker_config=params.tracker, baseline_config=baseline_config,
-        normalisers={EARLY: params.normaliser, ONE_STEP: det_cal.detectors[ONE_STEP].normaliser,
-                     LINEAR: det_cal.detectors[LINEAR].normaliser},
+        baseline_config=baseline_config,
+        normalisers={ONE_STEP: det_cal.detectors[ONE_STEP].normaliser, LINEAR: det_cal.detectors[LINEAR].normaliser},
         linear_model=det_cal.linear_model, detectors=(EARLY, ONE_STEP, PAPER, LINEAR, ATTITUDE),
         options={"figure_horizon": st.figure_horizon}, course_envelope=st.course_envelope,
-        consistency=params.consistency)
+        monitor_params=params)
 
 
 def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[str] = None,

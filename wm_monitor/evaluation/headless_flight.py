@@ -49,7 +49,6 @@ from wm_monitor.common.units import NANOSECONDS_PER_SECOND
 from wm_monitor.monitor.baselines import (AttitudeLimitDetector, BaselineConfig, EarlyScoreDetector,
                                           LinearDynamicsModel, LinearModelDetector, PaperHorizonDetector,
                                           StepInput, baseline_tracker_config, one_step_detector)
-from wm_monitor.monitor.consistency import ConsistencyConfig
 from wm_monitor.monitor.params import MonitorParams
 from wm_monitor.monitor.error_tracker import (Decision, DecisionConfig, Normaliser, StepUpdate, TrackerConfig,
                                               decision_trace)
@@ -94,19 +93,17 @@ def monitored_groups_of(names: Sequence[str]) -> Tuple[str, ...]:
 
 
 class MonitorDetector:
-    """Ours: the monitor node's ``MonitorRuntime``, fed one flight step at a time as the node is:
-    the state (its odometry + IMU readings), then the prediction made at it, then its reward."""
+    """Ours: the monitor node's ``MonitorRuntime`` with the node's ``MonitorParams``, fed one flight
+    step at a time as the node is: the state (its odometry + IMU readings), then the prediction made
+    at it, then its reward. ``params.decision`` is replaced per flight (:meth:`reset`)."""
 
     name = EARLY
 
-    def __init__(self, names: Sequence[str], agent_names: Sequence[str], tracker_config: TrackerConfig,
-                 normaliser: Optional[Normaliser], control_hz: float, gravity: float,
-                 consistency: Optional[ConsistencyConfig] = None) -> None:
-        groups = monitored_groups_of(names)
-        if monitor_layout(groups).monitored_names != tuple(names):
-            raise ValueError(f"monitored names {tuple(names)} are not whole groups in layout order")
-        self._params = MonitorParams(tracker=tracker_config, decision=RECORD_ONLY, monitored_groups=groups,
-                                     normaliser=normaliser, consistency=consistency)
+    def __init__(self, params: MonitorParams, agent_names: Sequence[str], control_hz: float,
+                 gravity: float) -> None:
+        names = monitor_layout(params.monitored_groups).monitored_names
+        self.names = names
+        self._params = params
         # prediction_wait_s 0: here P_{s-1} is added before state s, nothing is in flight, so a
         # missing prediction will never come (the node waits only for the transport).
         self._config = MonitorNodeConfig(control_hz=float(control_hz), gravity=float(gravity), prediction_wait_s=0.0)
@@ -146,19 +143,22 @@ class MonitorDetector:
 class DetectorBank:
     """Our early-score tracker and the baselines, each fed the same ``StepInput`` per state.
 
-    agent_names: the agent layout's variable names (the prediction's columns). tracker_config: the
-    monitor's TrackerConfig (config/monitor.yaml). normalisers: per tracker detector (early,
-    one_step, linear); missing or None = raw units, which is how calibration records errors.
-    consistency: ours' kinematic consistency term (config/monitor.yaml ``consistency``; None: the
-    world-model score alone, as calibration records). linear_model: None leaves the linear baseline
-    out (it must be fitted first). detectors: which to
-    run (default all that can run). control_hz, gravity: the monitor node's (stamps, acceleration).
+    agent_names: the agent layout's variable names (the prediction's columns). monitor_params: ours,
+    whole: every section the monitor node reads from config/monitor.yaml (tracker, groups,
+    normaliser, consistency term, ...; the decision is set per flight), so that the benchmark scores
+    what the node runs. None: ours records the world-model score alone in raw units over the groups
+    of ``names``, as calibration does. tracker_config: the baselines' base TrackerConfig (None:
+    ``monitor_params.tracker``, else the defaults; given with monitor_params it must equal its
+    tracker). normalisers: per baseline tracker detector (one_step, linear), or ours' (early) only
+    without monitor_params; missing or None = raw units. linear_model: None leaves the linear
+    baseline out (it must be fitted first). detectors: which to run (default all that can run).
+    control_hz, gravity: the monitor node's (stamps, acceleration).
     """
 
     indices: np.ndarray
     names: Tuple[str, ...]
     attitude_index: int
-    tracker_config: TrackerConfig = TrackerConfig()
+    tracker_config: Optional[TrackerConfig] = None
     baseline_config: BaselineConfig = BaselineConfig()
     normalisers: Mapping[str, Optional[Normaliser]] = field(default_factory=dict)
     linear_model: Optional[LinearDynamicsModel] = None
@@ -166,7 +166,7 @@ class DetectorBank:
     agent_names: Optional[Sequence[str]] = None
     control_hz: float = MonitorNodeConfig.control_hz
     gravity: float = MonitorNodeConfig.gravity
-    consistency: Optional[ConsistencyConfig] = None
+    monitor_params: Optional[MonitorParams] = None
 
     def __post_init__(self) -> None:
         if self.agent_names is None:
@@ -183,10 +183,14 @@ class DetectorBank:
         bad = [k for k in self.normalisers if k not in TRACKER_DETECTORS]
         if bad:
             raise ValueError(f"normalisers: {bad} take no normaliser (only {list(TRACKER_DETECTORS)})")
+        ours = self._ours_params()
+        self.tracker_config = ours.tracker
         tc, bc = self.tracker_config, self.baseline_config
         nz = dict(self.normalisers)
-        made: Dict[str, Any] = {EARLY: MonitorDetector(self.names, self.agent_names, tc, nz.get(EARLY),
-                                                       self.control_hz, self.gravity, self.consistency)}
+        made: Dict[str, Any] = {EARLY: MonitorDetector(ours, self.agent_names, self.control_hz, self.gravity)}
+        if made[EARLY].names != tuple(self.names):
+            raise ValueError(f"monitored names {tuple(self.names)} are not ours' groups "
+                             f"{list(ours.monitored_groups)} in layout order")
         if ONE_STEP in wanted:
             made[ONE_STEP] = one_step_detector(
                 self.indices, self.names, baseline_tracker_config(tc, bc.one_step.ema_alpha),
@@ -203,6 +207,21 @@ class DetectorBank:
             made[ATTITUDE] = AttitudeLimitDetector(self.attitude_index, a.roll_limit_deg, a.pitch_limit_deg,
                                                    a.trigger_time_s)
         self.bank: Dict[str, Any] = made
+
+    def _ours_params(self) -> MonitorParams:
+        """Ours' parameters: ``monitor_params`` (checked against the other fields), or the
+        record-only world-model score of ``names`` (calibration's)."""
+        mp = self.monitor_params
+        if mp is None:
+            return MonitorParams(tracker=self.tracker_config or TrackerConfig(), decision=RECORD_ONLY,
+                                 monitored_groups=monitored_groups_of(self.names),
+                                 normaliser=dict(self.normalisers).get(EARLY))
+        if EARLY in self.normalisers:
+            raise ValueError("normalisers: ours' (early) comes from monitor_params.normaliser; give it once")
+        if self.tracker_config is not None and self.tracker_config != mp.tracker:
+            raise ValueError(f"tracker_config {self.tracker_config} differs from monitor_params.tracker "
+                             f"{mp.tracker}: ours and the baselines share one tracker config")
+        return dataclasses.replace(mp, decision=RECORD_ONLY)
 
     @property
     def early(self) -> MonitorDetector:
@@ -533,7 +552,7 @@ class WorkerSetup:
 
     model: str
     monitored_groups: Tuple[str, ...]
-    tracker_config: TrackerConfig = TrackerConfig()
+    tracker_config: Optional[TrackerConfig] = None  # DetectorBank.tracker_config
     baseline_config: BaselineConfig = BaselineConfig()
     normalisers: Mapping[str, Optional[Normaliser]] = field(default_factory=dict)
     linear_model: Optional[LinearDynamicsModel] = None
@@ -544,7 +563,7 @@ class WorkerSetup:
     vehicle_file: str = ""  # the airframe flown (SimConfig.vehicle_file); empty: PyFlyt's cf2x
     course_envelope: bool = False  # courses drawn by seed from config/course.yaml's envelope (SuiteSettings)
     stop_on: str = EARLY  # the detector whose decision_config trip lands the vehicle (after_trip "land")
-    consistency: Optional[ConsistencyConfig] = None  # ours' consistency term (DetectorBank.consistency)
+    monitor_params: Optional[MonitorParams] = None  # ours, whole (DetectorBank.monitor_params)
 
 
 class _Worker:
@@ -561,7 +580,7 @@ class _Worker:
         self.layout = layout
         self.bank = DetectorBank(idx, names, layout.slice("attitude").start, setup.tracker_config,
                                  setup.baseline_config, dict(setup.normalisers), setup.linear_model,
-                                 setup.detectors, agent_names=layout.names, consistency=setup.consistency)
+                                 setup.detectors, agent_names=layout.names, monitor_params=setup.monitor_params)
         self.envs: Dict[float, FlightEnv] = {}
 
     def env(self, seconds: float) -> FlightEnv:
