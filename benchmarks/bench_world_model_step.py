@@ -6,7 +6,10 @@
 
 Per part it prints wall p50/p99 (time.perf_counter) and the thread's CPU time p50/p99
 (time.thread_time_ns: what a loaded, shared machine does not inflate by preemption), then the
-policy node's step (filter update + actor, ``PolicyRuntime``) on the same states, a fixed
+policy node's step (course, observation, filter update + actor, ``PolicyRuntime``) on the same
+states, twice: right after each world-model step on the same core (``policy_step``: the two
+nodes sharing a core), and alone over the same states (``policy_step_alone``: the policy node on a
+core of its own, as deployed), a fixed
 reference workload (400 256x256 float32 GEMVs, numpy) timed in the same run with the step's ratio
 to it (compare machines by ratios), and the stall probe.
 
@@ -167,15 +170,39 @@ def main() -> int:
                                 ("step", t2 - t0), ("total", t3 - t0)):
                 parts[name].append(value)
 
+    # The policy node alone on its core (as deployed, a process of its own): the same states through
+    # a fresh PolicyRuntime with no world-model step in between to evict its weights from the caches.
+    alone = PolicyRuntime(agent)
+    alone_wall: List[float] = []
+    cpu["policy_step_alone"] = []
+    for i, (odom, imu) in enumerate(messages):
+        stamp = rc.stamp_to_nanoseconds(odom.header.stamp)
+        p, o = odom.pose.pose.position, odom.pose.pose.orientation
+
+        def observe(last_action, course, odom=odom, imu=imu):
+            return rc.observation_from_messages(layout, odom, imu, last_action, course, gravity)
+
+        c0 = thread_ns()
+        t0 = time.perf_counter()
+        pstep = alone.step(stamp, np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]), observe)
+        t1 = time.perf_counter()
+        c1 = thread_ns()
+        if pstep.action is None:
+            raise RuntimeError(f"policy step {i} (alone): {pstep.skipped}")
+        if i >= args.warmup:
+            alone_wall.append(t1 - t0)
+            cpu["policy_step_alone"].append((c1 - c0) * 1e-9)
+
     core_text = f"core {sorted(os.sched_getaffinity(0))}" if hasattr(os, "sched_getaffinity") else "1 core"
     print(f"world-model node step, {source}, backend {agent.backend}, {core_text}, 1 torch thread, "
           f"n={args.n}, {args.steps} steps")
     result: Dict[str, object] = {"model": source, "backend": agent.backend, "steps": args.steps, "n": args.n,
                                  "wall_ms": {}, "cpu_ms": {}}
-    parts["policy_step"] = policy_wall
+    parts["policy_step"] = policy_wall  # right after the world-model step, on the same core
+    parts["policy_step_alone"] = alone_wall
     for name, values in parts.items():
         ms = np.asarray(values) * 1e3
-        line = (f"  {name:11s} wall p50 {np.percentile(ms, 50):6.3f} p99 {np.percentile(ms, 99):6.3f} ms"
+        line = (f"  {name:17s} wall p50 {np.percentile(ms, 50):6.3f} p99 {np.percentile(ms, 99):6.3f} ms"
                 f" max {ms.max():6.3f}")
         result["wall_ms"][name] = {"p50": float(np.percentile(ms, 50)), "p99": float(np.percentile(ms, 99)),
                                    "max": float(ms.max())}
@@ -191,12 +218,13 @@ def main() -> int:
     result["reference"] = ref
     cpu_step = result["cpu_ms"]["step"]
     ratios = {"step_cpu_p50": cpu_step["p50"] / ref["cpu_p50_ms"], "step_cpu_p99": cpu_step["p99"] / ref["cpu_p50_ms"],
-              "policy_cpu_p50": result["cpu_ms"]["policy_step"]["p50"] / ref["cpu_p50_ms"]}
+              "policy_cpu_p50": result["cpu_ms"]["policy_step"]["p50"] / ref["cpu_p50_ms"],
+              "policy_alone_cpu_p50": result["cpu_ms"]["policy_step_alone"]["p50"] / ref["cpu_p50_ms"]}
     result["ratios_to_reference_cpu_p50"] = ratios
     print(f"reference workload (400 GEMV 256x256 fp32, numpy, same core): wall p50 {ref['wall_p50_ms']:.3f} ms"
           f"   thread CPU p50 {ref['cpu_p50_ms']:.3f} p99 {ref['cpu_p99_ms']:.3f} ms;  step CPU p50 / ref "
           f"{ratios['step_cpu_p50']:.2f}, p99 / ref {ratios['step_cpu_p99']:.2f}, policy CPU p50 / ref "
-          f"{ratios['policy_cpu_p50']:.2f}")
+          f"{ratios['policy_cpu_p50']:.2f} (alone {ratios['policy_alone_cpu_p50']:.2f})")
     noise = fixed_work_percentiles(p50, len(step_ms))
     result["machine_noise"] = noise
     print(describe(noise))

@@ -478,3 +478,25 @@ def test_zz_every_kind_of_bad_input_was_generated():
     assert not thin, f"kinds generated fewer than {MIN_PER_KIND} times: {thin}"
     for decoder in ("decoder", "reward_decoder", "command", "readings"):  # both paths exercised
         assert GENERATED[f"{decoder}_accepted"] >= 5 and GENERATED[f"{decoder}_refused"] >= 5, decoder
+
+
+def test_readings_fast_finiteness_test_names_the_field_and_passes_huge_finite_values():
+    """check_readings tests all fields with one sum of dot products first; a NaN anywhere is still
+    named by field and index, and huge finite values (whose squares overflow) still pass."""
+    from wm_monitor.task.sensed_state import ImuReading, OdometryReading, check_readings
+
+    def readings(**bad):
+        odom = dict(position=np.array([1e200, 0.0, 1.0]), orientation=np.array([0.0, 0.0, 0.0, 1.0]),
+                    body_velocity=np.zeros(3), angular_velocity=np.zeros(3))
+        imu = dict(orientation=np.zeros(4), angular_velocity=np.zeros(3), specific_force=np.array([0.0, 0.0, 9.81]))
+        for key, value in bad.items():
+            (odom if key.startswith("odometry_") else imu)[key.split("_", 1)[1]] = value
+        return OdometryReading(**odom), ImuReading(**imu)
+
+    check_readings(*readings())
+    with pytest.raises(ValueError, match=r"imu\.specific_force has non-finite element\(s\) at index \[2\]"):
+        check_readings(*readings(imu_specific_force=np.array([0.0, 0.0, np.nan])))
+    with pytest.raises(ValueError, match=r"odometry\.body_velocity has non-finite element\(s\) at index \[0\]"):
+        check_readings(*readings(odometry_body_velocity=np.array([np.inf, 0.0, 0.0])))
+    with pytest.raises(ValueError, match="not a unit quaternion"):
+        check_readings(*readings(odometry_orientation=np.array([0.0, 0.0, 0.0, 1.1])))

@@ -89,3 +89,16 @@ def test_backend_resolution_and_unknown_backend(monkeypatch):
     assert resolve_backend("") == "jit_int8"
     with pytest.raises(ValueError, match="inference backend must be one of"):
         Agent(preset("tiny"), default_layout(), ActionScaling(), backend="fp8")
+
+
+def test_onehot_of_one_state_equals_the_batched_form():
+    """The filter's one-state onehot (plain index assignment) is put_along_axis's result."""
+    agent = Agent(preset("tiny"), default_layout(), ActionScaling())
+    kernel = agent.inference()
+    rng = np.random.default_rng(0)
+    index = kernel.z_index(rng.normal(size=(3, agent.cfg.stoch * agent.cfg.classes)).astype(np.float32))
+    batched = kernel.onehot(index)
+    for row, want in zip(index, batched):
+        got = kernel.onehot(row)
+        assert got.dtype == want.dtype and np.array_equal(got, want)
+        assert got.sum() == agent.cfg.stoch

@@ -188,3 +188,35 @@ def test_generic_layout_from_dict_and_build_name_what_is_wrong():
         ObservationLayout.from_dict(data)
     with pytest.raises(ValueError, match="generic"):
         vector_layout({"a": 2}, ("a",)).build(_state(), np.zeros(4), None)
+
+
+# ---------------------------------------------------------------- the per-step fast paths
+def test_finite_vector_fast_test_falls_back_to_the_exact_one():
+    """The one-dot-product test must neither pass a NaN / inf nor refuse huge finite values whose
+    squares overflow (those fall through to the element test)."""
+    from wm_monitor.task.observation import finite_vector
+
+    huge = [1e200, -1e200, 3.0]
+    assert finite_vector(huge, 3, "v").tolist() == huge
+    for bad, index in (([0.0, np.nan, 1.0], 1), ([np.inf, 0.0, 1e200], 0), ([1.0, 2.0, -np.inf], 2)):
+        with pytest.raises(ValueError, match=rf"v has non-finite element\(s\) at index \[{index}\]"):
+            finite_vector(bad, 3, "v")
+
+
+def test_to_command_clips_within_tolerance_as_np_clip_and_names_what_is_outside():
+    scaling = ActionScaling(tolerance=1e-3)
+    a = np.array([1.0005, -1.0005, 0.25, -0.999])
+    expected = np.clip(a, -1.0, 1.0)
+    cmd = scaling.to_command(a)
+    assert cmd[:3].tolist() == (expected[:3] * np.asarray(scaling.max_body_rate)).tolist()
+    assert cmd[3] == scaling.thrust_min + (expected[3] + 1.0) / 2.0 * (scaling.thrust_max - scaling.thrust_min)
+    with pytest.raises(ValueError, match=r"action element\(s\) \[1, 3\] outside"):
+        scaling.to_command([0.0, 1.01, 0.0, -1.2])
+
+
+def test_layout_geometry_is_computed_once_and_not_shared_or_mutable():
+    layout = ObservationLayout()
+    slices = layout.slices
+    slices["position"] = slice(0, 0)  # a caller's copy
+    assert layout.slice("position") == slice(0, 3) and layout.size == 26
+    assert sum(s.stop - s.start for s in layout.slices.values()) == layout.size

@@ -145,8 +145,9 @@ class Agent:
             return torch_inference.act(self.wm, self.ac.actor, latent.h, latent.z)
         if self.compiled:
             fast = self.fast_kernel()
-            obs = None if latent.obs is None or not self.cfg.actor_obs_input else latent.obs[0].numpy()
-            return fast.act_index(latent.h[0].numpy(), self._z_index(fast, latent), obs)
+            # .numpy()[0], not [0].numpy(): a numpy view costs a fraction of a torch index
+            obs = None if latent.obs is None or not self.cfg.actor_obs_input else latent.obs.numpy()[0]
+            return fast.act_index(latent.h.numpy()[0], self._z_index(fast, latent), obs)
         kernel = self.inference()
         obs_in = None if latent.obs is None or not self.cfg.actor_obs_input else \
             kernel.normalise(latent.obs[0].numpy())
@@ -354,8 +355,8 @@ class LatentFilter:
         self._h, self._z, self._first = h, z, False
         if zi is not None:
             self._zi = zi
-        self.latent = Latent(h=torch.from_numpy(h)[None], z=torch.from_numpy(z)[None],
-                             obs=torch.from_numpy(x)[None], z_index=zi)
+        self.latent = Latent(h=torch.from_numpy(h[None]), z=torch.from_numpy(z[None]),
+                             obs=torch.from_numpy(x[None]), z_index=zi)
         return self.latent
 
 

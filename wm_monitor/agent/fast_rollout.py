@@ -212,7 +212,10 @@ class InferenceKernel:
     def onehot(self, index: np.ndarray) -> np.ndarray:
         """Flat indices (..., S) -> flat one-hot z (..., S * C)."""
         out = np.zeros(index.shape[:-1] + (self.stoch * self.classes,), np.float32)
-        np.put_along_axis(out, index, 1.0, -1)
+        if index.ndim == 1:
+            out[index] = 1.0  # one state (every filter step): what put_along_axis does, minus its overhead
+        else:
+            np.put_along_axis(out, index, 1.0, -1)
         return out
 
     def sequence(self, h: np.ndarray, action: np.ndarray, z: Optional[np.ndarray] = None,

@@ -16,7 +16,8 @@ def rotation_matrix(quaternion_xyzw: Sequence[float]) -> np.ndarray:
 
     Float64 whatever the input's dtype. Its columns are the body x, y, z axes in world coordinates.
     """
-    x, y, z, w = np.asarray(quaternion_xyzw, dtype=np.float64) / np.linalg.norm(quaternion_xyzw)
+    # Python floats: the same IEEE double arithmetic as numpy's scalars, without their per-operation cost
+    x, y, z, w = (np.asarray(quaternion_xyzw, dtype=np.float64) / np.linalg.norm(quaternion_xyzw)).tolist()
     return np.array(
         [
             [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],

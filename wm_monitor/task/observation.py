@@ -31,7 +31,8 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Dict, List, Mapping, Sequence, Tuple
+from functools import cached_property
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 from wm_monitor.common.strict_config import reject_unknown, strict_dataclass
@@ -65,10 +66,26 @@ def finite_vector(value: Any, size: int, name: str) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
-    bad = np.flatnonzero(~np.isfinite(arr))
-    if bad.size:
-        raise ValueError(f"{name} has non-finite element(s) at index {bad.tolist()}: {arr.tolist()}")
+    # One dot product is the fast test (this runs several times per control step): NaN and inf
+    # propagate into it; a finite one that overflows falls through to the exact element test.
+    if not math.isfinite(arr.dot(arr)):
+        bad = np.flatnonzero(~np.isfinite(arr))
+        if bad.size:
+            raise ValueError(f"{name} has non-finite element(s) at index {bad.tolist()}: {arr.tolist()}")
     return arr
+
+
+# Where ``ObservationLayout.build`` reads each group: (object, attribute); None: the last action.
+_SOURCES: Dict[str, Tuple[Optional[str], str]] = {
+    "position": ("state", "position"),
+    "velocity": ("state", "linear_velocity"),
+    "acceleration": ("state", "linear_acceleration"),
+    "angular_velocity": ("state", "angular_velocity"),
+    "attitude": ("state", "orientation"),
+    "last_action": (None, ""),
+    "waypoint_1": ("course", "current_waypoint"),
+    "waypoint_2": ("course", "next_waypoint"),
+}
 
 
 @dataclass(frozen=True)
@@ -136,26 +153,30 @@ class ObservationLayout:
         """Number of variables in ``group``."""
         return len(self.components(group))
 
+    @cached_property
+    def _slices(self) -> Dict[str, slice]:
+        # computed once per layout (the layout is frozen): observations are built every step
+        out, start = {}, 0
+        for g in self.groups:
+            stop = start + self.group_size(g)
+            out[g] = slice(start, stop)
+            start = stop
+        return out
+
     @property
     def size(self) -> int:
         """Length of the observation vector (26 for the default layout)."""
-        return sum(self.group_size(g) for g in self.groups)
+        return self._slices[self.groups[-1]].stop
 
     def slice(self, group: str) -> slice:
         """Slice of ``group`` within the observation vector."""
         self._check_group(group)
-        start = 0
-        for g in self.groups:
-            stop = start + self.group_size(g)
-            if g == group:
-                return slice(start, stop)
-            start = stop
-        raise AssertionError("unreachable: group checked above")
+        return self._slices[group]
 
     @property
     def slices(self) -> Dict[str, slice]:
         """Group name -> slice, in vector order."""
-        return {g: self.slice(g) for g in self.groups}
+        return dict(self._slices)
 
     @property
     def names(self) -> Tuple[str, ...]:
@@ -221,23 +242,15 @@ class ObservationLayout:
         if self.generic:
             raise ValueError(f"a generic observation layout {list(self.groups)} is not built from "
                              "quadcopter state; its environment flattens its own observations")
-        sources = {
-            "position": lambda: state.position,
-            "velocity": lambda: state.linear_velocity,
-            "acceleration": lambda: state.linear_acceleration,
-            "angular_velocity": lambda: state.angular_velocity,
-            "attitude": lambda: state.orientation,
-            "last_action": lambda: last_action,
-            "waypoint_1": lambda: course.current_waypoint,
-            "waypoint_2": lambda: course.next_waypoint,
-        }
-        out = np.empty(self.size, dtype=OBS_DTYPE)
-        for group in self.groups:
+        slices = self._slices
+        out = np.empty(slices[self.groups[-1]].stop, dtype=OBS_DTYPE)
+        for group, where in slices.items():
+            source, attribute = _SOURCES[group]
             try:
-                value = sources[group]()
+                value = last_action if source is None else getattr(state if source == "state" else course, attribute)
             except AttributeError as exc:
                 raise ValueError(f"cannot build observation group {group!r}: {exc}") from None
-            out[self.slice(group)] = finite_vector(value, self.group_size(group), group)
+            out[where] = finite_vector(value, where.stop - where.start, group)
         return out
 
     # ------------------------------------------------------------------ serialisation
@@ -351,10 +364,11 @@ class ActionScaling:
     def to_command(self, action: Sequence[float]) -> np.ndarray:
         """Normalised action (4,) -> command (roll rate, pitch rate, yaw rate rad/s, thrust [0, 1])."""
         a = finite_vector(action, ACTION_SIZE, "action")
-        outside = np.flatnonzero(np.abs(a) > 1.0 + self.tolerance)
-        if outside.size:
+        magnitude = np.abs(a)
+        if magnitude.max() > 1.0 + self.tolerance:
+            outside = np.flatnonzero(magnitude > 1.0 + self.tolerance)
             raise ValueError(f"action element(s) {outside.tolist()} outside [-1, 1]: {a.tolist()}")
-        a = np.clip(a, -1.0, 1.0)
+        a = np.minimum(np.maximum(a, -1.0), 1.0)  # = np.clip (a is finite), at a fraction of its call cost
         cmd = np.empty(ACTION_SIZE, dtype=np.float64)
         cmd[:3] = a[:3] * self._rates
         cmd[3] = self.thrust_min + (a[3] + 1.0) / 2.0 * self._thrust_span

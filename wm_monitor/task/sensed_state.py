@@ -16,6 +16,7 @@ gravity fault the true g differs and so does the rebuilt acceleration.
 """
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any, Tuple
 
@@ -76,20 +77,26 @@ QUATERNION_NORM_TOLERANCE = 0.01
 quaternion (rounding in float32 links is ~1e-7); anything further off is corrupt, not noise."""
 
 
+_ODOMETRY_FIELDS = ("position", "orientation", "body_velocity", "angular_velocity")
+_IMU_FIELDS = ("orientation", "angular_velocity", "specific_force")
+
+
 def check_readings(odom: OdometryReading, imu: ImuReading) -> None:
     """Raise ValueError naming the field if a reading cannot be a state: a non-finite value anywhere
     (the IMU's orientation included, though unused: NaN is never a valid message value) or an
     odometry orientation that is not a unit quaternion. (An IMU orientation of zeros is allowed:
     REP-145's "no orientation estimate".)"""
-    fields = [(f"odometry.{f}", getattr(odom, f)) for f in ("position", "orientation", "body_velocity",
-                                                            "angular_velocity")]
-    fields += [(f"imu.{f}", getattr(imu, f)) for f in ("orientation", "angular_velocity", "specific_force")]
-    for name, value in fields:
-        arr = np.asarray(value, dtype=np.float64)
-        bad = np.flatnonzero(~np.isfinite(arr))
-        if bad.size:
-            raise ValueError(f"{name} has non-finite element(s) at index {bad.tolist()}: {arr.tolist()}")
-    norm = float(np.linalg.norm(odom.orientation))
+    values = [np.asarray(getattr(odom, f), dtype=np.float64) for f in _ODOMETRY_FIELDS]
+    values += [np.asarray(getattr(imu, f), dtype=np.float64) for f in _IMU_FIELDS]
+    # the fast test first (this runs every control step): NaN / inf propagate into the dot products
+    if not math.isfinite(sum(float(v.ravel().dot(v.ravel())) for v in values)):
+        names = [f"odometry.{f}" for f in _ODOMETRY_FIELDS] + [f"imu.{f}" for f in _IMU_FIELDS]
+        for name, arr in zip(names, values):
+            bad = np.flatnonzero(~np.isfinite(arr))
+            if bad.size:
+                raise ValueError(f"{name} has non-finite element(s) at index {bad.tolist()}: {arr.tolist()}")
+    q = values[1]
+    norm = math.sqrt(float(q.ravel().dot(q.ravel())))  # = np.linalg.norm (its 1-D form), bit for bit
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
         raise ValueError(f"odometry.orientation is not a unit quaternion (norm {norm:.6g}): "
                          f"{np.asarray(odom.orientation).tolist()}")
