@@ -4,7 +4,9 @@
 
 Speed: every ``wm_step_<backend>_run<k>.json`` of ``bench_world_model_step.py`` (thread CPU p50 / p99
 of observe, predict, step and the policy step; the step's ratio to the reference workload of the
-same run), one row per run, in the order the runs were made. Accuracy: the rule F report of
+same run), one row per run, in the order the runs were made. ``--compare DIR``: the same for the
+files ``wm_step_<backend>_<label>_run<k>.json`` of a before / after comparison (label: the code
+measured), with the policy node alone on its core when the runs have it. Accuracy: the rule F report of
 ``inference_accuracy_floor.py`` (floor, limits, each backend against truth and the old rule's verdict).
 """
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any, Dict, List
 
 REPO = Path(__file__).resolve().parent.parent
 RUN_FILE = re.compile(r"wm_step_(?P<backend>\w+?)_run(?P<run>\d+)\.json")
+LABELLED_RUN_FILE = re.compile(r"wm_step_(?P<backend>numpy|jit_\w+?|ort_\w+?)_(?P<label>s\d+_\w+)_run(?P<run>\d+)\.json")
 
 
 def speed_table(folder: Path) -> List[str]:
@@ -37,6 +40,29 @@ def speed_table(folder: Path) -> List[str]:
         ratios = r["ratios_to_reference_cpu_p50"]
         out.append(f"| {run} | {backend} | {cell('observe')} | {cell('predict')} | **{cell('step')}** | "
                    f"{ratios['step_cpu_p50']:.2f} | {cell('policy_step')} | {ratios['policy_cpu_p50']:.2f} | "
+                   f"{r['reference']['cpu_p50_ms']:.2f} |")
+    return out
+
+
+def comparison_table(folder: Path) -> List[str]:
+    runs = []
+    for path in folder.glob("wm_step_*_run*.json"):
+        m = LABELLED_RUN_FILE.fullmatch(path.name)
+        if m:
+            runs.append((int(m["run"]), path.stat().st_mtime, m["label"], m["backend"], json.loads(path.read_text())))
+    runs.sort(key=lambda r: (r[0], r[1]))
+    out = ["| run | code | backend | observe | predict | **step** | step / ref | policy step (after the step) | "
+           "**policy step alone** | policy alone / ref | ref CPU p50 |",
+           "|---|---|---|---|---|---|---|---|---|---|---|"]
+    for run, _, label, backend, r in runs:
+        c, ratios = r["cpu_ms"], r["ratios_to_reference_cpu_p50"]
+
+        def cell(name: str) -> str:
+            return f"{c[name]['p50']:.3f} / {c[name]['p99']:.3f}" if name in c else "-"
+
+        alone = f"{ratios['policy_alone_cpu_p50']:.2f}" if "policy_alone_cpu_p50" in ratios else "-"
+        out.append(f"| {run} | {label} | {backend} | {cell('observe')} | {cell('predict')} | **{cell('step')}** | "
+                   f"{ratios['step_cpu_p50']:.2f} | {cell('policy_step')} | **{cell('policy_step_alone')}** | {alone} | "
                    f"{r['reference']['cpu_p50_ms']:.2f} |")
     return out
 
@@ -82,7 +108,11 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--bench", default=str(REPO / "docs" / "inference_bench"))
     ap.add_argument("--accuracy", default=str(REPO / "docs" / "inference_accuracy_floor.json"))
+    ap.add_argument("--compare", default="", help="print only the before / after table of this folder")
     args = ap.parse_args()
+    if args.compare:
+        print("\n".join(comparison_table(Path(args.compare))))
+        return 0
     print("\n".join(speed_table(Path(args.bench))))
     if Path(args.accuracy).is_file():
         print()
