@@ -112,3 +112,20 @@ def test_a_new_monitor_out_file_is_a_complete_parameters_file(tmp_path):
     assert load_monitor_params(str(out)).calibration.seeds == (200000, 200001)
     # the suite's own monitor config is left as it was (not calibrated by this run)
     assert (tmp_path / "monitor.yaml").read_text() == before
+
+
+def test_summary_carries_every_flights_persistent_peak(calibrated):
+    """The summary lists each calibration and held-out flight's persistent peak per detector, in seed
+    order, so a tail model can be checked offline; the largest is the evidence's recorded max."""
+    import json
+
+    tmp, _ = calibrated
+    summary = json.loads((tmp / "summary.json").read_text())
+    peaks = summary["persistent_peaks"]
+    assert set(peaks) == set(summary["detectors"])
+    for name, p in peaks.items():
+        assert len(p["calibration"]) == 3 and len(p["holdout"]) == 2, name
+        recorded = summary["detectors"][name]["evidence"]["nominal_persistent_peaks"]
+        finite = [v for v in p["calibration"] if np.isfinite(v)]
+        if recorded:
+            assert max(finite) == pytest.approx(recorded["max"]), name

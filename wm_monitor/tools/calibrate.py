@@ -90,6 +90,9 @@ class DetectorResult:
     calibration_stats: Any
     holdout_stats: Optional[Any]
     target_verified: bool
+    # each flight's persistent peak (the highest level held for the persistence), calibration and
+    # held-out flights in seed order: the summary carries them so the tail model can be checked offline
+    peaks: Dict[str, List[float]] = dataclasses.field(default_factory=dict)
 
 
 def _evaluate(name: str, th: ThresholdResult, cal_scores: Sequence[np.ndarray], hold_scores: Sequence[np.ndarray],
@@ -108,7 +111,9 @@ def _evaluate(name: str, th: ThresholdResult, cal_scores: Sequence[np.ndarray], 
     evidence.update(extra or {})
     det = DetectorThresholds(name, th.warn_threshold, th.error_threshold, th.persistence_steps, normaliser,
                              jsonable(evidence))
-    return DetectorResult(det, th.stats, hold, th.target_verified)
+    hold_peaks = [persistent_peak(t, th.persistence_steps) for t in hold_scores]
+    return DetectorResult(det, th.stats, hold, th.target_verified,
+                          {"calibration": [float(v) for v in peaks], "holdout": [float(v) for v in hold_peaks]})
 
 
 def _fixed(name: str, warn: float, error: float, k: int, cal_scores: Sequence[np.ndarray],
@@ -354,7 +359,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         p = Path(args.summary_out)
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_text(json.dumps({"info": out["info"], "detectors": {
-            k: r.thresholds.to_dict() for k, r in out["results"].items()}}, indent=1), encoding="utf-8")
+            k: r.thresholds.to_dict() for k, r in out["results"].items()},
+            "persistent_peaks": {k: r.peaks for k, r in out["results"].items()}}, indent=1), encoding="utf-8")
     return 0
 
 
