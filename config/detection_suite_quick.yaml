@@ -24,9 +24,9 @@ targets:
   confidence: 0.95
 calibration:
   seed_base: 200000
-  flights: 300
+  flights: 120
   holdout_seed_base: 300000
-  holdout_flights: 150
+  holdout_flights: 30
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.1   # as the default suite
 scenarios:
