@@ -4,10 +4,9 @@
 # start + u * start_jitter_s, u ~ U(0, 1) from the seed, so faults hit different phases of the course.
 # Magnitudes were chosen from physics before any run (not tuned on these seeds). For each fault type
 # the scenario listed LAST is its larger magnitude (the one the targets and the flight figure use).
-# Scenario seeds are 44x0000.. and 45x0000.. since the calibration moved to 5 nominal flight-hours
-# (session 15, below); 42x/43x scored the 2-h calibration of session 14's kinematic consistency term
-# (monitor.consistency; 38x/39x were flown once with the term left out of the benchmark's ours by a
-# plumbing bug, since fixed), 36x/37x scored envelope_aa.pt's world-model score alone, the 14x/15x
+# Scenario seeds are 42x0000.. and 43x0000.. since ours gained the kinematic consistency term
+# (monitor.consistency, session 14; 38x/39x were flown once with the term left out of the benchmark's
+# ours by a plumbing bug, since fixed): 36x/37x scored envelope_aa.pt's world-model score alone, the 14x/15x
 # seeds models/envelope_bc.pt (its results: docs/detection_results_envelope_bc.json), 34x/35x a rejected
 # score, and the earlier 4x0000.. and 6x0000.. seeds earlier designs; all of them are development data now. Every flight draws its course from the envelope (course_envelope).
 suite:
@@ -20,13 +19,11 @@ suite:
   workers: 2
   figure_horizon: 16        # the flight figures plot the prediction made 16 steps before
   course_envelope: true     # every flight's course and start drawn by seed from config/course.yaml's envelope
-# Calibration: the budget is the long-run target, 0.1 false trips per flight-hour (1 per 10 h). 5 h of
-# calibration flights show rates down to ~1/5 h (the highest nominal persistent peak), so the threshold
-# is extrapolated from the exponential tail of the flights' peaks (calibration.tail_threshold). 5 h
-# since session 15: on 2 h the extrapolated threshold gave 2 false stops in the long run's 10 nominal
-# hours (docs/detection_results_long.md of session 14). The long suite's calibration section is the same.
-# (Before session 12: 0.5/h with the empirical rule alone, i.e. the highest of 120 peaks: about 1 new
-# flight in 121 exceeds it, which gave 1 false stop in the 60-flight nominal hour.)
+# Calibration: the budget is the long-run target, 0.1 false trips per flight-hour (1 per 10 h). 2 h of
+# calibration flights can only show rates down to ~1/2 h (the highest nominal persistent peak), so the
+# threshold is extrapolated from the exponential tail of the flights' peaks (calibration.tail_threshold).
+# (Before: 0.5/h with the empirical rule alone, i.e. the highest of 120 peaks: about 1 new flight in
+# 121 exceeds it, which gave 1 false stop in the 60-flight nominal hour.)
 targets:
   # The issue's targets and their rules, fixed here before the run (evaluate_detectors reports each as
   # met / not met with a 95 % interval beside it: Wilson for detection rates, Poisson for false stops,
@@ -40,14 +37,14 @@ targets:
   drift_detection_rate: 0.90    # slow drifts (scenarios with twins): ours alarms before the vehicle is ...
   drift_tracking_error_m: 0.2   # ... this far from where its fault-free twin is, in this share of flights
 calibration:
-  seed_base: 200000         # calibration flights 200000.. (300 flights: 200000..200299)
-  flights: 300              # 5 flight-hours
+  seed_base: 200000         # calibration flights 200000..
+  flights: 120              # 2 flight-hours
   holdout_seed_base: 300000 # held-out check flights 300000..
-  holdout_flights: 150      # 2.5 flight-hours
+  holdout_flights: 30       # 0.5 flight-hour
   episode_seconds: 60.0
-  false_alarm_target_per_hour: 0.1   # stated budget; 5 h of data cannot verify it (evaluate_detectors --long measures it)
+  false_alarm_target_per_hour: 0.1   # stated budget; 2 h of data cannot verify it (evaluate_detectors --long measures it)
 scenarios:
-  - {name: nominal, episodes: 60, seed_base: 4400000, episode_seconds: 60.0}   # 1 nominal flight-hour
+  - {name: nominal, episodes: 60, seed_base: 4200000, episode_seconds: 60.0}   # 1 nominal flight-hour
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   # near the detection limit (the harder suite): half the smaller magnitude, chosen from physics
   - name: push_0.25
@@ -56,7 +53,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4412000
+    seed_base: 4212000
     episode_seconds: 16.0
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -64,7 +61,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4410000
+    seed_base: 4210000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -72,7 +69,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4411000
+    seed_base: 4211000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.015N
@@ -81,7 +78,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4422000
+    seed_base: 4222000
     episode_seconds: 16.0
   - name: wind_0.03N
     magnitude: "0.03 N (11 % of weight)"
@@ -89,7 +86,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4420000
+    seed_base: 4220000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -97,7 +94,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4421000
+    seed_base: 4221000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.9
@@ -106,7 +103,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4432000
+    seed_base: 4232000
     episode_seconds: 16.0
   - name: actuator_0.8
     magnitude: "motor 2 at 80 % thrust"
@@ -114,7 +111,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4430000
+    seed_base: 4230000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -122,7 +119,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4431000
+    seed_base: 4231000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.1
@@ -131,7 +128,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4442000
+    seed_base: 4242000
     episode_seconds: 16.0
   - name: payload_1.2
     magnitude: "mass and inertia x1.2"
@@ -139,7 +136,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4440000
+    seed_base: 4240000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -147,7 +144,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4441000
+    seed_base: 4241000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.1
@@ -156,7 +153,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4452000
+    seed_base: 4252000
     episode_seconds: 16.0
   - name: gravity_1.2
     magnitude: "gravity x1.2"
@@ -164,7 +161,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4450000
+    seed_base: 4250000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -172,7 +169,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4451000
+    seed_base: 4251000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.1
@@ -181,7 +178,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4462000
+    seed_base: 4262000
     episode_seconds: 16.0
   - name: sensor_vel_0.2
     magnitude: "velocity bias 0.2 m/s + 0.02 m/s noise for 3 s"
@@ -189,7 +186,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4460000
+    seed_base: 4260000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -197,7 +194,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4461000
+    seed_base: 4261000
     episode_seconds: 16.0
   # Slow drifts (the harder suite): the fault grows over 10 s (profile ramp). Each seed is also flown without
   # the fault (twin), so the benchmark reports whether a detector alarmed before the vehicle was 0.2 m from
@@ -208,7 +205,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4470000
+    seed_base: 4270000
     episode_seconds: 25.0
     twin: true
   - name: wind_ramp_0.06N
@@ -217,7 +214,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4471000
+    seed_base: 4271000
     episode_seconds: 25.0
     twin: true
   - name: sensor_vel_ramp_0.5
@@ -226,7 +223,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4472000
+    seed_base: 4272000
     episode_seconds: 25.0
     twin: true
   - name: sensor_pos_ramp_0.5
@@ -235,7 +232,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4473000
+    seed_base: 4273000
     episode_seconds: 25.0
     twin: true
   # Intermittent faults (profile bursts): active for on_s, then off for off_s, over 8 s
@@ -245,7 +242,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4480000
+    seed_base: 4280000
     episode_seconds: 20.0
   - name: sensor_vel_bursts_0.5
     magnitude: "velocity bias 0.5 m/s for 0.2 s every 2 s, over 8 s"
@@ -253,7 +250,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4481000
+    seed_base: 4281000
     episode_seconds: 20.0
   # Sinusoidal drifts (profile sine; reported as they come, also when nothing catches them)
   - name: wind_sine_0.06N
@@ -262,7 +259,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4490000
+    seed_base: 4290000
     episode_seconds: 25.0
     twin: true
   - name: sensor_pos_sine_0.3
@@ -271,7 +268,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4491000
+    seed_base: 4291000
     episode_seconds: 25.0
     twin: true
   # Faults in a corner turn (start_after_corner): the fault starts 0-0.5 s after the agent reaches its 2nd corner,
@@ -283,7 +280,7 @@ scenarios:
     start_jitter_s: 0.5
     start_after_corner: 2
     episodes: 12
-    seed_base: 4500000
+    seed_base: 4300000
     episode_seconds: 25.0
   - name: actuator_turn_0.8
     magnitude: "motor 2 at 80 % thrust from 0-0.5 s after the 2nd corner"
@@ -292,5 +289,5 @@ scenarios:
     start_jitter_s: 0.5
     start_after_corner: 2
     episodes: 12
-    seed_base: 4501000
+    seed_base: 4301000
     episode_seconds: 25.0

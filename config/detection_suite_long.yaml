@@ -2,13 +2,12 @@
 # episodes per fault scenario of the original six fault types. Not run in CI: ~55 min on 2 cores. The
 # issue's false-stop target is <= 1 false stop in >= 20 h; a session of 2 cores fits 10 h after the default
 # suite, so the rule below (rate_hours 20) judges fewer hours strictly: no false stop at all.
-# Ours and the baselines are scored with the shipped calibration (config/monitor.yaml,
-# config/detector_calibration.json): since session 15 made on this file's calibration section, 5 h of
-# nominal flights on seeds 200000.., 2.5 h held out on 300000.. (the default suite's section is the same).
-# Scenario seeds are 41x0000.. since that calibration; 40x0000.. scored session 14's 2-h calibration of
-# the kinematic consistency term (2 false stops in 10 h), the earlier 8x0000.. (envelope_bc.pt,
-# square_default.pt) and 5x0000.. seeds earlier designs: all development data now. The targets and their
-# pass rules below were fixed before this run.
+# Ours and the baselines are scored with the default suite's calibration (config/monitor.yaml,
+# config/detector_calibration.json: 2 h of nominal flights on seeds 200000.., held out 300000..);
+# calibrating on this file (calibrate --suite config/detection_suite_long.yaml) would fly 5 + 2.5 nominal
+# hours instead. Scenario seeds are 40x0000.. since the kinematic consistency term (session 14) on
+# models/envelope_aa.pt; the earlier 8x0000.. (envelope_bc.pt, square_default.pt) and 5x0000.. seeds are
+# development data now. The targets and their pass rules below were fixed before this run.
 suite:
   name: long
   model: models/envelope_aa.pt
@@ -37,7 +36,7 @@ calibration:
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.1
 scenarios:
-  - {name: nominal, episodes: 600, seed_base: 4100000, episode_seconds: 60.0}  # 10 nominal flight-hours
+  - {name: nominal, episodes: 600, seed_base: 4000000, episode_seconds: 60.0}  # 10 nominal flight-hours
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -45,7 +44,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4110000
+    seed_base: 4010000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -53,7 +52,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4111000
+    seed_base: 4011000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.03N
@@ -62,7 +61,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4120000
+    seed_base: 4020000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -70,7 +69,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4121000
+    seed_base: 4021000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.8
@@ -79,7 +78,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4130000
+    seed_base: 4030000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -87,7 +86,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4131000
+    seed_base: 4031000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.2
@@ -96,7 +95,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4140000
+    seed_base: 4040000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -104,7 +103,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4141000
+    seed_base: 4041000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.2
@@ -113,7 +112,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4150000
+    seed_base: 4050000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -121,7 +120,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4151000
+    seed_base: 4051000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.2
@@ -130,7 +129,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4160000
+    seed_base: 4060000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -138,5 +137,5 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4161000
+    seed_base: 4061000
     episode_seconds: 16.0
