@@ -43,7 +43,7 @@ import os
 import sys
 import time
 from pathlib import Path
-from typing import Dict, List, Tuple
+from typing import Any, Dict, List, Tuple
 
 import numpy as np
 import torch
@@ -94,6 +94,18 @@ def record_flight(steps: int, seed: int) -> Tuple[List[Tuple[object, object]], n
     return messages, np.asarray(commands)
 
 
+def state_inputs(layout: Any, odom: Any, imu: Any, gravity: float) -> Tuple[int, np.ndarray, np.ndarray, Any]:
+    """What a node's runtime step takes from one (odom, imu) pair: the stamp (ns), position,
+    orientation, and the observation closure over the messages (as the nodes build it)."""
+    p, o = odom.pose.pose.position, odom.pose.pose.orientation
+
+    def observe(last_action: np.ndarray, course: Any) -> np.ndarray:
+        return rc.observation_from_messages(layout, odom, imu, last_action, course, gravity)
+
+    return (rc.stamp_to_nanoseconds(odom.header.stamp), np.array([p.x, p.y, p.z]),
+            np.array([o.x, o.y, o.z, o.w]), observe)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--model", default=str(default_model_path()))
@@ -134,15 +146,10 @@ def main() -> int:
     policy_wall: List[float] = []
     thread_ns = time.thread_time_ns
     for i, ((odom, imu), command) in enumerate(zip(messages, commands)):
-        stamp = rc.stamp_to_nanoseconds(odom.header.stamp)
-        p, o = odom.pose.pose.position, odom.pose.pose.orientation
-
-        def observe(last_action, course, odom=odom, imu=imu):
-            return rc.observation_from_messages(layout, odom, imu, last_action, course, gravity)
-
+        stamp, position, orientation, observe = state_inputs(layout, odom, imu, gravity)
         c0 = thread_ns()
         t0 = time.perf_counter()
-        skipped, _ = runtime.observe(stamp, np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]), observe)
+        skipped, _ = runtime.observe(stamp, position, orientation, observe)
         t1 = time.perf_counter()
         c1 = thread_ns()
         runtime.add_command(stamp, command)
@@ -156,7 +163,7 @@ def main() -> int:
             raise RuntimeError(f"step {i} was not predicted: {skipped}")
         c3 = thread_ns()
         t4 = time.perf_counter()
-        pstep = policy.step(stamp, np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]), observe)
+        pstep = policy.step(stamp, position, orientation, observe)
         t5 = time.perf_counter()
         c4 = thread_ns()
         if pstep.action is None:
@@ -176,15 +183,10 @@ def main() -> int:
     alone_wall: List[float] = []
     cpu["policy_step_alone"] = []
     for i, (odom, imu) in enumerate(messages):
-        stamp = rc.stamp_to_nanoseconds(odom.header.stamp)
-        p, o = odom.pose.pose.position, odom.pose.pose.orientation
-
-        def observe(last_action, course, odom=odom, imu=imu):
-            return rc.observation_from_messages(layout, odom, imu, last_action, course, gravity)
-
+        stamp, position, orientation, observe = state_inputs(layout, odom, imu, gravity)
         c0 = thread_ns()
         t0 = time.perf_counter()
-        pstep = alone.step(stamp, np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w]), observe)
+        pstep = alone.step(stamp, position, orientation, observe)
         t1 = time.perf_counter()
         c1 = thread_ns()
         if pstep.action is None:

@@ -27,7 +27,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from bench_world_model_step import record_flight  # noqa: E402
+from bench_world_model_step import record_flight, state_inputs  # noqa: E402
 from wm_monitor.agent import load_agent  # noqa: E402
 from wm_monitor.common.paths import default_model_path  # noqa: E402
 from wm_monitor.ros import conversions as rc  # noqa: E402
@@ -56,8 +56,7 @@ def main() -> int:
     clock = time.thread_time_ns
     us: Dict[str, List[float]] = {p: [] for p in PARTS + ("total",)}
     for i, (odom, imu) in enumerate(messages):
-        p, o = odom.pose.pose.position, odom.pose.pose.orientation
-        position, orientation = np.array([p.x, p.y, p.z]), np.array([o.x, o.y, o.z, o.w])
+        _, position, orientation, _ = state_inputs(layout, odom, imu, gravity)
         c0 = clock()
         policy.tracker.step(position, orientation)
         c1 = clock()
