@@ -92,7 +92,8 @@ def _flight(key, onset, fault_len, steps=300, hz=30.0, bump=None, noise_seed=0):
         scores[det] = s
     pvs = np.ones((steps, 6))
     pvs[active, 3:] = 5.0  # the velocity variables carry the largest normalised score while the fault acts
-    return {"key": key, "index": 0, "time": t, "fault_active": active, "scores": scores, "termination": None,
+    return {"key": key, "index": 0, "seed": noise_seed, "time": t, "fault_active": active, "scores": scores,
+            "termination": None,
             "groups": {"position": np.where(active, 2.0, 1.0), "velocity": np.where(active, 5.0, 1.0)},
             "per_variable_evidence": pvs, "group_columns": {"position": [0, 1, 2], "velocity": [3, 4, 5]}}
 
@@ -119,6 +120,7 @@ def test_score_flights_detection_delay_false_alarms_auroc():
     assert ours["auroc"] > 0.9 > m["scenarios"]["push"]["detectors"][db.LINEAR]["auroc"]
     assert m["overall"][db.EARLY]["false_stops_in_nominal_flights"] == 0
     assert m["overall"][db.EARLY]["nominal_flights"] == 2
+    assert m["scenarios"]["nominal"]["detectors"][db.EARLY]["false_alarm_seeds"] == []
     assert m["scenarios"]["push"]["groups"]["top_group"] == "velocity"
     # ours trips in all 3 push flights and blames velocity; a push is expected as acceleration first
     assert m["scenarios"]["push"]["attribution"] == {"expected": "acceleration", "attributed": 3, "correct": 0,
@@ -337,6 +339,19 @@ def test_drift_is_caught_in_time_when_ours_alarms_before_the_vehicle_leaves_its_
                                                               "nominal_flight_hours": 0.1, "wall_s": 1, "workers": "1",
                                                               "grace_s": 1.0}, {}, [])
     assert "fault-free twin: alarmed before the vehicle was 0.2 m from it" in md
+
+
+def test_the_flights_that_false_stopped_are_named_by_seed():
+    """A nominal flight that alarms is listed by its seed (to be flown again), per detector."""
+    suite = suite_from_dict({"calibration": {"seed_base": 1000, "flights": 1, "holdout_seed_base": 2000},
+                             "scenarios": [{"name": "nominal", "episodes": 3, "seed_base": 0, "episode_seconds": 10.0}]})
+    flights = [_flight("nominal", None, 0, noise_seed=k) for k in range(3)]
+    flights[1]["scores"][db.EARLY][50:60] += 5.0  # ours alone alarms in the second flight
+    cfg = DecisionConfig(1.0, 1.0, persistence_steps=3)
+    m = db.score_flights(flights, {db.EARLY: cfg, db.LINEAR: cfg}, suite)
+    nominal = m["scenarios"]["nominal"]["detectors"]
+    assert nominal[db.EARLY]["false_alarm_seeds"] == [1] and nominal[db.LINEAR]["false_alarm_seeds"] == []
+    assert m["overall"][db.EARLY]["false_stops_in_nominal_flights"] == 1
 
 
 def test_drift_outcome_counts_a_stop_before_the_onset_as_a_false_stop_not_a_catch():

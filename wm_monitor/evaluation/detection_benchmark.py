@@ -227,6 +227,9 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
             trs = traces[det].get(sc.name, [])
             s = summarise(trs, grace)
             d = _summary_dict(s)
+            # which flights alarmed outside a fault window: their seeds can be flown again
+            d["false_alarm_seeds"] = [int(f["seed"]) for f, r in zip(by_key.get(sc.name, []), s.flights)
+                                      if r.false_alarms > 0]
             if sc.fault is not None:
                 nom = [t for k in nominal_keys for t in traces[det].get(k, [])]
                 neg, pos = negatives_positives(trs + nom, grace)
