@@ -220,3 +220,9 @@ def test_layout_geometry_is_computed_once_and_not_shared_or_mutable():
     slices["position"] = slice(0, 0)  # a caller's copy
     assert layout.slice("position") == slice(0, 3) and layout.size == 26
     assert sum(s.stop - s.start for s in layout.slices.values()) == layout.size
+
+
+def test_every_known_group_has_a_source_to_build_it_from():
+    from wm_monitor.task.observation import _SOURCES, KNOWN_GROUPS
+
+    assert set(_SOURCES) == set(KNOWN_GROUPS)
