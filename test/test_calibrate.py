@@ -129,3 +129,40 @@ def test_summary_carries_every_flights_persistent_peak(calibrated):
         finite = [v for v in p["calibration"] if np.isfinite(v)]
         if recorded:
             assert max(finite) == pytest.approx(recorded["max"]), name
+
+
+def test_the_benchmark_path_flies_and_scores_a_calibration_seed_as_calibrate_recorded():
+    """The benchmark's worker (every detector, ours with the node's parameters) on a calibration seed
+    gives the persistent peak calibrate recorded for it: both paths fly the same flight and judge it
+    alike. Seed 200436 is the highest nominal peak of the 10-h candidate calibration (its summary
+    lists every flight's peak; docs/detection_report.md, session 15), set by the world-model term;
+    on 200000 the kinematic consistency term sets ours' peak (above the one-step baseline's)."""
+    import json
+
+    from wm_monitor.evaluation.detection_benchmark import worker_setup
+    from wm_monitor.evaluation.detection_suite import DEFAULT_SUITE, repo_path
+    from wm_monitor.evaluation.headless_flight import FlightJob, run_flights
+    from wm_monitor.monitor.baselines import load_baseline_config
+    from wm_monitor.monitor.calibration import persistent_peak
+
+    summary = json.loads(repo_path("docs/calibration_10h_candidate.json").read_text())
+    suite = load_suite(str(DEFAULT_SUITE))
+    params = load_monitor_params(str(repo_path("config/monitor_10h_candidate.yaml")))
+    det = DetectorCalibration.load(repo_path("config/detector_calibration_10h_candidate.json"))
+    setup = worker_setup(suite, params, det, load_baseline_config(str(repo_path(suite.settings.baselines_config))))
+    seeds = (200436, 200000)
+    jobs = [FlightJob("nominal", i, seed, None, summary["info"]["episode_seconds"]) for i, seed in enumerate(seeds)]
+    flights = run_flights(setup, jobs, _scores, workers=1)  # in this process
+    peaks = summary["persistent_peaks"]
+    for seed, flight in zip(seeds, flights):
+        k = seed - summary["info"]["calibration_seeds"][0]
+        for name in ("early", "one_step"):
+            got = persistent_peak(flight[name], params.decision.persistence_steps)
+            assert got == pytest.approx(peaks[name]["calibration"][k], abs=1e-6), (seed, name)
+    k0, k1 = (seed - summary["info"]["calibration_seeds"][0] for seed in seeds)
+    assert peaks["early"]["calibration"][k0] == max(peaks["early"]["calibration"])
+    assert peaks["early"]["calibration"][k1] > peaks["one_step"]["calibration"][k1] + 0.1
+
+
+def _scores(record, job, worker):
+    return {name: np.asarray(record.scores[name], np.float64) for name in ("early", "one_step")}
