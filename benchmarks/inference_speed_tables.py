@@ -22,47 +22,43 @@ RUN_FILE = re.compile(r"wm_step_(?P<backend>\w+?)_run(?P<run>\d+)\.json")
 LABELLED_RUN_FILE = re.compile(r"wm_step_(?P<backend>numpy|jit_\w+?|ort_\w+?)_(?P<label>s\d+_\w+)_run(?P<run>\d+)\.json")
 
 
-def speed_table(folder: Path) -> List[str]:
-    runs = []
+def _runs(folder: Path, pattern: "re.Pattern[str]") -> List[Any]:
+    """(match, result) of every benchmark JSON in ``folder`` whose name matches ``pattern``, in the
+    order the runs were made (run number, then file time)."""
+    found = []
     for path in folder.glob("wm_step_*_run*.json"):
-        m = RUN_FILE.fullmatch(path.name)
+        m = pattern.fullmatch(path.name)
         if m:
-            runs.append((int(m["run"]), path.stat().st_mtime, m["backend"], json.loads(path.read_text())))
-    runs.sort(key=lambda r: (r[0], r[1]))
+            found.append((int(m["run"]), path.stat().st_mtime, m, json.loads(path.read_text())))
+    return [(m, r) for _, _, m, r in sorted(found, key=lambda f: (f[0], f[1]))]
+
+
+def _cell(cpu: Dict[str, Any], name: str, digits: int) -> str:
+    """"p50 / p99" of one part's thread CPU (ms), "-" when the run did not time it."""
+    return f"{cpu[name]['p50']:.{digits}f} / {cpu[name]['p99']:.{digits}f}" if name in cpu else "-"
+
+
+def speed_table(folder: Path) -> List[str]:
     out = ["| run | backend | observe | predict | **step** | step / ref | policy step | policy / ref | ref CPU p50 |",
            "|---|---|---|---|---|---|---|---|---|"]
-    for run, _, backend, r in runs:
-        c = r["cpu_ms"]
-
-        def cell(name: str) -> str:
-            return f"{c[name]['p50']:.2f} / {c[name]['p99']:.2f}"
-
-        ratios = r["ratios_to_reference_cpu_p50"]
-        out.append(f"| {run} | {backend} | {cell('observe')} | {cell('predict')} | **{cell('step')}** | "
-                   f"{ratios['step_cpu_p50']:.2f} | {cell('policy_step')} | {ratios['policy_cpu_p50']:.2f} | "
-                   f"{r['reference']['cpu_p50_ms']:.2f} |")
+    for m, r in _runs(folder, RUN_FILE):
+        c, ratios = r["cpu_ms"], r["ratios_to_reference_cpu_p50"]
+        out.append(f"| {m['run']} | {m['backend']} | {_cell(c, 'observe', 2)} | {_cell(c, 'predict', 2)} | "
+                   f"**{_cell(c, 'step', 2)}** | {ratios['step_cpu_p50']:.2f} | {_cell(c, 'policy_step', 2)} | "
+                   f"{ratios['policy_cpu_p50']:.2f} | {r['reference']['cpu_p50_ms']:.2f} |")
     return out
 
 
 def comparison_table(folder: Path) -> List[str]:
-    runs = []
-    for path in folder.glob("wm_step_*_run*.json"):
-        m = LABELLED_RUN_FILE.fullmatch(path.name)
-        if m:
-            runs.append((int(m["run"]), path.stat().st_mtime, m["label"], m["backend"], json.loads(path.read_text())))
-    runs.sort(key=lambda r: (r[0], r[1]))
     out = ["| run | code | backend | observe | predict | **step** | step / ref | policy step (after the step) | "
            "**policy step alone** | policy alone / ref | ref CPU p50 |",
            "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for run, _, label, backend, r in runs:
+    for m, r in _runs(folder, LABELLED_RUN_FILE):
         c, ratios = r["cpu_ms"], r["ratios_to_reference_cpu_p50"]
-
-        def cell(name: str) -> str:
-            return f"{c[name]['p50']:.3f} / {c[name]['p99']:.3f}" if name in c else "-"
-
         alone = f"{ratios['policy_alone_cpu_p50']:.2f}" if "policy_alone_cpu_p50" in ratios else "-"
-        out.append(f"| {run} | {label} | {backend} | {cell('observe')} | {cell('predict')} | **{cell('step')}** | "
-                   f"{ratios['step_cpu_p50']:.2f} | {cell('policy_step')} | **{cell('policy_step_alone')}** | {alone} | "
+        out.append(f"| {m['run']} | {m['label']} | {m['backend']} | {_cell(c, 'observe', 3)} | "
+                   f"{_cell(c, 'predict', 3)} | **{_cell(c, 'step', 3)}** | {ratios['step_cpu_p50']:.2f} | "
+                   f"{_cell(c, 'policy_step', 3)} | **{_cell(c, 'policy_step_alone', 3)}** | {alone} | "
                    f"{r['reference']['cpu_p50_ms']:.2f} |")
     return out
 

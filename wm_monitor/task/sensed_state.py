@@ -95,7 +95,7 @@ def check_readings(odom: OdometryReading, imu: ImuReading) -> None:
             bad = np.flatnonzero(~np.isfinite(arr))
             if bad.size:
                 raise ValueError(f"{name} has non-finite element(s) at index {bad.tolist()}: {arr.tolist()}")
-    q = values[1]
+    q = values[_ODOMETRY_FIELDS.index("orientation")]
     norm = math.sqrt(float(q.ravel().dot(q.ravel())))  # = np.linalg.norm (its 1-D form), bit for bit
     if abs(norm - 1.0) > QUATERNION_NORM_TOLERANCE:
         raise ValueError(f"odometry.orientation is not a unit quaternion (norm {norm:.6g}): "
