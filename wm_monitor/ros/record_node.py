@@ -14,14 +14,13 @@ from __future__ import annotations
 
 from typing import Dict, List
 
-import rclpy
 from rclpy.clock import Clock, ClockType
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from wm_monitor.ros.mcap_writer import McapRecorder, RecordingError, message_class
 from wm_monitor.ros import topics as rt
+from wm_monitor.ros.node_main import run_node
 from wm_monitor.ros.node_params import declare_parameter
 
 # Topics every node has that carry nothing about the flight.
@@ -96,6 +95,10 @@ class RecorderNode(Node):
             f"to {self._recorder.path}"
         )
 
+    def destroy_node(self) -> None:
+        self.close()  # the bag is only valid once its summary is written
+        super().destroy_node()
+
 
 def _matching_qos(offered: list) -> QoSProfile:
     reliable = all(q.reliability == ReliabilityPolicy.RELIABLE for q in offered)
@@ -109,16 +112,8 @@ def _matching_qos(offered: list) -> QoSProfile:
 
 
 def main(args: list = None) -> None:
-    rclpy.init(args=args)
-    node = RecorderNode()
-    try:
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        node.close()  # the bag is only valid once its summary is written
-        node.destroy_node()
-        rclpy.try_shutdown()
+    # the suite's one entry shape: a stop that races a wait set exits 0, as every other node's does
+    run_node(RecorderNode, "recorder", args=args)
 
 
 if __name__ == "__main__":
