@@ -4,9 +4,10 @@
 # start + u * start_jitter_s, u ~ U(0, 1) from the seed, so faults hit different phases of the course.
 # Magnitudes were chosen from physics before any run (not tuned on these seeds). For each fault type
 # the scenario listed LAST is its larger magnitude (the one the targets and the flight figure use).
-# Scenario seeds are 42x0000.. and 43x0000.. since ours gained the kinematic consistency term
-# (monitor.consistency, session 14; 38x/39x were flown once with the term left out of the benchmark's
-# ours by a plumbing bug, since fixed): 36x/37x scored envelope_aa.pt's world-model score alone, the 14x/15x
+# Scenario seeds are 44x0000.. and 45x0000.. since the false-alarm budget became 0.025 / h (session 16,
+# below); 42x/43x scored ours with the kinematic consistency term (monitor.consistency, session 14) on
+# the 0.1 / h calibration, 38x/39x were flown once with the term left out of the benchmark's ours by a
+# plumbing bug (since fixed), 36x/37x scored envelope_aa.pt's world-model score alone, the 14x/15x
 # seeds models/envelope_bc.pt (its results: docs/detection_results_envelope_bc.json), 34x/35x a rejected
 # score, and the earlier 4x0000.. and 6x0000.. seeds earlier designs; all of them are development data now. Every flight draws its course from the envelope (course_envelope).
 suite:
@@ -19,11 +20,12 @@ suite:
   workers: 2
   figure_horizon: 16        # the flight figures plot the prediction made 16 steps before
   course_envelope: true     # every flight's course and start drawn by seed from config/course.yaml's envelope
-# Calibration: the budget is the long-run target, 0.1 false trips per flight-hour (1 per 10 h). 2 h of
-# calibration flights can only show rates down to ~1/2 h (the highest nominal persistent peak), so the
-# threshold is extrapolated from the exponential tail of the flights' peaks (calibration.tail_threshold).
-# (Before: 0.5/h with the empirical rule alone, i.e. the highest of 120 peaks: about 1 new flight in
-# 121 exceeds it, which gave 1 false stop in the 60-flight nominal hour.)
+# Calibration budget, derived from the issue's false-stop target (session 16): the long run
+# (config/detection_suite_long.yaml) allows at most 1 false stop in 20 nominal hours. A calibration that is exactly right at rate r passes that rule with
+# probability P(N <= 1 | 20 r); for 0.9 it needs r <= 0.0266 / h, so the budget is 0.025 / h (0.91; the
+# default nominal hour's "no false stop" then holds with 0.975). The 0.1 / h before (1 per 10 h) passed
+# it with 0.41 only. 10 h of calibration flights can show rates down to ~1 / 10 h, so the threshold is
+# extrapolated from the exponential tail of the flights' persistent peaks (calibration.tail_threshold).
 targets:
   # The issue's targets and their rules, fixed here before the run (evaluate_detectors reports each as
   # met / not met with a 95 % interval beside it: Wilson for detection rates, Poisson for false stops,
@@ -38,13 +40,13 @@ targets:
   drift_tracking_error_m: 0.2   # ... this far from where its fault-free twin is, in this share of flights
 calibration:
   seed_base: 200000         # calibration flights 200000..
-  flights: 120              # 2 flight-hours
+  flights: 600              # 10 flight-hours (200000..200599)
   holdout_seed_base: 300000 # held-out check flights 300000..
-  holdout_flights: 30       # 0.5 flight-hour
+  holdout_flights: 150      # 2.5 flight-hours
   episode_seconds: 60.0
-  false_alarm_target_per_hour: 0.1   # stated budget; 2 h of data cannot verify it (evaluate_detectors --long measures it)
+  false_alarm_target_per_hour: 0.025  # from the targets (above); 12.5 h cannot verify it (evaluate_detectors --long measures it)
 scenarios:
-  - {name: nominal, episodes: 60, seed_base: 4200000, episode_seconds: 60.0}   # 1 nominal flight-hour
+  - {name: nominal, episodes: 60, seed_base: 4400000, episode_seconds: 60.0}   # 1 nominal flight-hour
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   # near the detection limit (the harder suite): half the smaller magnitude, chosen from physics
   - name: push_0.25
@@ -53,7 +55,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4212000
+    seed_base: 4412000
     episode_seconds: 16.0
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -61,7 +63,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4210000
+    seed_base: 4410000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -69,7 +71,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4211000
+    seed_base: 4411000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.015N
@@ -78,7 +80,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4222000
+    seed_base: 4422000
     episode_seconds: 16.0
   - name: wind_0.03N
     magnitude: "0.03 N (11 % of weight)"
@@ -86,7 +88,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4220000
+    seed_base: 4420000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -94,7 +96,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4221000
+    seed_base: 4421000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.9
@@ -103,7 +105,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4232000
+    seed_base: 4432000
     episode_seconds: 16.0
   - name: actuator_0.8
     magnitude: "motor 2 at 80 % thrust"
@@ -111,7 +113,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4230000
+    seed_base: 4430000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -119,7 +121,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4231000
+    seed_base: 4431000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.1
@@ -128,7 +130,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4242000
+    seed_base: 4442000
     episode_seconds: 16.0
   - name: payload_1.2
     magnitude: "mass and inertia x1.2"
@@ -136,7 +138,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4240000
+    seed_base: 4440000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -144,7 +146,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4241000
+    seed_base: 4441000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.1
@@ -153,7 +155,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4252000
+    seed_base: 4452000
     episode_seconds: 16.0
   - name: gravity_1.2
     magnitude: "gravity x1.2"
@@ -161,7 +163,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4250000
+    seed_base: 4450000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -169,7 +171,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4251000
+    seed_base: 4451000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.1
@@ -178,7 +180,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4262000
+    seed_base: 4462000
     episode_seconds: 16.0
   - name: sensor_vel_0.2
     magnitude: "velocity bias 0.2 m/s + 0.02 m/s noise for 3 s"
@@ -186,7 +188,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4260000
+    seed_base: 4460000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -194,7 +196,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4261000
+    seed_base: 4461000
     episode_seconds: 16.0
   # Slow drifts (the harder suite): the fault grows over 10 s (profile ramp). Each seed is also flown without
   # the fault (twin), so the benchmark reports whether a detector alarmed before the vehicle was 0.2 m from
@@ -205,7 +207,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4270000
+    seed_base: 4470000
     episode_seconds: 25.0
     twin: true
   - name: wind_ramp_0.06N
@@ -214,7 +216,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4271000
+    seed_base: 4471000
     episode_seconds: 25.0
     twin: true
   - name: sensor_vel_ramp_0.5
@@ -223,7 +225,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4272000
+    seed_base: 4472000
     episode_seconds: 25.0
     twin: true
   - name: sensor_pos_ramp_0.5
@@ -232,7 +234,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4273000
+    seed_base: 4473000
     episode_seconds: 25.0
     twin: true
   # Intermittent faults (profile bursts): active for on_s, then off for off_s, over 8 s
@@ -242,7 +244,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4280000
+    seed_base: 4480000
     episode_seconds: 20.0
   - name: sensor_vel_bursts_0.5
     magnitude: "velocity bias 0.5 m/s for 0.2 s every 2 s, over 8 s"
@@ -250,7 +252,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4281000
+    seed_base: 4481000
     episode_seconds: 20.0
   # Sinusoidal drifts (profile sine; reported as they come, also when nothing catches them)
   - name: wind_sine_0.06N
@@ -259,7 +261,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4290000
+    seed_base: 4490000
     episode_seconds: 25.0
     twin: true
   - name: sensor_pos_sine_0.3
@@ -268,7 +270,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4291000
+    seed_base: 4491000
     episode_seconds: 25.0
     twin: true
   # Faults in a corner turn (start_after_corner): the fault starts 0-0.5 s after the agent reaches its 2nd corner,
@@ -280,7 +282,7 @@ scenarios:
     start_jitter_s: 0.5
     start_after_corner: 2
     episodes: 12
-    seed_base: 4300000
+    seed_base: 4500000
     episode_seconds: 25.0
   - name: actuator_turn_0.8
     magnitude: "motor 2 at 80 % thrust from 0-0.5 s after the 2nd corner"
@@ -289,5 +291,5 @@ scenarios:
     start_jitter_s: 0.5
     start_after_corner: 2
     episodes: 12
-    seed_base: 4301000
+    seed_base: 4501000
     episode_seconds: 25.0

@@ -1,13 +1,14 @@
 # Long variant of config/detection_suite.yaml (evaluate_detectors --long): 10 nominal flight-hours and 40
-# episodes per fault scenario of the original six fault types. Not run in CI: ~55 min on 2 cores. The
+# episodes per fault scenario of the original six fault types. Not run in CI: ~60 min on 2 cores. The
 # issue's false-stop target is <= 1 false stop in >= 20 h; a session of 2 cores fits 10 h after the default
-# suite, so the rule below (rate_hours 20) judges fewer hours strictly: no false stop at all.
+# suite, so the rule below (rate_hours 20) judges fewer hours strictly: no false stop at all (a calibration
+# exactly at its 0.025 / h budget passes that with probability 0.78, and the 20-h rule with 0.91).
 # Ours and the baselines are scored with the default suite's calibration (config/monitor.yaml,
-# config/detector_calibration.json: 2 h of nominal flights on seeds 200000.., held out 300000..);
-# calibrating on this file (calibrate --suite config/detection_suite_long.yaml) would fly 5 + 2.5 nominal
-# hours instead. Scenario seeds are 40x0000.. since the kinematic consistency term (session 14) on
-# models/envelope_aa.pt; the earlier 8x0000.. (envelope_bc.pt, square_default.pt) and 5x0000.. seeds are
-# development data now. The targets and their pass rules below were fixed before this run.
+# config/detector_calibration.json: 10 h of nominal flights on seeds 200000.., 2.5 h held out 300000..;
+# the calibration section below is the same). Scenario seeds are 41x0000.. since the false-alarm budget
+# became 0.025 / h (session 16); 40x0000.. scored the kinematic consistency term (session 14) on the
+# 0.1 / h calibration, the earlier 8x0000.. (envelope_bc.pt, square_default.pt) and 5x0000.. seeds other
+# designs; all are development data now. The targets and their pass rules below were fixed before this run.
 suite:
   name: long
   model: models/envelope_aa.pt
@@ -29,14 +30,14 @@ targets:
   max_false_stops_per_rate_hours: 1
   confidence: 0.95
 calibration:
-  seed_base: 200000         # calibration flights 200000.. (300 flights: 200000..200299)
-  flights: 300              # 5 flight-hours
+  seed_base: 200000         # calibration flights 200000.. (600 flights: 200000..200599)
+  flights: 600              # 10 flight-hours
   holdout_seed_base: 300000 # held-out check flights 300000..
   holdout_flights: 150      # 2.5 flight-hours
   episode_seconds: 60.0
-  false_alarm_target_per_hour: 0.1
+  false_alarm_target_per_hour: 0.025   # as config/detection_suite.yaml (derived there from the targets)
 scenarios:
-  - {name: nominal, episodes: 600, seed_base: 4000000, episode_seconds: 60.0}  # 10 nominal flight-hours
+  - {name: nominal, episodes: 600, seed_base: 4100000, episode_seconds: 60.0}  # 10 nominal flight-hours
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -44,7 +45,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4010000
+    seed_base: 4110000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -52,7 +53,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4011000
+    seed_base: 4111000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.03N
@@ -61,7 +62,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4020000
+    seed_base: 4120000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -69,7 +70,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4021000
+    seed_base: 4121000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.8
@@ -78,7 +79,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4030000
+    seed_base: 4130000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -86,7 +87,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4031000
+    seed_base: 4131000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.2
@@ -95,7 +96,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4040000
+    seed_base: 4140000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -103,7 +104,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4041000
+    seed_base: 4141000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.2
@@ -112,7 +113,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4050000
+    seed_base: 4150000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -120,7 +121,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4051000
+    seed_base: 4151000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.2
@@ -129,7 +130,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4060000
+    seed_base: 4160000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -137,5 +138,5 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4061000
+    seed_base: 4161000
     episode_seconds: 16.0
