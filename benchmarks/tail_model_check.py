@@ -4,9 +4,9 @@
 
 Reads the per-flight persistent peaks that ``calibrate --summary-out`` lists (calibration flights in
 seed order, then the held-out ones; a flight trips at threshold θ exactly when its peak exceeds θ).
-For each size N it calibrates on the first N calibration flights as ``calibrate_thresholds`` does
-from peaks (the lowest peak at which the empirical rate meets the target, raised to the exponential
-tail's threshold where that is higher; ``calibration.tail_threshold``), then counts how many of
+For each size N it calibrates on the first N calibration flights by calibrate's rule
+(``calibration.error_threshold_rule``: the lowest peak at which the empirical rate meets the target,
+raised to the exponential tail's threshold where that is higher), then counts how many of
 every other flight (the rest of the calibration flights and the held-out ones) would trip there:
 their rate per hour with its 95 % Poisson interval, beside the rate the tail fit predicted. The
 normaliser is the one the whole calibration fitted (a nuisance here: the question is the tail).
@@ -20,11 +20,10 @@ import sys
 from pathlib import Path
 from typing import Dict, List, Sequence
 
-import numpy as np
-
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from wm_monitor.monitor.calibration import CalibrationConfig, poisson_upper_bound, tail_threshold  # noqa: E402
+from wm_monitor.monitor.calibration import (CalibrationConfig, error_threshold_rule,  # noqa: E402
+                                            poisson_upper_bound)
 
 
 def poisson_lower_bound(count: int, confidence: float) -> float:
@@ -47,18 +46,12 @@ def poisson_lower_bound(count: int, confidence: float) -> float:
 
 
 def calibrate_on_peaks(peaks: Sequence[float], hours: float, config: CalibrationConfig) -> Dict[str, float]:
-    """ERROR threshold from per-flight peaks alone: the empirical rule, then the tail fit."""
-    p = np.sort(np.asarray([v for v in peaks if math.isfinite(v)], dtype=np.float64))
-    target = config.false_alarm_target_per_hour
-    empirical = float(p[-1])
-    for th in p:  # ascending: the first meeting the target is the lowest
-        if np.count_nonzero(p > th) / hours <= target:
-            empirical = float(th)
-            break
-    tail = tail_threshold(list(p), hours, config)
-    threshold = max(empirical, tail.threshold_for(target)) if tail is not None else empirical
-    return {"empirical": empirical, "tail": tail.threshold_for(target) if tail else math.nan,
-            "threshold": threshold, "tail_rate_at_threshold": tail.rate_per_hour(threshold) if tail else math.nan}
+    """ERROR threshold from per-flight peaks alone: calibrate's rule (``error_threshold_rule``), with the
+    rate per flight-hour (calibrate divides by exposure: flight time up to each trip; within 0.001 here)."""
+    rule = error_threshold_rule(peaks, hours, config)
+    tail_th = rule.tail.threshold_for(config.false_alarm_target_per_hour) if rule.tail else math.nan
+    return {"empirical": rule.empirical, "tail": tail_th, "threshold": rule.threshold,
+            "tail_rate_at_threshold": rule.tail.rate_per_hour(rule.threshold) if rule.tail else math.nan}
 
 
 def main() -> int:

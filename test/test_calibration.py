@@ -8,8 +8,8 @@ import pytest
 import yaml
 
 from wm_monitor.monitor.calibration import (CalibrationConfig, calibrate_from_traces, calibrate_thresholds,
-                                            false_trip_stats, fit_normaliser, persistent_peak, poisson_upper_bound,
-                                            tail_threshold)
+                                            error_threshold_rule, false_trip_stats, fit_normaliser, persistent_peak,
+                                            poisson_upper_bound, tail_threshold)
 from wm_monitor.monitor.params import Calibration, CalibrationError, load_monitor_params
 from wm_monitor.monitor.error_tracker import Decision, TrackerConfig, smooth_trace
 
@@ -294,3 +294,28 @@ def test_thresholds_rise_to_the_tail_extrapolation_for_a_budget_below_the_data()
     assert with_tail.stats.tripped_flights == 0
     # 120 flights x 1800 steps at 30 Hz = 2 h; the tail is floor(0.3 * 120) = 36 flights
     assert (with_tail.tail.hours, with_tail.tail.n_over) == (pytest.approx(2.0), 36)
+
+
+def test_error_rule_on_peaks_alone_is_calibrates_rule():
+    # 40 flights in 1/3 h: by hand, at budget 6/h (2 trips allowed) the empirical ERROR is the third
+    # highest peak (two flights above it); without a tail fit that is the threshold
+    cfg = CalibrationConfig(false_alarm_target_per_hour=6.0, tail_fraction=0.0)
+    rule = error_threshold_rule(KNOWN_PEAKS, 1 / 3, cfg)
+    assert rule.tail is None and rule.threshold == rule.empirical == sorted(KNOWN_PEAKS)[-3]
+    # with the tail and a budget below the data: raised to the tail's threshold, as calibrate_thresholds does
+    low = CalibrationConfig(false_alarm_target_per_hour=0.3, tail_fraction=0.25, min_tail_flights=10)
+    rule = error_threshold_rule(KNOWN_PEAKS, 1 / 3, low)
+    assert rule.empirical == pytest.approx(5.4) and rule.threshold == pytest.approx(2.9 + 0.7 * math.log(100))
+    traces = []
+    for v in KNOWN_PEAKS:
+        t = np.zeros(900)
+        t[500:503] = v
+        traces.append(t)
+    assert calibrate_thresholds(traces, 3, HZ, low).error_threshold == rule.threshold
+    # a zero budget: the highest peak (no finite tail threshold)
+    zero = CalibrationConfig(false_alarm_target_per_hour=0.0, tail_fraction=0.25, min_tail_flights=10)
+    assert error_threshold_rule(KNOWN_PEAKS, 1 / 3, zero).threshold == max(KNOWN_PEAKS)
+    with pytest.raises(CalibrationError, match="hours must be > 0"):
+        error_threshold_rule(KNOWN_PEAKS, 0.0, cfg)
+    with pytest.raises(CalibrationError, match="no finite persistent peak"):
+        error_threshold_rule([-math.inf], 1.0, cfg)

@@ -23,7 +23,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import List, Optional, Sequence, Tuple
+from typing import Callable, List, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -259,6 +259,50 @@ def tail_threshold(peaks: Sequence[float], hours: float, config: CalibrationConf
 
 
 @dataclass(frozen=True)
+class ErrorRule:
+    """What :func:`error_threshold_rule` chose: the empirical threshold, the tail fit, and the larger."""
+
+    empirical: float
+    tail: Optional[TailFit]
+    threshold: float
+
+
+def error_threshold_rule(peaks: Sequence[float], hours: float, config: CalibrationConfig,
+                         floor: float = -math.inf,
+                         rate_at: Optional[Callable[[float], float]] = None) -> ErrorRule:
+    """The ERROR rule on per-flight persistent peaks (a flight trips at θ exactly when its peak exceeds θ).
+
+    Empirical: the lowest of {floor, each peak above it} whose false-trip rate ``rate_at(θ)`` meets the
+    target (the highest peak, where no flight trips, always does). Then raised to where the exponential
+    tail of the peaks (:func:`tail_threshold`) extrapolates the target, if that is higher. ``rate_at``
+    defaults to flights whose peak exceeds θ per flight-hour; ``calibrate_thresholds`` passes the rate
+    over exposure (each flight counted up to its trip), which it can compute from the traces.
+    """
+    target = config.false_alarm_target_per_hour
+    finite = [float(v) for v in peaks if math.isfinite(v)]
+    if rate_at is None:
+        if hours <= 0:
+            raise CalibrationError(f"hours must be > 0, got {hours!r}")
+
+        def rate_at(th: float) -> float:
+            return sum(v > th for v in finite) / hours
+    above = sorted({v for v in finite if v > floor})
+    candidates = ([floor] if math.isfinite(floor) else []) + above
+    if not candidates:
+        raise CalibrationError("no finite persistent peak and no floor: nothing to set a threshold from")
+    empirical = candidates[-1]
+    for th in candidates:  # ascending: the first meeting the target is the lowest
+        if rate_at(th) <= target:
+            empirical = th
+            break
+    tail = tail_threshold(finite, hours, config)
+    # a zero budget has no finite tail threshold: the empirical rule (highest peak) is all there is
+    if tail is not None and target > 0 and tail.threshold_for(target) > empirical:
+        return ErrorRule(empirical, tail, tail.threshold_for(target))
+    return ErrorRule(empirical, tail, empirical)
+
+
+@dataclass(frozen=True)
 class ThresholdResult:
     """Chosen thresholds and the false-trip check that supports them."""
 
@@ -299,17 +343,9 @@ def calibrate_thresholds(score_traces: Sequence[np.ndarray], persistence_steps: 
         return false_trip_stats(traces, th, persistence_steps, control_hz, config.confidence)
 
     peaks = [persistent_peak(t, persistence_steps) for t in traces]
-    chosen = stats(err_q)
-    if chosen.rate_per_hour > target:
-        for p in sorted({p for p in peaks if p > err_q}):  # ascending: the first meeting the target is the lowest
-            st = stats(p)
-            if st.rate_per_hour <= target:
-                chosen = st
-                break
-    tail = tail_threshold(peaks, sum(t.size for t in traces) / control_hz / SECONDS_PER_HOUR, config)
-    # a zero budget has no finite tail threshold: the empirical rule (highest peak) is all there is
-    if tail is not None and target > 0 and tail.threshold_for(target) > chosen.threshold:
-        chosen = stats(tail.threshold_for(target))
+    hours = sum(t.size for t in traces) / control_hz / SECONDS_PER_HOUR
+    rule = error_threshold_rule(peaks, hours, config, floor=err_q, rate_at=lambda th: stats(th).rate_per_hour)
+    chosen, tail = stats(rule.threshold), rule.tail
     error_th = chosen.threshold
     return ThresholdResult(min(warn_q, error_th), error_th, persistence_steps, chosen,
                            target_verified=chosen.rate_upper_per_hour <= target, tail=tail)
