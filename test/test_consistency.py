@@ -66,6 +66,34 @@ def test_a_skipped_step_or_a_non_finite_value_restarts_the_window():
     assert kc2.update(2 * W + 2, state((2 * W + 2) * DT)) is not None
 
 
+def window_reference(xs: np.ndarray, steps: np.ndarray, k: int, names, window: int):
+    """|R| at state k by the module's formula on the stacked raw rows (the window: the last W + 1
+    consecutive finite states ending at k), or None."""
+    cols = [[names.index(f"{g}.{a}") for a in "xyz"] for g in ("position", "velocity", "acceleration")]
+    lo = k - window
+    if lo < 0 or not np.isfinite(xs[lo:k + 1]).all() or np.any(np.diff(steps[lo:k + 1]) != 1):
+        return None
+    w = np.stack([np.stack([xs[j][c] for c in cols]) for j in range(lo, k + 1)])
+    rates = w[:, 1:3]
+    integral = DT * (rates.sum(axis=0) - 0.5 * (rates[0] + rates[-1]))
+    return np.abs((w[-1, 0:2] - w[0, 0:2]) - integral).reshape(-1)
+
+
+def test_the_ring_window_equals_the_stacked_window_bit_for_bit_through_gaps_and_nans():
+    rng = np.random.default_rng(3)
+    xs = rng.normal(size=(400, len(NAMES)))
+    steps = np.arange(400)
+    steps[150:] += 2          # a skipped step
+    xs[220, 4] = np.nan       # a non-finite velocity
+    xs[221, 0] = np.inf       # and the next state too
+    kc = KinematicConsistency(NAMES, DT, W)
+    for k in range(400):
+        got, want = kc.update(int(steps[k]), xs[k]), window_reference(xs, steps, k, list(NAMES), W)
+        assert (got is None) == (want is None), k
+        if want is not None:
+            assert got.tobytes() == want.tobytes(), k
+
+
 def test_the_term_names_the_groups_it_needs():
     with pytest.raises(ValueError, match="acceleration.x"):
         KinematicConsistency(("position.x", "position.y", "position.z", "velocity.x", "velocity.y", "velocity.z"),

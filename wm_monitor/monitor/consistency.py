@@ -24,9 +24,8 @@ calibrates the thresholds of the combined statistic (``monitor.calibration.calib
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
-from typing import Deque, Optional, Sequence, Tuple
+from typing import Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -98,24 +97,33 @@ class KinematicConsistency:
         self._p, self._v, self._a = channel_columns(names)
         self.dt = float(dt)
         self.window_steps = window_steps
+        n = window_steps + 1
+        self._order = (np.arange(n)[None, :] + np.arange(n)[:, None]) % n  # row s: the ring read from slot s
         self.reset()
 
     def reset(self) -> None:
-        self._window: Deque[np.ndarray] = deque(maxlen=self.window_steps + 1)  # rows (p, v, a): (3, 3)
+        # a ring of the last W + 1 rows (p, v, a), each (3, 3); written in place, read oldest first
+        self._ring = np.empty((self.window_steps + 1, 3, 3))
+        self._count = 0  # rows written since the window (re)started
         self._last: Optional[int] = None
 
     def update(self, step: int, x: np.ndarray) -> Optional[np.ndarray]:
-        row = np.stack((x[self._p], x[self._v], x[self._a])).astype(np.float64)
-        finite = bool(np.isfinite(row).all())
+        n = self.window_steps + 1
+        slot = self._ring[self._count % n]
+        slot[0], slot[1], slot[2] = x[self._p], x[self._v], x[self._a]
+        finite = bool(np.isfinite(slot).all())
         if self._last is None or step != self._last + 1 or not finite:
-            self._window.clear()
+            self._count = 0  # the window starts again (this row, if finite, is its first)
+            if finite:
+                self._ring[0] = slot
         self._last = step
         if not finite:
             return None
-        self._window.append(row)
-        if len(self._window) <= self.window_steps:
+        self._count += 1
+        if self._count < n:
             return None
-        w = np.stack(self._window)  # (W + 1, 3, 3): state, (p, v, a), axis
+        start = self._count % n  # the oldest row; the gather is the window in time order (as stacked)
+        w = self._ring[self._order[start]] if start else self._ring  # (W + 1, 3, 3): state, (p, v, a), axis
         rates = w[:, 1:3]  # what p and v integrate: v and a
         integral = self.dt * (rates.sum(axis=0) - 0.5 * (rates[0] + rates[-1]))  # trapezoid, (2, 3)
         residual = (w[-1, 0:2] - w[0, 0:2]) - integral
