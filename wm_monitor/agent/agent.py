@@ -25,7 +25,7 @@ import dataclasses
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Mapping, Optional, Sequence
+from typing import Any, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 import torch
@@ -85,6 +85,7 @@ class Agent:
         self._kernel_version = -1
         self._weights = weight_tensors((self.wm, self.ac.actor))
         self._anchor = anchor_columns(cfg, layout)
+        self._integrated = integrated_columns(cfg, layout)
         # image models run through torch (agent.torch_inference), not the numpy / compiled kernels
         self.torch_path = cfg.obs_kind != OBS_VECTOR
         self.backend = jit_kernel.REFERENCE_BACKEND
@@ -191,12 +192,22 @@ class Agent:
                              "need the observation the start state was filtered from (start_obs)")
         return self.inference().anchor_shift(h, z, start_obs, cols)
 
-    def _anchored(self, obs: np.ndarray, shift: Optional[np.ndarray]) -> np.ndarray:
-        """``obs`` (n, ..., O) with the anchored groups shifted by ``shift`` (:meth:`_anchor_shift`)."""
-        if shift is None:
+    def _anchored(self, obs: np.ndarray, shift: Optional[np.ndarray],
+                  start_obs: Optional[np.ndarray] = None) -> np.ndarray:
+        """The predictions ``obs`` (n, ..., O) as published: the anchored groups shifted by ``shift``
+        (:meth:`_anchor_shift`), then the integrated groups (``ModelConfig.integrated_groups``) made
+        the integral of their rates from the measured ``start_obs`` (..., O)."""
+        if shift is None and not self._integrated:
             return obs
         out = np.array(obs, dtype=np.float32, copy=True)
-        out[..., self._anchor] += shift
+        if shift is not None:
+            out[..., self._anchor] += shift
+        if self._integrated:
+            if start_obs is None:
+                raise ValueError(f"model.integrated_groups {[list(p) for p in self.cfg.integrated_groups]}: "
+                                 "integrated predictions need the observation the start state was filtered "
+                                 "from (start_obs)")
+            integrate_rates(out, start_obs, self._integrated, self.cfg.integration_dt)
         return out
 
     def imagine(self, latent: Latent, n: int = DEFAULT_HORIZON,
@@ -221,7 +232,7 @@ class Agent:
             # a batch of one runs on 1-D vectors: the fastest numpy path (see fast_rollout)
             obs, reward, action = self.inference().rollout(h, z, first, n, start,
                                                            actor_offset=self._actor_shift(shift))
-        return Imagination(obs=self._anchored(obs, shift), reward=reward, action=action)
+        return Imagination(obs=self._anchored(obs, shift, start), reward=reward, action=action)
 
     def _actor_shift(self, shift: Optional[np.ndarray]) -> Optional[np.ndarray]:
         """``shift`` when the actor reads the anchored prediction (the kernel's columns are the same)."""
@@ -246,7 +257,7 @@ class Agent:
         shift = self._anchor_shift(hs, zs, x0)
         # the actor's anchored input reuses the shift (onnxruntime refuses that actor)
         obs, reward, action = self.fast_kernel().rollout(hs, zs, arr(first_action), n, x0, self._actor_shift(shift))
-        obs = self._anchored(obs, shift)
+        obs = self._anchored(obs, shift, x0)
         return tuple(torch.from_numpy(np.ascontiguousarray(x)) for x in (obs, reward, action))
 
     def imagine_reference(self, h: torch.Tensor, z: torch.Tensor, n: int,
@@ -267,7 +278,22 @@ class Agent:
                 base = self.wm.denormalise(self.wm.decoder(self.wm.features(h, z)))
                 obs = obs.clone()
                 obs[..., cols] += start_obs[..., cols] - base[..., cols]
+            if self._integrated:
+                if start_obs is None:
+                    raise ValueError("integrated predictions need start_obs (model.integrated_groups)")
+                out = obs.numpy().copy()
+                integrate_rates(out, start_obs.numpy(), self._integrated, self.cfg.integration_dt)
+                obs = torch.from_numpy(out)
         return obs, reward, traj["action"]
+
+    def set_integrated_groups(self, pairs: Sequence[Sequence[str]], dt: Optional[float] = None) -> None:
+        """Predict these (integral, rate) group pairs by integration from now on
+        (``ModelConfig.integrated_groups``; ``dt`` defaults to the model's ``integration_dt``). The
+        weights and the imagined actions are unchanged, so the two predictions can be compared."""
+        cfg = dataclasses.replace(self.cfg, integrated_groups=tuple(tuple(p) for p in pairs),
+                                  integration_dt=self.cfg.integration_dt if dt is None else dt)
+        self._integrated = integrated_columns(cfg, self.layout)  # raises naming a group the layout lacks
+        self.cfg = cfg
 
     def warm_up(self, n: int = DEFAULT_HORIZON) -> None:
         """Run the inference path a few times so the first real step is not the slow one
@@ -316,6 +342,34 @@ def anchor_columns(cfg: ModelConfig, layout: ObservationLayout) -> np.ndarray:
                          f"{list(layout.groups)}")
     return np.array([i for g in layout.groups if g in cfg.anchor_groups
                      for i in range(*layout.slice(g).indices(layout.size))], dtype=np.int64)
+
+
+def integrated_columns(cfg: ModelConfig, layout: ObservationLayout) -> Tuple[Tuple[np.ndarray, np.ndarray], ...]:
+    """(integral columns, rate columns) of each pair of ``cfg.integrated_groups``; a group the
+    layout lacks, or a pair of groups of different sizes, raises ValueError naming it."""
+    out = []
+    for integral, rate in cfg.integrated_groups:
+        unknown = [g for g in (integral, rate) if g not in layout.groups]
+        if unknown:
+            raise ValueError(f"model.integrated_groups {unknown} are not groups of the observation layout "
+                             f"{list(layout.groups)}")
+        cols = [np.arange(layout.size)[layout.slice(g)] for g in (integral, rate)]
+        if cols[0].size != cols[1].size:
+            raise ValueError(f"model.integrated_groups [{integral}, {rate}]: {integral} has {cols[0].size} "
+                             f"values, {rate} {cols[1].size}")
+        out.append((cols[0].astype(np.int64), cols[1].astype(np.int64)))
+    return tuple(out)
+
+
+def integrate_rates(obs: np.ndarray, start_obs: np.ndarray,
+                    pairs: Sequence[Tuple[np.ndarray, np.ndarray]], dt: float) -> None:
+    """In place: ``obs`` (n, ..., O) predicts steps t+1..t+n; each pair's integral columns become
+    the measured value at t (``start_obs`` (..., O)) plus the trapezoid integral of the predicted
+    rate, starting from the measured rate at t (float64 sums)."""
+    x0 = np.asarray(start_obs, dtype=np.float64)
+    for ic, rc in pairs:
+        rates = np.concatenate([x0[None][..., rc], obs[..., rc].astype(np.float64)], axis=0)  # (n + 1, ..., k)
+        obs[..., ic] = x0[..., ic] + dt * np.cumsum(0.5 * (rates[1:] + rates[:-1]), axis=0)
 
 
 class LatentFilter:

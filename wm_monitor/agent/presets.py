@@ -6,6 +6,7 @@
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, Mapping, Tuple
 
@@ -42,6 +43,15 @@ class ModelConfig:
     # groups. The decoder's error on integrated states (position, velocity) is mostly a slowly
     # changing offset, which this removes (docs/agent_progress.md, "Anchored predictions").
     anchor_groups: Tuple[str, ...] = ()
+    # inference: groups predicted as the time integral of another group's prediction from the last
+    # measurement, pairs (integral, rate): x̂_{t+k} = x_t + integration_dt * sum_{j=1..k}
+    # (ŷ_{t+j-1} + ŷ_{t+j}) / 2 with ŷ_t = y_t measured (the trapezoid rule of the monitor's kinematic
+    # consistency term). Why: the decoder reconstructs a position from the quantised latent to ~1 cm,
+    # while the predicted velocity is good to < 1 cm/s, so its integral predicts the position far
+    # better (docs/agent_progress.md, session 16). The actor still reads the decode in imagination,
+    # as trained, so the imagined actions do not change. () = every group decoded (as before).
+    integrated_groups: Tuple[Tuple[str, str], ...] = ()
+    integration_dt: float = 0.0  # s per model step (the control period); > 0 with integrated_groups
     reward_bins: int = 255
     bin_low: float = -20.0  # bin range in symlog space
     bin_high: float = 20.0
@@ -94,6 +104,7 @@ class ModelConfig:
         if len(set(groups)) != len(groups):
             raise ValueError(f"model.anchor_groups lists a group twice: {list(groups)}")
         object.__setattr__(self, "anchor_groups", tuple(groups))  # YAML and checkpoints give lists
+        _check_integrated(self)
         if self.decoder_diff_scale < 0:
             raise ValueError(f"model.decoder_diff_scale must be >= 0, got {self.decoder_diff_scale}")
         if self.actor_anchored_input and not (self.actor_obs_input and self.anchor_groups):
@@ -119,12 +130,39 @@ class ModelConfig:
         """Primitive-typed dict (checkpoint-safe)."""
         data = dataclasses.asdict(self)
         data["anchor_groups"] = list(self.anchor_groups)
+        data["integrated_groups"] = [list(p) for p in self.integrated_groups]
         return data
 
     @classmethod
     def from_dict(cls, data: Mapping[str, Any]) -> "ModelConfig":
         """Strict constructor: unknown keys raise ValueError naming them."""
         return strict_dataclass(cls, data, "model")
+
+
+def _check_integrated(cfg: ModelConfig) -> None:
+    """Validate (and normalise to tuples) ``integrated_groups`` and ``integration_dt``."""
+    pairs = cfg.integrated_groups
+    if isinstance(pairs, str) or not isinstance(pairs, (list, tuple)) or not all(
+            isinstance(p, (list, tuple)) and len(p) == 2 and all(isinstance(g, str) and g for g in p)
+            for p in pairs):
+        raise ValueError("model.integrated_groups must be a list of [integral, rate] group-name pairs, "
+                         f"got {pairs!r}")
+    pairs = tuple((str(a), str(b)) for a, b in pairs)
+    integrals, rates = [a for a, _ in pairs], [b for _, b in pairs]
+    if len(set(integrals)) != len(integrals):
+        raise ValueError(f"model.integrated_groups integrates a group twice: {integrals}")
+    both = sorted(set(integrals) & set(rates))
+    if both:
+        raise ValueError(f"model.integrated_groups: {both} would be both an integral and a rate (no chains)")
+    dt = cfg.integration_dt
+    if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not math.isfinite(dt) or dt < 0:
+        raise ValueError(f"model.integration_dt must be a finite number >= 0, got {dt!r}")
+    if pairs and dt <= 0:
+        raise ValueError("model.integrated_groups needs model.integration_dt > 0 (the control period, s)")
+    if pairs and cfg.obs_kind != OBS_VECTOR:
+        raise ValueError("model.integrated_groups needs vector observations (model.obs_kind 'vector')")
+    object.__setattr__(cfg, "integrated_groups", pairs)  # YAML and checkpoints give lists
+    object.__setattr__(cfg, "integration_dt", float(dt))
 
 
 PRESETS: dict = {

@@ -1,0 +1,126 @@
+"""Integrated predictions (ModelConfig.integrated_groups): a group predicted as the trapezoid integral
+of another group's prediction from the last measurement, in every code path, on every backend."""
+import numpy as np
+import pytest
+import torch
+
+from wm_monitor.agent import Agent, preset
+from wm_monitor.agent.agent import integrated_columns, load_agent
+from wm_monitor.agent.checkpoint import CheckpointError
+from wm_monitor.agent.jit_kernel import backend_unavailable
+from wm_monitor.agent.presets import ModelConfig
+from wm_monitor.task.observation import ActionScaling, default_layout
+
+DT = 1.0 / 30.0
+PAIRS = [["position", "velocity"]]
+ANCHORED = ["position", "velocity"]
+
+
+def agent_pair(backend: str = "numpy"):
+    """The same weights (anchored position and velocity, the actor reading the observation) with the
+    position decoded and with it integrated from the predicted velocity."""
+    torch.manual_seed(7)
+    kw = dict(actor_obs_input=True, anchor_groups=ANCHORED)
+    decoded = Agent(preset("tiny", **kw), default_layout(), ActionScaling(), backend=backend)
+    integrated = Agent(preset("tiny", integrated_groups=PAIRS, integration_dt=DT, **kw), default_layout(),
+                       ActionScaling(), backend=backend)
+    for a, b in zip(decoded.modules().values(), integrated.modules().values()):
+        b.load_state_dict(a.state_dict())
+    return decoded, integrated
+
+
+def started(agent: Agent, k: int = 4, seed: int = 2):
+    rng = np.random.default_rng(seed)
+    filt = agent.new_filter()
+    lat, obs = [], []
+    for _ in range(k):
+        x = rng.normal(0.0, 0.5, agent.obs_dim).astype(np.float32)
+        lat.append(filt.update(x, rng.uniform(-1, 1, 4)))
+        obs.append(x)
+    return lat, torch.cat([la.h for la in lat]), torch.cat([la.z for la in lat]), torch.as_tensor(np.stack(obs))
+
+
+def test_the_integrated_group_is_the_trapezoid_of_the_predicted_rate_and_nothing_else_changes():
+    decoded, integrated = agent_pair()
+    (p_cols, v_cols), = integrated_columns(integrated.cfg, integrated.layout)
+    layout = integrated.layout
+    assert list(p_cols) == list(range(layout.size))[layout.slice("position")]
+    lat, _, _, obs = started(decoded)
+    for la, x in zip(lat, obs.numpy()):
+        d, i = decoded.imagine(la, 6), integrated.imagine(la, 6)
+        # by hand: p_{t+k} = p_t + dt * sum_{j<=k} (v_{t+j-1} + v_{t+j}) / 2, v_t measured
+        v = np.vstack([x[v_cols], d.obs[:, v_cols]]).astype(np.float64)
+        p = x[p_cols] + DT * np.cumsum(0.5 * (v[1:] + v[:-1]), axis=0)
+        np.testing.assert_allclose(i.obs[:, p_cols], p, rtol=0, atol=1e-6)
+        others = np.setdiff1d(np.arange(decoded.obs_dim), p_cols)
+        assert np.array_equal(i.obs[:, others], d.obs[:, others])  # bit-identical elsewhere
+        np.testing.assert_array_equal(i.action, d.action)  # the actor reads the decode, as trained
+        np.testing.assert_array_equal(i.reward, d.reward)
+
+
+def test_single_batched_and_training_code_paths_agree():
+    _, agent = agent_pair()
+    lat, h, z, start = started(agent)
+    batched = agent.imagine_batch(h, z, 5, start_obs=start)
+    reference = agent.imagine_reference(h, z, 5, start_obs=start)
+    for a, b in zip(batched, reference):
+        assert torch.allclose(a, b, atol=1e-5)
+    for k, la in enumerate(lat):
+        np.testing.assert_allclose(agent.imagine(la, 5).obs, batched[0][:, k].numpy(), atol=1e-6)
+
+
+@pytest.mark.skipif(backend_unavailable("jit_fp32") is not None, reason="numba unavailable")
+def test_a_compiled_backend_integrates_as_the_reference():
+    _, ref = agent_pair("numpy")
+    _, fast = agent_pair("jit_fp32")
+    lat, h, z, start = started(ref)
+    for a, b in zip(ref.imagine_batch(h, z, 16, start_obs=start), fast.imagine_batch(h, z, 16, start_obs=start)):
+        np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-4)
+
+
+def test_set_integrated_groups_predicts_as_a_model_built_with_them():
+    decoded, integrated = agent_pair()
+    lat, h, z, start = started(decoded)
+    decoded.set_integrated_groups(PAIRS, DT)
+    for a, b in zip(decoded.imagine_batch(h, z, 4, start_obs=start), integrated.imagine_batch(h, z, 4, start_obs=start)):
+        assert torch.equal(a, b)
+    decoded.set_integrated_groups([])
+    assert decoded.cfg.integrated_groups == ()
+
+
+def test_integration_needs_the_start_observation_known_groups_and_a_period():
+    _, agent = agent_pair()
+    plain = Agent(preset("tiny", integrated_groups=PAIRS, integration_dt=DT), default_layout(), ActionScaling())
+    h, z = torch.zeros(2, plain.cfg.deter), torch.zeros(2, plain.cfg.stoch_flat)
+    with pytest.raises(ValueError, match="start_obs"):
+        plain.imagine_batch(h, z, 3)
+    with pytest.raises(ValueError, match="start_obs"):
+        plain.imagine_reference(h, z, 3)
+    with pytest.raises(ValueError, match=r"integrated_groups \['rotor_speed'\]"):
+        Agent(preset("tiny", integrated_groups=[["rotor_speed", "velocity"]], integration_dt=DT), default_layout(),
+              ActionScaling())
+    with pytest.raises(ValueError, match="position has 3 values, attitude 4"):
+        agent.set_integrated_groups([["position", "attitude"]])
+    for bad, message in (([["position", "velocity"]], "integration_dt > 0"),
+                         ("position", "pairs"), ([["position"]], "pairs"),
+                         ([["position", "velocity"], ["velocity", "acceleration"]], "no chains"),
+                         ([["position", "velocity"], ["position", "acceleration"]], "twice")):
+        with pytest.raises(ValueError, match=message):
+            preset("tiny", integrated_groups=bad, integration_dt=0.0 if message == "integration_dt > 0" else DT)
+    with pytest.raises(ValueError, match="integration_dt"):
+        preset("tiny", integration_dt=-0.1)
+
+
+def test_integrated_groups_survive_a_checkpoint_old_ones_read_without_and_a_bad_one_is_refused(tmp_path):
+    _, agent = agent_pair()
+    path = agent.save(tmp_path / "a.pt", {"note": "test"})
+    loaded = load_agent(path, warm_up=False)
+    assert loaded.cfg == agent.cfg and loaded.cfg.integrated_groups == (("position", "velocity"),)
+    data = ModelConfig().to_dict()
+    del data["integrated_groups"], data["integration_dt"]
+    assert ModelConfig.from_dict(data).integrated_groups == ()
+    payload = torch.load(path, weights_only=True)
+    payload["model_config"]["integrated_groups"] = [["position", "rotor_speed"]]
+    torch.save(payload, tmp_path / "bad.pt")
+    with pytest.raises(CheckpointError, match="integrated_groups"):
+        load_agent(tmp_path / "bad.pt", warm_up=False)
