@@ -2,6 +2,7 @@
 
     python benchmarks/anchored_predictions.py --model models/envelope_bc.pt --groups position velocity
     python benchmarks/anchored_predictions.py --model models/envelope_bc.pt --envelope --actor-anchored
+    python benchmarks/anchored_predictions.py --model models/envelope_aa.pt --envelope --integrate position:velocity
 
 Flies ``--episodes`` nominal episodes with the model's actor (development seeds 130000.. by default:
 no training, validation, evaluation or suite seed), imagines n = 16 steps from every base step as
@@ -9,7 +10,10 @@ no training, validation, evaluation or suite seed), imagines n = 16 steps from e
 and 16 and the paper's eq. 1 (mean over the monitored variables), once with the anchored groups
 shifted by the base step's reconstruction error and once without. ``--groups``: the groups to anchor
 (default: the model's own ``anchor_groups``); ``--actor-anchored``: a third variant whose actor reads
-the anchored prediction in imagination (``ModelConfig.actor_anchored_input``). ``--cost``: also the thread CPU time of the anchoring
+the anchored prediction in imagination (``ModelConfig.actor_anchored_input``). ``--integrate
+INTEGRAL:RATE``: a variant "integrated", anchored as trained with each INTEGRAL group predicted as
+the integral of its RATE group's prediction (``ModelConfig.integrated_groups``, the control period as
+its step). ``--cost``: also the thread CPU time of the anchoring
 alone (one decoder pass of the base state and the shift) against a whole anchored 16-step
 ``imagine``, best of 5 x 400 calls (what anchoring adds to the world-model node's step).
 """
@@ -43,6 +47,8 @@ def main() -> int:
     ap.add_argument("--actor-anchored", action="store_true",
                     help="also a third variant: anchored, with the actor reading the anchored prediction "
                          "in imagination (ModelConfig.actor_anchored_input), whatever the model was trained with")
+    ap.add_argument("--integrate", nargs="+", metavar="INTEGRAL:RATE",
+                    help="also a variant with these groups integrated from their rates (e.g. position:velocity)")
     ap.add_argument("--cost", action="store_true", help="also time the anchoring against a whole imagine")
     ap.add_argument("--json", help="write the figures here")
     args = ap.parse_args()
@@ -60,19 +66,27 @@ def main() -> int:
     variants = {"plain": ((), False), "anchored": (groups, trained_reads)}
     if args.actor_anchored:
         variants["actor_anchored"] = (groups, True)
+    pairs = [tuple(p.split(":")) for p in args.integrate or []]
+    if any(len(p) != 2 for p in pairs):
+        ap.error(f"--integrate takes INTEGRAL:RATE pairs, got {args.integrate}")
+    if pairs:
+        variants["integrated"] = (groups, trained_reads)
     errs: Dict[str, List[np.ndarray]] = {label: [] for label in variants}
     try:
         for i in range(args.episodes):
             agent.set_anchor_groups(groups, trained_reads)  # fly as trained
+            agent.set_integrated_groups([])
             episode = fly_episode(agent, env, args.seed_base + i)
             for label, (anchored, reads) in variants.items():
                 agent.set_anchor_groups(anchored, reads)
+                agent.set_integrated_groups(pairs if label == "integrated" else [], env.dt)
                 out = prediction_errors(agent, episode, N)
                 if out is not None:
                     errs[label].append(out["obs"])
     finally:
         env.close()
-    result: Dict[str, object] = {"model": args.model, "anchored_groups": list(groups), "episodes": args.episodes,
+    result: Dict[str, object] = {"model": args.model, "anchored_groups": list(groups),
+                                 "integrated_groups": [list(p) for p in pairs], "episodes": args.episodes,
                                  "seed_base": args.seed_base, "envelope": args.envelope}
     print(f"model {args.model}; anchored groups {list(groups)}; {args.episodes} x {args.seconds:g} s episodes "
           f"from seed {args.seed_base}{' (envelope)' if args.envelope else ''}")
