@@ -124,3 +124,24 @@ def test_integrated_groups_survive_a_checkpoint_old_ones_read_without_and_a_bad_
     torch.save(payload, tmp_path / "bad.pt")
     with pytest.raises(CheckpointError, match="integrated_groups"):
         load_agent(tmp_path / "bad.pt", warm_up=False)
+
+
+def test_derive_model_writes_the_same_weights_with_its_own_identity(tmp_path):
+    from wm_monitor.agent.checkpoint import model_id
+    from wm_monitor.tools.derive_model import main
+
+    decoded, _ = agent_pair()
+    parent = decoded.save(tmp_path / "parent.pt", {"git_commit": "abc", "created_utc": "2026-01-01T00:00:00Z"})
+    out = tmp_path / "derived.pt"
+    assert main(["--model", str(parent), "--out", str(out), "--integrate", "position:velocity",
+                 "--control-hz", "30"]) == 0
+    derived = load_agent(out, warm_up=False)
+    assert derived.cfg.integrated_groups == (("position", "velocity"),) and derived.cfg.integration_dt == DT
+    assert model_id(derived.provenance) not in ("", "2026-01-01T00:00:00Z@abc")
+    assert derived.provenance["derived_from"]["model_id"] == "2026-01-01T00:00:00Z@abc"
+    for a, b in zip(decoded.modules().values(), derived.modules().values()):
+        for (ka, va), (kb, vb) in zip(a.state_dict().items(), b.state_dict().items()):
+            assert ka == kb and torch.equal(va, vb)
+    assert main(["--model", str(parent), "--out", str(parent), "--integrate", "position:velocity"]) == 2
+    assert main(["--model", str(parent), "--out", str(out), "--integrate", "position"]) == 2
+    assert main(["--model", str(parent), "--out", str(out), "--integrate", "position:rotor_speed"]) == 2
