@@ -1,5 +1,5 @@
-"""What the inference-backend tests share: a reference / backend agent pair with equal weights, and
-the check that a backend's filter, actor and imagination equal the numpy reference's."""
+"""What the inference tests share: a reference / backend agent pair with equal weights, the check
+that a backend's filter, actor and imagination equal the numpy reference's, and filtered start states."""
 import numpy as np
 import torch
 
@@ -35,3 +35,16 @@ def assert_matches_reference(ref: Agent, fast: Agent, steps: int, horizon: int, 
             np.testing.assert_allclose(i_f.obs, ir.obs, rtol=tol, atol=tol)
             np.testing.assert_allclose(i_f.reward, ir.reward, rtol=tol, atol=tol)
             np.testing.assert_allclose(i_f.action, ir.action, atol=tol)
+
+
+def filtered_starts(agent: Agent, k: int = 3, seed: int = 3):
+    """k filter updates on random observations: the latents, their h (k, deter) and z (k, Z) stacked,
+    and the observations (k, O) they were filtered from."""
+    rng = np.random.default_rng(seed)
+    filt = agent.new_filter()
+    lat, obs = [], []
+    for _ in range(k):
+        x = rng.normal(0.0, 0.5, agent.obs_dim).astype(np.float32)
+        lat.append(filt.update(x, rng.uniform(-1, 1, 4)))
+        obs.append(x)
+    return lat, torch.cat([la.h for la in lat]), torch.cat([la.z for la in lat]), torch.as_tensor(np.stack(obs))

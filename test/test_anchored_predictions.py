@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from backend_helpers import filtered_starts
 from wm_monitor.agent import Agent, preset
 from wm_monitor.agent.agent import anchor_columns, load_agent
 from wm_monitor.agent.checkpoint import CheckpointError
@@ -114,25 +115,13 @@ def test_old_configs_read_without_the_new_fields():
     assert cfg.anchor_groups == () and cfg.decoder_diff_scale == 0.0 and not cfg.actor_anchored_input
 
 
-def _started(agent: Agent, k: int = 3, seed: int = 3):
-    """k filtered start states (h, z) and the observations they were filtered from."""
-    rng = np.random.default_rng(seed)
-    filt = agent.new_filter()
-    lat, obs = [], []
-    for _ in range(k):
-        x = rng.normal(0.0, 0.5, agent.obs_dim).astype(np.float32)
-        lat.append(filt.update(x, rng.uniform(-1, 1, 4)))
-        obs.append(x)
-    return torch.cat([l.h for l in lat]), torch.cat([l.z for l in lat]), torch.as_tensor(np.stack(obs))
-
-
 def test_an_actor_reading_the_anchored_prediction_acts_on_what_is_published():
     """With actor_anchored_input the actor's input at imagined step k is the normalised anchored
     prediction of that step (the monitor's numbers), not the bare decode; without it, the decode."""
     from wm_monitor.agent.actor_critic import imagine
 
     _, agent = agent_pair(True)
-    h, z, start = _started(agent)
+    _, h, z, start = filtered_starts(agent)
     cols = torch.from_numpy(anchor_columns(agent.cfg, agent.layout))
     obs_dim = agent.obs_dim
     for reads in (False, True):
@@ -177,7 +166,7 @@ def test_actor_anchored_input_survives_a_checkpoint(tmp_path):
     agent.set_anchor_groups(ANCHORED, True)
     loaded = load_agent(agent.save(tmp_path / "a.pt", {"note": "test"}), warm_up=False)
     assert loaded.cfg.actor_anchored_input and loaded.cfg == agent.cfg
-    h, z, start = _started(agent)
+    _, h, z, start = filtered_starts(agent)
     for a, b in zip(agent.imagine_batch(h, z, 4, start_obs=start), loaded.imagine_batch(h, z, 4, start_obs=start)):
         assert torch.equal(a, b)
 

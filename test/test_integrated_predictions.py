@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 import torch
 
+from backend_helpers import filtered_starts
 from wm_monitor.agent import Agent, preset
 from wm_monitor.agent.agent import integrated_columns, load_agent
 from wm_monitor.agent.checkpoint import CheckpointError
@@ -29,23 +30,12 @@ def agent_pair(backend: str = "numpy"):
     return decoded, integrated
 
 
-def started(agent: Agent, k: int = 4, seed: int = 2):
-    rng = np.random.default_rng(seed)
-    filt = agent.new_filter()
-    lat, obs = [], []
-    for _ in range(k):
-        x = rng.normal(0.0, 0.5, agent.obs_dim).astype(np.float32)
-        lat.append(filt.update(x, rng.uniform(-1, 1, 4)))
-        obs.append(x)
-    return lat, torch.cat([la.h for la in lat]), torch.cat([la.z for la in lat]), torch.as_tensor(np.stack(obs))
-
-
 def test_the_integrated_group_is_the_trapezoid_of_the_predicted_rate_and_nothing_else_changes():
     decoded, integrated = agent_pair()
     (p_cols, v_cols), = integrated_columns(integrated.cfg, integrated.layout)
     layout = integrated.layout
     assert list(p_cols) == list(range(layout.size))[layout.slice("position")]
-    lat, _, _, obs = started(decoded)
+    lat, _, _, obs = filtered_starts(decoded)
     for la, x in zip(lat, obs.numpy()):
         d, i = decoded.imagine(la, 6), integrated.imagine(la, 6)
         # by hand: p_{t+k} = p_t + dt * sum_{j<=k} (v_{t+j-1} + v_{t+j}) / 2, v_t measured
@@ -60,7 +50,7 @@ def test_the_integrated_group_is_the_trapezoid_of_the_predicted_rate_and_nothing
 
 def test_single_batched_and_training_code_paths_agree():
     _, agent = agent_pair()
-    lat, h, z, start = started(agent)
+    lat, h, z, start = filtered_starts(agent)
     batched = agent.imagine_batch(h, z, 5, start_obs=start)
     reference = agent.imagine_reference(h, z, 5, start_obs=start)
     for a, b in zip(batched, reference):
@@ -73,14 +63,14 @@ def test_single_batched_and_training_code_paths_agree():
 def test_a_compiled_backend_integrates_as_the_reference():
     _, ref = agent_pair("numpy")
     _, fast = agent_pair("jit_fp32")
-    lat, h, z, start = started(ref)
+    lat, h, z, start = filtered_starts(ref)
     for a, b in zip(ref.imagine_batch(h, z, 16, start_obs=start), fast.imagine_batch(h, z, 16, start_obs=start)):
         np.testing.assert_allclose(a.numpy(), b.numpy(), atol=1e-4)
 
 
 def test_set_integrated_groups_predicts_as_a_model_built_with_them():
     decoded, integrated = agent_pair()
-    lat, h, z, start = started(decoded)
+    lat, h, z, start = filtered_starts(decoded)
     decoded.set_integrated_groups(PAIRS, DT)
     for a, b in zip(decoded.imagine_batch(h, z, 4, start_obs=start), integrated.imagine_batch(h, z, 4, start_obs=start)):
         assert torch.equal(a, b)
