@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 from typing import Any, Callable, Dict, List, Optional, Sequence
@@ -28,6 +29,7 @@ import numpy as np
 import torch
 
 from wm_monitor.common.paths import REPO_ROOT, SHIPPED_MODEL
+from wm_monitor.common.provenance import git_commit
 
 from wm_monitor.agent.agent import Agent, load_agent
 
@@ -210,6 +212,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         for rec in result["per_episode"]:
             rec["outside_because"] = inside.outside(CourseConfig.from_dict(rec["course"]))
     result["model_provenance"] = agent.provenance
+    result["git_commit"] = git_commit()  # the code that flew and scored ("-dirty": not a committed result)
+    result["command"] = " ".join(["evaluate_agent"] + list(sys.argv[1:] if argv is None else argv))
     print(format_report(result))
     if args.out:
         out = Path(args.out)
