@@ -43,6 +43,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
+from wm_monitor.common.provenance import git_commit
 from wm_monitor.monitor.baselines import LinearDynamicsModel, LinearModelDetector, load_baseline_config
 from wm_monitor.monitor.calibration import fit_normaliser, persistent_peak
 from wm_monitor.monitor.params import load_monitor_params
@@ -85,11 +86,14 @@ def _traces(flights: Sequence[Mapping[str, Any]], scores: Sequence[np.ndarray]) 
 
 
 def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] = None,
-           ray_address: Optional[str] = None) -> Dict[str, Any]:
+           ray_address: Optional[str] = None, model: Optional[str] = None) -> Dict[str, Any]:
     """Fly the development flights and score every candidate; returns the table and the choice.
-    ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`)."""
+    ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`). ``model``:
+    the checkpoint to fly and predict with (default: the suite's)."""
     suite = load_suite(suite_path)
     st = suite.settings
+    if model is not None:
+        st = dataclasses.replace(st, model=model)
     params = load_monitor_params(str(repo_path(st.monitor_config)))
     tc = params.tracker
     used = {seed for s in {suite_path, str(DEFAULT_SUITE), str(QUICK_SUITE), str(LONG_SUITE)}
@@ -170,8 +174,8 @@ def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] 
     agent = load_agent(str(repo_path(st.model)), threads=1, warm_up=False)
     return jsonable({
         "command": f"python -m wm_monitor.evaluation.score_selection --suite {suite_path} --nominal {nominal} "
-                   f"--episodes {episodes}",
-        "model": st.model, "model_provenance": agent.provenance.get("git_commit"),
+                   f"--episodes {episodes}" + (f" --model {model}" if model is not None else ""),
+        "model": st.model, "model_provenance": agent.provenance.get("git_commit"), "git_commit": git_commit(),
         "nominal_seeds": [cal.seeds[0], cal.seeds[nominal - 1]], "fault_seed_offset": DEV_SEED_OFFSET,
         "episodes_per_scenario": episodes, "fault_types": types,
         "auroc": {label: row["auroc"] for label, row in rows.items()},
@@ -236,10 +240,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--nominal", type=int, default=40, help="calibration flights used (half fit, half negatives)")
     ap.add_argument("--episodes", type=int, default=6, help="development flights per fault scenario")
     ap.add_argument("--workers", type=int)
+    ap.add_argument("--model", help="checkpoint (default: the suite's)")
     add_ray_argument(ap)
     ap.add_argument("--out", type=Path, help="write the result as JSON here")
     args = ap.parse_args(argv)
-    res = select(args.suite, args.nominal, args.episodes, args.workers, args.ray)
+    res = select(args.suite, args.nominal, args.episodes, args.workers, args.ray, args.model)
     print(format_table(res))
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
