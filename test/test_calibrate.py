@@ -134,9 +134,9 @@ def test_summary_carries_every_flights_persistent_peak(calibrated):
 def test_the_benchmark_path_flies_and_scores_a_calibration_seed_as_calibrate_recorded():
     """The benchmark's worker (every detector, ours with the node's parameters) on a calibration seed
     gives the persistent peak calibrate recorded for it: both paths fly the same flight and judge it
-    alike. Seed 200436 is the highest nominal peak of the 10-h candidate calibration (its summary
-    lists every flight's peak; docs/detection_report.md, session 15), set by the world-model term;
-    on 200000 the kinematic consistency term sets ours' peak (above the one-step baseline's)."""
+    alike. Seed 200436 is the highest nominal peak of the shipped 10-h calibration (its summary,
+    docs/calibration.json, lists every flight's peak), set by the world-model term; on 200114 the
+    kinematic consistency term sets ours' peak (above the one-step baseline's)."""
     import json
 
     from wm_monitor.evaluation.detection_benchmark import worker_setup
@@ -145,12 +145,12 @@ def test_the_benchmark_path_flies_and_scores_a_calibration_seed_as_calibrate_rec
     from wm_monitor.monitor.baselines import load_baseline_config
     from wm_monitor.monitor.calibration import persistent_peak
 
-    summary = json.loads(repo_path("docs/calibration_10h_candidate.json").read_text())
+    summary = json.loads(repo_path("docs/calibration.json").read_text())
     suite = load_suite(str(DEFAULT_SUITE))
-    params = load_monitor_params(str(repo_path("config/monitor_10h_candidate.yaml")))
-    det = DetectorCalibration.load(repo_path("config/detector_calibration_10h_candidate.json"))
+    params = load_monitor_params(str(repo_path(suite.settings.monitor_config)))
+    det = DetectorCalibration.load(repo_path(suite.settings.detector_calibration))
     setup = worker_setup(suite, params, det, load_baseline_config(str(repo_path(suite.settings.baselines_config))))
-    seeds = (200436, 200000)
+    seeds = (200436, 200114)
     jobs = [FlightJob("nominal", i, seed, None, summary["info"]["episode_seconds"]) for i, seed in enumerate(seeds)]
     flights = run_flights(setup, jobs, _scores, workers=1)  # in this process
     peaks = summary["persistent_peaks"]
