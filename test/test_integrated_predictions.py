@@ -135,3 +135,13 @@ def test_derive_model_writes_the_same_weights_with_its_own_identity(tmp_path):
     assert main(["--model", str(parent), "--out", str(parent), "--integrate", "position:velocity"]) == 2
     assert main(["--model", str(parent), "--out", str(out), "--integrate", "position"]) == 2
     assert main(["--model", str(parent), "--out", str(out), "--integrate", "position:rotor_speed"]) == 2
+
+
+def test_the_world_model_runtime_refuses_an_integrating_model_at_another_control_rate():
+    from wm_monitor.runtime.world_model import WorldModelRuntime
+
+    _, agent = agent_pair()
+    WorldModelRuntime(agent, control_hz=30.0)  # its own rate
+    with pytest.raises(ValueError, match=r"over 0.0333333 s steps .* control_hz 50"):
+        WorldModelRuntime(agent, control_hz=50.0)
+    WorldModelRuntime(agent_pair()[0], control_hz=50.0)  # a model that decodes every group: any rate

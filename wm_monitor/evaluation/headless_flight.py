@@ -370,7 +370,7 @@ def fly(agent: Any, env: FlightEnv, seed: int, bank: DetectorBank, faults: Optio
     gravity = env.sim_config.gravity
     env.reset(seed=seed)  # first: with a course envelope the reset draws this flight's course
     policy = PolicyRuntime(agent, env.course.config)
-    world_model = WorldModelRuntime(agent, env.course.config, horizon=n) if online else None
+    world_model = WorldModelRuntime(agent, env.course.config, horizon=n, control_hz=1.0 / env.dt) if online else None
     # ours decides in its runtime (as the node); a baseline's decision runs on its score, as alarm_trace does
     baseline_stop = Decision(decision_config) if stop_on != EARLY and decision_config is not None else None
     bank.reset(decision_config if stop_on == EARLY else None)

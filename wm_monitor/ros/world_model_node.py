@@ -100,7 +100,8 @@ class WorldModelNode(Node):
         self._attitude = agent.layout.slice("attitude") if "attitude" in agent.layout.groups else None
         self._dt_ns = int(round(rc.NANOSECONDS_PER_SECOND / self._cfg.control_hz))
         self.inference_backend = agent.backend  # the backend in use (tests read it)
-        self._runtime = WorldModelRuntime(agent, course, self._cfg.horizon, self._cfg.pairing_depth)
+        self._runtime = WorldModelRuntime(agent, course, self._cfg.horizon, self._cfg.pairing_depth,
+                                          control_hz=self._cfg.control_hz)
         self._input = StateInput(declare_state_frames(self), self._cfg.pairing_depth, self._runtime.counters,
                                  self.get_logger(), WARN_THROTTLE_S)
         self._busy_s = 0.0  # CPU-side time in the step callbacks (profiling only, not a stamp)

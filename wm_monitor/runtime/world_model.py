@@ -41,6 +41,17 @@ class PendingBase:
     latent: Any
 
 
+def check_integration_rate(cfg: Any, control_hz: Optional[float]) -> None:
+    """A model that integrates predicted rates (``ModelConfig.integrated_groups``) integrates over its
+    ``integration_dt``: run at another control rate its predictions would be wrong, so refuse it."""
+    if control_hz is None or not getattr(cfg, "integrated_groups", ()):
+        return
+    if abs(cfg.integration_dt * control_hz - 1.0) > 1e-6:
+        raise ValueError(f"the model integrates {[list(p) for p in cfg.integrated_groups]} over "
+                         f"{cfg.integration_dt:.6g} s steps (1 / {1.0 / cfg.integration_dt:.6g} Hz), but runs at "
+                         f"control_hz {control_hz:g}")
+
+
 class WorldModelRuntime:
     """Filter + course + imagination of the world-model node (independent of the policy node).
 
@@ -51,9 +62,11 @@ class WorldModelRuntime:
 
     def __init__(self, agent: Any, course_config: Optional[CourseConfig] = None,
                  horizon: int = WorldModelNodeConfig.horizon,
-                 command_depth: int = WorldModelNodeConfig.pairing_depth) -> None:
+                 command_depth: int = WorldModelNodeConfig.pairing_depth,
+                 control_hz: Optional[float] = None) -> None:
         if horizon < 1:
             raise ValueError(f"horizon must be >= 1, got {horizon}")
+        check_integration_rate(agent.cfg, control_hz)
         self.agent = agent
         self.horizon = horizon
         self.filter = agent.new_filter()
