@@ -31,6 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from wm_monitor.agent.agent import load_agent  # noqa: E402
 from wm_monitor.evaluation.evaluate_agent import fly_episode, prediction_errors  # noqa: E402
+from wm_monitor.tools.derive_model import parse_pairs  # noqa: E402
 
 HORIZONS = (1, 4, 16)
 N = 16
@@ -66,9 +67,10 @@ def main() -> int:
     variants = {"plain": ((), False), "anchored": (groups, trained_reads)}
     if args.actor_anchored:
         variants["actor_anchored"] = (groups, True)
-    pairs = [tuple(p.split(":")) for p in args.integrate or []]
-    if any(len(p) != 2 for p in pairs):
-        ap.error(f"--integrate takes INTEGRAL:RATE pairs, got {args.integrate}")
+    try:
+        pairs = parse_pairs(args.integrate or [])
+    except ValueError as exc:
+        ap.error(str(exc))
     if pairs:
         variants["integrated"] = (groups, trained_reads)
     errs: Dict[str, List[np.ndarray]] = {label: [] for label in variants}
