@@ -50,3 +50,18 @@ def test_flights_saved_end_to_end_on_a_tiny_suite(tmp_path):
     assert res["summary"]["crashing_flights"] == len(crashes)
     md = out.with_suffix(".md").read_text()
     assert "| ours (early score) |" in md and "motor_out" in md
+
+
+def test_crashes_read_from_a_benchmark_must_be_this_suites_flights(tmp_path):
+    from wm_monitor.evaluation.detection_suite import load_suite
+
+    suite_file = tiny_suite(tmp_path, hovering_checkpoint(tmp_path / "hover.pt"), flights=2, holdout_flights=1)
+    suite = load_suite(str(suite_file))
+    sc = suite.faulty[0]
+    crash = {"index": 0, "seed": sc.seeds[0], "termination": "crash", "end_time_s": 2.0}
+    bench = {"metrics": {"scenarios": {s.name: {"terminated_flights": []} for s in suite.faulty}}}
+    bench["metrics"]["scenarios"][sc.name]["terminated_flights"] = [crash]
+    assert fs.crashing_flights(suite, bench, None, None, None) == [dict(crash, key=sc.name)]
+    bench["metrics"]["scenarios"][sc.name]["terminated_flights"] = [dict(crash, seed=sc.seeds[0] + 1)]
+    with pytest.raises(ValueError, match="not this suite's"):
+        fs.crashing_flights(suite, bench, None, None, None)

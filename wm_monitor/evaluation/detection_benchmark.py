@@ -676,6 +676,13 @@ def check_same_model(model_provenance: Mapping[str, Any], calibration_info: Mapp
                              f"this model's {model_provenance.get(key)!r}): calibrate this model first")
 
 
+def add_model_arguments(ap: argparse.ArgumentParser) -> None:
+    """The options that score another design on a suite: its model and its two calibration files."""
+    ap.add_argument("--model", help="checkpoint (default: the suite's)")
+    ap.add_argument("--monitor-config", help="calibrated monitor params (default: the suite's)")
+    ap.add_argument("--calibration", help="detector calibration JSON (default: the suite's)")
+
+
 def worker_setup(suite: Suite, params: Any, det_cal: DetectorCalibration, baseline_config: Any,
                  model: Optional[str] = None) -> WorkerSetup:
     """What the benchmark's workers build: every baseline with its calibrated normaliser, ours with
@@ -778,9 +785,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--workers", type=int, help="worker processes (default: the suite's)")
     add_ray_argument(ap)
-    ap.add_argument("--model", help="checkpoint (default: the suite's)")
-    ap.add_argument("--monitor-config", help="calibrated monitor params (default: the suite's)")
-    ap.add_argument("--calibration", help="detector calibration JSON (default: the suite's)")
+    add_model_arguments(ap)
     args = ap.parse_args(argv)
     path = QUICK_SUITE if args.quick else LONG_SUITE if args.long else (args.suite or DEFAULT_SUITE)
     suite = load_suite(path)

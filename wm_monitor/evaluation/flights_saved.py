@@ -29,8 +29,8 @@ import numpy as np
 
 from wm_monitor.common.paths import repo_path
 from wm_monitor.common.provenance import DIRTY_SUFFIX, git_commit
-from wm_monitor.evaluation.detection_benchmark import (LABELS, REPORTED, SCORE_OF, _fmt, load_decisions,
-                                                       worker_setup)
+from wm_monitor.evaluation.detection_benchmark import (LABELS, REPORTED, SCORE_OF, _fmt, add_model_arguments,
+                                                       check_same_model, load_decisions, worker_setup)
 from wm_monitor.evaluation.detection_suite import DEFAULT_SUITE, Suite, jsonable, load_suite
 from wm_monitor.evaluation.headless_flight import FlightJob, FlightRecord, progress_printer, run_flights
 from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers, workers_label
@@ -53,7 +53,12 @@ def crashing_flights(suite: Suite, benchmark: Optional[Mapping[str, Any]], setup
             if row is None or "terminated_flights" not in row:
                 raise ValueError(f"the benchmark result has no terminated_flights for scenario {sc.name!r}: "
                                  "rerun evaluate_detectors with this code")
-            out += [dict(f, key=sc.name) for f in row["terminated_flights"]]
+            for f in row["terminated_flights"]:
+                # Its flights must be this suite's: the same seed at the same episode index.
+                if not 0 <= f["index"] < len(sc.seeds) or sc.seeds[f["index"]] != f["seed"]:
+                    raise ValueError(f"the benchmark result's {sc.name!r} flight {f['index']} has seed {f['seed']}, "
+                                     "not this suite's: a result of another suite")
+                out.append(dict(f, key=sc.name))
         return out
     from wm_monitor.evaluation.detection_suite import scenario_jobs
 
@@ -132,20 +137,27 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--benchmark", type=Path, help="an evaluate_detectors JSON of the same suite (its crashes)")
     ap.add_argument("--workers", type=int)
     add_ray_argument(ap)
+    add_model_arguments(ap)
     ap.add_argument("--out", type=Path, required=True, help="JSON result (Markdown next to it)")
     args = ap.parse_args(argv)
     t0 = time.monotonic()
     suite = load_suite(args.suite)
     st = suite.settings
-    params, det_cal, decisions = load_decisions(suite)
+    model = args.model or st.model
+    params, det_cal, decisions = load_decisions(suite, args.monitor_config, args.calibration)
+    from wm_monitor.agent.checkpoint import read_checkpoint
     from wm_monitor.monitor.baselines import load_baseline_config
 
-    setup = worker_setup(suite, params, det_cal, load_baseline_config(str(repo_path(st.baselines_config))))
+    check_same_model(read_checkpoint(repo_path(model)).get("provenance", {}), det_cal.info)
+    setup = worker_setup(suite, params, det_cal, load_baseline_config(str(repo_path(st.baselines_config))), model)
     benchmark = None
     if args.benchmark is not None:
         benchmark = json.loads(args.benchmark.read_text(encoding="utf-8"))
-        if Path(benchmark["info"]["suite"]).resolve() != Path(suite.path).resolve():
-            raise SystemExit(f"{args.benchmark}: a result of suite {benchmark['info']['suite']}, not {suite.path}")
+        if benchmark["info"]["suite_name"] != st.name:
+            raise SystemExit(f"{args.benchmark}: a result of suite {benchmark['info']['suite_name']!r}, not {st.name!r}")
+        # Its crashes are the flights of the model it flew: another model's would be other flights.
+        if repo_path(benchmark["info"]["model"]).resolve() != repo_path(model).resolve():
+            raise SystemExit(f"{args.benchmark}: a result of model {benchmark['info']['model']}, not {model}")
     workers = flight_workers(args.workers, st.workers, args.ray)
     crashes = crashing_flights(suite, benchmark, setup, workers, args.ray)
     print(f"flights_saved: {len(crashes)} flights end early without a stop; flying each with "
@@ -154,7 +166,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     commit = git_commit()
     result = {"info": {"command": " ".join(["python -m wm_monitor.evaluation.flights_saved"] + sys.argv[1:]),
                        "git_commit": commit, "clean_tree": not commit.endswith(DIRTY_SUFFIX), "suite": suite.path,
-                       "model": st.model, "crashes_from": str(args.benchmark) if args.benchmark else "flown here",
+                       "model": str(model),
+                       "monitor_config": str(args.monitor_config or st.monitor_config),
+                       "detector_calibration": str(args.calibration or st.detector_calibration), "crashes_from": str(args.benchmark) if args.benchmark else "flown here",
                        "workers": workers_label(workers, args.ray), "wall_s": time.monotonic() - t0},
               "crashes": crashes, "flights": flown, "summary": summarise_saved(crashes, flown)}
     args.out.parent.mkdir(parents=True, exist_ok=True)
