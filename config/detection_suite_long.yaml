@@ -11,7 +11,7 @@
 # designs; all are development data now. The targets and their pass rules below were fixed before this run.
 suite:
   name: long
-  model: models/envelope_aa.pt
+  model: models/envelope_ai.pt
   monitor_config: config/monitor.yaml              # ours: written by calibrate (Calibration.save)
   baselines_config: config/baselines.yaml
   detector_calibration: config/detector_calibration.json   # baselines: written by calibrate

@@ -4,7 +4,7 @@
 # are a wiring check, not results (see the default suite for those). Seeds disjoint from calibration.
 suite:
   name: quick
-  model: models/envelope_aa.pt
+  model: models/envelope_ai.pt
   monitor_config: config/monitor.yaml
   baselines_config: config/baselines.yaml
   detector_calibration: config/detector_calibration.json

@@ -3,7 +3,7 @@
 # Dataclass: wm_monitor.runtime.node_configs.WorldModelNodeConfig. Topics / QoS: docs/ARCHITECTURE.md.
 world_model:
   ros__parameters:
-    model_path: ""          # agent checkpoint; "" = share/wm_monitor/models/envelope_aa.pt (else the repo's models/)
+    model_path: ""          # agent checkpoint; "" = share/wm_monitor/models/envelope_ai.pt (else the repo's models/)
     course_file: ""         # YAML with a 'course' section, as in training; "" = share/wm_monitor/config/course.yaml
     gravity: 9.81           # m/s^2, nominal g (= SimConfig.gravity)
     pairing_depth: 10       # odom / imu / command messages buffered while waiting for a partner

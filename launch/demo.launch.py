@@ -17,6 +17,8 @@ from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration
 from launch_ros.actions import Node
 
+from wm_monitor.common.paths import SHIPPED_MODEL
+
 
 def generate_launch_description() -> LaunchDescription:
     share = get_package_share_directory("wm_monitor")
@@ -25,7 +27,7 @@ def generate_launch_description() -> LaunchDescription:
         DeclareLaunchArgument("namespace", default_value="", description="namespace of every node"),
         DeclareLaunchArgument("use_sim_time", default_value="true", description="follow /clock of the sim"),
         DeclareLaunchArgument(
-            "model", default_value=os.path.join(share, "models", "envelope_aa.pt"), description="checkpoint"
+            "model", default_value=os.path.join(share, SHIPPED_MODEL), description="checkpoint"
         ),
         DeclareLaunchArgument(
             "faults", default_value=os.path.join(config, "faults", "push_paper.yaml"), description="fault schedule"

@@ -26,7 +26,7 @@ from wm_monitor.ros.node_main import run_node
 from wm_monitor.ros.node_params import declare_config, declare_state_frames
 from wm_monitor.ros.state_input import StateInput
 from wm_monitor.ros.wire_formats import task_state_message
-from wm_monitor.common.paths import resolve_model_path
+from wm_monitor.common.paths import SHIPPED_MODEL, resolve_model_path
 from wm_monitor.runtime.node_configs import PolicyNodeConfig
 from wm_monitor.runtime.policy import PolicyRuntime
 from wm_monitor.runtime.task import resolve_course_config
@@ -34,7 +34,7 @@ from wm_monitor.runtime.task import resolve_course_config
 NODE_NAME = "policy"
 WARN_THROTTLE_S = 1.0
 DESCRIPTIONS: Dict[str, str] = {
-    "model_path": "agent checkpoint (.pt); empty: the shipped share/wm_monitor/models/envelope_aa.pt",
+    "model_path": f"agent checkpoint (.pt); empty: the shipped share/wm_monitor/{SHIPPED_MODEL}",
     "course_file": "YAML with the 'course' section (same as training); empty: share/wm_monitor/config/course.yaml",
     "gravity": "nominal g (m/s^2): world acceleration = R * imu specific force - g",
     "pairing_depth": "odometry / imu messages buffered per topic while waiting for the same-stamp partner",

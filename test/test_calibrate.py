@@ -134,7 +134,7 @@ def test_summary_carries_every_flights_persistent_peak(calibrated):
 def test_the_benchmark_path_flies_and_scores_a_calibration_seed_as_calibrate_recorded():
     """The benchmark's worker (every detector, ours with the node's parameters) on a calibration seed
     gives the persistent peak calibrate recorded for it: both paths fly the same flight and judge it
-    alike. Seed 200436 is the highest nominal peak of the shipped 10-h calibration (its summary,
+    alike. Seed 200436 is the highest nominal peak of the shipped 10-h calibration (envelope_ai.pt's, as it was for envelope_aa.pt's) (its summary,
     docs/calibration.json, lists every flight's peak), set by the world-model term; on 200114 the
     kinematic consistency term sets ours' peak (above the one-step baseline's)."""
     import json
@@ -158,7 +158,10 @@ def test_the_benchmark_path_flies_and_scores_a_calibration_seed_as_calibrate_rec
         k = seed - summary["info"]["calibration_seeds"][0]
         for name in ("early", "one_step"):
             got = persistent_peak(flight[name], params.decision.persistence_steps)
-            assert got == pytest.approx(peaks[name]["calibration"][k], abs=1e-6), (seed, name)
+            # rel 1e-4, not bit for bit: the summary was written on another machine, and float32 BLAS
+            # kernels differ by CPU (an AMD EPYC gives peaks ~1e-5 relative away from the Intel VM's
+            # calibration, for envelope_aa.pt and envelope_ai.pt alike); another path's score differs by far more
+            assert got == pytest.approx(peaks[name]["calibration"][k], rel=1e-4), (seed, name)
     k0, k1 = (seed - summary["info"]["calibration_seeds"][0] for seed in seeds)
     assert peaks["early"]["calibration"][k0] == max(peaks["early"]["calibration"])
     assert peaks["early"]["calibration"][k1] > peaks["one_step"]["calibration"][k1] + 0.1

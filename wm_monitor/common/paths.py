@@ -7,7 +7,7 @@ from pathlib import Path
 PACKAGE = "wm_monitor"
 REPO_ROOT = Path(__file__).resolve().parents[2]
 """The source tree (symlink-installed builds resolve here too)."""
-SHIPPED_MODEL = "models/envelope_aa.pt"
+SHIPPED_MODEL = "models/envelope_ai.pt"
 COURSE_FILE = "config/course.yaml"
 
 

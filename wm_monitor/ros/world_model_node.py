@@ -37,7 +37,7 @@ from wm_monitor.ros.node_main import run_node
 from wm_monitor.ros.node_params import declare_config, declare_state_frames
 from wm_monitor.ros.state_input import StateInput
 from wm_monitor.ros.wire_formats import prediction_message
-from wm_monitor.common.paths import resolve_model_path
+from wm_monitor.common.paths import SHIPPED_MODEL, resolve_model_path
 from wm_monitor.runtime.node_configs import WorldModelNodeConfig
 from wm_monitor.runtime.task import resolve_course_config
 from wm_monitor.runtime.world_model import Prediction, WorldModelRuntime
@@ -48,7 +48,7 @@ SUMMARY_PERIOD_S = 10.0
 """Wall seconds between the counter summaries in the log (debugging a flight from its log)."""
 
 DESCRIPTIONS: Dict[str, str] = {
-    "model_path": "agent checkpoint (.pt); empty: the shipped share/wm_monitor/models/envelope_aa.pt",
+    "model_path": f"agent checkpoint (.pt); empty: the shipped share/wm_monitor/{SHIPPED_MODEL}",
     "course_file": "YAML with the 'course' section (same as training); empty: share/wm_monitor/config/course.yaml",
     "gravity": "nominal g (m/s^2): world acceleration = R * imu specific force - g",
     "pairing_depth": "odometry / imu / command messages buffered per topic while waiting for a partner",

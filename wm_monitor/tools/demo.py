@@ -100,7 +100,7 @@ def _share(*parts: str) -> str:
 
 def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
     parser = argparse.ArgumentParser(prog="demo", description=__doc__.split("\n")[0])
-    parser.add_argument("--model", default=None, help="checkpoint (default: the shipped models/envelope_aa.pt)")
+    parser.add_argument("--model", default=None, help=f"checkpoint (default: the shipped {SHIPPED_MODEL})")
     parser.add_argument("--faults", default=None, help="fault schedule YAML (default: config/faults/push_paper.yaml)")
     parser.add_argument("--duration", type=float, default=20.0, help="sim seconds to fly if no stop fires")
     parser.add_argument("--out", default="runs/demo", help="folder for the bag, logs and figure")

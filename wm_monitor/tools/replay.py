@@ -733,11 +733,13 @@ def run_publish(args: argparse.Namespace) -> int:
 
 # ------------------------------------------------------------------------------------ main
 def _parse(argv: Optional[List[str]]) -> argparse.Namespace:
+    from wm_monitor.common.paths import SHIPPED_MODEL
+
     parser = argparse.ArgumentParser(prog="replay", description=__doc__.split("\n")[0])
     parser.add_argument("bag", help="MCAP bag written by `record` (or `make demo`: runs/demo/<time>/flight.mcap), "
                         "or a .tlog of mavlink_bridge (`demo --vehicle mavlink`: runs/demo/<time>/flight.tlog)")
     parser.add_argument("--model", default=None, help="checkpoint for the world model (default: model_path of "
-                        "config/world_model.yaml, i.e. the shipped models/envelope_aa.pt)")
+                        f"config/world_model.yaml, i.e. the shipped {SHIPPED_MODEL})")
     parser.add_argument("--params-file", action="append", default=None, metavar="FILE",
                         help="ROS params file on top of config/monitor.yaml + config/world_model.yaml "
                         "(sections monitor:, world_model: or /**:); repeatable")
