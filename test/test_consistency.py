@@ -228,6 +228,52 @@ def test_calibration_sets_the_gain_so_each_term_alone_trips_at_the_world_model_t
         calibrate_with_consistency(errors, residuals[:-1], NAMES, list(range(flights)), CFG.control_hz, W)
 
 
+def test_an_offset_shifts_the_term_and_calibration_maps_its_threshold_to_the_same_point():
+    """With an offset quantile the term is gain * (c - offset): its nominal states mostly fall below
+    0 (they no longer lift the combined score), and its own threshold still maps to the world-model
+    threshold, as without the offset."""
+    from wm_monitor.monitor.calibration import calibrate_from_traces, calibrate_thresholds
+    from wm_monitor.monitor.consistency import consistency_score
+    from wm_monitor.monitor.error_tracker import TrackerConfig
+
+    rng = np.random.default_rng(1)
+    flights = 12
+    errors = [np.abs(rng.normal(0.0, 0.01, (300, N, 12))) for _ in range(flights)]
+    residuals = []
+    for _ in range(flights):
+        r = np.abs(rng.normal(0.0, 0.002, (300, 6)))
+        r[:W] = np.nan
+        residuals.append(r)
+    cfg = CalibrationConfig(false_alarm_target_per_hour=1.0)
+    args = (errors, residuals, NAMES, list(range(flights)), CFG.control_hz, W)
+    plain = calibrate_with_consistency(*args, persistence_steps=3, config=cfg)
+    shifted = calibrate_with_consistency(*args, persistence_steps=3, config=cfg, offset_quantile=0.99)
+    assert plain.consistency.offset == 0.0 and shifted.consistency.offset > 0.0
+    assert shifted.consistency.normaliser == plain.consistency.normaliser
+    # on the states the monitor judges (the world-model statistic is finite there), as calibrate
+    wm = calibrate_from_traces(errors, NAMES, list(range(flights)), CFG.control_hz, persistence_steps=3, config=cfg)
+    judged = [np.isfinite(score_error_trace(e, wm.normaliser, TrackerConfig())[1]) for e in errors]
+
+    def term(config):
+        return [np.array([consistency_score(row, config) if ok else np.nan for row, ok in zip(r, m)])
+                for r, m in zip(residuals, judged)]
+
+    c = np.concatenate(term(ConsistencyConfig(W, 1.0, plain.consistency.normaliser)))
+    assert shifted.consistency.offset == pytest.approx(np.quantile(c[np.isfinite(c)], 0.99))
+    # the term alone: its own threshold is the world-model term's threshold, with and without offset
+    for cal in (plain, shifted):
+        t = calibrate_thresholds(term(cal.consistency), 3, CFG.control_hz, cfg).error_threshold
+        assert t == pytest.approx(wm.error_threshold, rel=1e-9)
+    # 99 % of the judged nominal states of the shifted term are below 0
+    shifted_c = np.concatenate(term(shifted.consistency))
+    assert np.mean(shifted_c[np.isfinite(shifted_c)] < 0) == pytest.approx(0.99, abs=0.002)
+    again = monitor_params_from_dict(shifted.to_params() | {"monitored_groups": list(GROUPS)}, strict=False)
+    assert again.consistency == shifted.consistency
+    with pytest.raises(CalibrationError, match="offset_quantile"):
+        calibrate_with_consistency(*args, offset_quantile=1.0)
+    with pytest.raises(ValueError, match="consistency.offset"):
+        ConsistencyConfig(W, 1.0, plain.consistency.normaliser, float("nan"))
+
 def test_the_one_step_baseline_is_the_world_model_term_of_the_shipped_monitor():
     """What the docs say: the benchmark's one-step baseline scores the shipped world-model term
     alone (same predictions and settings), so its row reads as ours without the consistency term."""

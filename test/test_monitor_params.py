@@ -38,7 +38,12 @@ def test_shipped_file_round_trips_identically(tmp_path):
 
 def test_file_parameters_cover_every_key_the_reader_accepts():
     declared = mp.file_parameters()
-    assert set(declared) == set(dotted(shipped_params())), "the shipped file uses every key, no other"
+    # consistency.offset is written only when it is not 0 (its absence reads as 0), so that a file
+    # calibrated without one round-trips as written
+    added_since = {"consistency.offset"}
+    shipped = set(dotted(shipped_params()))
+    assert shipped <= set(declared) and set(declared) - shipped <= added_since, "the shipped file uses every key"
+    assert all(declared[k][0] is not None for k in added_since), "a key a file may lack has a default"
     assert set(declared) == {p.name for p in mp.PARAMETERS}
     # Defaults are the configs' defaults; thresholds and the record have none.
     assert declared["horizon"][0] == TrackerConfig().horizon

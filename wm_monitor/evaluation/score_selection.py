@@ -39,7 +39,7 @@ import json
 import math
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
@@ -74,7 +74,7 @@ DEV_SEED_OFFSET = 1100000
 def _reduce(record: FlightRecord, job: FlightJob, worker: Any) -> Dict[str, Any]:
     return {"key": job.key, "seed": job.seed, "time": record.time, "obs": record.obs.astype(np.float32),
             "actions": record.actions.astype(np.float32), "abs_errors": record.abs_errors,
-            "fault_active": record.fault_active}
+            "fault_active": record.fault_active, "control_hz": record.control_hz}
 
 
 def _test_seeds(suite: Suite) -> List[int]:
@@ -85,17 +85,18 @@ def _traces(flights: Sequence[Mapping[str, Any]], scores: Sequence[np.ndarray]) 
     return [FlightTrace(f["time"], s, np.zeros(s.size, bool), f["fault_active"]) for f, s in zip(flights, scores)]
 
 
-def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] = None,
-           ray_address: Optional[str] = None, model: Optional[str] = None) -> Dict[str, Any]:
-    """Fly the development flights and score every candidate; returns the table and the choice.
-    ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`). ``model``:
-    the checkpoint to fly and predict with (default: the suite's)."""
+def development_flights(suite_path: str, nominal: int, episodes: int, workers: Optional[int] = None,
+                        ray_address: Optional[str] = None, model: Optional[str] = None
+                        ) -> Tuple[Suite, Any, Any, List[Dict[str, Any]], List[Any]]:
+    """Fly the development flights (module docstring): the first ``nominal`` calibration seeds and
+    ``episodes`` flights of every fault scenario on its seeds + ``DEV_SEED_OFFSET``, checked disjoint
+    from every evaluation and held-out seed. Returns (suite, settings, monitor params, flights, the
+    development scenarios); each flight has key, seed, time, obs, actions, abs_errors, fault_active."""
     suite = load_suite(suite_path)
     st = suite.settings
     if model is not None:
         st = dataclasses.replace(st, model=model)
     params = load_monitor_params(str(repo_path(st.monitor_config)))
-    tc = params.tracker
     used = {seed for s in {suite_path, str(DEFAULT_SUITE), str(QUICK_SUITE), str(LONG_SUITE)}
             for seed in _test_seeds(load_suite(s))}
     # no twins: selection scores separability, not how far a drift has pushed the vehicle
@@ -108,11 +109,23 @@ def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] 
     jobs = [FlightJob("nominal", i, seed, None, cal.episode_seconds) for i, seed in enumerate(cal.seeds[:nominal])]
     jobs += scenario_jobs(dev)
     setup = WorkerSetup(model=str(repo_path(st.model)), monitored_groups=params.monitored_groups,
-                        tracker_config=tc, baseline_config=load_baseline_config(str(repo_path(st.baselines_config))),
+                        tracker_config=params.tracker,
+                        baseline_config=load_baseline_config(str(repo_path(st.baselines_config))),
                         detectors=(EARLY,), course_envelope=st.course_envelope)
-    t0 = time.monotonic()
     flights = run_flights(setup, jobs, _reduce, flight_workers(workers, st.workers, ray_address),
-                          progress_printer(t0), ray_address=ray_address)
+                          progress_printer(time.monotonic()), ray_address=ray_address)
+    return suite, st, params, flights, dev
+
+
+def select(suite_path: str, nominal: int, episodes: int, workers: Optional[int] = None,
+           ray_address: Optional[str] = None, model: Optional[str] = None) -> Dict[str, Any]:
+    """Fly the development flights and score every candidate; returns the table and the choice.
+    ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`). ``model``:
+    the checkpoint to fly and predict with (default: the suite's)."""
+    t0 = time.monotonic()
+    suite, st, params, flights, dev = development_flights(suite_path, nominal, episodes, workers, ray_address, model)
+    tc = params.tracker
+    cal = suite.calibration
     from wm_monitor.agent.agent import load_agent
     from wm_monitor.task.observation import default_layout
 

@@ -402,7 +402,8 @@ def calibrate_with_consistency(error_traces: Sequence[np.ndarray], residual_trac
                                variables: Sequence[str], seeds: Sequence[int], control_hz: float,
                                window_steps: int, tracker_config: TrackerConfig = TrackerConfig(),
                                persistence_steps: int = 3,
-                               config: CalibrationConfig = CalibrationConfig()) -> Calibration:
+                               config: CalibrationConfig = CalibrationConfig(),
+                               offset_quantile: Optional[float] = None) -> Calibration:
     """Calibrate the world-model score and the kinematic consistency term together (nominal flights).
 
     1. The world-model score alone (``calibrate_from_traces``): its normaliser and its ERROR
@@ -411,7 +412,8 @@ def calibrate_with_consistency(error_traces: Sequence[np.ndarray], residual_trac
        from ``consistency_residuals`` with ``window_steps``): their normaliser, and the ERROR
        threshold T_c of the largest normalised channel score alone, under the same rule and
        persistence; gain = T_wm / T_c, so each term alone would trip where its own nominal
-       flights put it.
+       flights put it. With ``offset_quantile`` q the offset is the q-quantile of that score over
+       the judged calibration states, subtracted before the threshold (gain = T_wm / (T_c - offset)).
     3. The thresholds of what the monitor judges, ``max(world-model statistic, gain * c)``
        (``monitor_statistic_traces``), for the target: two terms that may each trip raise the
        false-trip rate of either alone, and this step accounts for it.
@@ -436,11 +438,18 @@ def calibrate_with_consistency(error_traces: Sequence[np.ndarray], residual_trac
             if np.isfinite(res[k]).all():
                 c[k] = consistency_score(np.asarray(res[k], np.float64), unit)
         alone.append(c)
+    offset = 0.0
+    if offset_quantile is not None:
+        if not 0.0 < offset_quantile < 1.0:
+            raise CalibrationError(f"offset_quantile must be in (0, 1), got {offset_quantile!r}")
+        pooled = np.concatenate(alone)
+        offset = float(np.quantile(pooled[np.isfinite(pooled)], offset_quantile))
+        alone = [c - offset for c in alone]
     t_c = calibrate_thresholds(alone, persistence_steps, control_hz, config).error_threshold
     if not (math.isfinite(t_c) and t_c > 0):
         raise CalibrationError(f"the consistency term's nominal threshold is {t_c!r}: its residuals do not "
                                "separate from their own centre (need > 0)")
-    consistency = ConsistencyConfig(window_steps, wm.error_threshold / t_c, normaliser)
+    consistency = ConsistencyConfig(window_steps, wm.error_threshold / t_c, normaliser, offset)
     th = calibrate_thresholds(monitor_statistic_traces(wm_stats, residual_traces, consistency), persistence_steps,
                               control_hz, config)
     return calibration_record(th, config, tracker_config, control_hz, seeds, "early", wm.normaliser, consistency)

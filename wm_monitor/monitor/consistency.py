@@ -20,6 +20,10 @@ units of the world-model score: the monitor's statistic is ``max(world-model sta
 (``combined_statistic``), judged by the same thresholds and persistence. ``calibrate`` sets gain so
 that the consistency term alone would trip at the world-model score's own calibrated threshold, then
 calibrates the thresholds of the combined statistic (``monitor.calibration.calibrate_with_consistency``).
+An ``offset`` (0 by default) is subtracted from the largest channel score before the gain: set at a
+high quantile of its nominal values, the term then stays below the world-model statistic on nominal
+states and adds to the combined score only where the sensors disagree beyond their nominal spread
+(the offset and the gain together map the term's own threshold to the same point).
 """
 from __future__ import annotations
 
@@ -48,17 +52,22 @@ class ConsistencyConfig:
 
     window_steps: W, the steps integrated over. gain: the factor that puts the combined channel
     score in the world-model score's units. normaliser: nominal |R| statistics over ``CHANNELS``.
+    offset: subtracted from the largest normalised channel score before the gain.
     """
 
     window_steps: int
     gain: float
     normaliser: Normaliser
+    offset: float = 0.0
 
     def __post_init__(self) -> None:
         _check_window(self.window_steps, "consistency.window_steps")
         g = self.gain
         if isinstance(g, bool) or not isinstance(g, (int, float)) or not math.isfinite(g) or g <= 0:
             raise ValueError(f"consistency.gain must be a finite number > 0, got {g!r}")
+        o = self.offset
+        if isinstance(o, bool) or not isinstance(o, (int, float)) or not math.isfinite(o):
+            raise ValueError(f"consistency.offset must be a finite number, got {o!r}")
         if self.normaliser.variables != CHANNELS:
             raise ValueError(f"consistency.normaliser.variables must be {list(CHANNELS)}, "
                              f"got {list(self.normaliser.variables)}")
@@ -136,10 +145,10 @@ def channel_scores(abs_residual: np.ndarray, normaliser: Normaliser) -> np.ndarr
 
 
 def consistency_score(abs_residual: Optional[np.ndarray], config: ConsistencyConfig) -> Optional[float]:
-    """gain * the largest normalised channel score (None when there is no residual)."""
+    """gain * (the largest normalised channel score - offset) (None when there is no residual)."""
     if abs_residual is None:
         return None
-    return float(config.gain * np.max(channel_scores(abs_residual, config.normaliser)))
+    return float(config.gain * (np.max(channel_scores(abs_residual, config.normaliser)) - config.offset))
 
 
 def combined_statistic(world_model: Optional[float], abs_residual: Optional[np.ndarray],

@@ -133,6 +133,8 @@ PARAMETERS: Tuple[Param, ...] = (
     _consistency("gain", float, "factor putting the largest normalised residual in the score's units"),
     _consistency("center", list, "nominal |residual| centre per channel (consistency.CHANNELS)", float),
     _consistency("scale", list, "nominal |residual| scale per channel (consistency.CHANNELS)", float),
+    Param(f"{CONSISTENCY}.offset", float, 0.0, "kinematic consistency term (monitor.consistency): subtracted from "
+          "the largest normalised residual before the gain (written by calibrate; absent: 0)"),
 )
 BY_NAME: Dict[str, Param] = {p.name: p for p in PARAMETERS}
 SECTIONS: Dict[str, Tuple[str, ...]] = {}
@@ -258,19 +260,22 @@ def consistency_from_params(cs: Mapping[str, Any]) -> ConsistencyConfig:
     """ConsistencyConfig from its ROS-parameter form (window_steps, gain, center, scale per channel)."""
     p = {CONSISTENCY: cs}
     check_keys(p, strict=False)
-    values = {k: read(p, f"{CONSISTENCY}.{k}") for k in ("window_steps", "gain", "center", "scale")}
+    values = {k: read(p, f"{CONSISTENCY}.{k}") for k in ("window_steps", "gain", "center", "scale", "offset")}
     try:
         normaliser = Normaliser(CHANNELS, np.asarray(values["center"], np.float64),
                                 np.asarray(values["scale"], np.float64))
-        return ConsistencyConfig(values["window_steps"], values["gain"], normaliser)
+        return ConsistencyConfig(values["window_steps"], values["gain"], normaliser, values["offset"])
     except ValueError as exc:
         raise CalibrationError(f"{CONSISTENCY}: {exc}") from exc
 
 
 def consistency_to_params(cs: ConsistencyConfig) -> Dict[str, Any]:
     """The ``consistency`` section (the channels are ``consistency.CHANNELS``, in that order)."""
-    return {"window_steps": int(cs.window_steps), "gain": float(cs.gain),
-            "center": [float(v) for v in cs.normaliser.center], "scale": [float(v) for v in cs.normaliser.scale]}
+    out = {"window_steps": int(cs.window_steps), "gain": float(cs.gain),
+           "center": [float(v) for v in cs.normaliser.center], "scale": [float(v) for v in cs.normaliser.scale]}
+    if cs.offset:  # only when set: a file calibrated without an offset round-trips as it was written
+        out["offset"] = float(cs.offset)
+    return out
 
 
 def _plain(value: Any, param: Param) -> Any:
