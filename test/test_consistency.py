@@ -201,15 +201,21 @@ def test_a_velocity_bias_the_world_model_carries_trips_the_stop_and_offline_scor
     np.testing.assert_allclose(offline, online, rtol=1e-9, atol=1e-12, equal_nan=True)
 
 
-def test_calibration_sets_the_gain_so_each_term_alone_trips_at_the_world_model_threshold():
-    rng = np.random.default_rng(0)
-    flights = 12
+
+def _nominal_traces(seed: int, flights: int):
+    """Synthetic nominal flights: |errors| (300, N, 12) and |residuals| (300, 6), the first W unfilled."""
+    rng = np.random.default_rng(seed)
     errors = [np.abs(rng.normal(0.0, 0.01, (300, N, 12))) for _ in range(flights)]
     residuals = []
     for _ in range(flights):
         r = np.abs(rng.normal(0.0, 0.002, (300, 6)))
         r[:W] = np.nan
         residuals.append(r)
+    return errors, residuals
+
+def test_calibration_sets_the_gain_so_each_term_alone_trips_at_the_world_model_threshold():
+    flights = 12
+    errors, residuals = _nominal_traces(0, flights)
     cfg = CalibrationConfig(false_alarm_target_per_hour=1.0)
     cal = calibrate_with_consistency(errors, residuals, NAMES, list(range(flights)), CFG.control_hz, W,
                                      persistence_steps=3, config=cfg)
@@ -236,14 +242,8 @@ def test_an_offset_shifts_the_term_and_calibration_maps_its_threshold_to_the_sam
     from wm_monitor.monitor.consistency import consistency_score
     from wm_monitor.monitor.error_tracker import TrackerConfig
 
-    rng = np.random.default_rng(1)
     flights = 12
-    errors = [np.abs(rng.normal(0.0, 0.01, (300, N, 12))) for _ in range(flights)]
-    residuals = []
-    for _ in range(flights):
-        r = np.abs(rng.normal(0.0, 0.002, (300, 6)))
-        r[:W] = np.nan
-        residuals.append(r)
+    errors, residuals = _nominal_traces(1, flights)
     cfg = CalibrationConfig(false_alarm_target_per_hour=1.0)
     args = (errors, residuals, NAMES, list(range(flights)), CFG.control_hz, W)
     plain = calibrate_with_consistency(*args, persistence_steps=3, config=cfg)
