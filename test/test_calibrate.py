@@ -100,16 +100,19 @@ def test_overlapping_seed_sets_are_rejected(tmp_path):
 
 
 def test_a_new_monitor_out_file_is_a_complete_parameters_file(tmp_path):
+    """... with the consistency term's offset when asked for (written, and read back)."""
     ckpt = hovering_checkpoint(tmp_path / "hover.pt")
     suite = tiny_suite(tmp_path, ckpt, flights=2, holdout_flights=0)
     out = tmp_path / "own" / "monitor_own.yaml"
     before = (tmp_path / "monitor.yaml").read_text()
-    assert calibrate.main(["--suite", str(suite), "--monitor-out", str(out)]) == 0
+    assert calibrate.main(["--suite", str(suite), "--monitor-out", str(out),
+                           "--consistency-offset-quantile", "0.9"]) == 0
     written = yaml.safe_load(out.read_text())["monitor"]["ros__parameters"]
     source = yaml.safe_load(before)["monitor"]["ros__parameters"]
     assert written["monitored_groups"] == source["monitored_groups"]
     assert written["decision"]["stale_trip_s"] == source["decision"]["stale_trip_s"]
     assert load_monitor_params(str(out)).calibration.seeds == (200000, 200001)
+    assert written["consistency"]["offset"] == load_monitor_params(str(out)).consistency.offset != 0.0
     # the suite's own monitor config is left as it was (not calibrated by this run)
     assert (tmp_path / "monitor.yaml").read_text() == before
 

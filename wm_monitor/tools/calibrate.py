@@ -143,14 +143,18 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
                     target_per_hour: Optional[float] = None, workers: Optional[int] = None,
                     model: Optional[str] = None, monitor_config: Optional[str] = None,
                     verbose: bool = True, vehicle_file: str = "", ray_address: Optional[str] = None,
-                    consistency_window_steps: int = DEFAULT_WINDOW_STEPS) -> Dict[str, Any]:
+                    consistency_window_steps: int = DEFAULT_WINDOW_STEPS,
+                    consistency_offset_quantile: Optional[float] = None) -> Dict[str, Any]:
     """Fly, fit and check (steps 1-4 of the module docstring); returns everything, writes nothing.
     ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`).
     ``consistency_window_steps``: W of ours' kinematic consistency term (0: the world-model score
-    alone, no ``consistency`` section)."""
+    alone, no ``consistency`` section). ``consistency_offset_quantile``: the term's offset is this
+    quantile of its nominal values (``calibrate_with_consistency``; None: no offset)."""
     if isinstance(consistency_window_steps, bool) or not isinstance(consistency_window_steps, int) \
             or consistency_window_steps < 0:
         raise ValueError(f"consistency_window_steps must be an int >= 0, got {consistency_window_steps!r}")
+    if consistency_offset_quantile is not None and not consistency_window_steps:
+        raise ValueError("consistency_offset_quantile needs the consistency term (consistency_window_steps > 0)")
     st = suite.settings
     cal_cfg = suite.calibration
     if flights is not None or holdout_flights is not None:
@@ -212,7 +216,8 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
         for r in recs:
             r["residuals"] = consistency_residuals(r["obs"], agent.layout.names, 1.0 / hz, consistency_window_steps)
         ours = calibrate_with_consistency([r["abs_errors"] for r in cal], [r["residuals"] for r in cal], names,
-                                          seeds, hz, consistency_window_steps, tc, k, cfg)
+                                          seeds, hz, consistency_window_steps, tc, k, cfg,
+                                          offset_quantile=consistency_offset_quantile)
     else:
         ours = calibrate_from_traces([r["abs_errors"] for r in cal], names, seeds, hz, tc, k, cfg)
     ours = dataclasses.replace(ours, model=model_id(agent.provenance))  # the monitor checks it in flight
@@ -229,7 +234,8 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
                               false_trip_stats(cal_scores, ours.error_threshold, k, hz,
                                                cfg.confidence), ours.target_verified)
     extra = None if ours.consistency is None else {"consistency": {
-        "window_steps": ours.consistency.window_steps, "gain": ours.consistency.gain}}
+        "window_steps": ours.consistency.window_steps, "gain": ours.consistency.gain,
+        "offset": ours.consistency.offset, "offset_quantile": consistency_offset_quantile}}
     results[EARLY] = _evaluate(EARLY, ours_th, cal_scores, ours_score(hold), hz, cfg, ours.normaliser,
                                extra=extra)
     for name, key, tcd in ((ONE_STEP, "abs_errors", one_step_config(tc, bcfg.one_step.ema_alpha)),
@@ -269,6 +275,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
             "terminated_flights": len(terminations), "termination_reasons": sorted(set(terminations)),
             "persistence_steps": k, "false_alarm_target_per_hour": target,
             "tracker": dataclasses.asdict(tc), "consistency_window_steps": consistency_window_steps,
+            "consistency_offset_quantile": consistency_offset_quantile,
             "fly_wall_s": fly_s, "wall_s": time.monotonic() - t0, "workers": workers_label(workers, ray_address),
             "course_envelope": st.course_envelope,
             "airframe": airframe_id(vehicle_file)}
@@ -336,6 +343,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--consistency-window-steps", type=int, default=DEFAULT_WINDOW_STEPS,
                     help="steps W of ours' kinematic consistency term (monitor.consistency; "
                          f"default {DEFAULT_WINDOW_STEPS}); 0: the world-model score alone")
+    ap.add_argument("--consistency-offset-quantile", type=float,
+                    help="the consistency term's offset: this quantile (0 < q < 1) of its nominal values "
+                         "(benchmarks/consistency_offset_selection.py); default: no offset")
     ap.add_argument("--dry-run", action="store_true", help="fly and print, write nothing")
     ap.add_argument("--vehicle-file", default="",
                     help="airframe flown: a vehicle file or a shipped name (quad_600g); default: PyFlyt's cf2x. "
@@ -348,7 +358,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         load_vehicle(args.vehicle_file)  # a bad file fails here, naming the key, before any worker starts
     out = run_calibration(suite, args.flights, args.holdout_flights, args.target_per_hour, args.workers,
                           args.model, args.monitor_config, vehicle_file=args.vehicle_file, ray_address=args.ray,
-                          consistency_window_steps=args.consistency_window_steps)
+                          consistency_window_steps=args.consistency_window_steps,
+                          consistency_offset_quantile=args.consistency_offset_quantile)
     print(format_summary(out))
     if not args.dry_run:
         monitor_out = args.monitor_out or args.monitor_config or suite.settings.monitor_config
