@@ -191,6 +191,7 @@ def test_a_velocity_bias_the_world_model_carries_trips_the_stop_and_offline_scor
     assert "largest error: velocity" in rt.trip_reason and "kinematic consistency score" in rt.trip_reason
     report = dict(rt.report(results[-1].verdict))
     assert report["consistency.drives_score"] is True and report["consistency.score"] > 1.0
+    assert report["consistency.offset"] == 0.0  # none in these parameters
     # offline, as calibrate scores a recorded flight
     wm = score_error_trace(np.array(abs_errors), params.normaliser or Normaliser.identity(NAMES),
                            params.tracker)[1]

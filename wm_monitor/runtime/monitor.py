@@ -775,6 +775,7 @@ class MonitorRuntime:
             cs = self.params.consistency
             res = self.last_residual
             values += [("consistency.window_steps", cs.window_steps), ("consistency.gain", cs.gain),
+                       ("consistency.offset", cs.offset),
                        ("consistency.drives_score", self._by_consistency),
                        ("consistency.score", None if res is None else consistency_score(res, cs))]
             if res is not None:
