@@ -136,8 +136,9 @@ def test_an_actor_reading_the_anchored_prediction_acts_on_what_is_published():
         if reads:
             torch.testing.assert_close(read, agent.wm.normalise(obs[:4]), atol=1e-5, rtol=1e-5)
             assert not torch.allclose(read[..., cols], decode[..., cols], atol=1e-3)
-        else:
-            assert torch.equal(read, decode)
+        else:  # the decoder on a batch of 4 against one state at a time: float32 rounding of
+            # another GEMM kernel on some CPUs (an AMD EPYC here), not another input
+            torch.testing.assert_close(read, decode, atol=1e-6, rtol=1e-6)
         # step 0 reads the measured observation either way
         torch.testing.assert_close(traj["actor_in"][0, :, -obs_dim:], agent.wm.normalise(start))
     plain_actions = agent_pair(True)[1].imagine_reference(h, z, 5, start_obs=start)[2]

@@ -155,8 +155,14 @@ def test_the_section_round_trips_and_bad_values_name_the_key():
         monitor_params_from_dict({**PARAMS, "consistency.scale": [0.001] * 5})
     with pytest.raises(CalibrationError, match="consistency.window_steps"):
         monitor_params_from_dict({k: v for k, v in PARAMS.items() if k != "consistency.window_steps"})
-    assert monitor_params_from_dict({k: v for k, v in PARAMS.items()
-                                     if not k.startswith("consistency.")}).consistency is None
+    without = {k: v for k, v in PARAMS.items() if not k.startswith("consistency.")}
+    assert monitor_params_from_dict(without).consistency is None
+    # a node declares every defaulted parameter: the offset at its default alone is no term, set alone
+    # it is an incomplete one
+    assert monitor_params_from_dict({**without, "consistency.offset": 0.0}).consistency is None
+    with pytest.raises(CalibrationError, match="consistency.window_steps"):
+        monitor_params_from_dict({**without, "consistency.offset": 0.5})
+    assert monitor_params_from_dict({**PARAMS, "consistency.offset": 0.5}).consistency.offset == 0.5
 
 
 def _readings(x: np.ndarray):

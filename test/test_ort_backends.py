@@ -13,6 +13,7 @@ from wm_monitor.runtime.node_configs import INFERENCE_BACKENDS
 from wm_monitor.task.observation import ActionScaling, default_layout
 
 INT8_OBS_TOL = 1.0  # dynamic int8 quantisation: loose (the accuracy rule judges it, docs/inference_speed.md)
+INT8_STATE_TOL = 0.01  # the filter's deterministic state after one update (measured: 0.004 on a Zen 3 CPU)
 HORIZON = 16
 
 
@@ -49,13 +50,27 @@ def test_ort_batched_imagination_and_other_horizons_equal_the_reference():
 
 
 def test_ort_int8_runs_and_stays_near_the_reference():
+    """int8 on random weights: the filter's state stays near the reference and the first imagined
+    steps too; later ones may not, once a categorical latent's argmax flips (the accuracy rule judges
+    that on trained models, docs/inference_speed.md)."""
     ref, fast = agent_pair(True, "ort_int8", "default")
     lr = ref.new_filter().update(np.full(ref.obs_dim, 0.1), np.zeros(4))
     lf = fast.new_filter().update(np.full(ref.obs_dim, 0.1), np.zeros(4))
+    assert np.abs(lf.h.numpy() - lr.h.numpy()).max() < INT8_STATE_TOL
+    assert torch.equal(lf.z, lr.z)  # no flip in the filter's latent
     ir, i_f = ref.imagine(lr, HORIZON, np.zeros(4)), fast.imagine(lf, HORIZON, np.zeros(4))
     assert np.all(np.isfinite(i_f.obs)) and np.all(np.isfinite(i_f.reward))
-    assert np.abs(i_f.obs - ir.obs).max() < INT8_OBS_TOL
+    assert np.abs(i_f.obs[:2] - ir.obs[:2]).max() < INT8_STATE_TOL * 10
     assert np.abs(fast.act(lf) - ref.act(lr)).max() < INT8_OBS_TOL
+
+
+@pytest.mark.parametrize("flags, vnni", [("fpu avx2 avx512f avx512_vnni", True), ("fpu avx2 avx_vnni", True),
+                                         ("fpu sse4_2 avx2 fma", False)])
+def test_int8_weights_are_7_bit_on_a_cpu_without_vnni(tmp_path, flags, vnni):
+    info = tmp_path / "cpuinfo"
+    info.write_text(f"processor\t: 0\nflags\t\t: {flags}\n")
+    assert ort_kernel.cpu_has_vnni(str(info)) is vnni
+    assert ort_kernel.cpu_has_vnni(str(tmp_path / "absent")) is False  # unreadable: the safe side
 
 
 def test_ort_sessions_run_single_threaded():

@@ -17,7 +17,8 @@ one-hot block has one zero row appended, which ONNX's Gather reaches with index 
 
 Precisions (``QUANTISATIONS``): ``fp32`` (float32 weights; the reference's numbers up to float32
 rounding in another summation order) and ``int8`` (onnxruntime's dynamic quantisation,
-``quantize_dynamic``: int8 weights per output column, activations quantised to uint8 per call,
+``quantize_dynamic``: int8 weights per output column (7-bit on a CPU without VNNI: ``cpu_has_vnni``),
+activations quantised to uint8 per call,
 integer products accumulated in int32; only MatMul weights are quantised, the gathered one-hot rows,
 biases and norms stay float32). Sessions run single-threaded (intra-op and inter-op 1): the nodes
 share a small CPU.
@@ -63,6 +64,18 @@ def available() -> Optional[str]:
     """None when the onnxruntime backends can run here, else why not (naming the package)."""
     return ORT_ERROR
 
+
+def cpu_has_vnni(cpuinfo: str = "/proc/cpuinfo") -> bool:
+    """Whether this CPU has VNNI (``avx512_vnni`` / ``avx_vnni``). Without it onnxruntime's u8 x s8
+    kernel sums pairs of products in int16, which 8-bit weights can saturate (2 * 255 * 127 > 32767),
+    so the int8 backend quantises weights to 7 bits there (``reduce_range``, as onnxruntime advises):
+    no pair can saturate. A CPU whose flags cannot be read counts as without (the safe side)."""
+    try:
+        text = Path(cpuinfo).read_text(encoding="utf-8", errors="replace")
+    except OSError:
+        return False
+    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
+    return "avx512_vnni" in flags or "avx_vnni" in flags
 
 class _GraphBuilder:
     """Nodes and initialisers of one ONNX graph; weights registered once by name."""
@@ -338,7 +351,7 @@ class OrtKernel(IndexedKernel):
             onnx.save(model, str(src))
             try:
                 quantize_dynamic(str(src), str(dst), op_types_to_quantize=QUANTISED_OPS, per_channel=True,
-                                 weight_type=QuantType.QInt8)
+                                 weight_type=QuantType.QInt8, reduce_range=not cpu_has_vnni())
             finally:
                 quiet.setLevel(level)
             return dst.read_bytes()

@@ -256,6 +256,20 @@ def normaliser_to_params(nz: Normaliser) -> Dict[str, Any]:
             "scale": [float(v) for v in nz.scale.reshape(-1)]}
 
 
+def _has_consistency(p: Mapping[str, Any]) -> bool:
+    """Whether ``p`` has the consistency term: its section holds a key without a default, or one set
+    to another value than its default. A node declares every parameter that has a default, so a
+    section of defaults alone (``offset: 0.0``) is no term; ``offset`` alone set is an incomplete one."""
+    section = p.get(CONSISTENCY)
+    if not isinstance(section, Mapping):
+        return section is not None  # not a mapping: consistency_from_params names what is wrong
+    for key, value in section.items():
+        param = BY_NAME.get(f"{CONSISTENCY}.{key}")
+        if param is None or param.default is REQUIRED or value != param.default:
+            return True
+    return False
+
+
 def consistency_from_params(cs: Mapping[str, Any]) -> ConsistencyConfig:
     """ConsistencyConfig from its ROS-parameter form (window_steps, gain, center, scale per channel)."""
     p = {CONSISTENCY: cs}
@@ -387,7 +401,7 @@ class Calibration:
         if not read(p, _CALIBRATED):
             raise CalibrationError("calibration.calibrated is false: this file holds no calibration")
         normaliser = normaliser_from_params(p[NORMALISER]) if NORMALISER in p else None
-        consistency = consistency_from_params(p[CONSISTENCY]) if CONSISTENCY in p else None
+        consistency = consistency_from_params(p[CONSISTENCY]) if _has_consistency(p) else None
         return _read_into(cls, p, _RECORD_KEYS, normaliser=normaliser, consistency=consistency)
 
     def save(self, path: str, node: str = NODE_NAME) -> None:
@@ -458,7 +472,7 @@ def monitor_params_from_dict(params: Mapping[str, Any], strict: bool = True) -> 
     normaliser = normaliser_from_params(p[NORMALISER]) if NORMALISER in p else None
     if normaliser is not None and normaliser.horizon not in (None, tracker.horizon):
         raise CalibrationError(f"normaliser.rows={normaliser.horizon} differs from horizon={tracker.horizon}")
-    consistency = consistency_from_params(p[CONSISTENCY]) if CONSISTENCY in p else None
+    consistency = consistency_from_params(p[CONSISTENCY]) if _has_consistency(p) else None
     return MonitorParams(tracker, decision, tuple(groups), normaliser, calibration, extra, consistency)
 
 
