@@ -372,3 +372,12 @@ def test_drift_outcome_counts_a_stop_before_the_onset_as_a_false_stop_not_a_catc
     # a crash ends the faulty flight early: scored over the steps both flew
     short = drift_outcome(t, pos[:7], twin, np.zeros(10, bool), active, 0.2)
     assert short.exceed_time is None and short.alarm_time is None and not short.caught_in_time
+
+
+def test_results_record_paths_inside_the_repository_relative_to_it(tmp_path):
+    """A result written in a worktree or a clone names the file every checkout has."""
+    from wm_monitor.common.paths import REPO_ROOT, recorded_path
+
+    assert recorded_path("config/monitor.yaml") == "config/monitor.yaml"
+    assert recorded_path(REPO_ROOT / "config" / "monitor.yaml") == "config/monitor.yaml"
+    assert recorded_path(tmp_path / "own.yaml") == str((tmp_path / "own.yaml").resolve())

@@ -17,6 +17,16 @@ def repo_path(path: "str | os.PathLike[str]") -> Path:
     return p if p.is_absolute() else REPO_ROOT / p
 
 
+def recorded_path(path: "str | os.PathLike[str]") -> str:
+    """A path as a result file records it: relative to the repository root when inside it (a result
+    written in a worktree or clone then names the file every checkout has), else absolute."""
+    p = repo_path(path).resolve()
+    try:
+        return str(p.relative_to(REPO_ROOT.resolve()))
+    except ValueError:
+        return str(p)
+
+
 def package_file(relative: str) -> Path:
     """``share/wm_monitor/<relative>`` of the installed package (ament index) when it exists
     there, else the source tree's copy (running from the repo without a build)."""

@@ -40,6 +40,7 @@ from wm_monitor.monitor.params import CalibrationError, load_monitor_params
 from wm_monitor.evaluation.detection_metrics import (FlightTrace, auroc, drift_outcome, fault_windows, group_errors,
                                                      group_rise,
                                           paired_bootstrap_auroc, summarise)
+from wm_monitor.common.paths import recorded_path
 from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QUICK_SUITE, DetectorCalibration,
                                         Suite, SuiteError, jsonable, load_suite, repo_path, scenario_jobs)
 from wm_monitor.monitor.error_tracker import DecisionConfig, decision_trace, smooth_trace
@@ -726,13 +727,13 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
     check_same_model(prov, det_cal.info)
     commit = git_commit()
     info = {"clean_tree": not commit.endswith(DIRTY_SUFFIX),
-            "suite_name": st.name, "suite": suite.path, "command": " ".join(["evaluate_detectors"] + sys.argv[1:]),
+            "suite_name": st.name, "suite": recorded_path(suite.path), "command": " ".join(["evaluate_detectors"] + sys.argv[1:]),
             "git_commit": commit, "model": str(model or st.model), "model_commit": prov.get("git_commit", prov.get("commit")),
             "flights": len(flights), "flight_hours": sum(float(f["time"][-1]) for f in flights) / 3600.0,
             "nominal_flight_hours": suite.nominal_hours(), "workers": workers_label(workers, ray_address), "grace_s": st.grace_s,
             "course_envelope": st.course_envelope,
-            "monitor_config": str(repo_path(monitor_config or st.monitor_config)),
-            "detector_calibration": str(repo_path(calibration or st.detector_calibration)),
+            "monitor_config": recorded_path(monitor_config or st.monitor_config),
+            "detector_calibration": recorded_path(calibration or st.detector_calibration),
             "after_trip": "continue", "wall_s": time.monotonic() - t0}
     thresholds = {EARLY: {"warn_threshold": params.decision.warn_threshold,
                           "error_threshold": params.decision.error_threshold,

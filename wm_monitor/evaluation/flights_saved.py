@@ -27,7 +27,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 
-from wm_monitor.common.paths import repo_path
+from wm_monitor.common.paths import recorded_path, repo_path
 from wm_monitor.common.provenance import DIRTY_SUFFIX, git_commit
 from wm_monitor.evaluation.detection_benchmark import (LABELS, REPORTED, SCORE_OF, _fmt, add_model_arguments,
                                                        check_same_model, load_decisions, worker_setup)
@@ -165,10 +165,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     flown = fly_saved(suite, crashes, setup, decisions, workers, args.ray)
     commit = git_commit()
     result = {"info": {"command": " ".join(["python -m wm_monitor.evaluation.flights_saved"] + sys.argv[1:]),
-                       "git_commit": commit, "clean_tree": not commit.endswith(DIRTY_SUFFIX), "suite": suite.path,
+                       "git_commit": commit, "clean_tree": not commit.endswith(DIRTY_SUFFIX), "suite": recorded_path(suite.path),
                        "model": str(model),
-                       "monitor_config": str(args.monitor_config or st.monitor_config),
-                       "detector_calibration": str(args.calibration or st.detector_calibration), "crashes_from": str(args.benchmark) if args.benchmark else "flown here",
+                       "monitor_config": recorded_path(args.monitor_config or st.monitor_config),
+                       "detector_calibration": recorded_path(args.calibration or st.detector_calibration), "crashes_from": str(args.benchmark) if args.benchmark else "flown here",
                        "workers": workers_label(workers, args.ray), "wall_s": time.monotonic() - t0},
               "crashes": crashes, "flights": flown, "summary": summarise_saved(crashes, flown)}
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -45,6 +45,7 @@ from wm_monitor.monitor.calibration import (CalibrationConfig, ThresholdResult, 
                                             monitor_statistic_traces, persistent_peak, tail_threshold)
 from wm_monitor.monitor.consistency import DEFAULT_WINDOW_STEPS, consistency_residuals
 from wm_monitor.monitor.params import Calibration, load_monitor_params
+from wm_monitor.common.paths import recorded_path
 from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, DetectorCalibration, DetectorThresholds, Suite,
                                         jsonable, load_suite, repo_path)
 from wm_monitor.monitor.error_tracker import TrackerConfig, score_error_trace
@@ -265,7 +266,7 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
               file=sys.stderr, flush=True)
     info = {"model": str(model), "model_provenance": jsonable(agent.provenance), "git_commit": commit,
             "clean_tree": not commit.endswith(DIRTY_SUFFIX),
-            "command": " ".join(["calibrate"] + sys.argv[1:]), "suite": suite.path,
+            "command": " ".join(["calibrate"] + sys.argv[1:]), "suite": recorded_path(suite.path),
             "control_hz": hz, "episode_seconds": cal_cfg.episode_seconds,
             "calibration_seeds": [cal_cfg.seed_base, cal_cfg.seed_base + cal_cfg.flights - 1],
             "holdout_seeds": [cal_cfg.holdout_seed_base, cal_cfg.holdout_seed_base + cal_cfg.holdout_flights - 1]
