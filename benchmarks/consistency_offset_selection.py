@@ -31,7 +31,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any, Dict, List, Optional, Sequence
+from typing import Any, Dict, Optional, Sequence
 
 import numpy as np
 
@@ -42,7 +42,7 @@ from wm_monitor.evaluation.detection_benchmark import negatives_positives  # noq
 from wm_monitor.evaluation.detection_metrics import FlightTrace, auroc, evaluate_flight  # noqa: E402
 from wm_monitor.evaluation.detection_suite import DEFAULT_SUITE, jsonable, repo_path  # noqa: E402
 from wm_monitor.evaluation.headless_flight import monitored_variables, replay_errors  # noqa: E402
-from wm_monitor.evaluation.score_selection import development_flights  # noqa: E402
+from wm_monitor.evaluation.score_selection import _traces, development_flights  # noqa: E402
 from wm_monitor.monitor.calibration import (CalibrationConfig, calibrate_from_traces,  # noqa: E402
                                             calibrate_with_consistency, monitor_statistic_traces, persistent_peak)
 from wm_monitor.monitor.consistency import consistency_residuals  # noqa: E402
@@ -53,10 +53,6 @@ from wm_monitor.tools.calibrate import one_step_config  # noqa: E402
 
 CANDIDATES = (None, 0.5, 0.9, 0.99)
 TIE = 0.001
-
-
-def _traces(flights: Sequence[Dict[str, Any]], scores: Sequence[np.ndarray]) -> List[FlightTrace]:
-    return [FlightTrace(f["time"], s, np.zeros(s.size, bool), f["fault_active"]) for f, s in zip(flights, scores)]
 
 
 def score_table(neg: Sequence[Dict[str, Any]], faulty: Sequence[Dict[str, Any]], scores: Dict[int, np.ndarray],
