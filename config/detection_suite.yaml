@@ -12,7 +12,7 @@
 # score, and the earlier 4x0000.. and 6x0000.. seeds earlier designs; all of them are development data now. Every flight draws its course from the envelope (course_envelope).
 suite:
   name: default
-  model: models/envelope_ai.pt
+  model: models/envelope_ai.pt      # since session 17; envelope_aa.pt on the same 44x/45x flights: docs/detection_results.json
   monitor_config: config/monitor.yaml              # ours: written by calibrate (Calibration.save)
   baselines_config: config/baselines.yaml
   detector_calibration: config/detector_calibration.json   # baselines: written by calibrate
