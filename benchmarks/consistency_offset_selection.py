@@ -86,8 +86,7 @@ def run(nominal: int, episodes: int, workers: Optional[int]) -> Dict[str, Any]:
     from wm_monitor.agent.agent import load_agent
 
     agent = load_agent(str(repo_path(st.model)), threads=1, warm_up=False)
-    _, names = monitored_variables(agent.layout, params.monitored_groups)
-    idx, _ = monitored_variables(agent.layout, params.monitored_groups)
+    idx, names = monitored_variables(agent.layout, params.monitored_groups)
     tc, k = params.tracker, params.decision.persistence_steps
     hz = float(flights[0]["control_hz"])
     w = params.consistency.window_steps
