@@ -4,15 +4,16 @@
 # start + u * start_jitter_s, u ~ U(0, 1) from the seed, so faults hit different phases of the course.
 # Magnitudes were chosen from physics before any run (not tuned on these seeds). For each fault type
 # the scenario listed LAST is its larger magnitude (the one the targets and the flight figure use).
-# Scenario seeds are 44x0000.. and 45x0000.. since the false-alarm budget became 0.025 / h (session 16,
-# below); 42x/43x scored ours with the kinematic consistency term (monitor.consistency, session 14) on
-# the 0.1 / h calibration, 38x/39x were flown once with the term left out of the benchmark's ours by a
+# Scenario seeds are 48x0000.. and 49x0000.. since session 18: the paired test of the consistency offset
+# (docs/detection_report.md, plan fixed in session 17). 44x/45x flew the 0.025 / h budget (session 16,
+# below) and both envelope models, and motivated the offset: development data now; 42x/43x scored ours
+# with the kinematic consistency term (monitor.consistency, session 14) on the 0.1 / h calibration, 38x/39x were flown once with the term left out of the benchmark's ours by a
 # plumbing bug (since fixed), 36x/37x scored envelope_aa.pt's world-model score alone, the 14x/15x
 # seeds models/envelope_bc.pt (its results: docs/detection_results_envelope_bc.json), 34x/35x a rejected
 # score, and the earlier 4x0000.. and 6x0000.. seeds earlier designs; all of them are development data now. Every flight draws its course from the envelope (course_envelope).
 suite:
   name: default
-  model: models/envelope_ai.pt      # since session 17; envelope_aa.pt on the same 44x/45x flights: docs/detection_results.json
+  model: models/envelope_ai.pt      # since session 17 (envelope_aa.pt on 44x/45x: docs/detection_results.json)
   monitor_config: config/monitor.yaml              # ours: written by calibrate (Calibration.save)
   baselines_config: config/baselines.yaml
   detector_calibration: config/detector_calibration.json   # baselines: written by calibrate
@@ -46,7 +47,7 @@ calibration:
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.025  # from the targets (above); 12.5 h cannot verify it (evaluate_detectors --long measures it)
 scenarios:
-  - {name: nominal, episodes: 60, seed_base: 4400000, episode_seconds: 60.0}   # 1 nominal flight-hour
+  - {name: nominal, episodes: 60, seed_base: 4800000, episode_seconds: 60.0}   # 1 nominal flight-hour
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   # near the detection limit (the harder suite): half the smaller magnitude, chosen from physics
   - name: push_0.25
@@ -55,7 +56,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4412000
+    seed_base: 4812000
     episode_seconds: 16.0
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -63,7 +64,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4410000
+    seed_base: 4810000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -71,7 +72,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4411000
+    seed_base: 4811000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.015N
@@ -80,7 +81,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4422000
+    seed_base: 4822000
     episode_seconds: 16.0
   - name: wind_0.03N
     magnitude: "0.03 N (11 % of weight)"
@@ -88,7 +89,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4420000
+    seed_base: 4820000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -96,7 +97,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4421000
+    seed_base: 4821000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.9
@@ -105,7 +106,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4432000
+    seed_base: 4832000
     episode_seconds: 16.0
   - name: actuator_0.8
     magnitude: "motor 2 at 80 % thrust"
@@ -113,7 +114,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4430000
+    seed_base: 4830000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -121,7 +122,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4431000
+    seed_base: 4831000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.1
@@ -130,7 +131,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4442000
+    seed_base: 4842000
     episode_seconds: 16.0
   - name: payload_1.2
     magnitude: "mass and inertia x1.2"
@@ -138,7 +139,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4440000
+    seed_base: 4840000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -146,7 +147,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4441000
+    seed_base: 4841000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.1
@@ -155,7 +156,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4452000
+    seed_base: 4852000
     episode_seconds: 16.0
   - name: gravity_1.2
     magnitude: "gravity x1.2"
@@ -163,7 +164,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4450000
+    seed_base: 4850000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -171,7 +172,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4451000
+    seed_base: 4851000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.1
@@ -180,7 +181,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4462000
+    seed_base: 4862000
     episode_seconds: 16.0
   - name: sensor_vel_0.2
     magnitude: "velocity bias 0.2 m/s + 0.02 m/s noise for 3 s"
@@ -188,7 +189,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4460000
+    seed_base: 4860000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -196,7 +197,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4461000
+    seed_base: 4861000
     episode_seconds: 16.0
   # Slow drifts (the harder suite): the fault grows over 10 s (profile ramp). Each seed is also flown without
   # the fault (twin), so the benchmark reports whether a detector alarmed before the vehicle was 0.2 m from
@@ -207,7 +208,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4470000
+    seed_base: 4870000
     episode_seconds: 25.0
     twin: true
   - name: wind_ramp_0.06N
@@ -216,7 +217,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4471000
+    seed_base: 4871000
     episode_seconds: 25.0
     twin: true
   - name: sensor_vel_ramp_0.5
@@ -225,7 +226,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4472000
+    seed_base: 4872000
     episode_seconds: 25.0
     twin: true
   - name: sensor_pos_ramp_0.5
@@ -234,7 +235,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4473000
+    seed_base: 4873000
     episode_seconds: 25.0
     twin: true
   # Intermittent faults (profile bursts): active for on_s, then off for off_s, over 8 s
@@ -244,7 +245,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4480000
+    seed_base: 4880000
     episode_seconds: 20.0
   - name: sensor_vel_bursts_0.5
     magnitude: "velocity bias 0.5 m/s for 0.2 s every 2 s, over 8 s"
@@ -252,7 +253,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4481000
+    seed_base: 4881000
     episode_seconds: 20.0
   # Sinusoidal drifts (profile sine; reported as they come, also when nothing catches them)
   - name: wind_sine_0.06N
@@ -261,7 +262,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4490000
+    seed_base: 4890000
     episode_seconds: 25.0
     twin: true
   - name: sensor_pos_sine_0.3
@@ -270,7 +271,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4491000
+    seed_base: 4891000
     episode_seconds: 25.0
     twin: true
   # Faults in a corner turn (start_after_corner): the fault starts 0-0.5 s after the agent reaches its 2nd corner,
@@ -282,7 +283,7 @@ scenarios:
     start_jitter_s: 0.5
     start_after_corner: 2
     episodes: 12
-    seed_base: 4500000
+    seed_base: 4900000
     episode_seconds: 25.0
   - name: actuator_turn_0.8
     magnitude: "motor 2 at 80 % thrust from 0-0.5 s after the 2nd corner"
@@ -291,5 +292,5 @@ scenarios:
     start_jitter_s: 0.5
     start_after_corner: 2
     episodes: 12
-    seed_base: 4501000
+    seed_base: 4901000
     episode_seconds: 25.0
