@@ -216,7 +216,7 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
     for sc in suite.scenarios:
         ended = [f for f in by_key.get(sc.name, []) if f["termination"] is not None]
         row: Dict[str, Any] = {"fault_type": sc.fault_type, "magnitude": sc.magnitude, "episodes": sc.episodes,
-                               "episode_seconds": sc.episode_seconds, "fault": sc.fault,
+                               "seed_base": sc.seed_base, "episode_seconds": sc.episode_seconds, "fault": sc.fault,
                                "terminated": len(ended),
                                # the flights that end early without a stop (flights_saved flies them again)
                                "terminated_flights": [{"index": int(f["index"]), "seed": int(f["seed"]),
