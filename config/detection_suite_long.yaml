@@ -1,14 +1,15 @@
-# Long variant of config/detection_suite.yaml (evaluate_detectors --long): 10 nominal flight-hours and 40
-# episodes per fault scenario of the original six fault types. Not run in CI: ~60 min on 2 cores. The
-# issue's false-stop target is <= 1 false stop in >= 20 h; a session of 2 cores fits 10 h after the default
-# suite, so the rule below (rate_hours 20) judges fewer hours strictly: no false stop at all (a calibration
-# exactly at its 0.025 / h budget passes that with probability 0.78, and the 20-h rule with 0.91).
+# Long variant of config/detection_suite.yaml (evaluate_detectors --long): 20 nominal flight-hours and 40
+# episodes per fault scenario of the original six fault types. Not run in CI: 22 flight-hours, ~2 h on
+# 2 cores flying alone (a session of its own), less with --ray on more machines. The issue's false-stop
+# target, <= 1 false stop in >= 20 h, is the rule below (a calibration exactly at its 0.025 / h budget
+# passes it with probability 0.91).
 # Ours and the baselines are scored with the default suite's calibration (config/monitor.yaml,
 # config/detector_calibration.json: 10 h of nominal flights on seeds 200000.., 2.5 h held out 300000..;
-# the calibration section below is the same). Scenario seeds are 41x0000.. since the false-alarm budget
-# became 0.025 / h (session 16); 40x0000.. scored the kinematic consistency term (session 14) on the
-# 0.1 / h calibration, the earlier 8x0000.. (envelope_bc.pt, square_default.pt) and 5x0000.. seeds other
-# designs; all are development data now. The targets and their pass rules below were fixed before this run.
+# the calibration section below is the same). Scenario seeds are 46x0000.. (session 19: no run has
+# flown them); 41x0000.. were the 10-h run of session 17 (envelope_ai.pt, the 0.025 / h calibration),
+# 40x0000.. the kinematic consistency term (session 14) on the 0.1 / h calibration, the earlier
+# 8x0000.. (envelope_bc.pt, square_default.pt) and 5x0000.. seeds other designs; all are development
+# data now. The targets and their pass rules below were fixed before this run.
 suite:
   name: long
   model: models/envelope_ai.pt
@@ -37,7 +38,7 @@ calibration:
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.025   # as config/detection_suite.yaml (derived there from the targets)
 scenarios:
-  - {name: nominal, episodes: 600, seed_base: 4100000, episode_seconds: 60.0}  # 10 nominal flight-hours
+  - {name: nominal, episodes: 1200, seed_base: 4600000, episode_seconds: 60.0}  # 20 nominal flight-hours
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -45,7 +46,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4110000
+    seed_base: 4610000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -53,7 +54,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4111000
+    seed_base: 4611000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.03N
@@ -62,7 +63,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4120000
+    seed_base: 4620000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -70,7 +71,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4121000
+    seed_base: 4621000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.8
@@ -79,7 +80,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4130000
+    seed_base: 4630000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -87,7 +88,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4131000
+    seed_base: 4631000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.2
@@ -96,7 +97,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4140000
+    seed_base: 4640000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -104,7 +105,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4141000
+    seed_base: 4641000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.2
@@ -113,7 +114,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4150000
+    seed_base: 4650000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -121,7 +122,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4151000
+    seed_base: 4651000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.2
@@ -130,7 +131,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4160000
+    seed_base: 4660000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -138,5 +139,5 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4161000
+    seed_base: 4661000
     episode_seconds: 16.0
