@@ -779,7 +779,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     g = ap.add_mutually_exclusive_group()
     g.add_argument("--suite", help=f"suite file (default {DEFAULT_SUITE.relative_to(DEFAULT_SUITE.parents[1])})")
     g.add_argument("--quick", action="store_true", help="the CI suite (config/detection_suite_quick.yaml)")
-    g.add_argument("--long", action="store_true", help=">= 10 nominal flight-hours (config/detection_suite_long.yaml)")
+    g.add_argument("--long", action="store_true", help="20 nominal flight-hours (config/detection_suite_long.yaml)")
     ap.add_argument("--out", required=True, help="JSON result")
     ap.add_argument("--md", help="Markdown summary (default: next to --out)")
     ap.add_argument("--figures", help="folder for the figures (default: next to --out)")
