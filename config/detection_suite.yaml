@@ -46,6 +46,7 @@ calibration:
   holdout_flights: 150      # 2.5 flight-hours
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.025  # from the targets (above); 12.5 h cannot verify it (evaluate_detectors --long measures it)
+  consistency_offset_quantile: 0.9  # the consistency term's offset (adopted in session 19: docs/paired_adoption_offset09.json)
 scenarios:
   - {name: nominal, episodes: 60, seed_base: 4800000, episode_seconds: 60.0}   # 1 nominal flight-hour
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s

@@ -37,6 +37,7 @@ calibration:
   holdout_flights: 150      # 2.5 flight-hours
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.025   # as config/detection_suite.yaml (derived there from the targets)
+  consistency_offset_quantile: 0.9  # the consistency term's offset (adopted in session 19: docs/paired_adoption_offset09.json)
 scenarios:
   - {name: nominal, episodes: 1200, seed_base: 4600000, episode_seconds: 60.0}  # 20 nominal flight-hours
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s

@@ -172,3 +172,28 @@ def test_the_benchmark_path_flies_and_scores_a_calibration_seed_as_calibrate_rec
 
 def _scores(record, job, worker):
     return {name: np.asarray(record.scores[name], np.float64) for name in ("early", "one_step")}
+
+
+def test_calibrate_on_the_default_suite_reproduces_the_shipped_design():
+    """`calibrate --suite config/detection_suite.yaml` (the README's command) calibrates the design that
+    ships: the suite's consistency offset quantile and window are the ones the shipped summary records."""
+    import json
+
+    from wm_monitor.evaluation.detection_suite import DEFAULT_SUITE, repo_path
+
+    info = json.loads(repo_path("docs/calibration.json").read_text())["info"]
+    suite = load_suite(str(DEFAULT_SUITE))
+    assert suite.calibration.consistency_offset_quantile == info["consistency_offset_quantile"]
+    assert info["consistency_window_steps"] == calibrate.DEFAULT_WINDOW_STEPS
+    params = load_monitor_params(str(repo_path(suite.settings.monitor_config)))
+    assert params.consistency is not None and params.consistency.offset > 0
+
+
+@pytest.mark.parametrize("q", [0.0, 1.0, 1.5, -0.2])
+def test_an_offset_quantile_outside_0_1_is_rejected_naming_the_key(tmp_path, q):
+    src = yaml.safe_load(open(tiny_suite(tmp_path, tmp_path / "none.pt")))
+    src["calibration"]["consistency_offset_quantile"] = q
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(yaml.safe_dump(src))
+    with pytest.raises(SuiteError, match="calibration.consistency_offset_quantile"):
+        load_suite(str(bad))

@@ -82,6 +82,9 @@ class CalibrationFlights:
     holdout_flights: int = 30
     episode_seconds: float = 60.0
     false_alarm_target_per_hour: float = 1.0
+    # The consistency term's offset: this quantile of its nominal values (None: no offset); the shipped
+    # design's, so that `calibrate --suite` reproduces it (calibrate --consistency-offset-quantile overrides).
+    consistency_offset_quantile: Optional[float] = None
 
     @property
     def seeds(self) -> List[int]:
@@ -264,6 +267,9 @@ def suite_from_dict(doc: Mapping[str, Any], path: str = "") -> Suite:
         raise SuiteError("calibration: flights >= 1, holdout_flights >= 0 and episode_seconds > 0 are required")
     if cal.false_alarm_target_per_hour < 0:
         raise SuiteError("calibration.false_alarm_target_per_hour must be >= 0")
+    q = cal.consistency_offset_quantile
+    if q is not None and not 0.0 < q < 1.0:
+        raise SuiteError(f"calibration.consistency_offset_quantile must be in (0, 1) or null, got {q}")
     raw_scen = doc.get("scenarios", []) or []
     if not isinstance(raw_scen, list):
         raise SuiteError("scenarios must be a list")

@@ -155,7 +155,8 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
             or consistency_window_steps < 0:
         raise ValueError(f"consistency_window_steps must be an int >= 0, got {consistency_window_steps!r}")
     if consistency_offset_quantile is not None and not consistency_window_steps:
-        raise ValueError("consistency_offset_quantile needs the consistency term (consistency_window_steps > 0)")
+        raise ValueError("consistency_offset_quantile needs the consistency term (consistency_window_steps > 0); "
+                         "calibrate --no-consistency-offset for the world-model score alone")
     st = suite.settings
     cal_cfg = suite.calibration
     if flights is not None or holdout_flights is not None:
@@ -344,9 +345,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--consistency-window-steps", type=int, default=DEFAULT_WINDOW_STEPS,
                     help="steps W of ours' kinematic consistency term (monitor.consistency; "
                          f"default {DEFAULT_WINDOW_STEPS}); 0: the world-model score alone")
-    ap.add_argument("--consistency-offset-quantile", type=float,
-                    help="the consistency term's offset: this quantile (0 < q < 1) of its nominal values "
-                         "(benchmarks/consistency_offset_selection.py); default: no offset")
+    offset = ap.add_mutually_exclusive_group()
+    offset.add_argument("--consistency-offset-quantile", type=float,
+                        help="the consistency term's offset: this quantile (0 < q < 1) of its nominal values "
+                             "(benchmarks/consistency_offset_selection.py); default: the suite's "
+                             "calibration.consistency_offset_quantile")
+    offset.add_argument("--no-consistency-offset", action="store_true",
+                        help="no offset on the consistency term, whatever the suite says")
     ap.add_argument("--dry-run", action="store_true", help="fly and print, write nothing")
     ap.add_argument("--vehicle-file", default="",
                     help="airframe flown: a vehicle file or a shipped name (quad_600g); default: PyFlyt's cf2x. "
@@ -360,7 +365,10 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     out = run_calibration(suite, args.flights, args.holdout_flights, args.target_per_hour, args.workers,
                           args.model, args.monitor_config, vehicle_file=args.vehicle_file, ray_address=args.ray,
                           consistency_window_steps=args.consistency_window_steps,
-                          consistency_offset_quantile=args.consistency_offset_quantile)
+                          consistency_offset_quantile=(None if args.no_consistency_offset else
+                                                       args.consistency_offset_quantile
+                                                       if args.consistency_offset_quantile is not None
+                                                       else suite.calibration.consistency_offset_quantile))
     print(format_summary(out))
     if not args.dry_run:
         monitor_out = args.monitor_out or args.monitor_config or suite.settings.monitor_config
