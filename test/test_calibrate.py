@@ -197,3 +197,18 @@ def test_an_offset_quantile_outside_0_1_is_rejected_naming_the_key(tmp_path, q):
     bad.write_text(yaml.safe_dump(src))
     with pytest.raises(SuiteError, match="calibration.consistency_offset_quantile"):
         load_suite(str(bad))
+
+
+@pytest.mark.parametrize("flag, expected", [([], 0.5), (["--no-consistency-offset"], None),
+                                            (["--consistency-offset-quantile", "0.9"], 0.9)])
+def test_the_offset_quantile_comes_from_the_suite_unless_the_command_line_says_otherwise(tmp_path, flag, expected):
+    import json
+
+    ckpt = hovering_checkpoint(tmp_path / "hover.pt")
+    suite = tiny_suite(tmp_path, ckpt, consistency_offset_quantile=0.5)
+    summary = tmp_path / "summary.json"
+    assert calibrate.main(["--suite", str(suite), "--summary-out", str(summary), *flag]) == 0
+    info = json.loads(summary.read_text())["info"]
+    assert info["consistency_offset_quantile"] == expected
+    offset = load_monitor_params(str(tmp_path / "monitor.yaml")).consistency.offset
+    assert (offset != 0.0) == (expected is not None)

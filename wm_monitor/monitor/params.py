@@ -421,6 +421,8 @@ class Calibration:
             params.pop(NORMALISER, None)
         if self.consistency is None:  # a calibration without the term: an old one must not stay
             params.pop(CONSISTENCY, None)
+        else:  # the section whole: an old offset must not stay beside a gain calibrated without one
+            params[CONSISTENCY] = consistency_to_params(self.consistency)
         folder = os.path.dirname(os.path.abspath(path))
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".monitor-", suffix=".yaml")
         try:

@@ -362,13 +362,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         from sim_bridge.airframe import load_vehicle
 
         load_vehicle(args.vehicle_file)  # a bad file fails here, naming the key, before any worker starts
+    offset_q = args.consistency_offset_quantile
+    if offset_q is None and not args.no_consistency_offset:
+        offset_q = suite.calibration.consistency_offset_quantile  # the shipped design's
     out = run_calibration(suite, args.flights, args.holdout_flights, args.target_per_hour, args.workers,
                           args.model, args.monitor_config, vehicle_file=args.vehicle_file, ray_address=args.ray,
                           consistency_window_steps=args.consistency_window_steps,
-                          consistency_offset_quantile=(None if args.no_consistency_offset else
-                                                       args.consistency_offset_quantile
-                                                       if args.consistency_offset_quantile is not None
-                                                       else suite.calibration.consistency_offset_quantile))
+                          consistency_offset_quantile=offset_q)
     print(format_summary(out))
     if not args.dry_run:
         monitor_out = args.monitor_out or args.monitor_config or suite.settings.monitor_config
