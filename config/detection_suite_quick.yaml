@@ -29,6 +29,7 @@ calibration:
   holdout_flights: 150
   episode_seconds: 60.0
   false_alarm_target_per_hour: 0.025   # as the default suite (the quick suite scores with its calibration)
+  consistency_offset_quantile: 0.9  # as config/detection_suite.yaml (the shipped design's)
 scenarios:
   - {name: nominal, episodes: 2, seed_base: 700000, episode_seconds: 20.0}
   - {name: push_1.0, magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)", fault: {delta_v: [0.8, 0.6, 0.0], duration: 0.1, type: push}, start: 5.0, start_jitter_s: 2.0, episodes: 2, seed_base: 710000, episode_seconds: 11.0}
