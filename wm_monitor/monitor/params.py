@@ -416,13 +416,12 @@ class Calibration:
         params = doc.setdefault(node, {}).setdefault(PARAMS_KEY, {})
         if not isinstance(params, dict):
             raise CalibrationError(f"{path}: {node}.{PARAMS_KEY} is not a mapping")
+        # The consistency section is this calibration's whole (or absent): neither an old term nor an
+        # old offset beside a gain calibrated without one may stay.
+        params.pop(CONSISTENCY, None)
         _deep_update(params, self.to_params())
         if self.normaliser is None:
             params.pop(NORMALISER, None)
-        if self.consistency is None:  # a calibration without the term: an old one must not stay
-            params.pop(CONSISTENCY, None)
-        else:  # the section whole: an old offset must not stay beside a gain calibrated without one
-            params[CONSISTENCY] = consistency_to_params(self.consistency)
         folder = os.path.dirname(os.path.abspath(path))
         fd, tmp = tempfile.mkstemp(dir=folder, prefix=".monitor-", suffix=".yaml")
         try:
