@@ -193,6 +193,39 @@ def test_evaluate_detectors_on_a_tiny_suite(tmp_path):
     assert {p.name for p in figs.iterdir()} == {"roc.png", "delays.png", "flight_push.png"}
 
 
+def test_a_run_with_a_checkpoint_folder_goes_on_where_it_stopped_and_refuses_another_run(tmp_path, monkeypatch):
+    from wm_monitor.common import provenance
+
+    ckpt = hovering_checkpoint(tmp_path / "hover.pt")
+    suite = tiny_suite(tmp_path, ckpt, flights=2, holdout_flights=1)
+    assert calibrate.main(["--suite", str(suite)]) == 0
+    monkeypatch.setattr(provenance, "git_commit", lambda *a: "c0ffee")  # a clean tree at one commit
+    store = tmp_path / "flights"
+    args = ["--suite", str(suite), "--workers", "1", "--no-figures", "--checkpoint-dir", str(store)]
+    assert db.main(args + ["--out", str(tmp_path / "a.json")]) == 0
+    assert len(list((store / "flights").glob("*.pkl"))) == 3
+
+    def must_not_fly(*a):
+        raise AssertionError("flew a flight the checkpoint folder holds")
+
+    monkeypatch.setattr(db, "_benchmark_reduce", must_not_fly)
+    assert db.main(args + ["--out", str(tmp_path / "b.json")]) == 0
+    a, b = (json.loads((tmp_path / f).read_text()) for f in ("a.json", "b.json"))
+    assert a["metrics"] == b["metrics"] and a["targets"] == b["targets"]
+    assert (a["info"]["resumed_flights"], b["info"]["resumed_flights"]) == (0, 3)
+    monkeypatch.setattr(provenance, "git_commit", lambda *a: "c0ffee-dirty")
+    with pytest.raises(ValueError, match="uncommitted changes"):
+        db.main(args + ["--out", str(tmp_path / "c.json")])
+    monkeypatch.setattr(provenance, "git_commit", lambda *a: "beef")
+    with pytest.raises(ValueError, match="git_commit: stored 'c0ffee'"):
+        db.main(args + ["--out", str(tmp_path / "c.json")])
+    monkeypatch.setattr(provenance, "git_commit", lambda *a: "c0ffee")
+    cal = tmp_path / "detectors.json"
+    cal.write_text(cal.read_text() + "\n")
+    with pytest.raises(ValueError, match="detector_calibration: stored"):
+        db.main(args + ["--out", str(tmp_path / "c.json")])
+
+
 def test_uncalibrated_monitor_is_refused(tmp_path):
     ckpt = hovering_checkpoint(tmp_path / "hover.pt")
     suite = tiny_suite(tmp_path, ckpt)

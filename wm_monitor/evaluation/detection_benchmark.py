@@ -46,6 +46,7 @@ from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QU
 from wm_monitor.monitor.error_tracker import DecisionConfig, decision_trace, smooth_trace
 from wm_monitor.evaluation.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, FlightJob, FlightRecord,
                                         WorkerSetup, progress_printer, run_flights)
+from wm_monitor.evaluation.flight_store import FlightStore, file_digest
 from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers, workers_label
 
 # Reported detectors, in table order; attitude_px4 reuses the attitude score with PX4's thresholds.
@@ -700,9 +701,12 @@ def worker_setup(suite: Suite, params: Any, det_cal: DetectorCalibration, baseli
 
 def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[str] = None,
                   monitor_config: Optional[str] = None, calibration: Optional[str] = None,
-                  verbose: bool = True, ray_address: Optional[str] = None) -> Dict[str, Any]:
+                  verbose: bool = True, ray_address: Optional[str] = None,
+                  checkpoint_dir: Optional[Path] = None) -> Dict[str, Any]:
     """Fly the suite and compute every metric; returns flights, metrics, targets and info.
-    ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`)."""
+    ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`).
+    ``checkpoint_dir``: keep each finished flight there and fly only those it lacks (a long run
+    stopped part way goes on; :mod:`wm_monitor.evaluation.flight_store`)."""
     from wm_monitor.monitor.baselines import load_baseline_config
     from wm_monitor.common.provenance import DIRTY_SUFFIX, git_commit
 
@@ -714,18 +718,31 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
     setup = worker_setup(suite, params, det_cal, bcfg, model)
     jobs = scenario_jobs(suite.scenarios)
 
+    commit = git_commit()
+    model_path = repo_path(model or st.model)
+    store = None
+    if checkpoint_dir is not None:
+        inputs = {"suite": suite.path, "model": model_path, "baselines_config": repo_path(st.baselines_config),
+                  "monitor_config": repo_path(monitor_config or st.monitor_config),
+                  "detector_calibration": repo_path(calibration or st.detector_calibration)}
+        fingerprint = {"git_commit": commit, **{k: file_digest(Path(p)) for k, p in inputs.items()}}
+        store = FlightStore(checkpoint_dir, fingerprint, jobs, f"{__name__}._benchmark_reduce",
+                            resume_refused=("the tree has uncommitted changes (commit it, or give a new folder)"
+                                            if commit.endswith(DIRTY_SUFFIX) else None))
+    resumed = len(store.load()) if store is not None else 0
+
     progress = progress_printer(t0, verbose)
     if verbose:
         print(f"evaluate_detectors: suite {st.name!r}, {len(jobs)} flights "
-              f"({sum(j.episode_seconds for j in jobs) / 3600:.2f} flight-hours), {workers_label(workers, ray_address)}", flush=True)
-    flights = run_flights(setup, jobs, _benchmark_reduce, workers, progress, ray_address=ray_address)
+              f"({sum(j.episode_seconds for j in jobs) / 3600:.2f} flight-hours), {workers_label(workers, ray_address)}"
+              + (f", {resumed} already flown in {checkpoint_dir}" if store is not None else ""), flush=True)
+    flights = run_flights(setup, jobs, _benchmark_reduce, workers, progress, ray_address=ray_address, store=store)
     metrics = score_flights(flights, decisions, suite, paper_lag_steps=params.tracker.horizon)
     targets = check_targets(metrics, suite)
     from wm_monitor.agent.checkpoint import read_checkpoint
 
-    prov = read_checkpoint(repo_path(model or st.model)).get("provenance", {})
+    prov = read_checkpoint(model_path).get("provenance", {})
     check_same_model(prov, det_cal.info)
-    commit = git_commit()
     info = {"clean_tree": not commit.endswith(DIRTY_SUFFIX),
             "suite_name": st.name, "suite": recorded_path(suite.path), "command": " ".join(["evaluate_detectors"] + sys.argv[1:]),
             "git_commit": commit, "model": str(model or st.model), "model_commit": prov.get("git_commit", prov.get("commit")),
@@ -734,7 +751,9 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
             "course_envelope": st.course_envelope,
             "monitor_config": recorded_path(monitor_config or st.monitor_config),
             "detector_calibration": recorded_path(calibration or st.detector_calibration),
-            "after_trip": "continue", "wall_s": time.monotonic() - t0}
+            "after_trip": "continue", "wall_s": time.monotonic() - t0,
+            # a resumed run: wall_s is this part's; the flights before came from the checkpoint folder
+            "resumed_flights": resumed, "checkpoint_dir": recorded_path(checkpoint_dir) if checkpoint_dir else None}
     thresholds = {EARLY: {"warn_threshold": params.decision.warn_threshold,
                           "error_threshold": params.decision.error_threshold,
                           "persistence_steps": params.decision.persistence_steps,
@@ -785,13 +804,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--figures", help="folder for the figures (default: next to --out)")
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--workers", type=int, help="worker processes (default: the suite's)")
+    ap.add_argument("--checkpoint-dir", type=Path, metavar="DIR",
+                    help="keep each finished flight in DIR; the same command again flies only the flights DIR lacks "
+                         "(a run stopped part way goes on; DIR of another run is refused)")
     add_ray_argument(ap)
     add_model_arguments(ap)
     args = ap.parse_args(argv)
     path = QUICK_SUITE if args.quick else LONG_SUITE if args.long else (args.suite or DEFAULT_SUITE)
     suite = load_suite(path)
     res = run_benchmark(suite, args.workers, args.model, args.monitor_config, args.calibration,
-                        ray_address=args.ray)
+                        ray_address=args.ray, checkpoint_dir=args.checkpoint_dir)
     out = Path(args.out)
     figures = None if args.no_figures else Path(args.figures) if args.figures else out.parent / (out.stem + "_figures")
     written = write_outputs(res, suite, out, Path(args.md) if args.md else None, figures)

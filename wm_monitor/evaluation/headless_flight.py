@@ -631,7 +631,8 @@ def progress_printer(started: float, verbose: bool = True) -> Any:
 
 
 def run_flights(setup: WorkerSetup, jobs: Sequence[FlightJob], reduce_fn: Any, workers: Optional[int] = 2,
-                progress: Optional[Any] = None, ray_address: Optional[str] = None) -> List[Any]:
+                progress: Optional[Any] = None, ray_address: Optional[str] = None,
+                store: Optional[Any] = None) -> List[Any]:
     """Fly ``jobs`` and return ``reduce_fn(record, job, worker)`` for each, in job order.
 
     ``reduce_fn`` must be a module-level function (it is pickled to the workers); it should shrink
@@ -639,23 +640,46 @@ def run_flights(setup: WorkerSetup, jobs: Sequence[FlightJob], reduce_fn: Any, w
     ``setup`` (``setup.options`` carries the caller's settings). ``workers`` <= 1 runs in this process. ``progress`` is
     called with (done, total) after each flight. ``ray_address``: fly on that Ray cluster instead,
     ``workers`` actors (None: one per CPU of the cluster; :mod:`wm_monitor.evaluation.ray_flights`).
+    ``store``: a :class:`~wm_monitor.evaluation.flight_store.FlightStore` of these jobs; each result is
+    saved there as it arrives, and the flights it already holds are not flown again.
     """
     if workers is not None and workers < 1:
         raise ValueError(f"workers must be >= 1, got {workers}")
+    if workers is None and not ray_address:
+        raise ValueError("workers must be given for local worker processes")
+    if store is not None and len(store.jobs) != len(jobs):
+        raise ValueError(f"the flight store holds {len(store.jobs)} jobs, this run {len(jobs)}")
+    results: List[Any] = [None] * len(jobs)
+    stored = store.load() if store is not None else {}
+    for k, res in stored.items():
+        results[k] = res
+    pending = [k for k in range(len(jobs)) if k not in stored]
+    done = len(stored)
+
+    def finish(i: int, res: Any) -> None:
+        # i: index into pending; results are kept in job order
+        nonlocal done
+        k = pending[i]
+        results[k] = res
+        if store is not None:
+            store.save(k, res)
+        done += 1
+        if progress:
+            progress(done, len(jobs))
+
+    todo = [jobs[k] for k in pending]
+    if not todo:
+        return results
     if ray_address:
         from wm_monitor.evaluation.ray_flights import run_flights_on_ray
 
-        return run_flights_on_ray(setup, jobs, reduce_fn, ray_address, workers, progress)
-    if workers is None:
-        raise ValueError("workers must be given for local worker processes")
-    results: List[Any] = [None] * len(jobs)
-    if workers == 1 or len(jobs) <= 1:
+        run_flights_on_ray(setup, todo, reduce_fn, ray_address, workers, on_result=finish)
+        return results
+    if workers == 1 or len(todo) <= 1:
         worker = _Worker(setup)
         try:
-            for k, job in enumerate(jobs):
-                results[k] = reduce_fn(worker.fly(job), job, worker)
-                if progress:
-                    progress(k + 1, len(jobs))
+            for i, job in enumerate(todo):
+                finish(i, reduce_fn(worker.fly(job), job, worker))
         finally:
             worker.close()
         return results
@@ -664,12 +688,8 @@ def run_flights(setup: WorkerSetup, jobs: Sequence[FlightJob], reduce_fn: Any, w
     # spawn: a fresh interpreter per worker (pybullet and torch are not fork-friendly).
     ctx = mp.get_context("spawn")
     with ctx.Pool(processes=workers, initializer=_init_worker, initargs=(setup,)) as pool:
-        done = 0
-        for k, res in pool.imap_unordered(_indexed_job, [(k, job, reduce_fn) for k, job in enumerate(jobs)]):
-            results[k] = res
-            done += 1
-            if progress:
-                progress(done, len(jobs))
+        for i, res in pool.imap_unordered(_indexed_job, [(i, job, reduce_fn) for i, job in enumerate(todo)]):
+            finish(i, res)
     return results
 
 

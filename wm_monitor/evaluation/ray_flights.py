@@ -89,11 +89,12 @@ def workers_label(workers: Optional[int], ray_address: Optional[str]) -> str:
 
 
 def run_flights_on_ray(setup: Any, jobs: Sequence[Any], reduce_fn: Callable, address: str,
-                       workers: Optional[int] = None, progress: Optional[Callable[[int, int], None]] = None
-                       ) -> List[Any]:
+                       workers: Optional[int] = None, progress: Optional[Callable[[int, int], None]] = None,
+                       on_result: Optional[Callable[[int, Any], None]] = None) -> List[Any]:
     """Fly ``jobs`` on the Ray cluster at ``address`` ("local" starts one here); returns
     ``reduce_fn(record, job, worker)`` per job, in job order. ``workers``: actors to start (one
-    CPU each; default: every CPU of the cluster)."""
+    CPU each; default: every CPU of the cluster). ``on_result(k, result)`` is called as each job
+    comes back (run_flights keeps its flight store with it)."""
     ray = _ray()
     from ray.util import ActorPool
 
@@ -132,6 +133,8 @@ def run_flights_on_ray(setup: Any, jobs: Sequence[Any], reduce_fn: Callable, add
         for k, res in pool.map_unordered(lambda actor, item: actor.fly.remote(*item), list(enumerate(jobs))):
             results[k] = res
             done += 1
+            if on_result:
+                on_result(k, res)
             if progress:
                 progress(done, len(jobs))
         return results
