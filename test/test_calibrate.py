@@ -212,3 +212,24 @@ def test_the_offset_quantile_comes_from_the_suite_unless_the_command_line_says_o
     assert info["consistency_offset_quantile"] == expected
     offset = load_monitor_params(str(tmp_path / "monitor.yaml")).consistency.offset
     assert (offset != 0.0) == (expected is not None)
+
+
+def test_a_calibration_with_a_checkpoint_folder_goes_on_where_it_stopped(tmp_path, monkeypatch):
+    from wm_monitor.common import provenance
+
+    ckpt = hovering_checkpoint(tmp_path / "hover.pt")
+    suite = load_suite(tiny_suite(tmp_path, ckpt, flights=2, holdout_flights=1))
+    monkeypatch.setattr(provenance, "git_commit", lambda *a: "c0ffee")  # a clean tree at one commit
+    store = tmp_path / "flights"
+    first = calibrate.run_calibration(suite, verbose=False, checkpoint_dir=store)
+    (store / "flights" / "000001.pkl").unlink()  # stopped while flight 1 was in the air
+
+    flown = []
+    reduce = calibrate._calibration_reduce
+    monkeypatch.setattr(calibrate, "_calibration_reduce", lambda rec, job, w: flown.append(job.seed) or reduce(rec, job, w))
+    again = calibrate.run_calibration(suite, verbose=False, checkpoint_dir=store)
+    assert flown == [200001] and again["info"]["resumed_flights"] == 2
+    assert again["ours"] == first["ours"]
+    monkeypatch.setattr(provenance, "git_commit", lambda *a: "c0ffee-dirty")
+    with pytest.raises(ValueError, match="uncommitted changes"):
+        calibrate.run_calibration(suite, verbose=False, checkpoint_dir=store)

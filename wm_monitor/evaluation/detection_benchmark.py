@@ -46,7 +46,7 @@ from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QU
 from wm_monitor.monitor.error_tracker import DecisionConfig, decision_trace, smooth_trace
 from wm_monitor.evaluation.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, FlightJob, FlightRecord,
                                         WorkerSetup, progress_printer, run_flights)
-from wm_monitor.evaluation.flight_store import FlightStore, file_digest
+from wm_monitor.evaluation.flight_store import add_checkpoint_argument, open_run_store
 from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers, workers_label
 
 # Reported detectors, in table order; attitude_px4 reuses the attitude score with PX4's thresholds.
@@ -720,16 +720,11 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
 
     commit = git_commit()
     model_path = repo_path(model or st.model)
-    store = None
-    if checkpoint_dir is not None:
-        inputs = {"suite": suite.path, "model": model_path, "baselines_config": repo_path(st.baselines_config),
-                  "monitor_config": repo_path(monitor_config or st.monitor_config),
-                  "detector_calibration": repo_path(calibration or st.detector_calibration)}
-        fingerprint = {"git_commit": commit, **{k: file_digest(Path(p)) for k, p in inputs.items()}}
-        store = FlightStore(checkpoint_dir, fingerprint, jobs, f"{__name__}._benchmark_reduce",
-                            resume_refused=("the tree has uncommitted changes (commit it, or give a new folder)"
-                                            if commit.endswith(DIRTY_SUFFIX) else None))
-    resumed = len(store.load()) if store is not None else 0
+    store = open_run_store(checkpoint_dir, jobs, f"{__name__}._benchmark_reduce", {
+        "suite": suite.path, "model": model_path, "baselines_config": repo_path(st.baselines_config),
+        "monitor_config": repo_path(monitor_config or st.monitor_config),
+        "detector_calibration": repo_path(calibration or st.detector_calibration)})
+    resumed = len(store.finished()) if store is not None else 0
 
     progress = progress_printer(t0, verbose)
     if verbose:
@@ -804,9 +799,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--figures", help="folder for the figures (default: next to --out)")
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--workers", type=int, help="worker processes (default: the suite's)")
-    ap.add_argument("--checkpoint-dir", type=Path, metavar="DIR",
-                    help="keep each finished flight in DIR; the same command again flies only the flights DIR lacks "
-                         "(a run stopped part way goes on; DIR of another run is refused)")
+    add_checkpoint_argument(ap)
     add_ray_argument(ap)
     add_model_arguments(ap)
     args = ap.parse_args(argv)

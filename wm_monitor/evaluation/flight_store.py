@@ -109,15 +109,42 @@ class FlightStore:
             raise IndexError(f"job index {k} outside 0..{len(self.jobs) - 1}")
         self._write_atomic(self._flight_path(k), pickle.dumps(result, protocol=pickle.HIGHEST_PROTOCOL))
 
+    def finished(self) -> List[int]:
+        """Indices of the jobs the store holds (nothing is read)."""
+        return [k for k in range(len(self.jobs)) if self._flight_path(k).exists()]
+
     def load(self) -> Dict[int, Any]:
         """The finished flights: job index -> reduced result."""
         out: Dict[int, Any] = {}
-        for k in range(len(self.jobs)):
-            p = self._flight_path(k)
-            if p.exists():
-                with open(p, "rb") as fh:
-                    out[k] = pickle.load(fh)
+        for k in self.finished():
+            with open(self._flight_path(k), "rb") as fh:
+                out[k] = pickle.load(fh)
         return out
 
 
-__all__ = ["FlightStore", "file_digest"]
+def open_run_store(folder: Optional[Path], jobs: Sequence[Any], reduce_name: str,
+                   inputs: Mapping[str, "str | os.PathLike[str]"]) -> Optional[FlightStore]:
+    """The store of a command's run in ``folder`` (None: no store), fingerprinted by the code's git
+    commit and the sha256 of each input file (name -> path). A tree with uncommitted changes may start
+    a store but not resume one: its code cannot be told from the code that flew the stored flights."""
+    if folder is None:
+        return None
+    from wm_monitor.common import provenance
+
+    commit = provenance.git_commit()
+    fingerprint = {"git_commit": commit, **{k: file_digest(Path(p)) for k, p in inputs.items()}}
+    dirty = commit.endswith(provenance.DIRTY_SUFFIX)
+    return FlightStore(folder, fingerprint, jobs, reduce_name,
+                       resume_refused="the tree has uncommitted changes (commit them, or give a new folder)"
+                       if dirty else None)
+
+
+def add_checkpoint_argument(ap: Any) -> None:
+    """``--checkpoint-dir DIR`` of the commands that fly many flights."""
+    ap.add_argument("--checkpoint-dir", type=Path, metavar="DIR",
+                    help="keep each finished flight in DIR; the same command again (same commit and inputs) "
+                         "flies only the flights DIR lacks, so a run stopped part way goes on; "
+                         "DIR of another run is refused")
+
+
+__all__ = ["FlightStore", "add_checkpoint_argument", "file_digest", "open_run_store"]

@@ -34,7 +34,7 @@ from typing import Any, Dict, List, Optional, Sequence
 
 import numpy as np
 
-from sim_bridge.airframe import airframe_id, airframe_mismatch, trained_airframe
+from sim_bridge.airframe import airframe_id, airframe_mismatch, resolve_vehicle_file, trained_airframe
 from wm_monitor.common.provenance import DIRTY_SUFFIX, git_commit
 from wm_monitor.common.units import SECONDS_PER_HOUR
 
@@ -51,6 +51,7 @@ from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, DetectorCalibr
 from wm_monitor.monitor.error_tracker import TrackerConfig, score_error_trace
 from wm_monitor.evaluation.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, FlightJob, FlightRecord,
                                         WorkerSetup, progress_printer, replay_errors, run_flights)
+from wm_monitor.evaluation.flight_store import add_checkpoint_argument, open_run_store
 from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers, workers_label
 
 
@@ -145,9 +146,12 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
                     model: Optional[str] = None, monitor_config: Optional[str] = None,
                     verbose: bool = True, vehicle_file: str = "", ray_address: Optional[str] = None,
                     consistency_window_steps: int = DEFAULT_WINDOW_STEPS,
-                    consistency_offset_quantile: Optional[float] = None) -> Dict[str, Any]:
+                    consistency_offset_quantile: Optional[float] = None,
+                    checkpoint_dir: Optional[Path] = None) -> Dict[str, Any]:
     """Fly, fit and check (steps 1-4 of the module docstring); returns everything, writes nothing.
     ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`).
+    ``checkpoint_dir``: keep each finished flight there and fly only those it lacks
+    (:mod:`wm_monitor.evaluation.flight_store`).
     ``consistency_window_steps``: W of ours' kinematic consistency term (0: the world-model score
     alone, no ``consistency`` section). ``consistency_offset_quantile``: the term's offset is this
     quantile of its nominal values (``calibrate_with_consistency``; None: no offset)."""
@@ -183,13 +187,20 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
     jobs = [FlightJob("calibration", i, s, None, cal_cfg.episode_seconds) for i, s in enumerate(cal_cfg.seeds)]
     jobs += [FlightJob("holdout", i, s, None, cal_cfg.episode_seconds) for i, s in enumerate(cal_cfg.holdout_seeds)]
     t0 = time.monotonic()
+    inputs = {"suite": suite.path, "model": repo_path(model), "baselines_config": repo_path(st.baselines_config),
+              "monitor_config": repo_path(monitor_config or st.monitor_config)}
+    if vehicle_file:
+        inputs["vehicle_file"] = resolve_vehicle_file(vehicle_file)
+    store = open_run_store(checkpoint_dir, jobs, f"{__name__}._calibration_reduce", inputs)
+    resumed = len(store.finished()) if store is not None else 0
 
     progress = progress_printer(t0, verbose)
     if verbose:
         print(f"calibrate: {len(jobs)} nominal flights of {cal_cfg.episode_seconds:g} s "
               f"({cal_cfg.flights} calibration, {cal_cfg.holdout_flights} held out), "
-              f"{workers_label(workers, ray_address)}", flush=True)
-    recs = run_flights(setup, jobs, _calibration_reduce, workers, progress, ray_address=ray_address)
+              f"{workers_label(workers, ray_address)}"
+              + (f", {resumed} already flown in {checkpoint_dir}" if store is not None else ""), flush=True)
+    recs = run_flights(setup, jobs, _calibration_reduce, workers, progress, ray_address=ray_address, store=store)
     fly_s = time.monotonic() - t0
     cal = [r for r in recs if r["key"] == "calibration"]
     hold = [r for r in recs if r["key"] == "holdout"]
@@ -278,7 +289,9 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
             "persistence_steps": k, "false_alarm_target_per_hour": target,
             "tracker": dataclasses.asdict(tc), "consistency_window_steps": consistency_window_steps,
             "consistency_offset_quantile": consistency_offset_quantile,
+            # fly_wall_s, wall_s: this run's part; resumed_flights came from the checkpoint folder
             "fly_wall_s": fly_s, "wall_s": time.monotonic() - t0, "workers": workers_label(workers, ray_address),
+            "resumed_flights": resumed,
             "course_envelope": st.course_envelope,
             "airframe": airframe_id(vehicle_file)}
     mismatch = airframe_mismatch(trained_airframe(agent.provenance), info["airframe"])
@@ -356,6 +369,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--vehicle-file", default="",
                     help="airframe flown: a vehicle file or a shipped name (quad_600g); default: PyFlyt's cf2x. "
                          "Calibrate on the airframe the model was trained on (README 'Your airframe')")
+    add_checkpoint_argument(ap)
     args = ap.parse_args(argv)
     suite = load_suite(args.suite)
     if args.vehicle_file:
@@ -368,7 +382,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     out = run_calibration(suite, args.flights, args.holdout_flights, args.target_per_hour, args.workers,
                           args.model, args.monitor_config, vehicle_file=args.vehicle_file, ray_address=args.ray,
                           consistency_window_steps=args.consistency_window_steps,
-                          consistency_offset_quantile=offset_q)
+                          consistency_offset_quantile=offset_q, checkpoint_dir=args.checkpoint_dir)
     print(format_summary(out))
     if not args.dry_run:
         monitor_out = args.monitor_out or args.monitor_config or suite.settings.monitor_config
