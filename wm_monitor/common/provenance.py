@@ -1,6 +1,9 @@
-"""Where a result came from: the commit of the source tree (one helper for every tool)."""
+"""Where a result came from: the commit of the source tree and the digest of an input file (one
+helper each for every tool)."""
 from __future__ import annotations
 
+import hashlib
+import os
 import subprocess
 from typing import Sequence
 
@@ -23,3 +26,12 @@ def git_commit(paths: Sequence[str] = ()) -> str:
         return head + (DIRTY_SUFFIX if dirty else "")
     except (OSError, subprocess.SubprocessError):
         return "unknown"
+
+
+def file_sha256(path: "str | os.PathLike[str]") -> str:
+    """Hex SHA-256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as stream:
+        for block in iter(lambda: stream.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()

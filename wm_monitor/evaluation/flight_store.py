@@ -14,7 +14,6 @@ the same reason: the store reads only what this code wrote for this run on this 
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import json
 import os
 import pickle
@@ -25,15 +24,6 @@ MANIFEST = "manifest.json"
 FLIGHTS = "flights"
 SUFFIX = ".pkl"
 FORMAT = 1  # manifest layout; a store of another layout is refused
-
-
-def file_digest(path: Path) -> str:
-    """sha256 of a file's bytes (a fingerprint field: the run's inputs as they are on disk)."""
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def _job_row(job: Any) -> Dict[str, Any]:
@@ -132,7 +122,7 @@ def open_run_store(folder: Optional[Path], jobs: Sequence[Any], reduce_name: str
     from wm_monitor.common import provenance
 
     commit = provenance.git_commit()
-    fingerprint = {"git_commit": commit, **{k: file_digest(Path(p)) for k, p in inputs.items()}}
+    fingerprint = {"git_commit": commit, **{k: provenance.file_sha256(p) for k, p in inputs.items()}}
     dirty = commit.endswith(provenance.DIRTY_SUFFIX)
     return FlightStore(folder, fingerprint, jobs, reduce_name,
                        resume_refused="the tree has uncommitted changes (commit them, or give a new folder)"
@@ -147,4 +137,4 @@ def add_checkpoint_argument(ap: Any) -> None:
                          "DIR of another run is refused")
 
 
-__all__ = ["FlightStore", "add_checkpoint_argument", "file_digest", "open_run_store"]
+__all__ = ["FlightStore", "add_checkpoint_argument", "open_run_store"]

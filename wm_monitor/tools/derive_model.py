@@ -13,7 +13,6 @@ from what (``derived_from``: the parent's path, model id and SHA-256).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import sys
 import time
 from pathlib import Path
@@ -21,16 +20,7 @@ from typing import Optional, Sequence
 
 from wm_monitor.agent.agent import load_agent
 from wm_monitor.agent.checkpoint import CheckpointError, model_id
-from wm_monitor.common.provenance import git_commit
-
-
-def file_sha256(path: Path) -> str:
-    """Hex SHA-256 of a file's bytes."""
-    digest = hashlib.sha256()
-    with open(path, "rb") as stream:
-        for block in iter(lambda: stream.read(1 << 20), b""):
-            digest.update(block)
-    return digest.hexdigest()
+from wm_monitor.common.provenance import file_sha256, git_commit
 
 
 def parse_pairs(values: Sequence[str]) -> list:
