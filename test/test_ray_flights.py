@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from headless_helpers import hovering_checkpoint
+from wm_monitor.evaluation.flight_store import FlightStore
 from wm_monitor.evaluation.headless_flight import ATTITUDE, EARLY, PAPER, FlightJob, WorkerSetup, run_flights
 from wm_monitor.evaluation.ray_flights import flight_workers, workers_label
 from wm_monitor.monitor.error_tracker import TrackerConfig
@@ -27,12 +28,17 @@ def test_a_local_ray_instance_flies_what_this_process_flies(tmp_path):
     jobs = [FlightJob("calibration", 0, 11, None, 1.0), FlightJob("holdout", 0, 12, PUSH, 1.2),
             FlightJob("calibration", 1, 13, None, 0.8)]
     here = run_flights(setup, jobs, _calibration_reduce, workers=1)
+    # a flight store that holds job 1 already: the cluster flies jobs 0 and 2, and they land in the store
+    store = FlightStore(tmp_path / "store", {"git_commit": "c0ffee"}, jobs, "calibrate._calibration_reduce")
+    store.save(1, here[1])
     # the model is read once on this side and shipped as bytes: the path need not exist over there
     done = []
     there = run_flights(dataclasses.replace(setup, model=str(ckpt)), jobs, _calibration_reduce, workers=2,
-                        progress=lambda d, t: done.append((d, t)), ray_address="local")
+                        progress=lambda d, t: done.append((d, t)), ray_address="local", store=store)
     assert not ray.is_initialized()  # the instance it started is shut down
-    assert done[-1] == (3, 3)
+    assert [d for d, _ in done] == [2, 3] and done[-1] == (3, 3)
+    assert store.finished() == [0, 1, 2]
+    np.testing.assert_array_equal(store.load()[2]["obs"], there[2]["obs"])
     assert [r["seed"] for r in there] == [11, 12, 13]  # job order, whatever order they finished in
     for a, b in zip(here, there):
         assert a["key"] == b["key"] and a["termination"] == b["termination"]
