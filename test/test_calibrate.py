@@ -132,6 +132,13 @@ def test_summary_carries_every_flights_persistent_peak(calibrated):
         finite = [v for v in p["calibration"] if np.isfinite(v)]
         if recorded:
             assert max(finite) == pytest.approx(recorded["max"]), name
+        # and when each came: a time within the flight, None exactly where no run of k states was judged
+        for part in ("calibration", "holdout"):
+            when = summary["persistent_peak_times_s"][name][part]
+            assert len(when) == len(p[part]), (name, part)
+            for t, v in zip(when, p[part]):
+                assert (t is None) == (not np.isfinite(v)), (name, part)
+                assert t is None or 0.0 <= t <= FLIGHT_S, (name, part, t)
 
 
 def test_the_benchmark_path_flies_and_scores_a_calibration_seed_as_calibrate_recorded():

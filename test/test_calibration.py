@@ -9,6 +9,7 @@ import yaml
 
 from wm_monitor.monitor.calibration import (CalibrationConfig, calibrate_from_traces, calibrate_thresholds,
                                             error_threshold_rule, false_trip_stats, fit_normaliser, persistent_peak,
+                                            persistent_peak_step,
                                             poisson_upper_bound, tail_threshold)
 from wm_monitor.monitor.params import Calibration, CalibrationError, load_monitor_params
 from wm_monitor.monitor.error_tracker import Decision, TrackerConfig, smooth_trace
@@ -51,6 +52,9 @@ def test_persistent_peak_and_first_trip_with_unjudged_steps():
     assert persistent_peak(s, 1) == 9.0
     assert persistent_peak(s, 3) == 4.0      # 5, 4, (skip), 6 -> run min 4
     assert persistent_peak(s, 8) == -math.inf
+    # when: the step a threshold just below the peak first trips (the run's last judged step)
+    assert [persistent_peak_step(s, k) for k in (1, 3, 8)] == [6, 4, None]
+    assert persistent_peak_step(np.array([np.nan, 2.0, 2.0, 1.0]), 1) == 1  # the first of equal peaks
     st = false_trip_stats([s], threshold=3.9, persistence_steps=3, control_hz=1.0)
     assert st.tripped_flights == 1 and st.trip_steps == (4,)
     assert st.exposure_hours == pytest.approx(5 / 3600)  # counted up to and including the trip step

@@ -139,19 +139,32 @@ def _first_trip(score: np.ndarray, threshold: float, persistence_steps: int) -> 
     return None
 
 
+def _run_minima(score: np.ndarray, persistence_steps: int) -> Tuple[np.ndarray, np.ndarray]:
+    """(indices of the judged steps, min of each run of k consecutive judged steps)."""
+    s = np.asarray(score, dtype=np.float64)
+    judged = np.flatnonzero(np.isfinite(s))
+    if judged.size < persistence_steps:
+        return judged, np.empty(0)
+    return judged, np.lib.stride_tricks.sliding_window_view(s[judged], persistence_steps).min(axis=1)
+
+
 def persistent_peak(score: np.ndarray, persistence_steps: int) -> float:
     """Largest threshold the trace would still trip: max over k-runs of judged steps of their min.
 
     A flight trips at threshold θ (score > θ for k judged steps in a row) exactly when θ is below this.
     -inf when the trace has fewer than k judged steps.
     """
-    judged = np.asarray(score, dtype=np.float64)
-    judged = judged[np.isfinite(judged)]
-    k = persistence_steps
-    if judged.size < k:
-        return -math.inf
-    windows = np.lib.stride_tricks.sliding_window_view(judged, k)
-    return float(windows.min(axis=1).max())
+    _, minima = _run_minima(score, persistence_steps)
+    return float(minima.max()) if minima.size else -math.inf
+
+
+def persistent_peak_step(score: np.ndarray, persistence_steps: int) -> Optional[int]:
+    """The step at which a threshold just below :func:`persistent_peak` first trips (the last of its
+    k judged steps): when in the flight its peak came. None when fewer than k steps are judged."""
+    judged, minima = _run_minima(score, persistence_steps)
+    if not minima.size:
+        return None
+    return int(judged[int(np.argmax(minima)) + persistence_steps - 1])
 
 
 def poisson_upper_bound(count: int, confidence: float) -> float:

@@ -42,7 +42,8 @@ from wm_monitor.monitor.baselines import (AttitudeLimitDetector, LinearDynamicsM
                                   baseline_tracker_config, load_baseline_config)
 from wm_monitor.monitor.calibration import (CalibrationConfig, ThresholdResult, calibrate_from_traces,
                                             calibrate_thresholds, calibrate_with_consistency, false_trip_stats,
-                                            monitor_statistic_traces, persistent_peak, tail_threshold)
+                                            monitor_statistic_traces, persistent_peak, persistent_peak_step,
+                                            tail_threshold)
 from wm_monitor.monitor.consistency import DEFAULT_WINDOW_STEPS, consistency_residuals
 from wm_monitor.monitor.params import Calibration, load_monitor_params
 from wm_monitor.common.paths import recorded_path
@@ -95,6 +96,8 @@ class DetectorResult:
     # each flight's persistent peak (the highest level held for the persistence), calibration and
     # held-out flights in seed order: the summary carries them so the tail model can be checked offline
     peaks: Dict[str, List[float]] = dataclasses.field(default_factory=dict)
+    # when each of those peaks came, s after the flight's first state (None: too few judged states)
+    peak_times_s: Dict[str, List[Optional[float]]] = dataclasses.field(default_factory=dict)
 
 
 def _evaluate(name: str, th: ThresholdResult, cal_scores: Sequence[np.ndarray], hold_scores: Sequence[np.ndarray],
@@ -114,8 +117,14 @@ def _evaluate(name: str, th: ThresholdResult, cal_scores: Sequence[np.ndarray], 
     det = DetectorThresholds(name, th.warn_threshold, th.error_threshold, th.persistence_steps, normaliser,
                              jsonable(evidence))
     hold_peaks = [persistent_peak(t, th.persistence_steps) for t in hold_scores]
+
+    def times(scores: Sequence[np.ndarray]) -> List[Optional[float]]:
+        steps = [persistent_peak_step(t, th.persistence_steps) for t in scores]
+        return [None if k is None else k / hz for k in steps]
+
     return DetectorResult(det, th.stats, hold, th.target_verified,
-                          {"calibration": [float(v) for v in peaks], "holdout": [float(v) for v in hold_peaks]})
+                          {"calibration": [float(v) for v in peaks], "holdout": [float(v) for v in hold_peaks]},
+                          {"calibration": times(cal_scores), "holdout": times(hold_scores)})
 
 
 def _fixed(name: str, warn: float, error: float, k: int, cal_scores: Sequence[np.ndarray],
@@ -394,7 +403,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         p.parent.mkdir(parents=True, exist_ok=True)
         p.write_text(json.dumps({"info": out["info"], "detectors": {
             k: r.thresholds.to_dict() for k, r in out["results"].items()},
-            "persistent_peaks": {k: r.peaks for k, r in out["results"].items()}}, indent=1), encoding="utf-8")
+            "persistent_peaks": {k: r.peaks for k, r in out["results"].items()},
+            "persistent_peak_times_s": {k: r.peak_times_s for k, r in out["results"].items()}}, indent=1),
+            encoding="utf-8")
     return 0
 
 
