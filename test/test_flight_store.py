@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from headless_helpers import hovering_checkpoint
-from wm_monitor.evaluation.flight_store import FLIGHTS, FlightStore
+from wm_monitor.evaluation.flight_store import FLIGHTS, FlightStore, resumed_count
 from wm_monitor.evaluation.headless_flight import EARLY, FlightJob, WorkerSetup, run_flights
 from wm_monitor.monitor.error_tracker import TrackerConfig
 
@@ -101,3 +101,12 @@ def test_a_manifest_that_is_not_json_is_named(tmp_path):
     (tmp_path / "manifest.json").write_text("{half", encoding="utf-8")
     with pytest.raises(ValueError, match="manifest.json is not JSON"):
         _store(tmp_path)
+
+
+def test_resumed_count_says_what_the_store_already_holds(tmp_path):
+    assert resumed_count(None) == (0, "")
+    store = _store(tmp_path)
+    assert resumed_count(store) == (0, f", 0 already flown in {tmp_path}")
+    store.save(0, {"seed": 21})
+    store.save(2, {"seed": 23})
+    assert resumed_count(_store(tmp_path)) == (2, f", 2 already flown in {tmp_path}")

@@ -46,7 +46,7 @@ from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, LONG_SUITE, QU
 from wm_monitor.monitor.error_tracker import DecisionConfig, decision_trace, smooth_trace
 from wm_monitor.evaluation.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, FlightJob, FlightRecord,
                                         WorkerSetup, progress_printer, run_flights)
-from wm_monitor.evaluation.flight_store import add_checkpoint_argument, open_run_store
+from wm_monitor.evaluation.flight_store import add_checkpoint_argument, open_run_store, resumed_count
 from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers, workers_label
 
 # Reported detectors, in table order; attitude_px4 reuses the attitude score with PX4's thresholds.
@@ -724,13 +724,13 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
         "suite": suite.path, "model": model_path, "baselines_config": repo_path(st.baselines_config),
         "monitor_config": repo_path(monitor_config or st.monitor_config),
         "detector_calibration": repo_path(calibration or st.detector_calibration)})
-    resumed = len(store.finished()) if store is not None else 0
+    resumed, resumed_clause = resumed_count(store)
 
     progress = progress_printer(t0, verbose)
     if verbose:
         print(f"evaluate_detectors: suite {st.name!r}, {len(jobs)} flights "
               f"({sum(j.episode_seconds for j in jobs) / 3600:.2f} flight-hours), {workers_label(workers, ray_address)}"
-              + (f", {resumed} already flown in {checkpoint_dir}" if store is not None else ""), flush=True)
+              + resumed_clause, flush=True)
     flights = run_flights(setup, jobs, _benchmark_reduce, workers, progress, ray_address=ray_address, store=store)
     metrics = score_flights(flights, decisions, suite, paper_lag_steps=params.tracker.horizon)
     targets = check_targets(metrics, suite)

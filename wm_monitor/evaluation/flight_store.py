@@ -18,7 +18,7 @@ import json
 import os
 import pickle
 from pathlib import Path
-from typing import Any, Dict, List, Mapping, Optional, Sequence
+from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 MANIFEST = "manifest.json"
 FLIGHTS = "flights"
@@ -129,6 +129,15 @@ def open_run_store(folder: Optional[Path], jobs: Sequence[Any], reduce_name: str
                        if dirty else None)
 
 
+def resumed_count(store: Optional[FlightStore]) -> Tuple[int, str]:
+    """How many of the run's flights ``store`` already holds, and the clause a command's start-up line
+    adds for it (empty without a store)."""
+    if store is None:
+        return 0, ""
+    done = len(store.finished())
+    return done, f", {done} already flown in {store.root}"
+
+
 def add_checkpoint_argument(ap: Any) -> None:
     """``--checkpoint-dir DIR`` of the commands that fly many flights."""
     ap.add_argument("--checkpoint-dir", type=Path, metavar="DIR",
@@ -137,4 +146,4 @@ def add_checkpoint_argument(ap: Any) -> None:
                          "DIR of another run is refused")
 
 
-__all__ = ["FlightStore", "add_checkpoint_argument", "open_run_store"]
+__all__ = ["FlightStore", "add_checkpoint_argument", "open_run_store", "resumed_count"]

@@ -52,7 +52,7 @@ from wm_monitor.evaluation.detection_suite import (DEFAULT_SUITE, DetectorCalibr
 from wm_monitor.monitor.error_tracker import TrackerConfig, score_error_trace
 from wm_monitor.evaluation.headless_flight import (ATTITUDE, EARLY, LINEAR, ONE_STEP, PAPER, FlightJob, FlightRecord,
                                         WorkerSetup, progress_printer, replay_errors, run_flights)
-from wm_monitor.evaluation.flight_store import add_checkpoint_argument, open_run_store
+from wm_monitor.evaluation.flight_store import add_checkpoint_argument, open_run_store, resumed_count
 from wm_monitor.evaluation.ray_flights import add_ray_argument, flight_workers, workers_label
 
 
@@ -201,14 +201,14 @@ def run_calibration(suite: Suite, flights: Optional[int] = None, holdout_flights
     if vehicle_file:
         inputs["vehicle_file"] = resolve_vehicle_file(vehicle_file)
     store = open_run_store(checkpoint_dir, jobs, f"{__name__}._calibration_reduce", inputs)
-    resumed = len(store.finished()) if store is not None else 0
+    resumed, resumed_clause = resumed_count(store)
 
     progress = progress_printer(t0, verbose)
     if verbose:
         print(f"calibrate: {len(jobs)} nominal flights of {cal_cfg.episode_seconds:g} s "
               f"({cal_cfg.flights} calibration, {cal_cfg.holdout_flights} held out), "
               f"{workers_label(workers, ray_address)}"
-              + (f", {resumed} already flown in {checkpoint_dir}" if store is not None else ""), flush=True)
+              + resumed_clause, flush=True)
     recs = run_flights(setup, jobs, _calibration_reduce, workers, progress, ray_address=ray_address, store=store)
     fly_s = time.monotonic() - t0
     cal = [r for r in recs if r["key"] == "calibration"]
