@@ -385,6 +385,12 @@ def test_the_flights_that_false_stopped_are_named_by_seed():
     nominal = m["scenarios"]["nominal"]["detectors"]
     assert nominal[db.EARLY]["false_alarm_seeds"] == [1] and nominal[db.LINEAR]["false_alarm_seeds"] == []
     assert m["overall"][db.EARLY]["false_stops_in_nominal_flights"] == 1
+    # and when: the third state of the bump completes the persistence
+    assert nominal[db.EARLY]["false_alarm_times_s"] == [[pytest.approx(flights[1]["time"][52])]]
+    md = db.markdown_summary(m, [], {"suite_name": "t", "command": "c", "git_commit": "g", "model": "m", "flights": 3,
+                                     "flight_hours": 0.1, "nominal_flight_hours": 0.1, "wall_s": 1, "workers": "1",
+                                     "grace_s": 1.0}, {}, [])
+    assert f"ours (early score): seed 1 at {flights[1]['time'][52]:.2f} s" in md
 
 
 def test_drift_outcome_counts_a_stop_before_the_onset_as_a_false_stop_not_a_catch():

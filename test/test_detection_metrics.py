@@ -37,6 +37,7 @@ def test_alarm_in_grace_window_counts_and_after_it_is_false():
     assert evaluate_flight(flight(100, fault=(40, 50), alarms=[54]), grace_s=0.5).detected   # t=5.4 <= 4.9+0.5
     late = evaluate_flight(flight(100, fault=(40, 50), alarms=[56]), grace_s=0.5)
     assert not late.detected and late.false_alarms == 1 and late.false_alarms_before_onset == 0
+    assert late.false_alarm_times == (pytest.approx(5.6),)
 
 
 def test_alarm_raised_before_onset_is_a_false_alarm_not_a_detection():

@@ -232,6 +232,7 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
             # which flights alarmed outside a fault window: their seeds can be flown again
             d["false_alarm_seeds"] = [int(f["seed"]) for f, r in zip(by_key.get(sc.name, []), s.flights)
                                       if r.false_alarms > 0]
+            d["false_alarm_times_s"] = [list(r.false_alarm_times) for r in s.flights if r.false_alarms > 0]
             if sc.fault is not None:
                 nom = [t for k in nominal_keys for t in traces[det].get(k, [])]
                 neg, pos = negatives_positives(trs + nom, grace)
@@ -551,6 +552,13 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
         o = metrics["overall"][d]
         L.append(f"| {LABELS[d]} | {o['false_stops_in_nominal_flights']} / {o['nominal_flights']} | {o['false_alarms']} | "
                  f"{o['nominal_exposure_hours']:.2f} | {_fmt(o['false_alarms_per_hour'], '.2f')} |")
+    stops = [f"{LABELS[d]}: " + ", ".join(f"seed {seed} at {times[0]:.2f} s" for seed, times in
+                                         zip(row["detectors"][d]["false_alarm_seeds"],
+                                             row["detectors"][d].get("false_alarm_times_s", [])))
+             for row in metrics["scenarios"].values() if row.get("fault") is None
+             for d in dets if d in row["detectors"] and row["detectors"][d]["false_alarm_seeds"]]
+    if stops:
+        L += ["", "Nominal flights that stopped (when the first false alarm began): " + "; ".join(stops) + "."]
     L += ["", "## Per fault type (magnitudes pooled; AUROC against nominal steps)", "",
           "| fault type | " + " | ".join(LABELS[d] for d in dets) + " |", "|---|" + "---|" * len(dets)]
     for ft, info_ft in metrics["fault_types"].items():

@@ -99,6 +99,7 @@ class FlightResult:
     false_alarms: int
     false_alarms_before_onset: int
     nominal_hours: float
+    false_alarm_times: Tuple[float, ...] = ()  # s: when each false alarm began (a take-off transient reads early)
 
 
 def evaluate_flight(trace: FlightTrace, grace_s: float) -> FlightResult:
@@ -123,7 +124,8 @@ def evaluate_flight(trace: FlightTrace, grace_s: float) -> FlightResult:
         faulty=bool(windows), onset_time=float(trace.time[first]) if windows else None,
         detected=delay is not None, delay_s=delay, false_alarms=len(false_idx),
         false_alarms_before_onset=before,
-        nominal_hours=first * trace.dt / SECONDS_PER_HOUR)
+        nominal_hours=first * trace.dt / SECONDS_PER_HOUR,
+        false_alarm_times=tuple(float(trace.time[k]) for k in false_idx))
 
 
 def auroc(negatives: np.ndarray, positives: np.ndarray) -> float:
