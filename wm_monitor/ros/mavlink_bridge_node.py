@@ -161,7 +161,7 @@ class MavlinkBridgeNode(Node):
         self._clock_pub = (self.create_publisher(ClockMsg, rt.CLOCK_TOPIC, rt.CLOCK_QOS)
                            if self._vehicle_clock else None)
         if config.sync_prediction:
-            self.create_subscription(JointTrajectory, rt.PREDICTION_TOPIC, self._on_prediction, rt.LOCK_STEP_QOS)
+            self.create_subscription(JointTrajectory, rt.PREDICTION_TOPIC, self._on_prediction, rt.STREAM_QOS)
         self.create_subscription(TwistStamped, rt.COMMAND_TOPIC, self._on_command, rt.STREAM_QOS)
         self.create_subscription(Bool, rt.EMERGENCY_STOP_TOPIC, self._on_stop, rt.EMERGENCY_STOP_QOS)
         self.create_subscription(Header, rt.MONITOR_HEARTBEAT_TOPIC, self._on_heartbeat, rt.HEARTBEAT_QOS)
