@@ -67,7 +67,7 @@ class PolicyNode(Node):
                                  self.get_logger(), WARN_THROTTLE_S)
         self._commands_sent = 0
 
-        self._command_pub = self.create_publisher(TwistStamped, rt.COMMAND_TOPIC, rt.LOCK_STEP_QOS)
+        self._command_pub = self.create_publisher(TwistStamped, rt.COMMAND_TOPIC, rt.STREAM_QOS)
         self._task_pub = self.create_publisher(JointState, rt.TASK_STATE_TOPIC, rt.STREAM_QOS)
         self.create_subscription(Odometry, rt.ODOM_TOPIC, self._on_odom, rt.STATE_QOS)
         self.create_subscription(Imu, rt.IMU_TOPIC, self._on_imu, rt.STATE_QOS)

@@ -20,7 +20,6 @@ from geometry_msgs.msg import TwistStamped
 from nav_msgs.msg import Odometry
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
-from rclpy.qos import QoSPolicyKind
 from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Imu
 from rclpy.event_handler import SubscriptionEventCallbacks
@@ -47,14 +46,6 @@ GATE_PERIOD_S = 0.05
 GATE_LOG_PERIOD_S = 2.0
 """How often the start gate logs that it is still waiting."""
 
-
-def _policy_name(kind: Any) -> str:
-    try:
-        return f"incompatible {QoSPolicyKind(kind).name}"
-    except ValueError:
-        return f"incompatible policy {kind}"
-
-
 DESCRIPTIONS: Dict[str, str] = {
     # SimConfig
     "physics_hz": "pybullet steps per sim second",
@@ -72,8 +63,7 @@ DESCRIPTIONS: Dict[str, str] = {
     "landing_descent_rate": "emergency landing: descent speed (m/s)",
     "landing_max_touchdown_speed": "touchdown faster than this counts as a crash (m/s)",
     # BridgeConfig
-    "lock_step": "true: one step per answered state, publishing /clock (command read TRANSIENT_LOCAL, "
-    "topics.LOCK_STEP_QOS); false: real time",
+    "lock_step": "true: one step per answered state, publishing /clock; false: real time",
     "real_time_factor": "sim s per wall s when stepping on a timer (real time, or after an e-stop)",
     "command_timeout_s": "wall s without a command before the fallback is flown (counted); <= 0: wait forever",
     "timeout_fallback": "hover (zero rates, hover thrust) or hold_last",
@@ -146,19 +136,14 @@ class SimBridgeNode(Node):
         self._fault_pub = self.create_publisher(DiagnosticArray, rt.FAULT_STATE_TOPIC, rt.STATE_QOS)
         self._landed_pub = self.create_publisher(Bool, rt.LANDED_TOPIC, rt.LATCHED_QOS)
         self._diag_pub = self.create_publisher(DiagnosticArray, rt.DIAGNOSTICS_TOPIC, rt.DIAGNOSTICS_QOS)
-        # Lock-step waits for the answer: read it TRANSIENT_LOCAL, so that one sent before this reader
-        # matched its writer is not lost (ros/topics.py, LOCK_STEP_QOS).
-        answer_qos = rt.LOCK_STEP_QOS if self._cfg.lock_step else rt.STREAM_QOS
-        self.create_subscription(TwistStamped, rt.COMMAND_TOPIC, self._on_command, answer_qos,
-                                 event_callbacks=self._incompatible_writer_callbacks(rt.COMMAND_TOPIC))
+        self.create_subscription(TwistStamped, rt.COMMAND_TOPIC, self._on_command, rt.STREAM_QOS)
         self.create_subscription(Bool, rt.EMERGENCY_STOP_TOPIC, self._on_emergency_stop, rt.EMERGENCY_STOP_QOS)
         self._sync = self._cfg.lock_step and bool(self._cfg.sync_prediction_topic)
         self._latest_prediction_ns = -1
         self._sync_timeouts = 0
         if self._sync:
             self.create_subscription(
-                JointTrajectory, self._cfg.sync_prediction_topic, self._on_prediction, rt.LOCK_STEP_QOS,
-                event_callbacks=self._incompatible_writer_callbacks(self._cfg.sync_prediction_topic))
+                JointTrajectory, self._cfg.sync_prediction_topic, self._on_prediction, rt.STREAM_QOS)
         if self._watch:
             self.create_subscription(Header, rt.MONITOR_HEARTBEAT_TOPIC, self._on_heartbeat, rt.HEARTBEAT_QOS,
                                      event_callbacks=SubscriptionEventCallbacks(liveliness=self._on_liveliness))
@@ -209,17 +194,6 @@ class SimBridgeNode(Node):
         if self._cfg.lock_step:
             self._arbiter.expect(rc.stamp_to_nanoseconds(rc.stamp_from_seconds(self._sim.state.time)))
         self.get_logger().info(self._start_info)
-
-    def _incompatible_writer_callbacks(self, topic: str) -> SubscriptionEventCallbacks:
-        """An error naming the fix when a writer cannot reach a lock-step reader (nothing arrives)."""
-        def on_incompatible(event: Any) -> None:
-            self.get_logger().error(
-                f"a publisher on '{self.resolve_topic_name(topic)}' offers QoS this bridge cannot read "
-                f"({_policy_name(event.last_policy_kind)}; {event.total_count} so far): nothing it sends arrives. "
-                + ("Lock-step reads TRANSIENT_LOCAL: publish with wm_monitor.ros.topics.LOCK_STEP_QOS "
-                   "(RELIABLE, TRANSIENT_LOCAL), or run the bridge with lock_step false"
-                   if self._cfg.lock_step else "Publish RELIABLE"))
-        return SubscriptionEventCallbacks(incompatible_qos=on_incompatible)
 
     # ------------------------------------------------------------------ parameters
     def _declare(self, name: str, default: Any) -> Any:

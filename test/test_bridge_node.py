@@ -42,7 +42,7 @@ class Driver:
         self.bridge_diag: List[dict] = []
         self.policy: Optional[Callable[[Odometry], Optional[np.ndarray]]] = None
         n = self.node
-        self.command_pub = n.create_publisher(rc.TwistStamped, rt.COMMAND_TOPIC, rt.LOCK_STEP_QOS)  # as the policy's
+        self.command_pub = n.create_publisher(rc.TwistStamped, rt.COMMAND_TOPIC, rt.STREAM_QOS)
         self.stop_pub = n.create_publisher(Bool, rt.EMERGENCY_STOP_TOPIC, rt.EMERGENCY_STOP_QOS)
         n.create_subscription(Odometry, rt.ODOM_TOPIC, self._on_odom, rt.STATE_QOS)
         n.create_subscription(Imu, rt.IMU_TOPIC, self.imu.append, rt.STATE_QOS)
@@ -158,30 +158,6 @@ def test_lock_step_flight_matches_the_pure_sim_and_bad_commands_are_rejected(ros
     assert proc.returncode == 0, proc.read_log()[-3000:]
 
 
-def test_lock_step_gets_an_answer_sent_before_its_reader_matched(ros_env, driver, rclpy_context):
-    """The answer to the first state (stamp 0) is published before the bridge exists, as a policy
-    does when the bridge's command reader matches it late: it arrives from the writer's history and
-    the sim steps (on a VOLATILE topic it was lost and the lock-step sim waited forever). A VOLATILE
-    writer cannot reach the lock-step reader: the bridge says so."""
-    with QuadcopterSim(SimConfig(seed=0)) as sim:
-        hover = [0.0, 0.0, 0.0, sim.hover_thrust]
-    driver.send(hover, rc.stamp_from_seconds(0.0))
-    volatile = Node("bridge_test_volatile_writer", context=rclpy_context)
-    driver.executor.add_node(volatile)
-    volatile_pub = volatile.create_publisher(rc.TwistStamped, rt.COMMAND_TOPIC, rt.STREAM_QOS)
-    proc = bridge(ros_env, command_timeout_s=0.0, max_steps=1)
-    try:
-        driver.spin_until(lambda: len(driver.odom) >= 2, STARTUP_S, "the step the early answer commands")
-        assert [rc.stamp_to_nanoseconds(m.header.stamp) for m in driver.odom] == [0, round(1e9 / 30)]
-        proc.wait_for_log("offers QoS this bridge cannot read", 10.0)
-        assert "incompatible DURABILITY" in proc.read_log() and volatile_pub.get_subscription_count() == 0
-    finally:
-        proc.stop()
-        driver.executor.remove_node(volatile)
-        volatile.destroy_node()
-    assert proc.returncode == 0, proc.read_log()[-3000:]
-
-
 def test_dead_policy_times_out_to_hover_and_fault_truth_is_published(ros_env, driver, tmp_path):
     schedule = tmp_path / "faults.yaml"
     schedule.write_text("faults:\n  - {type: push, name: kick, start: 0.1, duration: 0.1, force: [0.1, 0, 0]}\n")
@@ -252,7 +228,7 @@ def test_lock_step_waits_for_the_prediction_when_syncing(ros_env, driver):
     the same stamp does; a missing prediction ends in a counted sync timeout, not a frozen sim."""
     from trajectory_msgs.msg import JointTrajectory
 
-    prediction_pub = driver.node.create_publisher(JointTrajectory, rt.PREDICTION_TOPIC, rt.LOCK_STEP_QOS)
+    prediction_pub = driver.node.create_publisher(JointTrajectory, rt.PREDICTION_TOPIC, rt.STREAM_QOS)
     with QuadcopterSim(SimConfig(seed=0)) as sim:
         hover = np.array([0.0, 0.0, 0.0, sim.hover_thrust])
     predict = {"on": False}

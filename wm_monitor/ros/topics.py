@@ -7,8 +7,7 @@ QoS, and why:
 
     profile        reliability  durability       depth  topics
     STATE_QOS      RELIABLE     TRANSIENT_LOCAL  10     odom, imu, sim/fault_state (per-step sim output)
-    LOCK_STEP_QOS  RELIABLE     TRANSIENT_LOCAL  10     command, world_model/prediction (writers)
-    STREAM_QOS     RELIABLE     VOLATILE         10     the other node-suite streams
+    STREAM_QOS     RELIABLE     VOLATILE         10     command, the node-suite streams
     LATCHED_QOS    RELIABLE     TRANSIENT_LOCAL  1      emergency_stop, sim/landed, world_model/model
     CLOCK_QOS      RELIABLE     VOLATILE         1      /clock (rclpy's TimeSource reads BEST_EFFORT, compatible)
     HEARTBEAT_QOS  RELIABLE     TRANSIENT_LOCAL  1      monitor/heartbeat (+ AUTOMATIC liveliness, lease 1 s)
@@ -18,13 +17,6 @@ and then waits for the command that answers it: a policy that subscribes late st
 (from the writer's history) instead of deadlocking. A subscriber may use VOLATILE (no history);
 it may not ask for TRANSIENT_LOCAL from a VOLATILE publisher (incompatible, nothing arrives), so
 publishers of these topics use these profiles too.
-
-The lock-step bridge waits, the other way round, for the command (and, when syncing, the
-prediction) that answers the state it published. Their writers are TRANSIENT_LOCAL too: an answer
-published before the bridge's reader has matched the writer (discovery takes a while on a loaded
-machine) still reaches it from the writer's history; on a VOLATILE topic it was lost and the
-lock-step sim waited for it forever. The lock-step bridge reads them TRANSIENT_LOCAL; in real time
-it reads VOLATILE, so that any controller's writer matches.
 """
 from __future__ import annotations
 
@@ -84,15 +76,6 @@ CLOCK_QOS = QoSProfile(
     durability=DurabilityPolicy.VOLATILE,
 )
 DIAGNOSTICS_QOS = STREAM_QOS
-LOCK_STEP_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=STREAM_DEPTH,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
-"""The streams a lock-step bridge waits for (``command``, ``world_model/prediction``): the suite's
-writers use it, and the lock-step bridge reads with it (a VOLATILE writer does not match that
-reader; the bridge logs an error naming the topic). Other readers may read VOLATILE."""
 
 BACKLOG_DEPTH = 100
 """Reader-side history of a node outside the lock-step loop (the monitor): the bridge waits for the
@@ -136,8 +119,6 @@ _WRITER_QOS = {
     ODOM_TOPIC: STATE_QOS,
     IMU_TOPIC: STATE_QOS,
     FAULT_STATE_TOPIC: STATE_QOS,
-    COMMAND_TOPIC: LOCK_STEP_QOS,
-    PREDICTION_TOPIC: LOCK_STEP_QOS,
     CLOCK_TOPIC: CLOCK_QOS,
     EMERGENCY_STOP_TOPIC: LATCHED_QOS,
     LANDED_TOPIC: LATCHED_QOS,

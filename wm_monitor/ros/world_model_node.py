@@ -111,7 +111,7 @@ class WorldModelNode(Node):
         # latched: the monitor (started before or after) checks it against its calibration's model
         self._model_pub = self.create_publisher(String, rt.WORLD_MODEL_ID_TOPIC, rt.LATCHED_QOS)
         self._model_pub.publish(String(data=self.model_id))
-        self._prediction_pub = self.create_publisher(JointTrajectory, rt.PREDICTION_TOPIC, rt.LOCK_STEP_QOS)
+        self._prediction_pub = self.create_publisher(JointTrajectory, rt.PREDICTION_TOPIC, rt.STREAM_QOS)
         self._path_pub = (self.create_publisher(Path, rt.PREDICTED_PATH_TOPIC, rt.STREAM_QOS)
                           if self._cfg.publish_path else None)
         # Backlog queues: in lock-step the sim runs at the *policy's* pace, so a world model slowed
