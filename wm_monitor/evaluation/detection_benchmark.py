@@ -230,9 +230,10 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
             s = summarise(trs, grace)
             d = _summary_dict(s)
             # which flights alarmed outside a fault window: their seeds can be flown again
-            d["false_alarm_seeds"] = [int(f["seed"]) for f, r in zip(by_key.get(sc.name, []), s.flights)
-                                      if r.false_alarms > 0]
-            d["false_alarm_times_s"] = [list(r.false_alarm_times) for r in s.flights if r.false_alarms > 0]
+            alarmed = [(int(f["seed"]), list(r.false_alarm_times))
+                       for f, r in zip(by_key.get(sc.name, []), s.flights) if r.false_alarms > 0]
+            d["false_alarm_seeds"] = [seed for seed, _ in alarmed]
+            d["false_alarm_times_s"] = [times for _, times in alarmed]  # aligned with the seeds
             if sc.fault is not None:
                 nom = [t for k in nominal_keys for t in traces[det].get(k, [])]
                 neg, pos = negatives_positives(trs + nom, grace)
@@ -552,11 +553,15 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
         o = metrics["overall"][d]
         L.append(f"| {LABELS[d]} | {o['false_stops_in_nominal_flights']} / {o['nominal_flights']} | {o['false_alarms']} | "
                  f"{o['nominal_exposure_hours']:.2f} | {_fmt(o['false_alarms_per_hour'], '.2f')} |")
-    stops = [f"{LABELS[d]}: " + ", ".join(f"seed {seed} at {times[0]:.2f} s" for seed, times in
-                                         zip(row["detectors"][d]["false_alarm_seeds"],
-                                             row["detectors"][d].get("false_alarm_times_s", [])))
-             for row in metrics["scenarios"].values() if row.get("fault") is None
-             for d in dets if d in row["detectors"] and row["detectors"][d]["false_alarm_seeds"]]
+    stops = []
+    for row in metrics["scenarios"].values():
+        if row.get("fault") is not None:
+            continue
+        for d in dets:
+            v = row["detectors"].get(d)
+            if v and v["false_alarm_seeds"]:
+                when = zip(v["false_alarm_seeds"], v["false_alarm_times_s"])
+                stops.append(f"{LABELS[d]}: " + ", ".join(f"seed {seed} at {times[0]:.2f} s" for seed, times in when))
     if stops:
         L += ["", "Nominal flights that stopped (when the first false alarm began): " + "; ".join(stops) + "."]
     L += ["", "## Per fault type (magnitudes pooled; AUROC against nominal steps)", "",
