@@ -183,9 +183,10 @@ def test_smoothing_matches_offline_rescoring():
     assert np.isnan(raw[0]) and np.isnan(off[0])
     np.testing.assert_allclose(off[1:], np.array(smoothed[1:]))
     ema = ExponentialSmoother(0.5)
-    assert [ema.update(v) for v in (2.0, None, 4.0)] == [2.0, 2.0, 3.0]
+    assert ema.value is None
+    assert [ema.update(v) for v in (2.0, None, 4.0)] == [1.0, 1.0, 2.5]  # from 0, not from the first value
     np.testing.assert_allclose(smooth_trace(np.array([np.nan, 2.0, np.nan, 4.0]), 0.5),
-                               [np.nan, 2.0, np.nan, 3.0])
+                               [np.nan, 1.0, np.nan, 2.5])
 
 
 # ---------------------------------------------------------------------- Decision

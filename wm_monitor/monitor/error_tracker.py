@@ -225,7 +225,18 @@ def early_score(abs_err: np.ndarray, normaliser: Normaliser, config: TrackerConf
 
 
 class ExponentialSmoother:
-    """EMA y <- alpha x + (1 - alpha) y; a missing value (None) leaves y unchanged."""
+    """EMA y <- alpha x + (1 - alpha) y from y = 0 (no evidence yet); a missing value (None) leaves
+    y unchanged. ``value`` is None until the first value came.
+
+    Why from 0 and not from the first value: an EMA started at its first value gives that one
+    noisy score the weight of the whole average, so its first states spread as the raw score does
+    (sqrt((2 - alpha) / alpha) = 2.4x the EMA's spread at alpha 0.3). On the 20-h long run every
+    false stop of every calibrated score detector began at the first state a stop could come
+    (warm-up + persistence); the same scores started from 0 had none (docs/detection_report.md,
+    session 22). An EWMA control chart starts at the in-control level for the same reason, and the
+    CUSUM (``ScoreAccumulator``) starts at 0 too; scores are errors (>= 0) with a nominal level far
+    below any threshold, so 0 differs from that level by less than the noise.
+    """
 
     def __init__(self, alpha: float) -> None:
         if not (0.0 < float(alpha) <= 1.0):
@@ -237,7 +248,7 @@ class ExponentialSmoother:
         """Feed one value (None or non-finite: skipped); returns the smoothed value."""
         if x is None or not math.isfinite(x):
             return self.value
-        self.value = x if self.value is None else self.alpha * x + (1.0 - self.alpha) * self.value
+        self.value = self.alpha * x + (1.0 - self.alpha) * (0.0 if self.value is None else self.value)
         return self.value
 
     def reset(self) -> None:
