@@ -26,6 +26,8 @@ sim_bridge:
     diagnostics_period_s: 1.0
     sync_prediction_topic: ""  # lock-step: also wait for the world model's prediction (demo: world_model/prediction)
     min_subscribers: 0         # start gate: first state once this many subscribers match odom (demo: the suite)
+    first_state_resend_s: 1.0  # lock-step: wall s between re-sends of the first state until the first step
+                               # (an answer sent before its writer matched reaches nobody); 0: never
     # --- fail-safes (sim_bridge.failsafe); each lands like an emergency stop, reason in /diagnostics stop_reason
     require_monitor: true      # arming check (no first state before the monitor's monitor/heartbeat) and
                                # watchdog; false: neither, for a bridge flown without a monitor (tests, benchmarks)

@@ -120,7 +120,8 @@ class PolicyNode(Node):
         if result.task is not None:
             self._task_pub.publish(task_state_message(odom.header.stamp, result.task))
         if result.skipped == "duplicate":
-            self.get_logger().debug(f"duplicate state stamp {stamp_ns} ns ignored")
+            self.get_logger().debug(f"duplicate state stamp {stamp_ns} ns: "
+                                    + ("answered again" if result.command is not None else "ignored"))
         elif result.skipped is not None:
             self.get_logger().warning(f"skipped state at {stamp_ns / 1e9:.3f} s: {result.skipped}",
                                       throttle_duration_sec=WARN_THROTTLE_S)

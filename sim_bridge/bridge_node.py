@@ -70,6 +70,8 @@ DESCRIPTIONS: Dict[str, str] = {
     "max_steps": "stop stepping after this many steps; 0: no limit",
     "fault_schedule_file": "YAML fault schedule (top-level key 'faults'); empty: no faults",
     "diagnostics_period_s": "wall s between the bridge's /diagnostics messages",
+    "first_state_resend_s": "lock-step: wall s between re-sends of the first state while the first step waits "
+    "(an answer sent before its writer matched reaches nobody); 0: never",
     "min_subscribers": "publish the first state only once this many subscribers are matched on odom "
     "(a suite started together; 0: start at once)",
     "sync_prediction_topic": "lock-step: also wait for a JointTrajectory stamped with the step on this topic "
@@ -141,6 +143,7 @@ class SimBridgeNode(Node):
         self._sync = self._cfg.lock_step and bool(self._cfg.sync_prediction_topic)
         self._latest_prediction_ns = -1
         self._sync_timeouts = 0
+        self._first_state_resends = 0
         if self._sync:
             self.create_subscription(
                 JointTrajectory, self._cfg.sync_prediction_topic, self._on_prediction, rt.STREAM_QOS)
@@ -150,6 +153,7 @@ class SimBridgeNode(Node):
 
         self._step_timer = None
         self._timeout_timer = None
+        self._resend_timer = None
         self.create_timer(self._cfg.diagnostics_period_s, self._publish_diagnostics)
         self._landed_pub.publish(Bool(data=False))
         self._start_info = (
@@ -193,7 +197,34 @@ class SimBridgeNode(Node):
         self._publish_state(self._sim.state)
         if self._cfg.lock_step:
             self._arbiter.expect(rc.stamp_to_nanoseconds(rc.stamp_from_seconds(self._sim.state.time)))
+            if self._cfg.first_state_resend_s > 0:
+                self._resend_timer = self.create_timer(self._cfg.first_state_resend_s, self._on_resend,
+                                                       clock=self._wall)
         self.get_logger().info(self._start_info)
+
+    def _on_resend(self) -> None:
+        # Lock-step, before the first step: an answer may have been sent before its writer matched
+        # our reader (sim_bridge.stepping); ask again. The answerers repeat what they sent.
+        if self._sim.state.step > 0 or self._stopped or self._finished:
+            self._resend_timer.cancel()
+            return
+        self._first_state_resends += 1
+        self.get_logger().info(
+            f"no step after {self._cfg.first_state_resend_s:g} s: sending the first state again "
+            f"(#{self._first_state_resends}; waiting for {self._waiting_for()})",
+            throttle_duration_sec=GATE_LOG_PERIOD_S)
+        self._publish_state(self._sim.state)
+
+    def _waiting_for(self) -> str:
+        """What the first step still waits for (the re-send's log line)."""
+        missing = []
+        if self._arbiter.pending is None:
+            missing.append(f"the command on {self.resolve_topic_name(rt.COMMAND_TOPIC)}")
+        if self._sync and self._latest_prediction_ns < (self._arbiter.expected_stamp or 0):
+            missing.append(f"the prediction on {self.resolve_topic_name(self._cfg.sync_prediction_topic)}")
+        if self._watch and not self._watchdog.may_advance(self._sim.state.time + self._control_period):
+            missing.append("the monitor's heartbeat")
+        return ", ".join(missing) or "nothing (stepping)"
 
     # ------------------------------------------------------------------ parameters
     def _declare(self, name: str, default: Any) -> Any:
@@ -359,7 +390,7 @@ class SimBridgeNode(Node):
 
     def _finish(self, why: str) -> None:
         self._finished = True
-        for timer in (self._step_timer, self._timeout_timer):
+        for timer in (self._step_timer, self._timeout_timer, self._resend_timer):
             if timer is not None:
                 timer.cancel()
         self.get_logger().info(f"stopped stepping at step {self._sim.state.step}: {why}")
@@ -424,7 +455,7 @@ class SimBridgeNode(Node):
                       monitor_lag_s="" if lag is None else f"{lag:.6f}", monitor_liveliness_lost=self._liveliness_lost,
                       consecutive_fallback_steps=self._loss.fallback_steps, landed=self._sim.landed,
                       collisions=self._collisions, finished=self._finished,
-                      prediction_sync_timeouts=self._sync_timeouts,
+                      prediction_sync_timeouts=self._sync_timeouts, first_state_resends=self._first_state_resends,
                       mode="lock_step" if self._cfg.lock_step else "real_time")
         status = DiagnosticStatus(
             level=level,

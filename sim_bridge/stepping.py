@@ -14,6 +14,14 @@ policy that died mid-manoeuvre keeps integrating attitude, which flips the vehic
 accepted: before that nothing has flown, and waiting keeps a run deterministic while the policy
 loads its model. ``command_timeout_s <= 0`` disables timeouts (always wait).
 
+First-state re-sends (lock-step): until the first step, the bridge sends its first state again every
+``first_state_resend_s``. DDS matches each pair of endpoints on its own: a policy can receive the
+first state before its command writer has matched the bridge's command reader, and a VOLATILE answer
+sent then reaches nobody; without a re-send the bridge would wait for it for ever. The policy and
+the world model answer a re-sent state again with the answer they sent (``runtime.policy``,
+``runtime.world_model``); that second answer, the same command for a step already answered, counts
+as a duplicate, not as a problem.
+
 Real-time mode: the bridge steps on a wall timer; each step uses the newest accepted command if it
 is at most ``command_timeout_s`` old, else the fallback (counted).
 
@@ -25,7 +33,7 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import Callable, Optional
+from typing import Callable, Optional, Tuple
 
 import numpy as np
 
@@ -47,6 +55,9 @@ class CommandOutcome(enum.Enum):
     """Valid, but not for the step the bridge waits for (lock-step) or older than the newest."""
     IGNORED = "ignored"
     """Arrived after an emergency stop."""
+    DUPLICATE = "duplicate"
+    """Lock-step: the command already accepted for its stamp, sent again (an answer to a re-sent
+    first state): not a problem."""
 
 
 @dataclass(frozen=True)
@@ -75,6 +86,9 @@ class BridgeConfig:
         monitor_timeout_s: largest heartbeat lag (sim s: step time - newest heartbeat stamp).
         command_loss_land_s: sim seconds of consecutive fallback steps while airborne after which
             the bridge lands (a dead policy must not hover on the fallback for ever).
+        first_state_resend_s: lock-step: wall seconds between re-sends of the first state while the
+            first step waits (module docstring); 0: never. Above the policy's first answer time, so
+            that a flight without lost answers sends it once.
     """
 
     lock_step: bool = True
@@ -89,6 +103,7 @@ class BridgeConfig:
     require_monitor: bool = True
     monitor_timeout_s: float = 0.5
     command_loss_land_s: float = 1.0
+    first_state_resend_s: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("lock_step", "require_monitor"):
@@ -108,6 +123,9 @@ class BridgeConfig:
         except ValueError:
             options = ", ".join(f.value for f in TimeoutFallback)
             raise ValueError(f"timeout_fallback: must be one of {options}, got {self.timeout_fallback!r}") from None
+        resend = self.first_state_resend_s
+        if isinstance(resend, bool) or not isinstance(resend, (int, float)) or not (math.isfinite(resend) and resend >= 0):
+            raise ValueError(f"first_state_resend_s: must be a finite number >= 0, got {resend!r}")
         if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) or self.max_steps < 0:
             raise ValueError(f"max_steps: must be an integer >= 0, got {self.max_steps!r}")
         if isinstance(self.min_subscribers, bool) or not isinstance(self.min_subscribers, int) or self.min_subscribers < 0:
@@ -130,6 +148,7 @@ class CommandCounters:
     stale: int = 0
     ignored_after_stop: int = 0
     timeouts: int = 0
+    duplicates: int = 0
 
 
 class CommandArbiter:
@@ -157,6 +176,7 @@ class CommandArbiter:
         self._expected: Optional[int] = None
         self._pending: Optional[np.ndarray] = None
         self._last: Optional[np.ndarray] = None
+        self._taken: Optional[Tuple[int, np.ndarray]] = None  # lock-step: (stamp, command) last consumed
         self._newest_stamp: Optional[int] = None
         self._newest_wall: Optional[float] = None
         self.last_error: str = ""
@@ -211,6 +231,9 @@ class CommandArbiter:
             return self._reject(str(exc))
         stamp_ns = int(stamp_ns)
         if self._config.lock_step:
+            if self._repeats(stamp_ns, valid):
+                c.duplicates += 1
+                return CommandOutcome.DUPLICATE
             if self._expected is None or stamp_ns != self._expected or self._pending is not None:
                 c.stale += 1
                 return CommandOutcome.STALE
@@ -225,6 +248,13 @@ class CommandArbiter:
         c.accepted += 1
         return CommandOutcome.ACCEPTED
 
+    def _repeats(self, stamp_ns: int, command: np.ndarray) -> bool:
+        """The command already accepted for ``stamp_ns`` (pending or consumed last), sent again."""
+        if self._pending is not None and stamp_ns == self._expected:
+            return bool(np.array_equal(command, self._pending))
+        taken = self._taken
+        return taken is not None and stamp_ns == taken[0] and bool(np.array_equal(command, taken[1]))
+
     def _reject(self, reason: str) -> CommandOutcome:
         self.counters.rejected += 1
         self.last_error = reason
@@ -235,6 +265,7 @@ class CommandArbiter:
         """Lock-step: take the pending command for the step about to run."""
         if self._pending is None:
             raise RuntimeError("CommandArbiter.consume: no command for the expected stamp")
+        self._taken = (self._expected, self._pending)
         command, self._pending, self._expected = self._pending, None, None
         self._last = command
         self.last_was_fallback = False

@@ -158,6 +158,48 @@ def test_lock_step_flight_matches_the_pure_sim_and_bad_commands_are_rejected(ros
     assert proc.returncode == 0, proc.read_log()[-3000:]
 
 
+def test_lock_step_sends_the_first_state_again_when_its_answer_was_lost(ros_env, driver):
+    """The answer to the first state is lost (as a VOLATILE answer is when the answerer's writer has
+    not matched the bridge's reader yet): the bridge sends the first state again until a step, and
+    steps on the answer to the re-send. The same command again is a duplicate, another command for a
+    step already taken is stale; with re-sends off the sim waits for ever."""
+    with QuadcopterSim(SimConfig(seed=0)) as sim:
+        hover = [0.0, 0.0, 0.0, sim.hover_thrust]
+    def policy(msg):  # the answer to the first copy of the first state never arrives
+        first = rc.stamp_to_nanoseconds(msg.header.stamp) == 0
+        return hover if (first and len(driver.odom) >= 2) or rc.stamp_to_nanoseconds(msg.header.stamp) == round(1e9 / 30) else None
+
+    driver.policy = policy
+    proc = bridge(ros_env, command_timeout_s=0.0, first_state_resend_s=0.3, max_steps=2)
+    try:
+        driver.spin_until(lambda: len(driver.odom) >= 2 and driver.odom[-1].header.stamp.nanosec == round(2e9 / 30),
+                          STARTUP_S, "the first state again, then two steps")
+        stamps = [rc.stamp_to_nanoseconds(m.header.stamp) for m in driver.odom]
+        copies = len(stamps) - 2  # answers may be lost until the driver's writer matched the bridge
+        assert copies >= 2 and stamps == [0] * copies + [round(1e9 / 30), round(2e9 / 30)], stamps
+        driver.spin_for(0.5)
+        before = (driver.counter("duplicates"), driver.counter("stale"))
+        driver.send(hover, rc.stamp_from_seconds(1 / 30))               # a re-answer of a step taken
+        driver.send([0.0, 0.0, 0.0, 0.3], rc.stamp_from_seconds(1 / 30))  # another command for it
+        driver.spin_until(lambda: (driver.counter("duplicates"), driver.counter("stale")) == (before[0] + 1, before[1] + 1),
+                          5.0, "the re-answer counted as a duplicate, the other command as stale")
+        assert driver.counter("first_state_resends") == copies - 1 and driver.counter("accepted") == 2
+        assert "sending the first state again (#1; waiting for the command on /command)" in proc.read_log()
+    finally:
+        proc.stop()
+    assert proc.returncode == 0, proc.read_log()[-3000:]
+
+    driver.odom.clear()
+    driver.policy = None
+    proc = bridge(ros_env, command_timeout_s=0.0, first_state_resend_s=0.0)
+    try:
+        driver.spin_until(lambda: len(driver.odom) >= 1, STARTUP_S, "the first state")
+        driver.spin_for(1.0)
+        assert len(driver.odom) == 1, "first_state_resend_s 0: sent once"
+    finally:
+        proc.stop()
+
+
 def test_dead_policy_times_out_to_hover_and_fault_truth_is_published(ros_env, driver, tmp_path):
     schedule = tmp_path / "faults.yaml"
     schedule.write_text("faults:\n  - {type: push, name: kick, start: 0.1, duration: 0.1, force: [0.1, 0, 0]}\n")
@@ -171,7 +213,7 @@ def test_dead_policy_times_out_to_hover_and_fault_truth_is_published(ros_env, dr
         active = {round(rc.stamp_to_seconds(f.header.stamp) * 30): f.status[0].message for f in driver.faults}
         assert [k for k, v in sorted(active.items()) if v == "kick"] == [4, 5, 6]
         assert active[0] == active[3] == active[7] == "none"
-        per_fault = driver.faults[5].status[1]
+        per_fault = next(f for f in driver.faults if round(rc.stamp_to_seconds(f.header.stamp) * 30) == 5).status[1]
         assert (per_fault.name, per_fault.message, per_fault.level) == ("sim/fault/kick", "active", DiagnosticStatus.WARN)
     finally:
         proc.stop()
@@ -225,7 +267,9 @@ def test_real_time_mode_with_the_shipped_params_file(ros_env, driver):
 
 def test_lock_step_waits_for_the_prediction_when_syncing(ros_env, driver):
     """With sync_prediction_topic set, a command alone does not step the sim; the prediction of
-    the same stamp does; a missing prediction ends in a counted sync timeout, not a frozen sim."""
+    the same stamp does; a missing prediction ends in a counted sync timeout, not a frozen sim.
+    Meanwhile the first state goes out again (the prediction may have been lost), and the same
+    command answering it again is a counted duplicate."""
     from trajectory_msgs.msg import JointTrajectory
 
     prediction_pub = driver.node.create_publisher(JointTrajectory, rt.PREDICTION_TOPIC, rt.STREAM_QOS)
@@ -242,17 +286,24 @@ def test_lock_step_waits_for_the_prediction_when_syncing(ros_env, driver):
         return None
 
     driver.policy = policy
-    proc = bridge(ros_env, command_timeout_s=2.0, sync_prediction_topic=rt.PREDICTION_TOPIC)
+    proc = bridge(ros_env, command_timeout_s=2.0, sync_prediction_topic=rt.PREDICTION_TOPIC,
+                  first_state_resend_s=0.4)
     try:
-        driver.spin_until(lambda: len(driver.odom) >= 1, STARTUP_S, "the first state")
-        driver.spin_for(1.0)  # commands answered, no prediction: still the first state
-        assert len(driver.odom) == 1
+        driver.spin_until(lambda: driver.counter("accepted") >= 1, STARTUP_S, "the first command accepted")
+        driver.spin_for(1.0)  # commands answered, no prediction: still the first state, sent again
+        resent = len(driver.odom)
+        assert resent >= 2 and {rc.stamp_to_nanoseconds(m.header.stamp) for m in driver.odom} == {0}
+        driver.spin_until(lambda: driver.counter("duplicates") >= 1, 5.0, "the re-answer counted")
         predict["on"] = True
         driver.spin_until(lambda: len(driver.odom) >= 20, 20.0, "20 synced steps")
         stamps = [rc.stamp_to_nanoseconds(m.header.stamp) for m in driver.odom]
-        assert stamps == sorted(set(stamps))
-        driver.spin_until(lambda: driver.counter("prediction_sync_timeouts") >= 1, 10.0,
-                          "the counted sync timeout of the first step")
+        copies = stamps.count(0)  # the first state, re-sent until the prediction came
+        assert copies >= resent and stamps[copies:] == sorted(set(stamps[copies:])) and stamps[copies] == round(1e9 / 30)
+        assert driver.counter("prediction_sync_timeouts") == 0
+        predict["on"] = False  # the world model dies mid-flight: no re-sends then, a sync timeout
+        steps = len(driver.odom)
+        driver.spin_until(lambda: driver.counter("prediction_sync_timeouts") >= 1, 10.0, "a counted sync timeout")
+        driver.spin_until(lambda: len(driver.odom) > steps + 1, 10.0, "steps after the sync timeout")
     finally:
         proc.stop()
 

@@ -34,6 +34,21 @@ def test_lock_step_accepts_only_the_expected_stamp():
         a.consume()
 
 
+def test_the_same_answer_again_is_a_duplicate_another_one_is_stale():
+    """A re-sent first state is answered again: that copy (pending or already stepped on) is a
+    duplicate, not a problem; a different command for the same stamp is still stale."""
+    a = arbiter()
+    a.expect(0)
+    assert a.submit(0, np.array([0, 0, 0, 0.6]), 0.0) is CommandOutcome.ACCEPTED
+    assert a.submit(0, np.array([0, 0, 0, 0.6]), 0.0) is CommandOutcome.DUPLICATE  # still pending
+    a.consume()
+    a.expect(100)
+    assert a.submit(0, np.array([0, 0, 0, 0.6]), 0.0) is CommandOutcome.DUPLICATE  # after its step
+    assert a.submit(0, np.array([0, 0, 0, 0.7]), 0.0) is CommandOutcome.STALE
+    assert a.pending is None and a.expected_stamp == 100
+    assert (a.counters.accepted, a.counters.duplicates, a.counters.stale) == (1, 2, 1)
+
+
 def test_invalid_commands_are_rejected_with_the_reason():
     a = arbiter()
     a.expect(0)
@@ -83,6 +98,8 @@ def test_real_time_uses_the_newest_fresh_command():
     ("min_subscribers", -2, "min_subscribers"),
     ("lock_step", "yes", "lock_step"),
     ("command_timeout_s", float("nan"), "command_timeout_s"),
+    ("first_state_resend_s", -1.0, "first_state_resend_s: must be a finite number >= 0"),
+    ("first_state_resend_s", float("inf"), "first_state_resend_s"),
 ])
 def test_config_errors_name_the_field(field, value, match):
     with pytest.raises(ValueError, match=match):

@@ -171,7 +171,9 @@ def test_nominal_flight_trips_no_stop(ros_env, watcher):
         f"false stop at step {d.get('trip_step')} (t = {d.get('trip_time')} s): {d.get('trip_reason')}; "
         f"late predictions {d.get('tracker.late_predictions')}, node fallbacks:\n{fallbacks}")
     states = int(round(NOMINAL_S * CONTROL_HZ)) + 1
-    assert d["states"] == str(states) and d["tracker.missed_steps"] == "0", "every state reached the monitor"
+    # (a first state the lock-step bridge re-sent while the policy started is a counted duplicate)
+    assert int(d["states"]) - int(d["tracker.duplicate_observations"]) == states and d["tracker.missed_steps"] == "0", \
+        "every state reached the monitor"
     judged = states - int(d["tracker.warmup_steps"])
     assert d["scores_published"] == str(judged) and d["tracker.uncovered_steps"] == "0", "every state judged"
     assert len(watcher.scores) == judged and all(math.isfinite(s) for s in watcher.scores)

@@ -3,7 +3,7 @@ ament index), a test-side rclpy node listening (what ``ros2 topic echo`` is)."""
 import os
 import time
 from pathlib import Path
-from typing import Any, Callable, List
+from typing import Any, Callable, Dict, List
 
 import numpy as np
 import pytest
@@ -34,7 +34,11 @@ DISCOVERY_SETTLE_S = 0.5  # after we see a publisher, its side may need a moment
 
 
 class Listener:
-    """Test-side node: records states, commands and task states; can publish the e-stop."""
+    """Test-side node: records states, commands and task states; can publish the e-stop.
+
+    Each list holds one message per stamp: a message with the stamp of the one before it (the
+    lock-step bridge re-sends its first state until the first step, and the nodes answer it again)
+    goes to ``repeats[<list name>]`` instead, so the lists are the flight's timeline."""
 
     def __init__(self, context) -> None:
         self.node = Node("policy_test_listener", context=context)
@@ -44,6 +48,7 @@ class Listener:
         self.imu: List[Imu] = []
         self.commands: List[TwistStamped] = []
         self.tasks: List[JointState] = []
+        self.repeats: Dict[str, list] = {}
         n = self.node
         # Backlog queues: this Python listener may lag behind the nodes on a busy machine.
         n.create_subscription(Odometry, rt.ODOM_TOPIC, self._on_odom, rt.STATE_BACKLOG_QOS)
@@ -53,19 +58,27 @@ class Listener:
         self.relay_open = False
         self._relay_odom = n.create_publisher(Odometry, RELAY_ODOM, rt.STATE_QOS)
         self._relay_imu = n.create_publisher(Imu, RELAY_IMU, rt.STATE_QOS)
-        n.create_subscription(TwistStamped, rt.COMMAND_TOPIC, self.commands.append,
+        n.create_subscription(TwistStamped, rt.COMMAND_TOPIC, lambda m: self.record("commands", m),
                               rt.STREAM_BACKLOG_QOS)
-        n.create_subscription(JointState, rt.TASK_STATE_TOPIC, self.tasks.append,
+        n.create_subscription(JointState, rt.TASK_STATE_TOPIC, lambda m: self.record("tasks", m),
                               rt.STREAM_BACKLOG_QOS)
         self.stop_pub = n.create_publisher(Bool, rt.EMERGENCY_STOP_TOPIC, rt.EMERGENCY_STOP_QOS)
 
+    def record(self, name: str, msg: Any) -> None:
+        """Append ``msg`` to the list ``name``, or to ``repeats[name]`` when it repeats the last stamp."""
+        recorded = getattr(self, name)
+        if recorded and ns(recorded[-1].header.stamp) == ns(msg.header.stamp):
+            self.repeats.setdefault(name, []).append(msg)
+        else:
+            recorded.append(msg)
+
     def _on_odom(self, msg: Odometry) -> None:
-        self.odom.append(msg)
+        self.record("odom", msg)
         if self.relay_open:
             self._relay_odom.publish(msg)
 
     def _on_imu(self, msg: Imu) -> None:
-        self.imu.append(msg)
+        self.record("imu", msg)
         if self.relay_open:
             self._relay_imu.publish(msg)
 

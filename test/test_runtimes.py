@@ -87,7 +87,10 @@ def test_policy_duplicate_restart_non_finite_and_stop(agent):
         odom, imu = messages(s0, 0)
         first = runtime.step(0, *pose(odom), observer(agent.layout, odom, imu))
         assert first.task.first and first.task.reward == 0.0
-        assert runtime.step(0, *pose(odom), observer(agent.layout, odom, imu)).skipped == "duplicate"
+        again = runtime.step(0, *pose(odom), observer(agent.layout, odom, imu))  # a re-sent state
+        assert again.skipped == "duplicate" and again.task is None
+        np.testing.assert_array_equal(again.command, first.command)  # answered again, filter untouched
+        assert runtime.counters.states == 1
         env.step(first.action)
         odom1, imu1 = messages(env.state, stamp_of(1))
         runtime.step(stamp_of(1), *pose(odom1), observer(agent.layout, odom1, imu1))
@@ -176,6 +179,11 @@ def test_world_model_prediction_is_the_agents_imagination(agent):
         np.testing.assert_allclose(prediction.obs, expected.obs, rtol=1e-5, atol=1e-5)
         np.testing.assert_allclose(prediction.reward, expected.reward, rtol=1e-5, atol=1e-5)
         assert prediction.obs.shape == (8, agent.obs_dim)
+        # A re-sent state (the same stamp again) is answered with the same prediction; a stamp
+        # before it has none to repeat.
+        assert wm.observe(stamp_of(t), *pose(odom), observer(agent.layout, odom, imu)) == ("duplicate", None)
+        assert wm.repeat(stamp_of(t)) is prediction and wm.pending is None
+        assert t == 0 or wm.repeat(stamp_of(t - 1)) is None
         prev = action
     assert wm.counters.commands_used == len(flight) and wm.counters.commands_missing == 0
 

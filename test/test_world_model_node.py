@@ -44,8 +44,8 @@ class PredictionListener(Listener):
         self.predictions: List[JointTrajectory] = []
         self.paths: List[PathMsg] = []
         deep = rt.STREAM_BACKLOG_QOS
-        self.node.create_subscription(JointTrajectory, rt.PREDICTION_TOPIC, self.predictions.append, deep)
-        self.node.create_subscription(PathMsg, rt.PREDICTED_PATH_TOPIC, self.paths.append, deep)
+        self.node.create_subscription(JointTrajectory, rt.PREDICTION_TOPIC, lambda m: self.record("predictions", m), deep)
+        self.node.create_subscription(PathMsg, rt.PREDICTED_PATH_TOPIC, lambda m: self.record("paths", m), deep)
         self.model_ids: list = []
         self.node.create_subscription(String, rt.WORLD_MODEL_ID_TOPIC, lambda m: self.model_ids.append(m.data),
                                       rt.LATCHED_QOS)
@@ -147,6 +147,12 @@ def test_predictions_shape_names_stamps_and_values(ros_env, listener, tiny_check
         np.testing.assert_allclose(got[:, -1], expected.reward, rtol=1e-4, atol=1e-4)
         compared += 1
     assert compared == len(listener.predictions)
+    # A re-sent first state (the bridge waits for the policy, started last) is answered again with
+    # the same prediction.
+    assert {ns(m.header.stamp) for m in listener.repeats.get("odom", [])} <= {0}
+    for again in listener.repeats.get("predictions", []):
+        first = by_stamp[ns(again.header.stamp)]
+        assert [list(p.positions) for p in again.points] == [list(p.positions) for p in first.points]
     assert "world model ready" in wm_log and "horizon 12" in wm_log
 
 

@@ -190,8 +190,9 @@ class WorldModelNode(Node):
             return rc.observation_from_messages(layout, odom, imu, last_action, course, gravity)
 
         restarts = self._runtime.counters.restarts
-        self._wait_timer.cancel()
         skipped, completed = self._runtime.observe(stamp_ns, position, orientation, observe)
+        if skipped is None or completed is not None:
+            self._wait_timer.cancel()  # (a skipped state leaves the pending base's wait running)
         if completed is not None:  # the previous base's command never came before this state
             self._publish(completed)
             self.get_logger().warning(
@@ -205,6 +206,7 @@ class WorldModelNode(Node):
                 f"state stamp {stamp_ns / 1e9:.3f} s restarts the stream: new flight, filter "
                 f"and course reset (restart #{self._runtime.counters.restarts})")
         if skipped == "duplicate":
+            self._publish(self._runtime.repeat(stamp_ns))  # a re-sent state: the same answer again
             return
         if skipped is not None:
             self.get_logger().warning(f"skipped state at {stamp_ns / 1e9:.3f} s: {skipped}",

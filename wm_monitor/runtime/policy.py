@@ -16,7 +16,9 @@ Per state t (odometry + IMU of the same stamp, paired by :class:`StampPairer`)::
                   wait ran out: counted, the actor's action instead), P_t = imagine(latent_t, n, a_t).
 
 Stamps (``runtime.stamps.StampOrder``): a duplicate, an out-of-order stamp or an unconfirmed jump
-is skipped and counted; a stamp back at the start of time (or a confirmed backward jump) means a new
+is skipped and counted; a duplicate of the state answered last is answered again with the same
+command and prediction (the lock-step bridge re-sends its first state while no answer came: an
+answer sent before its writer matched the bridge's reader reached nobody; ``sim_bridge.stepping``); a stamp back at the start of time (or a confirmed backward jump) means a new
 flight (the sim restarted): filter and course are reset, as at an episode's start.
 """
 
@@ -41,7 +43,8 @@ class PolicyStep:
     """Outcome of :meth:`PolicyRuntime.step`.
 
     ``skipped`` is None when the step ran; else why it was not (``duplicate``, or the ValueError
-    message of a non-finite input). ``task`` is set whenever the course could be updated;
+    message of a non-finite input). A duplicate of the state answered last carries that answer's
+    ``action`` and ``command`` again (nothing else: the filter and course did not move). ``task`` is set whenever the course could be updated;
     ``action`` / ``command`` when an action was chosen (not after an emergency stop), with the
     observation ``obs`` and filtered ``latent`` it was chosen from.
     """
@@ -67,6 +70,7 @@ class PolicyRuntime:
         self.counters = StepCounters()
         self.stopped = False
         self.last_action = np.zeros(agent.act_dim, np.float64)
+        self._answer: Optional[PolicyStep] = None  # the step answered last (a re-sent state gets it again)
 
     def reset(self) -> None:
         """New flight: zero filter state, zero last action, course from its start."""
@@ -86,6 +90,9 @@ class PolicyRuntime:
         order = self.order.classify(stamp)
         skipped = count_stamp(order, self.counters)
         if skipped is not None:
+            answer = self._answer
+            if order == StampOrder.DUPLICATE and answer is not None and answer.stamp == stamp and not self.stopped:
+                return PolicyStep(stamp, skipped=skipped, action=answer.action.copy(), command=answer.command.copy())
             return PolicyStep(stamp, skipped=skipped)
         restarted = order == StampOrder.RESTART
         if restarted:
@@ -107,5 +114,6 @@ class PolicyRuntime:
         action = np.asarray(self.agent.act(latent), np.float64)
         command = self.agent.action_scaling.to_command(action)
         self.last_action = action
-        return PolicyStep(stamp, restarted=restarted, task=task, action=action, command=command, obs=obs,
-                          latent=latent)
+        self._answer = PolicyStep(stamp, restarted=restarted, task=task, action=action, command=command, obs=obs,
+                                  latent=latent)
+        return self._answer

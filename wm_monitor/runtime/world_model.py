@@ -79,6 +79,7 @@ class WorldModelRuntime:
         self._taken: Optional[Tuple[int, np.ndarray, bool]] = None
         self.pending: Optional[PendingBase] = None
         self.last_task: Optional[TaskStep] = None
+        self.last_prediction: Optional[Prediction] = None
 
     def reset(self) -> None:
         """New flight: zero filter state, course from its start, no pending step or commands."""
@@ -87,6 +88,7 @@ class WorldModelRuntime:
         self._commands.clear()
         self._taken = None
         self.pending = None
+        self.last_prediction = None
 
     # ---------------------------------------------------------------- commands
     def add_command(self, stamp: int, command: np.ndarray) -> Optional[str]:
@@ -110,6 +112,12 @@ class WorldModelRuntime:
     def command_ready(self) -> bool:
         """A pending base step whose command has arrived."""
         return self.pending is not None and self.pending.stamp in self._commands
+
+    def repeat(self, stamp: int) -> Optional[Prediction]:
+        """The prediction to send again for a re-sent state stamped ``stamp`` (a duplicate): the
+        last one made, if it is that state's (``runtime.policy``, "Stamps"); else None."""
+        last = self.last_prediction
+        return last if last is not None and last.stamp == stamp else None
 
     # ---------------------------------------------------------------- states
     def observe(self, stamp: int, position: np.ndarray, orientation: np.ndarray,
@@ -161,5 +169,6 @@ class WorldModelRuntime:
             self.counters.predictions_non_finite += 1
             return None
         self.counters.predictions += 1
-        return Prediction(stamp=pending.stamp, obs=imag.obs, reward=imag.reward,
-                          first_action=first, used_command=command is not None)
+        self.last_prediction = Prediction(stamp=pending.stamp, obs=imag.obs, reward=imag.reward,
+                                          first_action=first, used_command=command is not None)
+        return self.last_prediction
