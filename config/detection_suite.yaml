@@ -4,8 +4,10 @@
 # start + u * start_jitter_s, u ~ U(0, 1) from the seed, so faults hit different phases of the course.
 # Magnitudes were chosen from physics before any run (not tuned on these seeds). For each fault type
 # the scenario listed LAST is its larger magnitude (the one the targets and the flight figure use).
-# Scenario seeds are 48x0000.. and 49x0000.. since session 18: the paired test of the consistency offset
-# (docs/detection_report.md, plan fixed in session 17). 44x/45x flew the 0.025 / h budget (session 16,
+# Scenario seeds are 57x0000.. and 58x0000.. since session 22: the score EMAs start from 0 (ab9d4dd),
+# chosen on the long run's 46x flights, so the default suite is flown on seeds no design has seen.
+# 48x/49x (session 18-21: the paired test of the consistency offset, plan fixed in session 17, and the
+# shipped design's runs) and 46x (the 20-h long run) are development data now. 44x/45x flew the 0.025 / h budget (session 16,
 # below) and both envelope models, and motivated the offset: development data now; 42x/43x scored ours
 # with the kinematic consistency term (monitor.consistency, session 14) on the 0.1 / h calibration, 38x/39x were flown once with the term left out of the benchmark's ours by a
 # plumbing bug (since fixed), 36x/37x scored envelope_aa.pt's world-model score alone, the 14x/15x
@@ -48,7 +50,7 @@ calibration:
   false_alarm_target_per_hour: 0.025  # from the targets (above); 12.5 h cannot verify it (evaluate_detectors --long measures it)
   consistency_offset_quantile: 0.9  # the consistency term's offset (adopted in session 19: docs/paired_adoption_offset09.json)
 scenarios:
-  - {name: nominal, episodes: 60, seed_base: 4800000, episode_seconds: 60.0}   # 1 nominal flight-hour
+  - {name: nominal, episodes: 60, seed_base: 5700000, episode_seconds: 60.0}   # 1 nominal flight-hour
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   # near the detection limit (the harder suite): half the smaller magnitude, chosen from physics
   - name: push_0.25
@@ -57,7 +59,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4812000
+    seed_base: 5712000
     episode_seconds: 16.0
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -65,7 +67,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4810000
+    seed_base: 5710000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -73,7 +75,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4811000
+    seed_base: 5711000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.015N
@@ -82,7 +84,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4822000
+    seed_base: 5722000
     episode_seconds: 16.0
   - name: wind_0.03N
     magnitude: "0.03 N (11 % of weight)"
@@ -90,7 +92,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4820000
+    seed_base: 5720000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -98,7 +100,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4821000
+    seed_base: 5721000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.9
@@ -107,7 +109,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4832000
+    seed_base: 5732000
     episode_seconds: 16.0
   - name: actuator_0.8
     magnitude: "motor 2 at 80 % thrust"
@@ -115,7 +117,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4830000
+    seed_base: 5730000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -123,7 +125,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4831000
+    seed_base: 5731000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.1
@@ -132,7 +134,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4842000
+    seed_base: 5742000
     episode_seconds: 16.0
   - name: payload_1.2
     magnitude: "mass and inertia x1.2"
@@ -140,7 +142,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4840000
+    seed_base: 5740000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -148,7 +150,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4841000
+    seed_base: 5741000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.1
@@ -157,7 +159,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4852000
+    seed_base: 5752000
     episode_seconds: 16.0
   - name: gravity_1.2
     magnitude: "gravity x1.2"
@@ -165,7 +167,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4850000
+    seed_base: 5750000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -173,7 +175,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4851000
+    seed_base: 5751000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.1
@@ -182,7 +184,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4862000
+    seed_base: 5762000
     episode_seconds: 16.0
   - name: sensor_vel_0.2
     magnitude: "velocity bias 0.2 m/s + 0.02 m/s noise for 3 s"
@@ -190,7 +192,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4860000
+    seed_base: 5760000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -198,7 +200,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4861000
+    seed_base: 5761000
     episode_seconds: 16.0
   # Slow drifts (the harder suite): the fault grows over 10 s (profile ramp). Each seed is also flown without
   # the fault (twin), so the benchmark reports whether a detector alarmed before the vehicle was 0.2 m from
@@ -209,7 +211,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4870000
+    seed_base: 5770000
     episode_seconds: 25.0
     twin: true
   - name: wind_ramp_0.06N
@@ -218,7 +220,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4871000
+    seed_base: 5771000
     episode_seconds: 25.0
     twin: true
   - name: sensor_vel_ramp_0.5
@@ -227,7 +229,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4872000
+    seed_base: 5772000
     episode_seconds: 25.0
     twin: true
   - name: sensor_pos_ramp_0.5
@@ -236,7 +238,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4873000
+    seed_base: 5773000
     episode_seconds: 25.0
     twin: true
   # Intermittent faults (profile bursts): active for on_s, then off for off_s, over 8 s
@@ -246,7 +248,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4880000
+    seed_base: 5780000
     episode_seconds: 20.0
   - name: sensor_vel_bursts_0.5
     magnitude: "velocity bias 0.5 m/s for 0.2 s every 2 s, over 8 s"
@@ -254,7 +256,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4881000
+    seed_base: 5781000
     episode_seconds: 20.0
   # Sinusoidal drifts (profile sine; reported as they come, also when nothing catches them)
   - name: wind_sine_0.06N
@@ -263,7 +265,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4890000
+    seed_base: 5790000
     episode_seconds: 25.0
     twin: true
   - name: sensor_pos_sine_0.3
@@ -272,7 +274,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 12
-    seed_base: 4891000
+    seed_base: 5791000
     episode_seconds: 25.0
     twin: true
   # Faults in a corner turn (start_after_corner): the fault starts 0-0.5 s after the agent reaches its 2nd corner,
@@ -284,7 +286,7 @@ scenarios:
     start_jitter_s: 0.5
     start_after_corner: 2
     episodes: 12
-    seed_base: 4900000
+    seed_base: 5800000
     episode_seconds: 25.0
   - name: actuator_turn_0.8
     magnitude: "motor 2 at 80 % thrust from 0-0.5 s after the 2nd corner"
@@ -293,5 +295,5 @@ scenarios:
     start_jitter_s: 0.5
     start_after_corner: 2
     episodes: 12
-    seed_base: 4901000
+    seed_base: 5801000
     episode_seconds: 25.0
