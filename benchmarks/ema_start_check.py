@@ -7,7 +7,9 @@ EMAs that started at their *first* value (the code before ab9d4dd). An EMA is li
 scores started from 0 are exact to compute from the stored ones: with y the stored EMA and x_0 its
 first value, the zero-start EMA after k judged values is y - (1 - alpha)^k x_0 (where a consistency
 term took over the combined statistic, the correction is an upper bound, and it is below 0.5 % of
-x_0 from the 15th judged state on). For each score detector it prints, on the nominal flights and the
+x_0 from the 15th judged state on). ``--later-warmup W``: also the EMA started at its first value
+W states after the flight's first (a longer warm-up; the raw scores recovered from the stored
+EMAs, so not for ours: from the consistency window on, its statistic is not an EMA). For each score detector it prints, on the nominal flights and the
 faulty flights before their onset: the persistent peaks' quantiles, how many flights peak in their
 first 30 states, and the flights that would trip at the calibration's thresholds, for both starts.
 A development look (docs/detection_report.md, session 22), not an evaluation: the flights it reads
@@ -43,6 +45,23 @@ def zero_start(ema: np.ndarray, alpha: float) -> np.ndarray:
     return y
 
 
+def later_start(ema: np.ndarray, alpha: float, first_state: int) -> np.ndarray:
+    """The EMA trace ``ema`` re-started at its first value at index ``first_state`` (NaN before)."""
+    y = np.asarray(ema, np.float64)
+    raw = np.full_like(y, np.nan)
+    finite = np.flatnonzero(np.isfinite(y))
+    if finite.size:
+        raw[finite[0]] = y[finite[0]]
+        raw[finite[1:]] = (y[finite[1:]] - (1.0 - alpha) * y[finite[:-1]]) / alpha
+    out = np.full_like(y, np.nan)
+    value = None
+    for k in range(first_state, y.size):
+        if np.isfinite(raw[k]):
+            value = raw[k] if value is None else alpha * raw[k] + (1.0 - alpha) * value
+            out[k] = value
+    return out
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("store", type=Path, help="an evaluate_detectors --checkpoint-dir folder")
@@ -50,6 +69,8 @@ def main() -> int:
                     help="thresholds and persistence of the detectors (detector_calibration.json)")
     ap.add_argument("--alpha", type=float, default=0.3, help="the EMA weight the flights were scored with")
     ap.add_argument("--persistence", type=int, default=3, help="persistence steps of the decision")
+    ap.add_argument("--later-warmup", type=int, default=0,
+                    help="also: the first-value EMA started this many states after the first (0: not shown)")
     args = ap.parse_args()
     detectors = json.loads(Path(args.calibration).read_text(encoding="utf-8"))["detectors"]
     traces: Dict[str, List[Tuple[int, bool, np.ndarray]]] = {k: [] for k in SCORE_DETECTORS}
@@ -67,7 +88,10 @@ def main() -> int:
     print(f"{len(files)} flights in {args.store}; {sum(n for _, n, _ in traces['early'])} nominal")
     for k in SCORE_DETECTORS:
         threshold = float(detectors[k]["error_threshold"])
-        for label, convert in (("first-value start", lambda s: s), ("zero start", lambda s: zero_start(s, args.alpha))):
+        starts = [("first-value start", lambda s: s), ("zero start", lambda s: zero_start(s, args.alpha))]
+        if args.later_warmup and k != "early":
+            starts.append((f"first value at {args.later_warmup}", lambda s: later_start(s, args.alpha, args.later_warmup)))
+        for label, convert in starts:
             rows = [(seed, nominal, convert(s)) for seed, nominal, s in traces[k]]
             peaks = np.array([persistent_peak(s, args.persistence) for _, n, s in rows if n])
             steps = [persistent_peak_step(s, args.persistence) for _, n, s in rows if n]
@@ -75,7 +99,7 @@ def main() -> int:
             trips = [(seed, persistent_peak_step(s, args.persistence)) for seed, _, s in rows
                      if persistent_peak(s, args.persistence) > threshold]
             q = np.quantile(peaks, [0.5, 0.9, 0.99, 1.0])
-            print(f"{k:14s} {label:18s} nominal peaks q50 {q[0]:.3f} q90 {q[1]:.3f} q99 {q[2]:.3f} max {q[3]:.3f}; "
+            print(f"{k:14s} {label:20s} nominal peaks q50 {q[0]:.3f} q90 {q[1]:.3f} q99 {q[2]:.3f} max {q[3]:.3f}; "
                   f"{early} peak in the first {EARLY_STATES} states; over ERROR {threshold:.3f}: "
                   f"{len(trips)} {trips}")
     return 0
