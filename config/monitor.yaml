@@ -4,7 +4,7 @@ monitor:
     monitored_groups: [position, velocity, acceleration, angular_velocity]
     score: {ema_alpha: 0.3, combine: mean, min_predictions: 1, warmup_steps: 16, max_prediction_age: 1,
       accumulate: ema, cusum_allowance: 1.0}
-    decision: {warn_threshold: 1.709319002343261, error_threshold: 4.9686037134131,
+    decision: {warn_threshold: 1.6364749470480788, error_threshold: 3.5724707648521408,
       persistence_steps: 3, state_timeout_s: 0.2, latch: true, stale_trip_s: 0.5}
     calibration:
       calibrated: true
@@ -188,7 +188,7 @@ monitor:
         0.012239255476556717]
     consistency:
       window_steps: 30
-      gain: 1.0193736313694381
+      gain: 0.7317632334841655
       center: [0.0005867868661880438, 0.0005661870042482919, 0.00021609960094792627,
         0.007507982069000718, 0.007324802021806437, 0.005715361726470289]
       scale: [0.0006000012477487312, 0.0005893830583989811, 0.00018985260350426366,

@@ -144,7 +144,8 @@ def test_summary_carries_every_flights_persistent_peak(calibrated):
 def test_the_benchmark_path_flies_and_scores_a_calibration_seed_as_calibrate_recorded():
     """The benchmark's worker (every detector, ours with the node's parameters) on a calibration seed
     gives the persistent peak calibrate recorded for it: both paths fly the same flight and judge it
-    alike. Seed 200436 is the highest nominal peak of the shipped 10-h calibration (envelope_ai.pt's, as it was for envelope_aa.pt's) (its summary,
+    alike. Seed 200417 is the highest nominal peak of the shipped 10-h calibration (envelope_ai.pt's,
+    score EMAs from 0; 200436's before, with EMAs from their first value) (its summary,
     docs/calibration.json, lists every flight's peak), set by the world-model term; on 200114 the
     kinematic consistency term sets ours' peak (above the one-step baseline's)."""
     import json
@@ -160,7 +161,7 @@ def test_the_benchmark_path_flies_and_scores_a_calibration_seed_as_calibrate_rec
     params = load_monitor_params(str(repo_path(suite.settings.monitor_config)))
     det = DetectorCalibration.load(repo_path(suite.settings.detector_calibration))
     setup = worker_setup(suite, params, det, load_baseline_config(str(repo_path(suite.settings.baselines_config))))
-    seeds = (200436, 200114)
+    seeds = (200417, 200114)
     jobs = [FlightJob("nominal", i, seed, None, summary["info"]["episode_seconds"]) for i, seed in enumerate(seeds)]
     flights = run_flights(setup, jobs, _scores, workers=1)  # in this process
     peaks = summary["persistent_peaks"]
