@@ -24,7 +24,11 @@ GRAVITY = SimConfig().gravity
 
 
 class Driver:
-    """Test-side node: records what the bridge publishes and answers odometry with commands."""
+    """Test-side node: records what the bridge publishes and answers odometry with commands.
+
+    ``odom`` and ``imu`` hold one message per stamp, the flight's timeline: a copy of the state
+    before (the lock-step bridge re-sends its first state until the first step) only counts in
+    ``copies``; ``policy`` is asked on every odometry message, copies too, as a policy node is."""
 
     def __init__(self, context) -> None:
         self.node = Node("bridge_test_driver", context=context)
@@ -37,6 +41,7 @@ class Driver:
         self.sim_clock = self.sim_time_node.get_clock()
         self.odom: List[Odometry] = []
         self.imu: List[Imu] = []
+        self.copies = {"odom": 0, "imu": 0}
         self.faults: List[DiagnosticArray] = []
         self.landed: List[bool] = []
         self.bridge_diag: List[dict] = []
@@ -45,13 +50,20 @@ class Driver:
         self.command_pub = n.create_publisher(rc.TwistStamped, rt.COMMAND_TOPIC, rt.STREAM_QOS)
         self.stop_pub = n.create_publisher(Bool, rt.EMERGENCY_STOP_TOPIC, rt.EMERGENCY_STOP_QOS)
         n.create_subscription(Odometry, rt.ODOM_TOPIC, self._on_odom, rt.STATE_QOS)
-        n.create_subscription(Imu, rt.IMU_TOPIC, self.imu.append, rt.STATE_QOS)
+        n.create_subscription(Imu, rt.IMU_TOPIC, lambda m: self._record("imu", m), rt.STATE_QOS)
         n.create_subscription(DiagnosticArray, rt.FAULT_STATE_TOPIC, self.faults.append, rt.STATE_QOS)
         n.create_subscription(Bool, rt.LANDED_TOPIC, lambda m: self.landed.append(m.data), rt.LATCHED_QOS)
         n.create_subscription(DiagnosticArray, rt.DIAGNOSTICS_TOPIC, self._on_diag, rt.DIAGNOSTICS_QOS)
 
+    def _record(self, name: str, msg) -> None:
+        recorded = getattr(self, name)
+        if recorded and rc.stamp_to_nanoseconds(recorded[-1].header.stamp) == rc.stamp_to_nanoseconds(msg.header.stamp):
+            self.copies[name] += 1
+        else:
+            recorded.append(msg)
+
     def _on_odom(self, msg: Odometry) -> None:
-        self.odom.append(msg)
+        self._record("odom", msg)
         if self.policy is not None:
             command = self.policy(msg)
             if command is not None:
@@ -166,36 +178,37 @@ def test_lock_step_sends_the_first_state_again_when_its_answer_was_lost(ros_env,
     with QuadcopterSim(SimConfig(seed=0)) as sim:
         hover = [0.0, 0.0, 0.0, sim.hover_thrust]
     def policy(msg):  # the answer to the first copy of the first state never arrives
-        first = rc.stamp_to_nanoseconds(msg.header.stamp) == 0
-        return hover if (first and len(driver.odom) >= 2) or rc.stamp_to_nanoseconds(msg.header.stamp) == round(1e9 / 30) else None
+        stamp = rc.stamp_to_nanoseconds(msg.header.stamp)
+        return hover if (stamp == 0 and driver.copies["odom"] >= 1) or stamp == round(1e9 / 30) else None
 
     driver.policy = policy
     proc = bridge(ros_env, command_timeout_s=0.0, first_state_resend_s=0.3, max_steps=2)
     try:
-        driver.spin_until(lambda: len(driver.odom) >= 2 and driver.odom[-1].header.stamp.nanosec == round(2e9 / 30),
-                          STARTUP_S, "the first state again, then two steps")
+        driver.spin_until(lambda: len(driver.odom) == 3, STARTUP_S, "the first state again, then two steps")
         stamps = [rc.stamp_to_nanoseconds(m.header.stamp) for m in driver.odom]
-        copies = len(stamps) - 2  # answers may be lost until the driver's writer matched the bridge
-        assert copies >= 2 and stamps == [0] * copies + [round(1e9 / 30), round(2e9 / 30)], stamps
+        assert stamps == [0, round(1e9 / 30), round(2e9 / 30)], stamps
+        copies = driver.copies["odom"]  # >= 1: answers may be lost until the driver's writer matched the bridge
+        assert copies >= 1
         driver.spin_for(0.5)
         before = (driver.counter("duplicates"), driver.counter("stale"))
         driver.send(hover, rc.stamp_from_seconds(1 / 30))               # a re-answer of a step taken
         driver.send([0.0, 0.0, 0.0, 0.3], rc.stamp_from_seconds(1 / 30))  # another command for it
         driver.spin_until(lambda: (driver.counter("duplicates"), driver.counter("stale")) == (before[0] + 1, before[1] + 1),
                           5.0, "the re-answer counted as a duplicate, the other command as stale")
-        assert driver.counter("first_state_resends") == copies - 1 and driver.counter("accepted") == 2
+        assert driver.counter("first_state_resends") == copies and driver.counter("accepted") == 2
         assert "sending the first state again (#1; waiting for the command on /command)" in proc.read_log()
     finally:
         proc.stop()
     assert proc.returncode == 0, proc.read_log()[-3000:]
 
     driver.odom.clear()
+    driver.copies["odom"] = 0
     driver.policy = None
     proc = bridge(ros_env, command_timeout_s=0.0, first_state_resend_s=0.0)
     try:
         driver.spin_until(lambda: len(driver.odom) >= 1, STARTUP_S, "the first state")
         driver.spin_for(1.0)
-        assert len(driver.odom) == 1, "first_state_resend_s 0: sent once"
+        assert len(driver.odom) == 1 and driver.copies["odom"] == 0, "first_state_resend_s 0: sent once"
     finally:
         proc.stop()
 
@@ -291,14 +304,12 @@ def test_lock_step_waits_for_the_prediction_when_syncing(ros_env, driver):
     try:
         driver.spin_until(lambda: driver.counter("accepted") >= 1, STARTUP_S, "the first command accepted")
         driver.spin_for(1.0)  # commands answered, no prediction: still the first state, sent again
-        resent = len(driver.odom)
-        assert resent >= 2 and {rc.stamp_to_nanoseconds(m.header.stamp) for m in driver.odom} == {0}
+        assert len(driver.odom) == 1 and driver.copies["odom"] >= 1
         driver.spin_until(lambda: driver.counter("duplicates") >= 1, 5.0, "the re-answer counted")
         predict["on"] = True
         driver.spin_until(lambda: len(driver.odom) >= 20, 20.0, "20 synced steps")
         stamps = [rc.stamp_to_nanoseconds(m.header.stamp) for m in driver.odom]
-        copies = stamps.count(0)  # the first state, re-sent until the prediction came
-        assert copies >= resent and stamps[copies:] == sorted(set(stamps[copies:])) and stamps[copies] == round(1e9 / 30)
+        assert stamps == [round(k * 1e9 / 30) for k in range(len(stamps))]
         assert driver.counter("prediction_sync_timeouts") == 0
         predict["on"] = False  # the world model dies mid-flight: no re-sends then, a sync timeout
         steps = len(driver.odom)
