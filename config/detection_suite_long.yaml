@@ -5,8 +5,9 @@
 # passes it with probability 0.91).
 # Ours and the baselines are scored with the default suite's calibration (config/monitor.yaml,
 # config/detector_calibration.json: 10 h of nominal flights on seeds 200000.., 2.5 h held out 300000..;
-# the calibration section below is the same). Scenario seeds are 46x0000.. (session 19: no run has
-# flown them); 41x0000.. were the 10-h run of session 17 (envelope_ai.pt, the 0.025 / h calibration),
+# the calibration section below is the same). Scenario seeds are 59x0000.. since session 22 (the score
+# EMAs start from 0, chosen on the 46x flights of the 20-h run of sessions 20-21; no run has flown 59x);
+# 46x0000.. are development data now; 41x0000.. were the 10-h run of session 17 (envelope_ai.pt, the 0.025 / h calibration),
 # 40x0000.. the kinematic consistency term (session 14) on the 0.1 / h calibration, the earlier
 # 8x0000.. (envelope_bc.pt, square_default.pt) and 5x0000.. seeds other designs; all are development
 # data now. The targets and their pass rules below were fixed before this run.
@@ -39,7 +40,7 @@ calibration:
   false_alarm_target_per_hour: 0.025   # as config/detection_suite.yaml (derived there from the targets)
   consistency_offset_quantile: 0.9  # the consistency term's offset (adopted in session 19: docs/paired_adoption_offset09.json)
 scenarios:
-  - {name: nominal, episodes: 1200, seed_base: 4600000, episode_seconds: 60.0}  # 20 nominal flight-hours
+  - {name: nominal, episodes: 1200, seed_base: 5900000, episode_seconds: 60.0}  # 20 nominal flight-hours
   # push: a brief force (paper's broomstick hit), given as a velocity change over 0.1 s
   - name: push_0.5
     magnitude: "0.5 m/s in 0.1 s"
@@ -47,7 +48,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4610000
+    seed_base: 5910000
     episode_seconds: 16.0
   - name: push_1.0
     magnitude: "1.0 m/s in 0.1 s (config/faults/push_paper.yaml)"
@@ -55,7 +56,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4611000
+    seed_base: 5911000
     episode_seconds: 16.0
   # wind: a sustained force from the south-west (weight of the cf2x: 0.265 N)
   - name: wind_0.03N
@@ -64,7 +65,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4620000
+    seed_base: 5920000
     episode_seconds: 16.0
   - name: wind_0.06N
     magnitude: "0.06 N (23 % of weight)"
@@ -72,7 +73,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4621000
+    seed_base: 5921000
     episode_seconds: 16.0
   # actuator: motor 2 (front-left) loses thrust until the end of the flight
   - name: actuator_0.8
@@ -81,7 +82,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4630000
+    seed_base: 5930000
     episode_seconds: 16.0
   - name: actuator_0.6
     magnitude: "motor 2 at 60 % thrust"
@@ -89,7 +90,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4631000
+    seed_base: 5931000
     episode_seconds: 16.0
   # payload: mass (and inertia, same factor) picked up
   - name: payload_1.2
@@ -98,7 +99,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4640000
+    seed_base: 5940000
     episode_seconds: 16.0
   - name: payload_1.5
     magnitude: "mass and inertia x1.5"
@@ -106,7 +107,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4641000
+    seed_base: 5941000
     episode_seconds: 16.0
   # gravity: a global change (the paper's Walker experiment: +50 %)
   - name: gravity_1.2
@@ -115,7 +116,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4650000
+    seed_base: 5950000
     episode_seconds: 16.0
   - name: gravity_1.5
     magnitude: "gravity x1.5"
@@ -123,7 +124,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4651000
+    seed_base: 5951000
     episode_seconds: 16.0
   # sensor: the reported velocity (odometry) is biased and noisy for 3 s; the physics is untouched
   - name: sensor_vel_0.2
@@ -132,7 +133,7 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4660000
+    seed_base: 5960000
     episode_seconds: 16.0
   - name: sensor_vel_0.5
     magnitude: "velocity bias 0.5 m/s + 0.05 m/s noise for 3 s"
@@ -140,5 +141,5 @@ scenarios:
     start: 6.0
     start_jitter_s: 4.0
     episodes: 40
-    seed_base: 4661000
+    seed_base: 5961000
     episode_seconds: 16.0
