@@ -18,8 +18,9 @@ Per state t (odometry + IMU of the same stamp, paired by :class:`StampPairer`)::
 Stamps (``runtime.stamps.StampOrder``): a duplicate, an out-of-order stamp or an unconfirmed jump
 is skipped and counted; a duplicate of the state answered last is answered again with the same
 command and prediction (the lock-step bridge re-sends its first state while no answer came: an
-answer sent before its writer matched the bridge's reader reached nobody; ``sim_bridge.stepping``); a stamp back at the start of time (or a confirmed backward jump) means a new
-flight (the sim restarted): filter and course are reset, as at an episode's start.
+answer sent before its writer matched the bridge's reader reached nobody; ``sim_bridge.stepping``);
+a stamp back at the start of time (or a confirmed backward jump) means a new flight (the sim
+restarted): filter and course are reset, as at an episode's start.
 """
 
 from __future__ import annotations
@@ -44,9 +45,10 @@ class PolicyStep:
 
     ``skipped`` is None when the step ran; else why it was not (``duplicate``, or the ValueError
     message of a non-finite input). A duplicate of the state answered last carries that answer's
-    ``action`` and ``command`` again (nothing else: the filter and course did not move). ``task`` is set whenever the course could be updated;
-    ``action`` / ``command`` when an action was chosen (not after an emergency stop), with the
-    observation ``obs`` and filtered ``latent`` it was chosen from.
+    ``action`` and ``command`` again (nothing else: the filter and course did not move). ``task``
+    is set whenever the course could be updated; ``action`` / ``command`` when an action was chosen
+    (not after an emergency stop), with the observation ``obs`` and filtered ``latent`` it was
+    chosen from.
     """
 
     stamp: int
@@ -77,6 +79,7 @@ class PolicyRuntime:
         self.filter.reset()
         self.tracker.reset()
         self.last_action = np.zeros(self.agent.act_dim, np.float64)
+        self._answer = None
 
     def emergency_stop(self) -> bool:
         """Stop commanding (final). True the first time (the caller logs it once)."""
