@@ -9,8 +9,8 @@ first value, the zero-start EMA after k judged values is y - (1 - alpha)^k x_0 (
 term took over the combined statistic, the correction is an upper bound, and it is below 0.5 % of
 x_0 from the 15th judged state on). ``--later-warmup W``: also the EMA started at its first value
 W states after the flight's first (a longer warm-up; the raw scores recovered from the stored
-EMAs, so not for ours: from the consistency window on, its statistic is not an EMA). For each score detector it prints, on the nominal flights and the
-faulty flights before their onset: the persistent peaks' quantiles, how many flights peak in their
+EMAs, so not for ours: from the consistency window on, its statistic is not an EMA). For each score
+detector it prints, on the nominal flights and the faulty flights before their onset: the persistent peaks' quantiles, how many flights peak in their
 first 30 states, and the flights that would trip at the calibration's thresholds, for both starts.
 A development look (docs/detection_report.md, session 22), not an evaluation: the flights it reads
 are development data once looked at.

@@ -8,6 +8,16 @@ from typing import Any, Callable, Iterable, Sequence
 LOG_TAIL = 3000  # characters of a node's log shown in a failure
 
 
+def append_unless_repeat(recorded: list, msg: Any) -> bool:
+    """Append ``msg`` to ``recorded`` unless it has the stamp of the last one there (the lock-step
+    bridge re-sends its first state until the first step, and the nodes answer it again); True
+    when it was such a repeat. A test's lists then hold the flight's timeline, one per stamp."""
+    if recorded and recorded[-1].header.stamp == msg.header.stamp:
+        return True
+    recorded.append(msg)
+    return False
+
+
 def spin_until(executor: Any, condition: Callable[[], bool], timeout_s: float, what: str,
                procs: Sequence[Any], may_exit: Iterable[str] = ()) -> None:
     """Spin ``executor`` until ``condition()``; ``procs`` are NodeProcesses that must stay up (except

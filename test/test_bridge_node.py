@@ -17,6 +17,7 @@ from sim_bridge.quadcopter import QuadcopterSim, SimConfig
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.tools.launching import find_executable, start_node
+from dds_helpers import append_unless_repeat
 
 STARTUP_S = 20.0  # node start (python imports, pybullet) on a loaded 2-core machine
 STEPS = 30
@@ -56,11 +57,7 @@ class Driver:
         n.create_subscription(DiagnosticArray, rt.DIAGNOSTICS_TOPIC, self._on_diag, rt.DIAGNOSTICS_QOS)
 
     def _record(self, name: str, msg) -> None:
-        recorded = getattr(self, name)
-        if recorded and rc.stamp_to_nanoseconds(recorded[-1].header.stamp) == rc.stamp_to_nanoseconds(msg.header.stamp):
-            self.copies[name] += 1
-        else:
-            recorded.append(msg)
+        self.copies[name] += append_unless_repeat(getattr(self, name), msg)
 
     def _on_odom(self, msg: Odometry) -> None:
         self._record("odom", msg)

@@ -21,6 +21,7 @@ from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.agent import Agent, load_agent, preset
 from wm_monitor.tools.launching import start_node
+from dds_helpers import append_unless_repeat
 from wm_monitor.common.paths import default_model_path
 from wm_monitor.runtime.policy import PolicyRuntime
 from wm_monitor.task.observation import ActionScaling, default_layout
@@ -66,11 +67,8 @@ class Listener:
 
     def record(self, name: str, msg: Any) -> None:
         """Append ``msg`` to the list ``name``, or to ``repeats[name]`` when it repeats the last stamp."""
-        recorded = getattr(self, name)
-        if recorded and ns(recorded[-1].header.stamp) == ns(msg.header.stamp):
+        if append_unless_repeat(getattr(self, name), msg):
             self.repeats.setdefault(name, []).append(msg)
-        else:
-            recorded.append(msg)
 
     def _on_odom(self, msg: Odometry) -> None:
         self.record("odom", msg)
