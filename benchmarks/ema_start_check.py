@@ -10,7 +10,10 @@ term took over the combined statistic, the correction is an upper bound, and it 
 x_0 from the 15th judged state on). ``--later-warmup W``: also the EMA started at its first value
 W states after the flight's first (a longer warm-up; the raw scores recovered from the stored
 EMAs, so not for ours: from the consistency window on, its statistic is not an EMA). For each score
-detector it prints, on the nominal flights and the faulty flights before their onset: the persistent peaks' quantiles, how many flights peak in their
+detector it prints first, for the start as flown, the 0.999-quantile over the nominal flights of the
+score held for the persistence (its running minimum) in windows of states after the flight's first
+(``WINDOWS``: where in a flight the spread is); then, on the nominal flights and the faulty flights
+before their onset: the persistent peaks' quantiles, how many flights peak in their
 first 30 states, and the flights that would trip at the calibration's thresholds, for both starts.
 A development look (docs/detection_report.md, session 22), not an evaluation: the flights it reads
 are development data once looked at.
@@ -33,6 +36,19 @@ from wm_monitor.monitor.calibration import persistent_peak, persistent_peak_step
 SCORE_DETECTORS = ("early", "one_step", "linear", "paper_horizon")
 EARLY_STATES = 30
 """'Peaks early': a persistent peak within this many states of the flight's first state."""
+WINDOWS = ((16, 20), (20, 25), (25, 30), (30, 40), (40, 60), (60, 90), (90, 150), (150, 600), (600, 1801))
+"""State windows [a, b) of the spread table (16: the first judged state of the shipped warm-up)."""
+SPREAD_QUANTILE = 0.999
+
+
+def held_values(score: np.ndarray, persistence: int) -> np.ndarray:
+    """Per state, the score's minimum over the ``persistence`` states ending there (what a stop
+    needs to stay above; NaN where any of them is NaN or before the first ``persistence``)."""
+    out = np.full(score.shape, np.nan)
+    if score.size >= persistence:
+        windows = np.lib.stride_tricks.sliding_window_view(score, persistence)
+        out[persistence - 1:] = windows.min(axis=1)
+    return out
 
 
 def zero_start(ema: np.ndarray, alpha: float) -> np.ndarray:
@@ -86,6 +102,14 @@ def main() -> int:
             score = np.asarray(flight["scores"][k], np.float64)
             traces[k].append((int(flight["seed"]), nominal, score if nominal or not onset.size else score[:onset[0]]))
     print(f"{len(files)} flights in {args.store}; {sum(n for _, n, _ in traces['early'])} nominal")
+    for k in SCORE_DETECTORS:
+        nominal = [held_values(s, args.persistence) for _, n, s in traces[k] if n]
+        cells = []
+        for a, b in WINDOWS:
+            values = np.concatenate([h[a:b] for h in nominal])
+            cells.append(f"{a}-{b}: {np.nanquantile(values, SPREAD_QUANTILE):.3f}")
+        print(f"{k:14s} as flown, {SPREAD_QUANTILE:g}-quantile held for {args.persistence} states, by state: "
+              + ", ".join(cells))
     for k in SCORE_DETECTORS:
         threshold = float(detectors[k]["error_threshold"])
         starts = [("first-value start", lambda s: s), ("zero start", lambda s: zero_start(s, args.alpha))]
