@@ -28,6 +28,7 @@ mavlink_bridge:
     tlog_path: ""
     clock: system                       # system (a real vehicle) | vehicle (sim_vehicle --lock-step: its time is /clock)
     sync_prediction: false              # true: setpoints wait for the world model's prediction (lock-step sim only)
+    first_state_resend_s: 1.0           # no setpoint yet and no new state this long (wall s): publish it again; 0.0: never
     poll_period_s: 0.01                 # timers; input is read as it arrives
     diagnostics_period_s: 1.0
     odom_frame_id: odom

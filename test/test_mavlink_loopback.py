@@ -328,3 +328,55 @@ def test_the_monitor_watchdog_counts_from_the_first_setpoint_not_from_the_ready_
     assert r.core.counters.setpoints_sent > 0 and not r.core.ladder.triggered
     r.run(20)  # and 0.7 s without any heartbeat is not
     assert r.core.ladder.triggered and "monitor watchdog" in r.core.stop_reason
+
+
+def gate_round(r):
+    """One control period of the lock-step vehicle's start gate (``run_lock_step``): its clock
+    stands at state 0, which it sends again on every enabled stream."""
+    r.vehicle.service(r.now_ns / 1e9)
+    r._bridge()
+    r.vehicle._emit_all(r.vehicle.sim.state)
+    r.now_ns += PERIOD_NS
+    r._bridge()
+
+
+def test_a_lost_answer_to_the_gates_first_state_is_recovered_by_the_first_state_resend(rig):
+    r = rig(bridge={"clock": "vehicle", "first_state_resend_s": 1.0})
+    for _ in range(10):
+        gate_round(r)
+    assert len(r.states) == 1, "the gate's re-emissions of state 0 must make one state"
+    first = r.states[0]
+    s = 10**9  # wall ns: the re-send runs on a wall clock (the vehicle's stands still here)
+    assert r.core.first_state_resend(0) is None  # starts the wait
+    assert r.core.first_state_resend(s - 1) is None
+    assert r.core.first_state_resend(s) is first and r.core.counters.first_state_resends == 1
+    assert r.core.first_state_resend(s + 1) is None  # and waits again
+    assert r.core.first_state_resend(2 * s) is first and r.core.counters.first_state_resends == 2
+    command = hover(r)(first)
+    assert r.core.command(first.stamp_ns, command, r.now_ns) == "sent"  # the re-sent state's answer
+    assert r.core.command(first.stamp_ns, command, r.now_ns) == "duplicate"  # the same again: taken already
+    assert r.core.command(first.stamp_ns, command + 0.01, r.now_ns) == "stale"  # a different one is not
+    c = r.core.counters
+    assert (c.setpoints_sent, c.commands_duplicate, c.commands_stale) == (1, 1, 1)
+    assert r.core.first_state_resend(10 * s) is None, "no re-send once a setpoint went out"
+    gate_round(r)
+    assert r.vehicle.counters.setpoints == 1
+
+
+def test_the_first_state_resend_can_be_turned_off_and_stays_off_after_a_stop(rig):
+    off = rig(bridge={"clock": "vehicle", "first_state_resend_s": 0.0})
+    stopped = rig(bridge={"clock": "vehicle"})
+    for r in (off, stopped):
+        for _ in range(5):
+            gate_round(r)
+        assert r.states
+    stopped.core.emergency_stop("test", stopped.now_ns)
+    for r in (off, stopped):
+        assert [r.core.first_state_resend(k * 10**9) for k in range(5)] == [None] * 5
+        assert r.core.counters.first_state_resends == 0
+
+
+@pytest.mark.parametrize("value", [-1.0, float("nan"), float("inf"), True])
+def test_first_state_resend_s_must_be_a_finite_number_at_least_0(value):
+    with pytest.raises(ValueError, match="first_state_resend_s"):
+        MavlinkBridgeConfig(first_state_resend_s=value)

@@ -16,6 +16,8 @@ Per call of the node's timers (time always passed in, integer ns of the node clo
                   as the policy answers (every control step, above PX4's 2 Hz offboard minimum);
                   never before the monitor's first heartbeat (the arming check) and never after a stop.
     emergency_stop(reason, now)   the ladder (latched): LAND, ACK, retry, escalate.
+    first_state_resend(wall)      before the first setpoint: the newest state again when no new one
+                  came for ``first_state_resend_s`` (a lock-step vehicle's start gate)
 
 Safety: once stopped no setpoint is forwarded again (the policy is the suspect); PX4's own offboard
 loss fail-safe (COM_OF_LOSS_T, COM_OBL_RC_ACT) is the backstop if LAND never gets through.
@@ -77,6 +79,12 @@ class MavlinkBridgeConfig:
         sync_prediction: hold each setpoint until the world model's prediction of its state was
             seen (``prediction``): a lock-step vehicle then waits for the world model too, as the
             lock-step sim bridge does with ``sync_prediction_topic`` (sim only: it adds latency).
+        first_state_resend_s: until the first setpoint goes out, the newest state is published
+            again after this many wall s without a new one (``first_state_resend``); 0: never.
+            A lock-step vehicle's clock stands at state 0 until a setpoint answers it, and the
+            assembler releases each step once: one lost answer to it (a subscriber matched late)
+            would hold the vehicle in its start gate for good. A vehicle whose clock runs
+            publishes a new state every step, so this never fires there.
     """
 
     connection: str = "udpin:0.0.0.0:14540"
@@ -104,6 +112,7 @@ class MavlinkBridgeConfig:
     tlog_path: str = ""
     clock: str = "system"
     sync_prediction: bool = False
+    first_state_resend_s: float = 1.0
 
     def __post_init__(self) -> None:
         ml.check_url(self.connection)
@@ -127,6 +136,9 @@ class MavlinkBridgeConfig:
         for name in ("request_offboard", "require_monitor", "sync_prediction"):
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"{name}: must be a bool, got {getattr(self, name)!r}")
+        value = self.first_state_resend_s
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value >= 0):
+            raise ValueError(f"first_state_resend_s: must be a finite number >= 0 (0: never), got {value!r}")
 
 
 @dataclass
@@ -142,11 +154,13 @@ class BridgeCounters:
     setpoints_sent: int = 0
     commands_rejected: int = 0
     commands_stale: int = 0
+    commands_duplicate: int = 0
     commands_before_monitor: int = 0
     commands_after_stop: int = 0
     setpoints_held: int = 0
     mode_requests: int = 0
     link_lost: int = 0
+    first_state_resends: int = 0
 
 
 @dataclass
@@ -189,6 +203,8 @@ class MavlinkBridgeCore:
         self._next_heartbeat_ns: Optional[int] = None
         self._recent: Dict[int, int] = {}  # published stamp -> vehicle time (ns) of its pose sample
         self._newest_command_stamp: Optional[int] = None
+        self._newest_command: Optional[np.ndarray] = None
+        self._resend_mark: Optional[Tuple[int, int]] = None  # (stamp, wall ns it was published or re-sent)
         self._last_state: Optional[AssembledState] = None
         self._last_mode_request_ns: Optional[int] = None
         self._held: Optional[Tuple[int, int, np.ndarray]] = None  # sync_prediction: stamp, vehicle ns, command
@@ -307,6 +323,24 @@ class MavlinkBridgeCore:
         return (self.counters.setpoints_sent > 0 and bool(a.armed)
                 and a.landed_state != mavlink.MAV_LANDED_STATE_ON_GROUND)
 
+    def first_state_resend(self, wall_ns: int) -> Optional[AssembledState]:
+        """The newest state, to publish again, when no setpoint has gone out yet, the link is up and
+        no new state came for ``first_state_resend_s`` of wall time (``wall_ns``: a monotonic wall
+        clock, since a lock-step vehicle's own clock stands still here); else None. Call it often
+        (every tick): a new stamp starts the wait when this first sees it."""
+        cfg, state = self.config, self._last_state
+        if (not cfg.first_state_resend_s or state is None or self.counters.setpoints_sent
+                or self.ladder.triggered or self.autopilot.lost):
+            return None
+        if self._resend_mark is None or self._resend_mark[0] != state.stamp_ns:
+            self._resend_mark = (state.stamp_ns, int(wall_ns))
+            return None
+        if wall_ns - self._resend_mark[1] < cfg.first_state_resend_s * NANOSECONDS_PER_SECOND:
+            return None
+        self._resend_mark = (state.stamp_ns, int(wall_ns))
+        self.counters.first_state_resends += 1
+        return state
+
     # ------------------------------------------------------------------ inputs from ROS
     def monitor_heartbeat(self, stamp_ns: int, now_ns: int) -> None:
         """The monitor judged the state stamped ``stamp_ns`` (``/monitor/heartbeat``)."""
@@ -314,7 +348,9 @@ class MavlinkBridgeCore:
 
     def command(self, stamp_ns: int, command: np.ndarray, now_ns: int) -> str:
         """A /command answering our state ``stamp_ns``: forwarded as SET_ATTITUDE_TARGET, or why not
-        (``rejected: ...``, ``stale``, ``stopped``, ``no monitor yet``); counted either way."""
+        (``rejected: ...``, ``stale``, ``duplicate``, ``stopped``, ``no monitor yet``, ``held for the
+        prediction``); counted either way. ``duplicate``: the same command again for the state
+        answered last (the answer to a re-sent state); a different one for it is ``stale``."""
         c = self.counters
         c.commands_received += 1
         if self.ladder.triggered:
@@ -328,10 +364,15 @@ class MavlinkBridgeCore:
             c.commands_rejected += 1
             return f"rejected: {problem}"
         vehicle_ns = self._recent.get(int(stamp_ns))
+        if (vehicle_ns is not None and stamp_ns == self._newest_command_stamp
+                and np.array_equal(np.asarray(command, dtype=np.float64), self._newest_command)):
+            c.commands_duplicate += 1  # the answer to a re-sent state (first_state_resend): already taken
+            return "duplicate"
         if vehicle_ns is None or (self._newest_command_stamp is not None and stamp_ns <= self._newest_command_stamp):
             c.commands_stale += 1
             return "stale"
         self._newest_command_stamp = int(stamp_ns)
+        self._newest_command = np.asarray(command, dtype=np.float64).copy()
         if self.config.sync_prediction and (self._newest_prediction is None or self._newest_prediction < stamp_ns):
             self._held = (int(stamp_ns), int(vehicle_ns), np.asarray(command, dtype=np.float64))
             c.setpoints_held += 1

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 import select
 import threading
+import time
 from typing import Any, Callable, Dict, Optional
 
 from geometry_msgs.msg import TwistStamped
@@ -33,7 +34,7 @@ from std_msgs.msg import Bool, Header
 from wm_monitor.mavlink.bridge import MavlinkBridgeConfig, MavlinkBridgeCore
 from wm_monitor.mavlink.ladder import LadderConfig
 from wm_monitor.mavlink.link import LinkError
-from wm_monitor.mavlink.telemetry import CLOCK_VEHICLE
+from wm_monitor.mavlink.telemetry import CLOCK_VEHICLE, AssembledState
 from wm_monitor.ros import conversions as rc
 from wm_monitor.ros import topics as rt
 from wm_monitor.ros.node_main import EventLogger, run_node
@@ -70,6 +71,9 @@ DESCRIPTIONS: Dict[str, str] = {
     "clock": "system (a real vehicle: stamps on this node's clock) or vehicle (a simulated vehicle: stamps = "
              "its time, /clock published from it, the other nodes with use_sim_time)",
     "sync_prediction": "hold each setpoint until the world model's prediction of its state (lock-step sim only)",
+    "first_state_resend_s": "until the first setpoint goes out, publish the newest state again after this many "
+                            "wall s without a new one (a lock-step vehicle's start gate; a lost answer would "
+                            "hold it there); 0: never",
     "ladder.ack_timeout_s": "e-stop ladder: wait this long for COMMAND_ACK before re-sending (s)",
     "ladder.max_attempts": "e-stop ladder: sends of a command before it counts as unanswered",
     "ladder.descent_timeout_s": "e-stop ladder: after LAND was accepted the vehicle must descend within (s)",
@@ -185,6 +189,9 @@ class MavlinkBridgeNode(Node):
     def _on_tick(self) -> None:
         now = self._now_ns()
         events = self._core.tick(now)
+        resent = self._core.first_state_resend(time.monotonic_ns())
+        if resent is not None:
+            self._publish_state(resent)
         if events:
             self._log.log(events, now / 1e9)
             self._publish_diagnostics()
@@ -193,15 +200,18 @@ class MavlinkBridgeNode(Node):
         now = self._now_ns()
         states, events = self._core.poll(now)
         for state in states:
-            stamp = rc.stamp_from_nanoseconds(state.stamp_ns)
-            if self._clock_pub is not None:
-                self._clock_pub.publish(ClockMsg(clock=stamp))
-            self._imu_pub.publish(rc.imu_message(state.imu, stamp, self._covariance, self._base_frame))
-            self._odom_pub.publish(rc.odometry_message(state.odometry, stamp, self._covariance, self._odom_frame,
-                                                       self._base_frame))
+            self._publish_state(state)
         if events:
             self._log.log(events, now / 1e9)
             self._publish_diagnostics()
+
+    def _publish_state(self, state: AssembledState) -> None:
+        stamp = rc.stamp_from_nanoseconds(state.stamp_ns)
+        if self._clock_pub is not None:
+            self._clock_pub.publish(ClockMsg(clock=stamp))
+        self._imu_pub.publish(rc.imu_message(state.imu, stamp, self._covariance, self._base_frame))
+        self._odom_pub.publish(rc.odometry_message(state.odometry, stamp, self._covariance, self._odom_frame,
+                                                   self._base_frame))
 
     def _on_command(self, msg: TwistStamped) -> None:
         now = self._now_ns()
