@@ -119,3 +119,43 @@ def test_a_bad_connection_url_stops_the_node_at_start_up_naming_it(ros_env):
     with start_node("mavlink_bridge", env=ros_env, parameters={"connection": "bogus:1234"}) as bridge:
         assert bridge.wait(STARTUP_S) == 2
         assert "connection" in bridge.read_log() and "cannot start" in bridge.read_log()
+
+
+def test_lock_step_vehicle_leaves_its_gate_when_the_answer_to_state_0_was_lost(ros_env, listener, tmp_path):
+    """The lock-step sim vehicle's clock stands at state 0 until a setpoint answers it. The first
+    answer to state 0 is lost (a command writer not yet matched): the bridge publishes state 0
+    again, the answer to the copy goes out, and the vehicle starts stepping."""
+    port = free_udp_port()
+    hover = np.array([0.0, 0.0, 0.0, 0.5])
+    command_pub = listener.node.create_publisher(rc.TwistStamped, rt.COMMAND_TOPIC, rt.STREAM_QOS)
+    seen = {"state_0": 0}
+
+    def answer(msg: Odometry) -> None:
+        stamp = rc.stamp_to_nanoseconds(msg.header.stamp)
+        if stamp == 0:
+            seen["state_0"] += 1
+            if seen["state_0"] == 1:
+                return  # the lost answer
+        command_pub.publish(rc.command_to_twist(hover, msg.header.stamp))
+
+    listener.node.create_subscription(Odometry, rt.ODOM_TOPIC, answer, rt.STATE_QOS)
+    vehicle_log = open(tmp_path / "sim_vehicle.log", "w")
+    vehicle = subprocess.Popen([find_executable("sim_vehicle"), "--connection", f"udpout:127.0.0.1:{port}",
+                                "--lock-step"], stdout=vehicle_log, stderr=subprocess.STDOUT)
+    try:
+        with start_node("mavlink_bridge", env=ros_env, parameters={
+                "connection": f"udpin:127.0.0.1:{port}", "require_monitor": False, "clock": "vehicle",
+                "request_offboard": True, "offboard_after_setpoints": 1, "first_state_resend_s": 0.3,
+                "diagnostics_period_s": 0.2}) as bridge:
+            listener.spin_until(lambda: any(rc.stamp_to_nanoseconds(m.header.stamp) > 0 for m in listener.odom),
+                                STARTUP_S, "a state after state 0 (the vehicle out of its gate)")
+            assert seen["state_0"] >= 2, "state 0 was not sent again"
+            listener.spin_until(lambda: int(listener.diag.get("mavlink_bridge: link", [{}])[-1]
+                                            .get("first_state_resends", 0)) >= 1, 5.0, "first_state_resends counted")
+            assert "no setpoint yet: sending state 0 ns again (#1" in bridge.read_log()
+            assert bridge.running
+    finally:
+        vehicle.terminate()
+        vehicle.wait(10)
+        vehicle_log.close()
+    assert "lock-step flight starts (OFFBOARD)" in (tmp_path / "sim_vehicle.log").read_text()

@@ -192,6 +192,8 @@ class MavlinkBridgeNode(Node):
         resent = self._core.first_state_resend(time.monotonic_ns())
         if resent is not None:
             self._publish_state(resent)
+            self.get_logger().info(f"no setpoint yet: sending state {resent.stamp_ns} ns again "
+                                   f"(#{self._core.counters.first_state_resends}; waiting for the command on /command)")
         if events:
             self._log.log(events, now / 1e9)
             self._publish_diagnostics()
