@@ -1,8 +1,11 @@
 # Long variant of config/detection_suite.yaml (evaluate_detectors --long): 20 nominal flight-hours and 40
-# episodes per fault scenario of the original six fault types. Not run in CI: 22 flight-hours, ~2 h on
-# 2 cores flying alone (a session of its own), less with --ray on more machines. The issue's false-stop
-# target, <= 1 false stop in >= 20 h, is the rule below (a calibration exactly at its 0.025 / h budget
-# passes it with probability 0.91).
+# episodes per fault scenario of the original six fault types. Not run in CI: 22 flight-hours. On 2 cores
+# flying alone: ~1.8 h on session 21's VM, ~3.7 h on session 24's (a 60-s nominal flight: 20-22 s of CPU),
+# so it is flown in parts of one commit (--jobs 0:300, 300:600, 600:900, 900:1200, 1200:1680), each part's
+# result committed, and joined with --merge (wm_monitor/evaluation/benchmark_parts.py); less with --ray.
+# While a run is in parts, leave this file as it is: --merge refuses parts of another suite file (sha256).
+# The issue's false-stop target, <= 1 false stop in >= 20 h, is the rule below (a calibration exactly at
+# its 0.025 / h budget passes it with probability 0.91).
 # Ours and the baselines are scored with the default suite's calibration (config/monitor.yaml,
 # config/detector_calibration.json: 10 h of nominal flights on seeds 200000.., 2.5 h held out 300000..;
 # the calibration section below is the same). Scenario seeds are 59x0000.. since session 22 (the score

@@ -273,7 +273,8 @@ def score_flights(flights: Sequence[Mapping[str, Any]], decisions: Mapping[str, 
             "correct": correct, "accuracy": correct / attributed if attributed else None}
         # is ours' AUROC really above or below each baseline's, or within what the flights allow?
         scored = [d for d in decisions if SCORE_OF[d] == d]  # attitude_px4 shares attitude's score
-        if EARLY in scored:
+        if EARLY in scored and any(np.isfinite(np.asarray(p, np.float64)).any() for _, p in per_flight[EARLY]):
+            # (a part of a run may hold none of this type's flights: nothing to resample)
             ci = paired_bootstrap_auroc({d: per_flight[d] for d in scored}, EARLY, BOOTSTRAP_RESAMPLES,
                                         seed=BOOTSTRAP_SEED)
             out["fault_types"][ft]["auroc_diff_ci95"] = {d: list(v) for d, v in ci.items()}
@@ -352,6 +353,11 @@ def wilson_interval(successes: int, trials: int, confidence: float) -> Tuple[flo
     return max(0.0, centre - half), min(1.0, centre + half)
 
 
+def _num(x: Any) -> Any:
+    """A metric read back from JSON, where NaN was written as null."""
+    return math.nan if x is None else x
+
+
 def check_targets(metrics: Mapping[str, Any], suite: Suite) -> List[Dict[str, Any]]:
     """The suite's targets (``suite.targets``), each met / not met with the numbers and the interval
     behind it."""
@@ -360,7 +366,8 @@ def check_targets(metrics: Mapping[str, Any], suite: Suite) -> List[Dict[str, An
     checks: List[Dict[str, Any]] = []
     ft = metrics["fault_types"]
     for t, info in ft.items():
-        big = metrics["scenarios"][info["largest"]]["detectors"][EARLY]
+        big = {k: _num(v) for k, v in metrics["scenarios"][info["largest"]]["detectors"][EARLY].items()
+               if k in ("detected", "faulty_flights", "detection_rate", "delay_median_s")}
         lo, hi = wilson_interval(big["detected"], big["faulty_flights"], tg.confidence)
         rate = f"{big['detected']}/{big['faulty_flights']} ({pct} interval {lo:.2f}-{hi:.2f})"
         if t == "push":
@@ -399,8 +406,8 @@ def check_targets(metrics: Mapping[str, Any], suite: Suite) -> List[Dict[str, An
                                 f"was exceeded in {d['exceeded_limit']}, deviation at the alarm median "
                                 f"{_fmt(d['deviation_at_alarm_median_m'])} m"})
     for t, info in ft.items():
-        ours = info["detectors"][EARLY]["auroc"]
-        others = {d: v["auroc"] for d, v in info["detectors"].items() if d not in (EARLY, "attitude_px4")}
+        ours = _num(info["detectors"][EARLY]["auroc"])
+        others = {d: _num(v["auroc"]) for d, v in info["detectors"].items() if d not in (EARLY, "attitude_px4")}
         ci = info.get("auroc_diff_ci95") or {}
         below = [d for d, (lo, hi) in ci.items() if hi < 0]  # a baseline separably better than ours
         checks.append({"target": f"ours AUROC >= every baseline on {t} (no paired-bootstrap interval of ours - "
@@ -531,7 +538,17 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
                     f"- flights: {info['flights']} ({info['flight_hours']:.2f} flight-hours, of which "
                     f"{info['nominal_flight_hours']:.2f} h nominal flights), wall {info['wall_s']:.0f} s, "
                     f"{info['workers']}", f"- grace after a fault ends: {info['grace_s']} s; after a trip "
-                    "the flight goes on (monitor latched), so every flight is scored to its end", "",
+                    "the flight goes on (monitor latched), so every flight is scored to its end"]
+    jobs = info.get("jobs")
+    if jobs and jobs.get("merged"):
+        L += [f"- joined from {len(info['parts'])} parts of one run (`--merge`; wall = the parts' added): "
+              + "; ".join(f"`{s}`" for s in info["parts"]),
+              "- AUROC per fault type: scored in the part that flew it, against "
+              + "; ".join(f"{ft}: {v}" for ft, v in info["auroc_negatives"].items())]
+    elif jobs:
+        L += [f"- **a part of a run**: jobs {jobs['start']}:{jobs['stop']} of {jobs['total']}; the targets are "
+              "judged on the merge of all parts (`evaluate_detectors --merge`)"]
+    L += ["",
                     "## Thresholds (same false-alarm budget and persistence for all calibrated detectors)", "",
                     "| detector | warn | error | persistence | calibrated on | held-out false trips |",
                     "|---|---|---|---|---|---|"]
@@ -715,11 +732,16 @@ def worker_setup(suite: Suite, params: Any, det_cal: DetectorCalibration, baseli
 def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[str] = None,
                   monitor_config: Optional[str] = None, calibration: Optional[str] = None,
                   verbose: bool = True, ray_address: Optional[str] = None,
-                  checkpoint_dir: Optional[Path] = None) -> Dict[str, Any]:
+                  checkpoint_dir: Optional[Path] = None, job_range: Optional[Tuple[int, int]] = None
+                  ) -> Dict[str, Any]:
     """Fly the suite and compute every metric; returns flights, metrics, targets and info.
     ``ray_address``: fly on that Ray cluster (:mod:`wm_monitor.evaluation.ray_flights`).
     ``checkpoint_dir``: keep each finished flight there and fly only those it lacks (a long run
-    stopped part way goes on; :mod:`wm_monitor.evaluation.flight_store`)."""
+    stopped part way goes on; :mod:`wm_monitor.evaluation.flight_store`).
+    ``job_range`` (start, stop): fly only those jobs of the suite's job list, a part of a run that
+    ``--merge`` joins with the others (:mod:`wm_monitor.evaluation.benchmark_parts`); its targets are
+    judged on the merge, not here."""
+    from wm_monitor.evaluation.benchmark_parts import job_groups, select_jobs
     from wm_monitor.monitor.baselines import load_baseline_config
     from wm_monitor.common.provenance import DIRTY_SUFFIX, git_commit
 
@@ -729,14 +751,15 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
     bcfg = load_baseline_config(str(repo_path(st.baselines_config)))
     workers = flight_workers(workers, st.workers, ray_address)
     setup = worker_setup(suite, params, det_cal, bcfg, model)
-    jobs = scenario_jobs(suite.scenarios)
+    all_jobs = scenario_jobs(suite.scenarios)
+    jobs = select_jobs(all_jobs, job_range, job_groups(suite.scenarios))
 
     commit = git_commit()
     model_path = repo_path(model or st.model)
-    store = open_run_store(checkpoint_dir, jobs, f"{__name__}._benchmark_reduce", {
-        "suite": suite.path, "model": model_path, "baselines_config": repo_path(st.baselines_config),
-        "monitor_config": repo_path(monitor_config or st.monitor_config),
-        "detector_calibration": repo_path(calibration or st.detector_calibration)})
+    inputs = {"suite": suite.path, "model": model_path, "baselines_config": repo_path(st.baselines_config),
+              "monitor_config": repo_path(monitor_config or st.monitor_config),
+              "detector_calibration": repo_path(calibration or st.detector_calibration)}
+    store = open_run_store(checkpoint_dir, jobs, f"{__name__}._benchmark_reduce", inputs)
     resumed, resumed_clause = resumed_count(store)
 
     progress = progress_printer(t0, verbose)
@@ -746,8 +769,9 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
               + resumed_clause, flush=True)
     flights = run_flights(setup, jobs, _benchmark_reduce, workers, progress, ray_address=ray_address, store=store)
     metrics = score_flights(flights, decisions, suite, paper_lag_steps=params.tracker.horizon)
-    targets = check_targets(metrics, suite)
+    targets = check_targets(metrics, suite) if job_range is None else []
     from wm_monitor.agent.checkpoint import read_checkpoint
+    from wm_monitor.common.provenance import file_sha256
 
     prov = read_checkpoint(model_path).get("provenance", {})
     check_same_model(prov, det_cal.info)
@@ -755,13 +779,18 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
             "suite_name": st.name, "suite": recorded_path(suite.path), "command": " ".join(["evaluate_detectors"] + sys.argv[1:]),
             "git_commit": commit, "model": str(model or st.model), "model_commit": prov.get("git_commit", prov.get("commit")),
             "flights": len(flights), "flight_hours": sum(float(f["time"][-1]) for f in flights) / 3600.0,
-            "nominal_flight_hours": suite.nominal_hours(), "workers": workers_label(workers, ray_address), "grace_s": st.grace_s,
+            "nominal_flight_hours": sum(j.episode_seconds for j in jobs if j.key in {n.name for n in suite.nominal}) / 3600.0, "workers": workers_label(workers, ray_address), "grace_s": st.grace_s,
             "course_envelope": st.course_envelope,
             "monitor_config": recorded_path(monitor_config or st.monitor_config),
             "detector_calibration": recorded_path(calibration or st.detector_calibration),
             "after_trip": "continue", "wall_s": time.monotonic() - t0,
             # a resumed run: wall_s is this part's; the flights before came from the checkpoint folder
-            "resumed_flights": resumed, "checkpoint_dir": recorded_path(checkpoint_dir) if checkpoint_dir else None}
+            "resumed_flights": resumed, "checkpoint_dir": recorded_path(checkpoint_dir) if checkpoint_dir else None,
+            # what a merge of parts checks is the same in every part
+            "inputs_sha256": {k: file_sha256(v) for k, v in inputs.items()},
+            "scenario_flights": dict(Counter(j.key for j in jobs))}
+    if job_range is not None:
+        info["jobs"] = {"start": job_range[0], "stop": min(job_range[1], len(all_jobs)), "total": len(all_jobs)}
     thresholds = {EARLY: {"warn_threshold": params.decision.warn_threshold,
                           "error_threshold": params.decision.error_threshold,
                           "persistence_steps": params.decision.persistence_steps,
@@ -815,13 +844,28 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     add_checkpoint_argument(ap)
     add_ray_argument(ap)
     add_model_arguments(ap)
+    part = ap.add_mutually_exclusive_group()
+    part.add_argument("--jobs", metavar="START:STOP",
+                      help="fly only these jobs of the suite's job list: a part of the run, joined by --merge "
+                           "(cut at scenario boundaries; targets are judged on the merge)")
+    part.add_argument("--merge", nargs="+", metavar="PART",
+                      help="fly nothing: join the part results (--jobs runs of this suite at one clean commit) "
+                           "into one result and judge the targets")
     args = ap.parse_args(argv)
     path = QUICK_SUITE if args.quick else LONG_SUITE if args.long else (args.suite or DEFAULT_SUITE)
     suite = load_suite(path)
-    res = run_benchmark(suite, args.workers, args.model, args.monitor_config, args.calibration,
-                        ray_address=args.ray, checkpoint_dir=args.checkpoint_dir)
+    from wm_monitor.evaluation import benchmark_parts
+
+    if args.merge:
+        res = benchmark_parts.merge_parts(benchmark_parts.load_parts(args.merge), suite,
+                                          " ".join(["evaluate_detectors"] + sys.argv[1:]))
+    else:
+        res = run_benchmark(suite, args.workers, args.model, args.monitor_config, args.calibration,
+                            ray_address=args.ray, checkpoint_dir=args.checkpoint_dir,
+                            job_range=benchmark_parts.parse_job_range(args.jobs) if args.jobs else None)
     out = Path(args.out)
-    figures = None if args.no_figures else Path(args.figures) if args.figures else out.parent / (out.stem + "_figures")
+    figures = None if args.no_figures or args.jobs or args.merge else (
+        Path(args.figures) if args.figures else out.parent / (out.stem + "_figures"))
     written = write_outputs(res, suite, out, Path(args.md) if args.md else None, figures)
     md = [p for p in written if p.suffix == ".md"][0]
     print(md.read_text(encoding="utf-8"))
