@@ -95,6 +95,11 @@ def test_parts_that_do_not_tile_the_run_are_refused(flown):
         _merge(suite, tmp, out["a"], from_0)
     with pytest.raises(PartError, match="whole run, not a part"):
         _merge(suite, tmp, out["whole"])
+    (tmp / "not_a_result.json").write_text('{"flights": []}')
+    with pytest.raises(PartError, match="not an evaluate_detectors result .no info, metrics, thresholds"):
+        _merge(suite, tmp, out["a"], tmp / "not_a_result.json")
+    with pytest.raises(PartError, match="missing.json"):
+        _merge(suite, tmp, out["a"], tmp / "missing.json")
     # hand-made parts that split a faulted scenario (evaluate_detectors --jobs refuses to fly one)
     b1 = _edited(tmp, out["b"], "b1.json", lambda d: (d["info"]["jobs"].update(stop=3),
                                                       d["info"]["scenario_flights"].update(push=1)))

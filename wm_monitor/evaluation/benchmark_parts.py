@@ -224,9 +224,13 @@ def load_parts(paths: Sequence[str]) -> List[Tuple[str, Dict[str, Any]]]:
     out = []
     for p in paths:
         try:
-            out.append((str(p), json.loads(Path(p).read_text(encoding="utf-8"))))
+            doc = json.loads(Path(p).read_text(encoding="utf-8"))
         except (OSError, json.JSONDecodeError) as exc:
             raise PartError(f"part {p}: {exc}") from None
+        missing = [k for k in ("info", "metrics", "thresholds") if not isinstance(doc, dict) or k not in doc]
+        if missing:
+            raise PartError(f"part {p} is not an evaluate_detectors result (no {', '.join(missing)})")
+        out.append((str(p), doc))
     return out
 
 
