@@ -56,6 +56,9 @@ def test_parts_join_into_the_numbers_of_the_whole_run(flown):
     assert a["info"]["scenario_flights"] == {"nominal": 1} and b["info"]["scenario_flights"] == {"nominal": 1, "push": 2}
     merged = _merge(suite, tmp, out["b"], out["a"])  # any order
     assert merged["info"]["flights"] == 4 and merged["info"]["parts"][0].startswith("0:1")
+    # joined by the code of this checkout: its commit is recorded, and a dirty one marks the result
+    assert merged["info"]["merge_git_commit"] == provenance.git_commit()
+    assert merged["info"]["clean_tree"] == (not provenance.git_commit().endswith("-dirty"))
     assert set(merged["metrics"]["overall"]) == set(whole["metrics"]["overall"])
     for det, v in whole["metrics"]["overall"].items():
         assert merged["metrics"]["overall"][det] == pytest.approx(v), det

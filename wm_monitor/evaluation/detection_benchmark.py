@@ -541,7 +541,8 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
                     "the flight goes on (monitor latched), so every flight is scored to its end"]
     jobs = info.get("jobs")
     if jobs and jobs.get("merged"):
-        L += [f"- joined from {len(info['parts'])} parts of one run (`--merge`; wall = the parts' added): "
+        L += [f"- joined from {len(info['parts'])} parts of one run (`--merge` at `{info['merge_git_commit']}`; "
+              "wall = the parts' added): "
               + "; ".join(f"`{s}`" for s in info["parts"]),
               "- AUROC per fault type: scored in the part that flew it, against "
               + "; ".join(f"{ft}: {v}" for ft, v in info["auroc_negatives"].items())]
