@@ -17,7 +17,8 @@ from wm_monitor.tools import calibrate
 
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory):
-    """The tiny suite (2 nominal flights, then 2 push flights: jobs 0..3) flown whole and in parts."""
+    """The tiny suite (2 nominal flights, then 2 push flights: jobs 0..3) flown whole and in parts
+    (0:1 + 1:4, and the push flights alone)."""
     tmp = tmp_path_factory.mktemp("parts")
     ckpt = hovering_checkpoint(tmp / "hover.pt")
     suite = tiny_suite(tmp, ckpt, flights=2, holdout_flights=1)
@@ -30,7 +31,7 @@ def flown(tmp_path_factory):
     base = ["--suite", str(suite), "--workers", "1", "--no-figures"]
     out = {}
     try:
-        for name, jobs in (("whole", None), ("a", "0:1"), ("b", "1:4")):
+        for name, jobs in (("whole", None), ("a", "0:1"), ("b", "1:4"), ("faulted", "2:4")):
             path = tmp / f"{name}.json"
             assert db.main(base + ["--out", str(path)] + (["--jobs", jobs] if jobs else [])) == 0
             out[name] = path
@@ -78,7 +79,10 @@ def test_parts_join_into_the_numbers_of_the_whole_run(flown):
         "and 1 nominal flights" in merged["info"]["auroc_negatives"]["push"]
     md = (tmp / "merged.md").read_text()
     assert "joined from 2 parts" in md and "## Targets" in md
+    assert "AUROC as each fault type's part scored it" in md
     assert "a part of a run" in out["a"].with_suffix(".md").read_text()
+    assert "AUROC against nominal steps" in out["b"].with_suffix(".md").read_text()  # b flew a nominal flight
+    assert "this part flew no nominal flight" in out["faulted"].with_suffix(".md").read_text()
 
 
 def _edited(tmp, path, name, change):

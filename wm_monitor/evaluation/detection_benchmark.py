@@ -582,7 +582,13 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
                 stops.append(f"{LABELS[d]}: " + ", ".join(f"seed {seed} at {times[0]:.2f} s" for seed, times in when))
     if stops:
         L += ["", "Nominal flights that stopped (when the first false alarm began): " + "; ".join(stops) + "."]
-    L += ["", "## Per fault type (magnitudes pooled; AUROC against nominal steps)", "",
+    if jobs and jobs.get("merged"):
+        against = "AUROC as each fault type's part scored it, see above"
+    elif jobs and not any(info.get("scenario_flights", {}).get(k, 0) for k in info.get("nominal_keys", ())):
+        against = "AUROC against the faulted flights' steps outside fault windows: this part flew no nominal flight"
+    else:
+        against = "AUROC against nominal steps"
+    L += ["", f"## Per fault type (magnitudes pooled; {against})", "",
           "| fault type | " + " | ".join(LABELS[d] for d in dets) + " |", "|---|" + "---|" * len(dets)]
     for ft, info_ft in metrics["fault_types"].items():
         cells = []
@@ -789,7 +795,7 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
             "resumed_flights": resumed, "checkpoint_dir": recorded_path(checkpoint_dir) if checkpoint_dir else None,
             # what a merge of parts checks is the same in every part
             "inputs_sha256": {k: file_sha256(v) for k, v in inputs.items()},
-            "scenario_flights": dict(Counter(j.key for j in jobs))}
+            "scenario_flights": dict(Counter(j.key for j in jobs)), "nominal_keys": [n.name for n in suite.nominal]}
     if job_range is not None:
         info["jobs"] = {"start": job_range[0], "stop": min(job_range[1], len(all_jobs)), "total": len(all_jobs)}
     thresholds = {EARLY: {"warn_threshold": params.decision.warn_threshold,
