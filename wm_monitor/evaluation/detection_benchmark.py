@@ -525,6 +525,13 @@ def _fmt(v: Any, spec: str = ".3f") -> str:
     return format(v, spec)
 
 
+def _negatives(by_type: Mapping[str, str]) -> str:
+    """What each fault type's AUROC was scored against, said once when it is the same for all."""
+    if len(set(by_type.values())) == 1:
+        return f"{next(iter(by_type.values()))} (every fault type)"
+    return "; ".join(f"{ft}: {v}" for ft, v in by_type.items())
+
+
 def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, Any]], info: Mapping[str, Any],
                      thresholds: Mapping[str, Any], figures: Sequence[str]) -> str:
     """The benchmark's Markdown summary (tables of every number in the JSON's headline fields)."""
@@ -544,8 +551,7 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
         L += [f"- joined from {len(info['parts'])} parts of one run (`--merge` at `{info['merge_git_commit']}`; "
               "wall = the parts' added): "
               + "; ".join(f"`{s}`" for s in info["parts"]),
-              "- AUROC per fault type: scored in the part that flew it, against "
-              + "; ".join(f"{ft}: {v}" for ft, v in info["auroc_negatives"].items())]
+              "- AUROC per fault type: scored in the part that flew it, against " + _negatives(info["auroc_negatives"])]
     elif jobs:
         L += [f"- **a part of a run**: jobs {jobs['start']}:{jobs['stop']} of {jobs['total']}; the targets are "
               "judged on the merge of all parts (`evaluate_detectors --merge`)"]
@@ -782,11 +788,13 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
 
     prov = read_checkpoint(model_path).get("provenance", {})
     check_same_model(prov, det_cal.info)
+    nominal_keys = {n.name for n in suite.nominal}
     info = {"clean_tree": not commit.endswith(DIRTY_SUFFIX),
             "suite_name": st.name, "suite": recorded_path(suite.path), "command": " ".join(["evaluate_detectors"] + sys.argv[1:]),
             "git_commit": commit, "model": str(model or st.model), "model_commit": prov.get("git_commit", prov.get("commit")),
             "flights": len(flights), "flight_hours": sum(float(f["time"][-1]) for f in flights) / 3600.0,
-            "nominal_flight_hours": sum(j.episode_seconds for j in jobs if j.key in {n.name for n in suite.nominal}) / 3600.0, "workers": workers_label(workers, ray_address), "grace_s": st.grace_s,
+            "nominal_flight_hours": sum(j.episode_seconds for j in jobs if j.key in nominal_keys) / 3600.0,
+            "workers": workers_label(workers, ray_address), "grace_s": st.grace_s,
             "course_envelope": st.course_envelope,
             "monitor_config": recorded_path(monitor_config or st.monitor_config),
             "detector_calibration": recorded_path(calibration or st.detector_calibration),
@@ -795,7 +803,7 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
             "resumed_flights": resumed, "checkpoint_dir": recorded_path(checkpoint_dir) if checkpoint_dir else None,
             # what a merge of parts checks is the same in every part
             "inputs_sha256": {k: file_sha256(v) for k, v in inputs.items()},
-            "scenario_flights": dict(Counter(j.key for j in jobs)), "nominal_keys": [n.name for n in suite.nominal]}
+            "scenario_flights": dict(Counter(j.key for j in jobs)), "nominal_keys": sorted(nominal_keys)}
     if job_range is not None:
         info["jobs"] = {"start": job_range[0], "stop": min(job_range[1], len(all_jobs)), "total": len(all_jobs)}
     thresholds = {EARLY: {"warn_threshold": params.decision.warn_threshold,
