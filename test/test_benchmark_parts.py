@@ -35,18 +35,29 @@ def flown(tmp_path_factory):
             path = tmp / f"{name}.json"
             assert db.main(base + ["--out", str(path)] + (["--jobs", jobs] if jobs else [])) == 0
             out[name] = path
-        with pytest.raises(PartError, match="holds 1 of the 2 flights of fault type 'push'"):
-            db.main(base + ["--out", str(tmp / "x.json"), "--jobs", "0:3"])  # refused before it flies
+        with pytest.raises(SystemExit):  # refused before it flies (the message: the test below)
+            db.main(base + ["--out", str(tmp / "x.json"), "--jobs", "0:3"])
         assert not (tmp / "x.json").exists()
     finally:
         mp.undo()
     return suite, out, tmp
 
 
+def _merge_args(suite, tmp, *paths):
+    return ["--suite", str(suite), "--out", str(tmp / "merged.json"), "--merge", *map(str, paths)]
+
+
 def _merge(suite, tmp, *paths):
-    out = tmp / "merged.json"
-    assert db.main(["--suite", str(suite), "--out", str(out), "--merge", *map(str, paths)]) == 0
-    return json.loads(out.read_text())
+    assert db.main(_merge_args(suite, tmp, *paths)) == 0
+    return json.loads((tmp / "merged.json").read_text())
+
+
+def _refusal(capsys, argv) -> str:
+    """evaluate_detectors' error for ``argv``: exit status 2, the problem named on stderr."""
+    with pytest.raises(SystemExit) as exc:
+        db.main(argv)
+    assert exc.value.code == 2
+    return capsys.readouterr().err
 
 
 def test_parts_join_into_the_numbers_of_the_whole_run(flown):
@@ -54,7 +65,8 @@ def test_parts_join_into_the_numbers_of_the_whole_run(flown):
     whole = json.loads(out["whole"].read_text())
     a, b = (json.loads(out[k].read_text()) for k in "ab")
     assert a["info"]["jobs"] == {"start": 0, "stop": 1, "total": 4} and a["targets"] == []
-    assert a["info"]["scenario_flights"] == {"nominal": 1} and b["info"]["scenario_flights"] == {"nominal": 1, "push": 2}
+    assert a["info"]["scenario_flights"] == {"nominal": 1}
+    assert b["info"]["scenario_flights"] == {"nominal": 1, "push": 2}
     merged = _merge(suite, tmp, out["b"], out["a"])  # any order
     assert merged["info"]["flights"] == 4 and merged["info"]["parts"][0].startswith("0:1")
     # joined by the code of this checkout: its commit is recorded, and a dirty one marks the result
@@ -93,27 +105,22 @@ def _edited(tmp, path, name, change):
     return out
 
 
-def test_parts_that_do_not_tile_the_run_are_refused(flown):
+def test_parts_that_do_not_tile_the_run_are_refused(flown, capsys):
     suite, out, tmp = flown
-    with pytest.raises(PartError, match="jobs 1:4 are in no part"):
-        _merge(suite, tmp, out["a"])
+    assert "jobs 1:4 are in no part" in _refusal(capsys, _merge_args(suite, tmp, out["a"]))
     from_0 = _edited(tmp, out["b"], "from0.json", lambda d: d["info"]["jobs"].update(start=0))
-    with pytest.raises(PartError, match="overlaps jobs 0:1"):
-        _merge(suite, tmp, out["a"], from_0)
-    with pytest.raises(PartError, match="whole run, not a part"):
-        _merge(suite, tmp, out["whole"])
+    assert "overlaps jobs 0:1" in _refusal(capsys, _merge_args(suite, tmp, out["a"], from_0))
+    assert "whole run, not a part" in _refusal(capsys, _merge_args(suite, tmp, out["whole"]))
     (tmp / "not_a_result.json").write_text('{"flights": []}')
-    with pytest.raises(PartError, match="not an evaluate_detectors result .no info, metrics, thresholds"):
-        _merge(suite, tmp, out["a"], tmp / "not_a_result.json")
-    with pytest.raises(PartError, match="missing.json"):
-        _merge(suite, tmp, out["a"], tmp / "missing.json")
+    err = _refusal(capsys, _merge_args(suite, tmp, out["a"], tmp / "not_a_result.json"))
+    assert "not an evaluate_detectors result (no info, metrics, thresholds)" in err
+    assert "missing.json" in _refusal(capsys, _merge_args(suite, tmp, out["a"], tmp / "missing.json"))
     # hand-made parts that split a faulted scenario (evaluate_detectors --jobs refuses to fly one)
     b1 = _edited(tmp, out["b"], "b1.json", lambda d: (d["info"]["jobs"].update(stop=3),
                                                       d["info"]["scenario_flights"].update(push=1)))
     b2 = _edited(tmp, out["b"], "b2.json", lambda d: (d["info"]["jobs"].update(start=3),
                                                       d["info"]["scenario_flights"].update(nominal=0, push=1)))
-    with pytest.raises(PartError, match="faulted scenario 'push' is split"):
-        _merge(suite, tmp, out["a"], b1, b2)
+    assert "faulted scenario 'push' is split" in _refusal(capsys, _merge_args(suite, tmp, out["a"], b1, b2))
 
 
 @pytest.mark.parametrize("change, message", [
@@ -122,19 +129,18 @@ def test_parts_that_do_not_tile_the_run_are_refused(flown):
     (lambda d: d["info"]["inputs_sha256"].update(model="0" * 64), "not one run: inputs_sha256"),
     (lambda d: d["thresholds"]["early"].update(error_threshold=1.0), "not one run: thresholds"),
 ])
-def test_parts_of_different_runs_are_refused(flown, change, message):
+def test_parts_of_different_runs_are_refused(flown, change, message, capsys):
     suite, out, tmp = flown
     other = _edited(tmp, out["b"], "other.json", change)
-    with pytest.raises(PartError, match=message):
-        _merge(suite, tmp, out["a"], other)
+    assert message in _refusal(capsys, _merge_args(suite, tmp, out["a"], other))
 
 
-def test_a_suite_file_changed_since_the_parts_flew_is_refused(flown, tmp_path):
+def test_a_suite_file_changed_since_the_parts_flew_is_refused(flown, tmp_path, capsys):
     suite, out, _ = flown
     changed = tmp_path / "suite.yaml"
     changed.write_text(suite.read_text() + "# edited\n")
-    with pytest.raises(PartError, match="not the suite file the parts flew"):
-        _merge(changed, tmp_path, out["a"], out["b"])
+    err = _refusal(capsys, _merge_args(changed, tmp_path, out["a"], out["b"]))
+    assert "not the suite file the parts flew" in err
 
 
 @pytest.mark.parametrize("text", ["3", "a:b", "4:2", "-1:3", "2:2"])
@@ -153,3 +159,11 @@ def test_a_part_that_would_split_a_fault_type_is_refused_before_it_flies():
         select_jobs(jobs, (nominal, nominal + 60), groups)  # push_0.5 and half of push_1.0
     with pytest.raises(PartError, match="the suite has 1680 jobs"):
         select_jobs(jobs, (1680, 1700), groups)
+
+
+def test_a_slice_through_a_fault_type_is_refused_on_the_command_line(flown, capsys):
+    suite, _, tmp = flown
+    err = _refusal(capsys, ["--suite", str(suite), "--out", str(tmp / "x.json"), "--jobs", "0:3"])
+    assert "holds 1 of the 2 flights of fault type 'push'" in err and "cut at one of 0, 2, 4" in err
+    assert "--jobs wants START:STOP" in _refusal(capsys, ["--suite", str(suite), "--out", str(tmp / "x.json"),
+                                                          "--jobs", "3"])

@@ -209,7 +209,8 @@ def merge_parts(parts: Sequence[Tuple[str, Mapping[str, Any]]], suite: Any, comm
     info = {k: first[k] for k in SAME_IN_EVERY_PART if k in first}
     merged_at = git_commit()  # the code that joined them (the parts' own commit is git_commit)
     info.update({
-        "clean_tree": not merged_at.endswith(DIRTY_SUFFIX), "merge_git_commit": merged_at, "suite": first["suite"], "command": command, "workers": first["workers"],
+        "clean_tree": not merged_at.endswith(DIRTY_SUFFIX), "merge_git_commit": merged_at, "suite": first["suite"],
+        "command": command, "workers": first["workers"],
         "flights": sum(doc["info"]["flights"] for _, doc in parts),
         "flight_hours": sum(doc["info"]["flight_hours"] for _, doc in parts),
         "nominal_flight_hours": sum(doc["info"]["nominal_flight_hours"] for _, doc in parts),

@@ -871,13 +871,16 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     suite = load_suite(path)
     from wm_monitor.evaluation import benchmark_parts
 
-    if args.merge:
-        res = benchmark_parts.merge_parts(benchmark_parts.load_parts(args.merge), suite,
-                                          " ".join(["evaluate_detectors"] + sys.argv[1:]))
-    else:
-        res = run_benchmark(suite, args.workers, args.model, args.monitor_config, args.calibration,
-                            ray_address=args.ray, checkpoint_dir=args.checkpoint_dir,
-                            job_range=benchmark_parts.parse_job_range(args.jobs) if args.jobs else None)
+    try:
+        if args.merge:
+            res = benchmark_parts.merge_parts(benchmark_parts.load_parts(args.merge), suite,
+                                              " ".join(["evaluate_detectors"] + sys.argv[1:]))
+        else:
+            res = run_benchmark(suite, args.workers, args.model, args.monitor_config, args.calibration,
+                                ray_address=args.ray, checkpoint_dir=args.checkpoint_dir,
+                                job_range=benchmark_parts.parse_job_range(args.jobs) if args.jobs else None)
+    except benchmark_parts.PartError as exc:
+        ap.error(str(exc))  # a wrong slice or parts that do not join: the user's to mend, no traceback
     out = Path(args.out)
     figures = None if args.no_figures or args.jobs or args.merge else (
         Path(args.figures) if args.figures else out.parent / (out.stem + "_figures"))
