@@ -22,6 +22,7 @@ flights only where that part flew them too (``auroc_negatives`` in the merged in
 from __future__ import annotations
 
 import json
+import reprlib
 from pathlib import Path
 from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
@@ -97,6 +98,11 @@ SAME_IN_EVERY_PART = ("git_commit", "suite_name", "model", "model_commit", "grac
 ROW_COUNTS = ("faulty_flights", "detected", "false_alarms", "nominal_hours")
 
 
+def _identity(doc: Mapping[str, Any]) -> Dict[str, Any]:
+    """What makes a part's run that run: SAME_IN_EVERY_PART of its info, and the thresholds it scored."""
+    return {**{k: doc["info"].get(k) for k in SAME_IN_EVERY_PART}, "thresholds": doc.get("thresholds")}
+
+
 def _check_one_run(parts: Sequence[Tuple[str, Mapping[str, Any]]], suite_path: Path) -> Tuple[int, List[str]]:
     """Refuse parts that are not slices of one clean run of ``suite_path``; returns (jobs, notes)."""
     for name, doc in parts:
@@ -106,14 +112,13 @@ def _check_one_run(parts: Sequence[Tuple[str, Mapping[str, Any]]], suite_path: P
         if not info.get("clean_tree") or str(info.get("git_commit", "")).endswith(DIRTY_SUFFIX):
             raise PartError(f"{name} was flown on a tree with uncommitted changes ({info.get('git_commit')})")
     first_name, first = parts[0][0], parts[0][1]["info"]
+    want = _identity(parts[0][1])
     for name, doc in parts[1:]:
-        for key in SAME_IN_EVERY_PART + ("thresholds",):
-            a = first.get(key) if key != "thresholds" else parts[0][1].get("thresholds")
-            b = doc["info"].get(key) if key != "thresholds" else doc.get("thresholds")
-            if a != b:
-                raise PartError(f"{name} and {first_name} are not one run: {key} {b!r} != {a!r}")
-    want = first["inputs_sha256"].get("suite")
-    if file_sha256(suite_path) != want:
+        for key, got in _identity(doc).items():
+            if got != want[key]:
+                raise PartError(f"{name} and {first_name} are not one run: {key} "
+                                f"{reprlib.repr(got)} != {reprlib.repr(want[key])}")
+    if file_sha256(suite_path) != first["inputs_sha256"].get("suite"):
         raise PartError(f"{suite_path} is not the suite file the parts flew (sha256 differs): merge at the "
                         f"parts' commit {first['git_commit']}")
     total = {doc["info"]["jobs"]["total"] for _, doc in parts}
