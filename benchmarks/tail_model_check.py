@@ -23,26 +23,7 @@ from typing import Dict, List, Sequence
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from wm_monitor.monitor.calibration import (CalibrationConfig, error_threshold_rule,  # noqa: E402
-                                            poisson_upper_bound)
-
-
-def poisson_lower_bound(count: int, confidence: float) -> float:
-    """One-sided lower confidence bound on a Poisson mean after ``count`` events (0 for none)."""
-    if count == 0:
-        return 0.0
-
-    def at_least(lam: float) -> float:  # P(X >= count), increasing in lam
-        term, below = math.exp(-lam), math.exp(-lam)
-        for j in range(1, count):
-            term *= lam / j
-            below += term
-        return 1.0 - below
-
-    lo, hi = 0.0, float(count)
-    for _ in range(200):  # bisection for P(X >= count; lam) = 1 - confidence
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if at_least(mid) < 1.0 - confidence else (lo, mid)
-    return 0.5 * (lo + hi)
+                                            poisson_lower_bound, poisson_upper_bound)
 
 
 def calibrate_on_peaks(peaks: Sequence[float], hours: float, config: CalibrationConfig) -> Dict[str, float]:

@@ -26,6 +26,10 @@ SUFFIX = ".pkl"
 FORMAT = 1  # manifest layout; a store of another layout is refused
 
 
+def _flight_file(root: Path, k: int) -> Path:
+    return root / FLIGHTS / f"{k:06d}{SUFFIX}"
+
+
 def _job_row(job: Any) -> Dict[str, Any]:
     # JSON-compatible and order-stable: a resumed run compares these rows with the stored ones
     return json.loads(json.dumps(dataclasses.asdict(job), sort_keys=True, default=list))
@@ -91,7 +95,7 @@ class FlightStore:
         os.replace(tmp, path)
 
     def _flight_path(self, k: int) -> Path:
-        return self.root / FLIGHTS / f"{k:06d}{SUFFIX}"
+        return _flight_file(self.root, k)
 
     def save(self, k: int, result: Any) -> None:
         """Keep job ``k``'s reduced result."""
@@ -110,6 +114,28 @@ class FlightStore:
             with open(self._flight_path(k), "rb") as fh:
                 out[k] = pickle.load(fh)
         return out
+
+
+def read_store(root: Path) -> Tuple[Dict[str, Any], Dict[int, Any]]:
+    """A store's manifest and finished flights (job index -> reduced result), read only: for looking
+    at a finished run's flights afterwards. ValueError when ``root`` is not a store of this layout."""
+    root = Path(root)
+    try:
+        manifest = json.loads((root / MANIFEST).read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ValueError(f"{root}: no readable {MANIFEST} ({exc.strerror}): not a --checkpoint-dir folder") from None
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{root}: {MANIFEST} is not JSON ({exc})") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise ValueError(f"{root}: {MANIFEST} format {manifest.get('format') if isinstance(manifest, dict) else None!r}, "
+                         f"this code reads {FORMAT!r}")
+    flights: Dict[int, Any] = {}
+    for k in range(len(manifest.get("jobs", []))):
+        path = _flight_file(root, k)
+        if path.exists():
+            with open(path, "rb") as fh:
+                flights[k] = pickle.load(fh)
+    return manifest, flights
 
 
 def open_run_store(folder: Optional[Path], jobs: Sequence[Any], reduce_name: str,
@@ -146,4 +172,4 @@ def add_checkpoint_argument(ap: Any) -> None:
                          "DIR of another run is refused")
 
 
-__all__ = ["FlightStore", "add_checkpoint_argument", "open_run_store", "resumed_count"]
+__all__ = ["FlightStore", "add_checkpoint_argument", "open_run_store", "read_store", "resumed_count"]

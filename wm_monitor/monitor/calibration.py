@@ -188,6 +188,25 @@ def poisson_upper_bound(count: int, confidence: float) -> float:
     return 0.5 * (lo + hi)
 
 
+def poisson_lower_bound(count: int, confidence: float) -> float:
+    """One-sided lower confidence bound on a Poisson mean after ``count`` events (0 for none)."""
+    if count == 0:
+        return 0.0
+
+    def at_least(lam: float) -> float:  # P(X >= count), increasing in lam
+        term, below = math.exp(-lam), math.exp(-lam)
+        for j in range(1, count):
+            term *= lam / j
+            below += term
+        return 1.0 - below
+
+    lo, hi = 0.0, float(count)
+    for _ in range(200):  # bisection for P(X >= count; lam) = 1 - confidence
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if at_least(mid) < 1.0 - confidence else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
 @dataclass(frozen=True)
 class FalseTripStats:
     """False trips (latched) of one threshold over nominal flights."""
