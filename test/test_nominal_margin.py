@@ -120,3 +120,16 @@ def test_command_on_a_store_of_the_shipped_inputs(tmp_path: Path, capsys: pytest
         main([str(bad), "--suite", str(LONG_SUITE)])
     assert "another monitor_config" in capsys.readouterr().err
 
+
+
+def test_when_the_peaks_came() -> None:
+    t = np.arange(1801) / HZ
+    flights = []
+    for i, at in enumerate((10, 20, 100, 900)):  # states: 0.33 s, 0.67 s, 3.3 s, 30 s
+        s = np.full(1801, 1.0)
+        s[at - 2:at + 1] = 5.0 + i  # a 3-state run ending at state `at`
+        flights.append(NominalFlight(i, t, {"s": s}))
+    row = detector_margin(flights, "s", DecisionConfig(1.0, 9.0, 3), tail=None)
+    assert row["peaks_in_first_s"] == {"1.0": 2, "5.0": 3}
+    assert [p["seed"] for p in row["top_peaks"]] == [3, 2, 1, 0]
+    assert row["peak_max_time_s"] == pytest.approx(30.0) and row["peak_time_median_s"] == pytest.approx((20 + 100) / 60)

@@ -42,6 +42,9 @@ from wm_monitor.monitor.error_tracker import DecisionConfig
 
 QUANTILES = (0.5, 0.9, 0.99)
 CONFIDENCE = 0.95
+EARLY_PEAK_S = (1.0, 5.0)
+"""Counted: flights whose peak came in the first this many seconds (the take-off)."""
+TOP_PEAKS = 5
 MAX_TAIL_LEVELS = 10
 """Levels u + j beta checked below ERROR: the tenth predicts e^-9 of the flights over u (none, in 20 h)."""
 SECONDS_PER_HOUR = 3600.0
@@ -114,12 +117,21 @@ def detector_margin(flights: Sequence[NominalFlight], score_name: str, decision:
                            "flights_over_error": int((peaks > error).sum())}
     if not finite.any():
         return row
+    # when in its flight each peak came: a thin margin at take-off asks for another remedy than one in cruise
+    steps = [persistent_peak_step(f.scores[score_name], k) for f in flights]
     top = int(np.nanargmax(np.where(finite, peaks, -np.inf)))
-    step = persistent_peak_step(flights[top].scores[score_name], k)
+    step = steps[top]
+    peak_times = np.array([f.time[s] for f, s in zip(flights, steps) if s is not None], np.float64)
     row.update({"peak_quantiles": {str(q): float(np.quantile(peaks[finite], q)) for q in QUANTILES},
                 "peak_max": float(peaks[top]), "peak_max_seed": flights[top].seed,
                 "peak_max_time_s": float(flights[top].time[step]) if step is not None else None,
-                "margin": error / float(peaks[top]) if peaks[top] > 0 else math.inf})
+                "margin": error / float(peaks[top]) if peaks[top] > 0 else math.inf,
+                "peak_time_median_s": float(np.median(peak_times)),
+                "peaks_in_first_s": {str(t): int((peak_times < t).sum()) for t in EARLY_PEAK_S},
+                # the largest peaks, for a look at their flights
+                "top_peaks": [{"seed": flights[i].seed, "peak": float(peaks[i]),
+                               "time_s": float(flights[i].time[steps[i]]) if steps[i] is not None else None}
+                              for i in np.argsort(np.where(finite, -peaks, np.inf))[:TOP_PEAKS]]})
     if tail is not None:
         levels = []
         for level in tail_levels(tail, error):
@@ -149,17 +161,20 @@ def to_markdown(result: Mapping[str, Any]) -> str:
     """The margin table and, per detector with a tail fit, the tail check."""
     L = [f"{result['flights']} nominal flights ({result['hours']:.2f} h) from {len(result['stores'])} store(s), "
          f"commit {str(result['git_commit'])[:12]}", "",
-         "| detector | ERROR | median peak | p99 peak | largest peak (seed, t) | ERROR / largest | flights over ERROR |",
-         "|---|---|---|---|---|---|---|"]
+         "| detector | ERROR | median peak | p99 peak | largest peak (seed, t) | ERROR / largest | flights over ERROR | "
+         + " | ".join(f"peaks in the first {t:g} s" for t in EARLY_PEAK_S) + " |",
+         "|---|---|---|---|---|---|---|" + "---|" * len(EARLY_PEAK_S)]
     for d, row in result["detectors"].items():
         if "peak_max" not in row:
-            L.append(f"| {LABELS[d]} | {row['error_threshold']:.4g} | – | – | – | – | {row['flights_over_error']} |")
+            L.append(f"| {LABELS[d]} | {row['error_threshold']:.4g} | – | – | – | – | {row['flights_over_error']} |"
+                     + " – |" * len(EARLY_PEAK_S))
             continue
         q = row["peak_quantiles"]
         t = row["peak_max_time_s"]
         L.append(f"| {LABELS[d]} | {row['error_threshold']:.4g} | {q['0.5']:.4g} | {q['0.99']:.4g} | "
                  f"{row['peak_max']:.4g} ({row['peak_max_seed']}, {t:.2f} s) | {row['margin']:.2f} | "
-                 f"{row['flights_over_error']} |")
+                 f"{row['flights_over_error']} | "
+                 + " | ".join(f"{row['peaks_in_first_s'][str(t)]}" for t in EARLY_PEAK_S) + " |")
     for d, row in result["detectors"].items():
         if "tail" not in row:
             continue
