@@ -108,7 +108,9 @@ def test_command_on_a_store_of_the_shipped_inputs(tmp_path: Path, capsys: pytest
     rng = np.random.default_rng(2)
     store = _store(tmp_path / "run", fp, [_flight("nominal", i, 5900000 + i, rng) for i in range(5)])
     out = tmp_path / "margin.json"
-    assert main([str(store), "--suite", str(LONG_SUITE), "--json", str(out)]) == 0
+    md = tmp_path / "margin.md"
+    assert main([str(store), "--suite", str(LONG_SUITE), "--json", str(out), "--md", str(md)]) == 0
+    assert md.read_text().startswith("5 nominal flights")
     result = json.loads(out.read_text())
     assert result["flights"] == 5 and set(result["detectors"]) >= {"early", "linear", "attitude_px4"}
     early = result["detectors"]["early"]

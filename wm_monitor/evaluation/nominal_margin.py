@@ -160,7 +160,7 @@ def tail_of(det_cal: DetectorCalibration, detector: str) -> Optional[TailFit]:
 def to_markdown(result: Mapping[str, Any]) -> str:
     """The margin table and, per detector with a tail fit, the tail check."""
     L = [f"{result['flights']} nominal flights ({result['hours']:.2f} h) from {len(result['stores'])} store(s), "
-         f"commit {str(result['git_commit'])[:12]}", "",
+         f"flown at {str(result['git_commit'])[:12]}; read by `{result['command']}` at {result['analysis_commit']}", "",
          "| detector | ERROR | median peak | p99 peak | largest peak (seed, t) | ERROR / largest | flights over ERROR | "
          + " | ".join(f"peaks in the first {t:g} s" for t in EARLY_PEAK_S) + " |",
          "|---|---|---|---|---|---|---|" + "---|" * len(EARLY_PEAK_S)]
@@ -189,7 +189,7 @@ def to_markdown(result: Mapping[str, Any]) -> str:
 
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
-    from wm_monitor.common.provenance import file_sha256
+    from wm_monitor.common.provenance import file_sha256, git_commit
     from wm_monitor.evaluation.detection_suite import repo_path
 
     ap = argparse.ArgumentParser(prog="nominal_margin", description=__doc__,
@@ -199,6 +199,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--monitor-config", default=None, help="ours' calibration (default: the suite's)")
     ap.add_argument("--calibration", default=None, help="the baselines' calibration (default: the suite's)")
     ap.add_argument("--json", type=Path, default=None, help="also write the result here")
+    ap.add_argument("--md", type=Path, default=None, help="also write the Markdown tables here")
     args = ap.parse_args(argv)
     try:
         suite = load_suite(args.suite)
@@ -215,14 +216,18 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     if not flights:
         ap.error("the stores hold no nominal flight")
     result: Dict[str, Any] = {
+        "command": " ".join(["python -m wm_monitor.evaluation.nominal_margin"] + list(sys.argv[1:] if argv is None else argv)),
+        "analysis_commit": git_commit(),  # this code's; git_commit: the code that flew the flights
         "stores": [str(s) for s in args.stores], "git_commit": fingerprint.get("git_commit"),
         "flights": len(flights), "hours": sum(float(f.time[-1]) for f in flights) / SECONDS_PER_HOUR,
         "detectors": {d: detector_margin(flights, SCORE_OF[d], decisions[d], tail_of(det_cal, d))
                       for d in REPORTED if d in decisions}}
-    print(to_markdown(result), end="")
-    if args.json is not None:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(jsonable(result), indent=1) + "\n", encoding="utf-8")
+    md = to_markdown(result)
+    print(md, end="")
+    for path, text in ((args.json, json.dumps(jsonable(result), indent=1) + "\n"), (args.md, md)):
+        if path is not None:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            path.write_text(text, encoding="utf-8")
     return 0
 
 
