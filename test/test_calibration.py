@@ -10,7 +10,7 @@ import yaml
 from wm_monitor.monitor.calibration import (CalibrationConfig, calibrate_from_traces, calibrate_thresholds,
                                             error_threshold_rule, false_trip_stats, fit_normaliser, persistent_peak,
                                             persistent_peak_step,
-                                            poisson_upper_bound, tail_threshold)
+                                            poisson_lower_bound, poisson_upper_bound, tail_threshold)
 from wm_monitor.monitor.params import Calibration, CalibrationError, load_monitor_params
 from wm_monitor.monitor.error_tracker import Decision, TrackerConfig, smooth_trace
 
@@ -69,6 +69,14 @@ def test_persistent_peak_and_first_trip_with_unjudged_steps():
 def test_poisson_upper_bound_known_values():
     assert poisson_upper_bound(0, 0.95) == pytest.approx(-math.log(0.05), rel=1e-6)  # "rule of three"
     assert poisson_upper_bound(1, 0.95) == pytest.approx(4.7439, rel=1e-4)
+
+
+@pytest.mark.parametrize("count, lower, upper", [  # chi2.ppf(0.025, 2n) / 2 and chi2.ppf(0.975, 2n + 2) / 2
+    (5, 1.6234864, 11.668332), (343, 307.65719, 381.28961), (800, 745.51699, 857.41178), (2000, 1913.2987, 2089.6174)])
+def test_poisson_bounds_match_the_chi_square_relation_for_large_counts(count, lower, upper):
+    """Above ~700 events exp(-lam) alone underflows to 0: the bounds must not go wrong there."""
+    assert poisson_lower_bound(count, 0.975) == pytest.approx(lower, rel=1e-6)
+    assert poisson_upper_bound(count, 0.975) == pytest.approx(upper, rel=1e-6)
 
 
 def test_thresholds_meet_the_target_on_calibration_flights():

@@ -2,11 +2,11 @@
 calibration's tail model foresaw it.
 
     python -m wm_monitor.evaluation.nominal_margin STORE [STORE ...] --suite config/detection_suite_long.yaml \\
-        [--monitor-config F] [--calibration F] [--json OUT]
+        [--monitor-config F] [--calibration F] [--json OUT] [--md OUT]
 
 Reads the nominal flights that ``evaluate_detectors --checkpoint-dir STORE`` kept: one run, or the
 parts of one run (every store must hold the same fingerprint, i.e. commit and input files, and no
-job twice). The thresholds are the ones the benchmark scores with (``load_decisions``: the same
+flight twice). The thresholds are the ones the benchmark scores with (``load_decisions``: the same
 files and checks), and the stores must have been flown with those very files (sha256), since the
 stored scores depend on their normaliser. Per detector:
 
@@ -62,7 +62,7 @@ class NominalFlight:
 def load_nominal_flights(stores: Sequence[Path], nominal_keys: Sequence[str],
                          input_digests: Mapping[str, str]) -> Tuple[Dict[str, Any], List[NominalFlight]]:
     """(the run's fingerprint, its nominal flights by seed) from ``stores``, which must be one run's
-    parts: the same fingerprint, no job in two stores, and flown with the input files whose sha256
+    parts: the same fingerprint, no flight in two stores, and flown with the input files whose sha256
     ``input_digests`` gives (name -> digest, the names a store's fingerprint uses). ValueError names
     the store and what differs."""
     if not stores:
@@ -134,11 +134,11 @@ def detector_margin(flights: Sequence[NominalFlight], score_name: str, decision:
                               for i in np.argsort(np.where(finite, -peaks, np.inf))[:TOP_PEAKS]]})
     if tail is not None:
         levels = []
+        side = 1.0 - (1.0 - CONFIDENCE) / 2.0  # each one-sided bound of the two-sided interval
         for level in tail_levels(tail, error):
             n = int((peaks > level).sum())
             levels.append({"level": level, "observed": n,
-                           "observed_interval": [poisson_lower_bound(n, 1 - (1 - CONFIDENCE) / 2),
-                                                 poisson_upper_bound(n, 1 - (1 - CONFIDENCE) / 2)],
+                           "observed_interval": [poisson_lower_bound(n, side), poisson_upper_bound(n, side)],
                            "predicted": tail.rate_per_hour(level) * hours})
         row["tail"] = {"u": tail.u, "beta": tail.beta, "calibration_hours": tail.hours,
                        "calibration_flights_over_u": tail.n_over, "levels": levels}

@@ -167,24 +167,24 @@ def persistent_peak_step(score: np.ndarray, persistence_steps: int) -> Optional[
     return int(judged[int(np.argmax(minima)) + persistence_steps - 1])
 
 
+def _poisson_cdf(count: int, lam: float) -> float:
+    """P(X <= count) for X ~ Poisson(lam); the terms in log space, so that no exp(-lam) underflows
+    (exp(-lam) alone is 0 from lam ~ 745 on, which would make every bound above ~700 events wrong)."""
+    if count < 0:
+        return 0.0
+    if lam <= 0:
+        return 1.0
+    log_lam = math.log(lam)
+    return min(1.0, math.fsum(math.exp(j * log_lam - lam - math.lgamma(j + 1)) for j in range(count + 1)))
+
+
 def poisson_upper_bound(count: int, confidence: float) -> float:
     """One-sided upper confidence bound on a Poisson mean after observing ``count`` events."""
     alpha = 1.0 - confidence
-
-    def cdf(lam: float) -> float:
-        term, total = math.exp(-lam), math.exp(-lam)
-        for j in range(1, count + 1):
-            term *= lam / j
-            total += term
-        return total
-
     lo, hi = 0.0, max(10.0, 10.0 * (count + 1))
-    for _ in range(200):  # bisection: cdf decreases in lam
+    for _ in range(200):  # bisection: the cdf decreases in lam
         mid = 0.5 * (lo + hi)
-        if cdf(mid) > alpha:
-            lo = mid
-        else:
-            hi = mid
+        lo, hi = (mid, hi) if _poisson_cdf(count, mid) > alpha else (lo, mid)
     return 0.5 * (lo + hi)
 
 
@@ -192,18 +192,10 @@ def poisson_lower_bound(count: int, confidence: float) -> float:
     """One-sided lower confidence bound on a Poisson mean after ``count`` events (0 for none)."""
     if count == 0:
         return 0.0
-
-    def at_least(lam: float) -> float:  # P(X >= count), increasing in lam
-        term, below = math.exp(-lam), math.exp(-lam)
-        for j in range(1, count):
-            term *= lam / j
-            below += term
-        return 1.0 - below
-
     lo, hi = 0.0, float(count)
-    for _ in range(200):  # bisection for P(X >= count; lam) = 1 - confidence
+    for _ in range(200):  # bisection for P(X >= count; lam) = 1 - confidence, increasing in lam
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if at_least(mid) < 1.0 - confidence else (lo, mid)
+        lo, hi = (mid, hi) if 1.0 - _poisson_cdf(count - 1, mid) < 1.0 - confidence else (lo, mid)
     return 0.5 * (lo + hi)
 
 
