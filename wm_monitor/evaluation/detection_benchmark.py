@@ -663,6 +663,16 @@ def markdown_summary(metrics: Mapping[str, Any], targets: Sequence[Mapping[str, 
 
 
 # ====================================================================== the command
+def run_inputs(suite: Suite, model: Optional[str] = None, monitor_config: Optional[str] = None,
+               calibration: Optional[str] = None) -> Dict[str, Path]:
+    """The files a run's flights depend on (name -> path): its flight store is fingerprinted by them."""
+    st = suite.settings
+    return {"suite": Path(suite.path), "model": repo_path(model or st.model),
+            "baselines_config": repo_path(st.baselines_config),
+            "monitor_config": repo_path(monitor_config or st.monitor_config),
+            "detector_calibration": repo_path(calibration or st.detector_calibration)}
+
+
 def load_decisions(suite: Suite, monitor_config: Optional[str] = None, calibration: Optional[str] = None
                    ) -> Tuple[Any, DetectorCalibration, Dict[str, DecisionConfig]]:
     """Ours from config/monitor.yaml (must be calibrated), the baselines from the calibration file."""
@@ -768,10 +778,8 @@ def run_benchmark(suite: Suite, workers: Optional[int] = None, model: Optional[s
     jobs = select_jobs(all_jobs, job_range, job_groups(suite.scenarios))
 
     commit = git_commit()
-    model_path = repo_path(model or st.model)
-    inputs = {"suite": suite.path, "model": model_path, "baselines_config": repo_path(st.baselines_config),
-              "monitor_config": repo_path(monitor_config or st.monitor_config),
-              "detector_calibration": repo_path(calibration or st.detector_calibration)}
+    inputs = run_inputs(suite, model, monitor_config, calibration)
+    model_path = inputs["model"]
     store = open_run_store(checkpoint_dir, jobs, f"{__name__}._benchmark_reduce", inputs)
     resumed, resumed_clause = resumed_count(store)
 

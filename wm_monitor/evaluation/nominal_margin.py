@@ -33,7 +33,7 @@ from typing import Any, Dict, List, Mapping, Optional, Sequence, Tuple
 
 import numpy as np
 
-from wm_monitor.evaluation.detection_benchmark import LABELS, REPORTED, SCORE_OF, load_decisions
+from wm_monitor.evaluation.detection_benchmark import LABELS, REPORTED, SCORE_OF, load_decisions, run_inputs
 from wm_monitor.evaluation.detection_suite import LONG_SUITE, DetectorCalibration, SuiteError, jsonable, load_suite
 from wm_monitor.evaluation.flight_store import read_store
 from wm_monitor.monitor.calibration import (TailFit, persistent_peak, persistent_peak_step, poisson_lower_bound,
@@ -190,7 +190,6 @@ def to_markdown(result: Mapping[str, Any]) -> str:
 
 def main(argv: Optional[Sequence[str]] = None) -> int:
     from wm_monitor.common.provenance import file_sha256, git_commit
-    from wm_monitor.evaluation.detection_suite import repo_path
 
     ap = argparse.ArgumentParser(prog="nominal_margin", description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -204,11 +203,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     try:
         suite = load_suite(args.suite)
         _, det_cal, decisions = load_decisions(suite, args.monitor_config, args.calibration)
-        st = suite.settings
-        # the files evaluate_detectors fingerprints its store with (its `inputs`), by the same names
-        inputs = {"suite": suite.path, "model": repo_path(st.model), "baselines_config": repo_path(st.baselines_config),
-                  "monitor_config": repo_path(args.monitor_config or st.monitor_config),
-                  "detector_calibration": repo_path(args.calibration or st.detector_calibration)}
+        inputs = run_inputs(suite, None, args.monitor_config, args.calibration)  # what the store was fingerprinted by
         fingerprint, flights = load_nominal_flights(args.stores, [s.name for s in suite.nominal],
                                                     {k: file_sha256(p) for k, p in inputs.items()})
     except (SuiteError, ValueError) as exc:
