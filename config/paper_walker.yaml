@@ -20,13 +20,14 @@ train:
   seed: 0
   preset: default
   prefill_steps: 2500
-  total_env_steps: 100000
+  total_env_steps: 300000     # agent steps; the wall budget below stops it first
   updates_per_collect: 1
   collect_steps: 8
   log_every: 100
   eval_every: 2500
   eval_episodes: 1
-  max_wall_minutes: 105.0     # this session's run (2026-12-16): 105 min on one core of the 2-core VM
+  threads: 2                  # torch threads: both cores of the 2-core VM
+  max_wall_minutes: 130.0     # session 26's run (2026-12-25), within the issue's 3 h; session 13's was 105 min on 1 core
 monitor:
   score:
     horizon: 16
