@@ -26,8 +26,8 @@ train:
   log_every: 100
   eval_every: 2500
   eval_episodes: 1
-  threads: 2                  # torch threads: both cores of the 2-core VM
-  max_wall_minutes: 130.0     # session 26's run (2026-12-25), within the issue's 3 h; session 13's was 105 min on 1 core
+  threads: 1                  # torch threads: 2 on the 2-core VM collapsed to 0.3 updates/s beside one other process
+  max_wall_minutes: 130.0     # session 26's run (2026-12-25), one core, within the issue's 3 h; session 13's was 105 min
 monitor:
   score:
     horizon: 16
