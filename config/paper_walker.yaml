@@ -20,14 +20,13 @@ train:
   seed: 0
   preset: default
   prefill_steps: 2500
-  total_env_steps: 300000     # agent steps; the wall budget below stops it first
+  total_env_steps: 100000
   updates_per_collect: 1
   collect_steps: 8
   log_every: 100
   eval_every: 2500
   eval_episodes: 1
-  threads: 1                  # torch threads: 2 on the 2-core VM collapsed to 0.3 updates/s beside one other process
-  max_wall_minutes: 130.0     # session 26's run (2026-12-25), one core, within the issue's 3 h; session 13's was 105 min
+  max_wall_minutes: 105.0     # this session's run (2026-12-16): 105 min on one core of the 2-core VM
 monitor:
   score:
     horizon: 16
