@@ -122,6 +122,24 @@ def twin(agent: Agent, env: FlightEnv, flight: Dict[str, Any], t: int, n: int, m
     return np.asarray(out, dtype=np.float64)
 
 
+def given_action_errors(agent: Agent, flight: Dict[str, Any], bases: Sequence[int], n: int,
+                        flown: bool) -> np.ndarray:
+    """|x̂ - x| (B, n, O) of the model imagining from each base through the training code path
+    (``Agent.imagine_reference``), with the flight's own actions a_t..a_{t+n-1} given (``flown``)
+    or the actor choosing them (the same path, so the two differ by the actions alone)."""
+    import torch
+
+    idx = np.asarray(bases)
+    start_obs = torch.as_tensor(flight["obs"][idx], dtype=torch.float32)
+    actions = None
+    if flown:
+        actions = torch.as_tensor(np.stack([np.stack(flight["actions"][t:t + n]) for t in bases], axis=1),
+                                  dtype=torch.float32)  # (n, B, A)
+    obs, _, _ = agent.imagine_reference(flight["h"][idx], flight["z"][idx], n, start_obs=start_obs, actions=actions)
+    truth = flight["obs"][idx[:, None] + np.arange(1, n + 1)[None, :]]  # (B, n, O)
+    return np.abs(obs.numpy().transpose(1, 0, 2) - truth)
+
+
 def summarise(err: np.ndarray, names: Sequence[str], monitored: Sequence[int], n: int) -> Dict[str, Any]:
     """The figures evaluate_agent reports, from errors (B, n, O)."""
     eq1 = err[:, :n].mean(1).mean(0)
@@ -151,6 +169,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         ap.error(f"no base step: --seconds {args.seconds} is too short for --every {args.every} and --n {args.n}")
     env, twin_env = make_env(args.seconds), make_env(args.seconds + 1.0)
     floor_errs, model_errs, flights = [], [], []
+    variants: Dict[str, List[np.ndarray]] = {"imagined_reference": [], "flown_actions": []}
     start = time.monotonic()
     for i in range(args.episodes):
         seed = args.seed_base + i
@@ -168,24 +187,33 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
                                f"{check_t} (max {np.abs(same - flight['obs'][check_t + 1:]).max():.3g})")
         floor_errs.append(np.asarray(rows))
         model_errs.append(prediction_errors(agent, flight, args.n)["obs"][bases])  # row b = base step b
+        for key in variants:
+            variants[key].append(given_action_errors(agent, flight, bases, args.n, flown=key == "flown_actions"))
         flights.append({"seed": seed, "steps": flight["steps"]})
         print(f"seed {seed}: {len(bases)} bases, self-check passed ({time.monotonic() - start:.0f} s)", flush=True)
     env.close()
     twin_env.close()
     floor = summarise(np.concatenate(floor_errs), names, monitored, args.n)
     model = summarise(np.concatenate(model_errs), names, monitored, args.n)
-    print(f"\n{'variable':24s} " + " ".join(f"{'h=' + str(k) + ' floor / model':>24s}" for k in HORIZONS)
-          + f" {'eq.1 floor / model':>22s}")
+    other = {key: summarise(np.concatenate(v), names, monitored, args.n) for key, v in variants.items()}
+    flown = other["flown_actions"]
+    print("\nfloor = the twin; model = the world model, the actor imagining the actions (as evaluate_agent);"
+          "\nflown = the world model given the flight's own actions")
+    print(f"{'variable':20s} " + " ".join(f"{'h=' + str(k) + ' floor / model / flown':>33s}" for k in (1, 16))
+          + f" {'eq.1 floor / model / flown':>30s}")
     for j in monitored:
         name = names[j]
-        cells = " ".join(f"{floor['mae'][str(k)][name]:11.5f} / {model['mae'][str(k)][name]:10.5f}" for k in HORIZONS)
-        print(f"{name:24s} {cells} {floor['eq1'][name]:10.5f} / {model['eq1'][name]:9.5f}")
+        cells = [f"{floor['mae'][str(k)][name]:9.5f} / {model['mae'][str(k)][name]:9.5f} / {flown['mae'][str(k)][name]:9.5f}"
+                 for k in (1, 16)]
+        print(f"{name:20s} " + " ".join(cells)
+              + f" {floor['eq1'][name]:8.5f} / {model['eq1'][name]:8.5f} / {flown['eq1'][name]:8.5f}")
     print(f"\neq. 1 (n = {args.n}), mean over the monitored variables: floor {floor['eq1_mean']:.4f}, "
-          f"model {model['eq1_mean']:.4f} (ratio {model['eq1_mean'] / floor['eq1_mean']:.2f})")
+          f"model {model['eq1_mean']:.4f} (ratio {model['eq1_mean'] / floor['eq1_mean']:.2f}; the training code path: "
+          f"{other['imagined_reference']['eq1_mean']:.4f}), model given the flown actions {flown['eq1_mean']:.4f}")
     if args.json:
         out = {"model_path": args.model, "episodes": args.episodes, "seconds": args.seconds, "every": args.every,
                "n": args.n, "seed_base": args.seed_base, "bases_per_flight": len(bases), "flights": flights,
-               "monitored": [names[j] for j in monitored], "floor": floor, "model": model,
+               "monitored": [names[j] for j in monitored], "floor": floor, "model": model, **other,
                "wall_s": round(time.monotonic() - start, 1), "git_commit": git_commit(),
                "command": " ".join(["python benchmarks/prediction_floor.py"] + list(sys.argv[1:] if argv is None else argv))}
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

@@ -183,6 +183,29 @@ def test_replay_windows_respect_write_head():
                           replay.sample(5, 4, np.random.default_rng(1))["obs"])
 
 
+def test_imagination_with_given_actions_takes_them_and_the_actor_after_them():
+    agent = make_agent()
+    h = torch.randn(3, CFG.deter) * 0.5
+    z = torch.zeros(3, CFG.stoch_flat)
+    own = agent.imagine_reference(h, z, 6)
+    # the actor's own actions, given: the same rollout
+    same = agent.imagine_reference(h, z, 6, actions=own[2])
+    for a, b in zip(own, same):
+        assert torch.equal(a, b)
+    given = torch.rand(4, 3, 4) * 2 - 1
+    obs, _, actions = agent.imagine_reference(h, z, 6, actions=given)
+    assert torch.equal(actions[:4], given)
+    assert not torch.allclose(obs, own[0])
+    # G = 1 is first_action
+    first = agent.imagine_reference(h, z, 6, first_action=given[0])
+    for a, b in zip(first, agent.imagine_reference(h, z, 6, actions=given[:1])):
+        assert torch.equal(a, b)
+    with pytest.raises(ValueError, match="not both"):
+        agent.imagine_reference(h, z, 6, first_action=given[0], actions=given)
+    with pytest.raises(ValueError, match=r"G <= 6"):
+        agent.imagine_reference(h, z, 6, actions=torch.zeros(7, 3, 4))
+
+
 def test_inference_kernel_rollout_matches_training_code_path_and_follows_weight_changes():
     agent = make_agent()
     h = torch.randn(5, CFG.deter) * 0.5

@@ -73,7 +73,8 @@ def anchored_actor_obs(wm: WorldModel, feat: torch.Tensor, offset: torch.Tensor 
 def imagine(wm: WorldModel, actor: Actor, h: torch.Tensor, z: torch.Tensor, horizon: int,
             mode: bool = False, first_action: torch.Tensor | None = None,
             start_obs: torch.Tensor | None = None,
-            anchor_cols: torch.Tensor | None = None) -> dict:
+            anchor_cols: torch.Tensor | None = None,
+            actions: torch.Tensor | None = None) -> dict:
     """Roll the prior forward ``horizon`` steps with the actor choosing actions.
 
     h (K, deter), z (K, Z) -> feat (H + 1, K, F) for steps 0..H, action (H, K, A) where
@@ -83,17 +84,26 @@ def imagine(wm: WorldModel, actor: Actor, h: torch.Tensor, z: torch.Tensor, hori
     the real observation of the start states (for an actor with observation input).
     ``anchor_cols``: the anchored observation columns, for an actor that reads the anchored
     prediction (``ModelConfig.actor_anchored_input``; None or empty: the bare decode).
+    ``actions`` (G, K, A), G <= horizon: the actions of steps 0..G-1 given instead of the actor's
+    (what the model predicts for a known action sequence; ``first_action`` is the case G = 1).
     """
+    if actions is not None:
+        if first_action is not None:
+            raise ValueError("imagine: give first_action or actions, not both")
+        if actions.dim() != 3 or actions.shape[0] > horizon or actions.shape[1] != h.shape[0]:
+            raise ValueError(f"imagine: actions must be (G <= {horizon}, K = {h.shape[0]}, A), "
+                             f"got {tuple(actions.shape)}")
+    given = actions if actions is not None else (None if first_action is None else first_action[None])
     use_obs = wm.cfg.actor_obs_input
     feats = [wm.features(h, z)]
-    actions = []
+    taken = []
     inputs = []
     offset = anchor_offset(wm, feats[0], start_obs, anchor_cols) if use_obs else None
     for step in range(horizon):
         obs = start_obs if step == 0 else anchored_actor_obs(wm, feats[-1], offset, anchor_cols)
         inp = actor_input(wm, feats[-1], obs, use_obs)
-        if step == 0 and first_action is not None:
-            action = first_action
+        if given is not None and step < given.shape[0]:
+            action = given[step]
         elif mode:
             action = actor.mode(inp)
         else:
@@ -101,9 +111,9 @@ def imagine(wm: WorldModel, actor: Actor, h: torch.Tensor, z: torch.Tensor, hori
         h = wm.rssm.sequence(h, z, action)
         z, _ = wm.rssm.prior(h, mode=mode)
         feats.append(wm.features(h, z))
-        actions.append(action)
+        taken.append(action)
         inputs.append(inp)
-    return {"feat": torch.stack(feats), "action": torch.stack(actions),
+    return {"feat": torch.stack(feats), "action": torch.stack(taken),
             "actor_in": torch.stack(inputs)}
 
 

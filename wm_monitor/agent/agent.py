@@ -262,12 +262,14 @@ class Agent:
 
     def imagine_reference(self, h: torch.Tensor, z: torch.Tensor, n: int,
                           first_action: Optional[torch.Tensor] = None,
-                          start_obs: Optional[torch.Tensor] = None) -> tuple:
-        """:meth:`imagine_batch` through the training code path (slower; for tests)."""
+                          start_obs: Optional[torch.Tensor] = None,
+                          actions: Optional[torch.Tensor] = None) -> tuple:
+        """:meth:`imagine_batch` through the training code path (slower; for tests and
+        diagnostics). ``actions`` (G, K, A): the first G actions given instead of the actor's."""
         with torch.inference_mode():
             traj = imagine_rollout(self.wm, self.ac.actor, h, z, n, mode=True,
                                    first_action=first_action, start_obs=start_obs,
-                                   anchor_cols=self.actor_anchor_columns())
+                                   anchor_cols=self.actor_anchor_columns(), actions=actions)
             feat = traj["feat"][1:]  # (n, K, F): all predicted states decoded in one call
             obs = self.wm.denormalise(self.wm.decoder(feat))
             reward = self.wm.reward.mean(feat)
