@@ -11,4 +11,4 @@ world_model:
     control_hz: 30.0        # control rate; row i of a prediction has time_from_start (i + 1) / control_hz
     command_wait_s: 0.05    # wall s to wait for the command stamped t; then the actor's own action (counted)
     publish_path: true      # also publish world_model/predicted_path (nav_msgs/Path) for RViz
-    inference_backend: ""   # numpy (fp32 reference) | jit_fp32 | jit_int16 | jit_int8 | ort_fp32 | ort_int8; "" = the default (docs/inference_speed.md)
+    inference_backend: ""   # numpy (fp32 reference) | jit_fp32 | jit_int16 | jit_int8 | jit_int16_imagination | ort_fp32 | ort_int8; "" = the default (docs/inference_speed.md)

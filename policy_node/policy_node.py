@@ -27,7 +27,7 @@ from wm_monitor.ros.node_params import declare_config, declare_state_frames
 from wm_monitor.ros.state_input import StateInput
 from wm_monitor.ros.wire_formats import task_state_message
 from wm_monitor.common.paths import SHIPPED_MODEL, resolve_model_path
-from wm_monitor.runtime.node_configs import PolicyNodeConfig
+from wm_monitor.runtime.node_configs import INFERENCE_BACKEND_DESCRIPTION, PolicyNodeConfig
 from wm_monitor.runtime.policy import PolicyRuntime
 from wm_monitor.runtime.task import resolve_course_config
 
@@ -38,7 +38,7 @@ DESCRIPTIONS: Dict[str, str] = {
     "course_file": "YAML with the 'course' section (same as training); empty: share/wm_monitor/config/course.yaml",
     "gravity": "nominal g (m/s^2): world acceleration = R * imu specific force - g",
     "pairing_depth": "odometry / imu messages buffered per topic while waiting for the same-stamp partner",
-    "inference_backend": "numpy (fp32 reference) | jit_fp32 | jit_int16 | jit_int8 | ort_fp32 | ort_int8; empty: the default (docs/inference_speed.md)",
+    "inference_backend": INFERENCE_BACKEND_DESCRIPTION,
 }
 
 

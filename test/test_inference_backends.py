@@ -6,6 +6,7 @@ import torch
 from backend_helpers import FP32_TOL, agent_pair, assert_matches_reference
 from wm_monitor.agent import Agent, preset
 from wm_monitor.agent.agent import resolve_backend
+from wm_monitor.agent import jit_kernel
 from wm_monitor.agent.jit_kernel import DEFAULT_BACKEND, available
 from wm_monitor.task.observation import ActionScaling, default_layout
 
@@ -63,15 +64,32 @@ def test_jit_fp32_actor_reading_the_anchored_prediction_equals_the_reference(nam
 
 
 def test_onnxruntime_refuses_an_actor_reading_the_anchored_prediction():
-    from wm_monitor.agent import jit_kernel
-
     ref, _ = agent_pair(True, "numpy")
     ref.set_anchor_groups(("position",), True)
     with pytest.raises(RuntimeError, match="actor_anchored_input"):
         jit_kernel.make_kernel(ref.inference(), "ort_fp32")
 
 
-@pytest.mark.parametrize("backend", ["jit_int16", "jit_int8"])
+def test_int16_imagination_is_fp32_in_the_filter_and_actor_and_int16_in_the_imagination():
+    ref, split = agent_pair(True, "jit_int16_imagination", "default")
+    fp32 = jit_kernel.JitKernel(ref.inference())
+    int16 = jit_kernel.JitKernel(ref.inference(), quantise=np.int16)
+    kernel = split.fast_kernel()
+    rng = np.random.default_rng(3)
+    h = rng.normal(size=fp32.deter).astype(np.float32)
+    zi = np.arange(fp32.stoch) * fp32.classes + rng.integers(0, fp32.classes, fp32.stoch)
+    obs = rng.normal(size=fp32.obs_dim).astype(np.float32)
+    action = rng.uniform(-1, 1, fp32.act_dim).astype(np.float32)
+    for got, want in zip(kernel.filter_step(h, zi, action, obs), fp32.filter_step(h, zi, action, obs)):
+        np.testing.assert_array_equal(got, want)
+    np.testing.assert_array_equal(kernel.act_index(h, zi, obs), fp32.act_index(h, zi, obs))
+    for got, want in zip(kernel.rollout_index(h, zi, action, 16, obs), int16.rollout_index(h, zi, action, 16, obs)):
+        np.testing.assert_array_equal(got, want)
+    assert not np.array_equal(kernel.rollout_index(h, zi, action, 16, obs)[0], fp32.rollout_index(h, zi, action, 16, obs)[0])
+    assert kernel.weight_bytes == fp32.weight_bytes + int16.weight_bytes
+
+
+@pytest.mark.parametrize("backend", ["jit_int16", "jit_int8", "jit_int16_imagination"])
 def test_quantised_backends_run_and_stay_near_the_reference(backend):
     ref, fast = agent_pair(True, backend, "default")
     lr = ref.new_filter().update(np.full(ref.obs_dim, 0.1), np.zeros(4))

@@ -13,8 +13,14 @@ call, with every weight packed into one contiguous buffer:
   float32. int8: the weights of one imagined step are ~0.8 MB, all of them ~1.3 MB (L2-resident);
   int16 twice that.
 
+* ``int16_imagination`` (``SplitKernel``): the filter step and the policy's actor in fp32, the
+  n-step imagination with int16 weights. The filter is recurrent and its latents are argmaxes, so a
+  perturbation above float rounding flips near-tied posterior classes and the flips carry on
+  through h; the imagination starts afresh from the filter's latent at every step.
+
 Backends (``BACKENDS``): ``numpy`` (the reference, ``fast_rollout``), ``jit_fp32``, ``jit_int16``,
-``jit_int8``, and the onnxruntime backends ``ort_fp32``, ``ort_int8`` (``ort_kernel``, imported on use).
+``jit_int8``, ``jit_int16_imagination``, and the onnxruntime backends ``ort_fp32``, ``ort_int8``
+(``ort_kernel``, imported on use).
 The accuracy rule that a backend must pass and the measurements: docs/inference_speed.md.
 
 Layout of the packed weights (``_Packed``): ``f32`` (float32: biases, LayerNorm gains / shifts /
@@ -42,7 +48,7 @@ except ImportError as exc:  # pragma: no cover - numba is a dependency
     def njit(*args, **kwargs):  # type: ignore[no-redef]
         return (lambda f: f) if not args or not callable(args[0]) else args[0]
 
-BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8", "ort_fp32", "ort_int8")
+BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8", "jit_int16_imagination", "ort_fp32", "ort_int8")
 ORT_BACKENDS = {"ort_fp32": "fp32", "ort_int8": "int8"}  # backend -> ort_kernel quantisation
 REFERENCE_BACKEND = "numpy"
 DEFAULT_BACKEND = "numpy"
@@ -585,6 +591,46 @@ class JitKernel(IndexedKernel):
         return obs, rew, act
 
 
+class SplitKernel(IndexedKernel):
+    """fp32 where the agent's state is carried from step to step (the filter step, the policy's
+    actor), quantised weights in the n-step imagination, which starts afresh from the filter's latent
+    every step. Measured on a nominal flight of the shipped model (2026-12-25,
+    docs/inference_speed.md): int16 weights in the filter flip 5 % of the posterior latents (in 41 %
+    of the states) and move the h = 1 predictions 0.5 nominal MADs; in the imagination alone, from
+    the same latents, 0.004."""
+
+    def __init__(self, ref, quantise: type) -> None:
+        super().__init__(ref)
+        self.exact = JitKernel(ref)
+        self.imagination = JitKernel(ref, quantise=quantise)
+
+    @property
+    def weight_bytes(self) -> int:
+        """Bytes of both packed weight sets."""
+        return self.exact.weight_bytes + self.imagination.weight_bytes
+
+    def onehot(self, index: np.ndarray) -> np.ndarray:
+        return self.ref.onehot(index)
+
+    def normalise(self, obs: np.ndarray) -> np.ndarray:
+        return self.ref.normalise(obs)
+
+    def filter_step(self, h: np.ndarray, z_index: np.ndarray, action: np.ndarray, obs: np.ndarray
+                    ) -> Tuple[np.ndarray, np.ndarray]:
+        """As :meth:`JitKernel.filter_step`, in fp32."""
+        return self.exact.filter_step(h, z_index, action, obs)
+
+    def act_index(self, h: np.ndarray, z_index: np.ndarray, obs: Optional[np.ndarray]) -> np.ndarray:
+        """As :meth:`JitKernel.act_index`, in fp32 (the action the vehicle flies)."""
+        return self.exact.act_index(h, z_index, obs)
+
+    def rollout_index(self, h: np.ndarray, z_index: np.ndarray, first_action: Optional[np.ndarray], n: int,
+                      start_obs: Optional[np.ndarray] = None, actor_offset: Optional[np.ndarray] = None
+                      ) -> Tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """As :meth:`JitKernel.rollout_index`, with the quantised weights."""
+        return self.imagination.rollout_index(h, z_index, first_action, n, start_obs, actor_offset)
+
+
 def make_kernel(ref, backend: str):
     """The kernel of ``backend`` (``BACKENDS``) from the reference kernel ``ref``."""
     if backend == "numpy":
@@ -598,6 +644,8 @@ def make_kernel(ref, backend: str):
         return JitKernel(ref, quantise=np.int16)
     if backend == "jit_int8":
         return JitKernel(ref, quantise=np.int8)
+    if backend == "jit_int16_imagination":
+        return SplitKernel(ref, quantise=np.int16)
     if backend in ORT_BACKENDS:
         from wm_monitor.agent.ort_kernel import OrtKernel
 
@@ -611,5 +659,5 @@ def env_backend() -> Optional[str]:
     return value or None
 
 
-__all__ = ["BACKENDS", "DEFAULT_BACKEND", "ORT_BACKENDS", "REFERENCE_BACKEND", "JitKernel", "available",
+__all__ = ["BACKENDS", "DEFAULT_BACKEND", "ORT_BACKENDS", "REFERENCE_BACKEND", "JitKernel", "SplitKernel", "available",
            "backend_unavailable", "make_kernel"]

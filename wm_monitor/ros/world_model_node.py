@@ -38,7 +38,7 @@ from wm_monitor.ros.node_params import declare_config, declare_state_frames
 from wm_monitor.ros.state_input import StateInput
 from wm_monitor.ros.wire_formats import prediction_message
 from wm_monitor.common.paths import SHIPPED_MODEL, resolve_model_path
-from wm_monitor.runtime.node_configs import WorldModelNodeConfig
+from wm_monitor.runtime.node_configs import INFERENCE_BACKEND_DESCRIPTION, WorldModelNodeConfig
 from wm_monitor.runtime.task import resolve_course_config
 from wm_monitor.runtime.world_model import Prediction, WorldModelRuntime
 
@@ -56,7 +56,7 @@ DESCRIPTIONS: Dict[str, str] = {
     "control_hz": "control rate; prediction row i has time_from_start (i + 1) / control_hz",
     "command_wait_s": "wall s to wait for the command stamped t before predicting with the actor's action (counted)",
     "publish_path": "also publish world_model/predicted_path (nav_msgs/Path) for RViz",
-    "inference_backend": "numpy (fp32 reference) | jit_fp32 | jit_int16 | jit_int8 | ort_fp32 | ort_int8; empty: the default (docs/inference_speed.md)",
+    "inference_backend": INFERENCE_BACKEND_DESCRIPTION,
 }
 
 

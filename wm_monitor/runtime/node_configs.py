@@ -73,9 +73,12 @@ class WorldModelNodeConfig:
             raise ValueError(f"publish_path: must be a bool, got {self.publish_path!r}")
 
 
-INFERENCE_BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8", "ort_fp32", "ort_int8")
+INFERENCE_BACKENDS = ("numpy", "jit_fp32", "jit_int16", "jit_int8", "jit_int16_imagination", "ort_fp32", "ort_int8")
 """= wm_monitor.agent.jit_kernel.BACKENDS (not imported here: this module stays free of numba and
 onnxruntime; test_inference_backends checks that the two agree)."""
+INFERENCE_BACKEND_DESCRIPTION = (f"numpy (fp32 reference) | {' | '.join(INFERENCE_BACKENDS[1:])}; empty: the default "
+                                 "(docs/inference_speed.md)")
+"""The ``inference_backend`` parameter's description (policy and world-model nodes)."""
 
 
 def _check_common(cfg: Any) -> None:
