@@ -24,7 +24,7 @@ Printed beside it, on the same flights and the same base steps: the model's own 
 per variable at h = 1, 4 and 16, and the paper's eq. 1 (mean over the n ages) per variable and
 averaged over the monitored variables (``eq1_mean``, the figure issue 12's target is stated in).
 Flights: nominal, courses and starts drawn from config/course.yaml's envelope by seed (seed base
-940000: no suite, calibration, training or evaluation uses it).
+940000: no suite, calibration, training or evaluation uses it); ``--fixed-course``: its fixed course.
 """
 from __future__ import annotations
 
@@ -62,8 +62,9 @@ class MeanNoise:
         return loc if size is None else np.full(size, loc, dtype=np.float64)
 
 
-def make_env(seconds: float) -> FlightEnv:
-    return FlightEnv(SimConfig(), episode_seconds=seconds, course_envelope=load_course_envelope())
+def make_env(seconds: float, envelope: bool = True) -> FlightEnv:
+    """Nominal flights on courses drawn from config/course.yaml's envelope (or its fixed course)."""
+    return FlightEnv(SimConfig(), episode_seconds=seconds, course_envelope=load_course_envelope() if envelope else None)
 
 
 def fly(agent: Agent, env: FlightEnv, seed: int, bases: Sequence[int]) -> Dict[str, Any]:
@@ -156,6 +157,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--every", type=int, default=30, help="a base step every this many steps")
     ap.add_argument("--n", type=int, default=16)
     ap.add_argument("--seed-base", type=int, default=SEED_BASE)
+    ap.add_argument("--fixed-course", action="store_true",
+                    help="fly config/course.yaml's fixed course instead of drawing from its envelope")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     if args.episodes < 1 or args.every < 1 or args.n < 1:
@@ -167,7 +170,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     bases = list(range(args.every, steps - args.n + 1, args.every))
     if not bases:
         ap.error(f"no base step: --seconds {args.seconds} is too short for --every {args.every} and --n {args.n}")
-    env, twin_env = make_env(args.seconds), make_env(args.seconds + 1.0)
+    envelope = not args.fixed_course
+    env, twin_env = make_env(args.seconds, envelope), make_env(args.seconds + 1.0, envelope)
     floor_errs, model_errs, flights = [], [], []
     variants: Dict[str, List[np.ndarray]] = {"imagined_reference": [], "flown_actions": []}
     start = time.monotonic()
@@ -211,7 +215,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
           f"model {model['eq1_mean']:.4f} (ratio {model['eq1_mean'] / floor['eq1_mean']:.2f}; the training code path: "
           f"{other['imagined_reference']['eq1_mean']:.4f}), model given the flown actions {flown['eq1_mean']:.4f}")
     if args.json:
-        out = {"model_path": args.model, "episodes": args.episodes, "seconds": args.seconds, "every": args.every,
+        out = {"model_path": args.model, "course": "fixed" if args.fixed_course else "envelope",
+               "episodes": args.episodes, "seconds": args.seconds, "every": args.every,
                "n": args.n, "seed_base": args.seed_base, "bases_per_flight": len(bases), "flights": flights,
                "monitored": [names[j] for j in monitored], "floor": floor, "model": model, **other,
                "wall_s": round(time.monotonic() - start, 1), "git_commit": git_commit(),
