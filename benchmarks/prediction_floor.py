@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import sys
 import time
 from pathlib import Path
@@ -43,7 +42,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sim_bridge.quadcopter import SimConfig  # noqa: E402
 from wm_monitor.agent.agent import Agent, load_agent  # noqa: E402
 from wm_monitor.common.paths import REPO_ROOT, SHIPPED_MODEL  # noqa: E402
-from wm_monitor.common.provenance import git_commit  # noqa: E402
+from wm_monitor.common.provenance import write_result  # noqa: E402
 from wm_monitor.evaluation.evaluate_agent import prediction_errors  # noqa: E402
 from wm_monitor.task.course_envelope import load_course_envelope  # noqa: E402
 from wm_monitor.task.flight_env import FlightEnv  # noqa: E402
@@ -215,15 +214,13 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
           f"model {model['eq1_mean']:.4f} (ratio {model['eq1_mean'] / floor['eq1_mean']:.2f}; the training code path: "
           f"{other['imagined_reference']['eq1_mean']:.4f}), model given the flown actions {flown['eq1_mean']:.4f}")
     if args.json:
-        out = {"model_path": args.model, "course": "fixed" if args.fixed_course else "envelope",
-               "episodes": args.episodes, "seconds": args.seconds, "every": args.every,
-               "n": args.n, "seed_base": args.seed_base, "bases_per_flight": len(bases), "flights": flights,
-               "monitored": [names[j] for j in monitored], "floor": floor, "model": model, **other,
-               "wall_s": round(time.monotonic() - start, 1), "git_commit": git_commit(),
-               "command": " ".join(["python benchmarks/prediction_floor.py"] + list(sys.argv[1:] if argv is None else argv))}
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2), encoding="utf-8")
-        print(f"wrote {args.json}")
+        write_result(args.json, {
+            "model_path": args.model, "course": "fixed" if args.fixed_course else "envelope",
+            "episodes": args.episodes, "seconds": args.seconds, "every": args.every, "n": args.n,
+            "seed_base": args.seed_base, "bases_per_flight": len(bases), "flights": flights,
+            "monitored": [names[j] for j in monitored], "floor": floor, "model": model, **other,
+            "wall_s": round(time.monotonic() - start, 1)},
+            ["python benchmarks/prediction_floor.py", *(sys.argv[1:] if argv is None else argv)])
     return 0
 
 

@@ -17,7 +17,6 @@ deviation of each backend's predictions from the reference's:
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 from typing import Any, Dict, Optional, Sequence, Tuple
@@ -30,7 +29,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from sim_bridge.quadcopter import SimConfig  # noqa: E402
 from wm_monitor.agent.agent import Agent, load_agent  # noqa: E402
 from wm_monitor.common.paths import REPO_ROOT, SHIPPED_MODEL  # noqa: E402
-from wm_monitor.common.provenance import git_commit  # noqa: E402
+from wm_monitor.common.provenance import write_result  # noqa: E402
 from wm_monitor.evaluation.evaluate_agent import fly_episode  # noqa: E402
 from wm_monitor.evaluation.headless_flight import monitored_variables  # noqa: E402
 from wm_monitor.monitor.params import load_monitor_params  # noqa: E402
@@ -112,12 +111,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
               f"{f['h_max_abs_diff']:.3g}; h=1 with / without a flip {f['h1_mean_states_with_flip']} / "
               f"{f['h1_mean_states_without_flip']}", flush=True)
     if args.json:
-        result = {"model": args.model, "seed": args.seed, "seconds": args.seconds, "states": k, "n": n,
-                  "monitored": list(names), "backends": out, "git_commit": git_commit(),
-                  "command": " ".join(["python benchmarks/quantised_paths.py"] + list(sys.argv[1:] if argv is None else argv))}
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(result, indent=2), encoding="utf-8")
-        print(f"wrote {args.json}")
+        write_result(args.json, {"model": args.model, "seed": args.seed, "seconds": args.seconds, "states": k, "n": n,
+                                 "monitored": list(names), "backends": out},
+                     ["python benchmarks/quantised_paths.py", *(sys.argv[1:] if argv is None else argv)])
     return 0
 
 

@@ -462,6 +462,14 @@ class IndexedKernel:
         """One-hot z (S * C,) -> flat indices (S,) (:func:`one_hot_indices`)."""
         return one_hot_indices(z, self.stoch, self.classes)
 
+    def onehot(self, index: np.ndarray) -> np.ndarray:
+        """Flat indices -> one-hot, as the reference kernel."""
+        return self.ref.onehot(index)
+
+    def normalise(self, obs: np.ndarray) -> np.ndarray:
+        """Raw observation -> the model's input, as the reference kernel."""
+        return self.ref.normalise(obs)
+
     def act_index(self, h: np.ndarray, z_index: np.ndarray, obs: Optional[np.ndarray]) -> np.ndarray:
         raise NotImplementedError
 
@@ -538,13 +546,6 @@ class JitKernel(IndexedKernel):
         """Bytes of the packed weights (both buffers)."""
         return int(self.f.nbytes + self.q.nbytes)
 
-    # ------------------------------------------------------------------ conversions
-    def onehot(self, index: np.ndarray) -> np.ndarray:
-        return self.ref.onehot(index)
-
-    def normalise(self, obs: np.ndarray) -> np.ndarray:
-        return self.ref.normalise(obs)
-
     # ------------------------------------------------------------------ the agent's calls
     def filter_step(self, h: np.ndarray, z_index: np.ndarray, action: np.ndarray, obs: np.ndarray
                     ) -> Tuple[np.ndarray, np.ndarray]:
@@ -608,12 +609,6 @@ class SplitKernel(IndexedKernel):
     def weight_bytes(self) -> int:
         """Bytes of both packed weight sets."""
         return self.exact.weight_bytes + self.imagination.weight_bytes
-
-    def onehot(self, index: np.ndarray) -> np.ndarray:
-        return self.ref.onehot(index)
-
-    def normalise(self, obs: np.ndarray) -> np.ndarray:
-        return self.ref.normalise(obs)
 
     def filter_step(self, h: np.ndarray, z_index: np.ndarray, action: np.ndarray, obs: np.ndarray
                     ) -> Tuple[np.ndarray, np.ndarray]:

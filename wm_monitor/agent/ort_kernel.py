@@ -356,13 +356,6 @@ class OrtKernel(IndexedKernel):
                 quiet.setLevel(level)
             return dst.read_bytes()
 
-    # ------------------------------------------------------------------ conversions
-    def onehot(self, index: np.ndarray) -> np.ndarray:
-        return self.ref.onehot(index)
-
-    def normalise(self, obs: np.ndarray) -> np.ndarray:
-        return self.ref.normalise(obs)
-
     def _row(self, x: np.ndarray, dtype: type) -> np.ndarray:
         return np.ascontiguousarray(x, dtype).reshape(1, -1)
 

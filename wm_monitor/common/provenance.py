@@ -3,9 +3,11 @@ helper each for every tool)."""
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import subprocess
-from typing import Sequence
+from pathlib import Path
+from typing import Any, Dict, Sequence
 
 from wm_monitor.common.paths import REPO_ROOT
 
@@ -35,3 +37,13 @@ def file_sha256(path: "str | os.PathLike[str]") -> str:
         for block in iter(lambda: stream.read(1 << 20), b""):
             digest.update(block)
     return digest.hexdigest()
+
+
+def write_result(path: "str | os.PathLike[str]", result: Dict[str, Any], command: Sequence[str]) -> None:
+    """Write a benchmark's ``result`` as JSON to ``path``, stamped with the code's commit and the
+    ``command`` that made it (program and arguments), and say so."""
+    out = Path(path)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    stamped = {**result, "git_commit": git_commit(), "command": " ".join(command)}
+    out.write_text(json.dumps(stamped, indent=2), encoding="utf-8")
+    print(f"wrote {out}")
