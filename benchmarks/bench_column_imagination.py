@@ -16,9 +16,10 @@ and every weight is read once per step instead of n times.
    the agent's anchoring / integration, which are per-base affine and unchanged): the largest
    difference in nominal MADs of the monitor's normaliser, and the share of predictions that are
    bit for bit equal (a batched sum may round differently and flip a near-tied imagined latent).
+   The same for a compiled column step (``_jit_column``: jit_kernel's fp32 pieces, batched).
 2. Cost, thread CPU, interleaved in one run: one n-step rollout from one state (what the world
    model node computes per step today) against one column step of n open rollouts, on the numpy
-   reference. A fixed reference workload (400 GEMVs 256 x 256) is timed beside them.
+   reference and on jit_fp32. A fixed reference workload (400 GEMVs 256 x 256) is timed beside them.
 """
 from __future__ import annotations
 
@@ -33,6 +34,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from sim_bridge.quadcopter import SimConfig  # noqa: E402
+from wm_monitor.agent import jit_kernel as jk  # noqa: E402
 from wm_monitor.agent.agent import load_agent  # noqa: E402
 from wm_monitor.common.paths import REPO_ROOT, SHIPPED_MODEL  # noqa: E402
 from wm_monitor.common.provenance import write_result  # noqa: E402
@@ -43,6 +45,77 @@ from wm_monitor.task.course_envelope import load_course_envelope  # noqa: E402
 from wm_monitor.task.flight_env import FlightEnv  # noqa: E402
 
 SEED = 943_000  # no suite, calibration, training or evaluation seed
+
+
+@jk.njit(cache=True, fastmath=jk._FASTMATH)
+def _jit_column(f, q, lin, mlp, dims, H, Z, K, first, acols, offsets, n, pred, Hn, Zn):
+    """The compiled column step (jit_kernel's pieces, batched over the open rollouts): H (B, deter),
+    Z (B, S) indices, K (B,) steps done, first (B, A) (rows with K = 0), offsets (B, cols) ->
+    pred (B, O) raw decode of the rollouts with K >= 1, Hn / Zn (B, .) the next states of those
+    with K < n."""
+    deter, stoch, classes, width, obs_dim, norm_off, act_dim, use_obs = (
+        dims[0], dims[1], dims[2], dims[3], dims[4], dims[5], dims[6], dims[7])
+    nb = H.shape[0]
+    bufa = np.empty(nb * width, np.float32)
+    bufb = np.empty(nb * width, np.float32)
+    dec = jk._mlp(f, q, lin, mlp, jk.DEC, H, Z, True, bufa, bufb).copy()
+    for b in range(nb):
+        for j in range(obs_dim):
+            pred[b, j] = jk._symexp(dec[b, j]) * f[norm_off + obs_dim + j] + f[norm_off + j]
+    raw = np.empty(obs_dim, np.float32)
+    dense = np.empty((nb, deter + obs_dim), np.float32)
+    for b in range(nb):
+        dense[b, :deter] = H[b]
+        dense[b, deter:] = dec[b]
+        if acols.shape[0]:
+            jk._anchor_input(f, norm_off, obs_dim, acols, offsets[b], dense[b, deter:], raw)
+    out = jk._mlp(f, q, lin, mlp, jk.ACTOR, dense if use_obs else H, Z, True, bufa, bufb)
+    action = np.empty((nb, act_dim), np.float32)
+    for b in range(nb):
+        for j in range(act_dim):
+            action[b, j] = first[b, j] if K[b] == 0 else np.tanh(out[b, j])
+    e = jk._mlp(f, q, lin, mlp, jk.IMG, action, Z, True, bufa, bufb).copy()
+    gi = np.empty((nb, 3 * deter), np.float32)
+    gh = np.empty((nb, 3 * deter), np.float32)
+    jk._linear(f, q, lin, mlp[jk.GRU, 0], e, Z, False, gi)
+    jk._linear(f, q, lin, mlp[jk.GRU, 1], H, Z, False, gh)
+    one = np.float32(1.0)
+    for b in range(nb):
+        for j in range(deter):
+            r = one / (one + np.exp(-(gi[b, j] + gh[b, j])))
+            u = one / (one + np.exp(-(gi[b, deter + j] + gh[b, deter + j])))
+            c = np.tanh(gi[b, 2 * deter + j] + r * gh[b, 2 * deter + j])
+            Hn[b, j] = (H[b, j] - c) * u + c
+    logits = jk._mlp(f, q, lin, mlp, jk.PRIOR, Hn, Z, False, bufa, bufb)
+    jk._argmax_index(logits, stoch, classes, Zn)
+
+
+def jit_column_step(kernel: Any, rollouts: List[Open], n: int) -> List[Tuple[int, int, np.ndarray]]:
+    """As :func:`column_step` on a ``jit_kernel.JitKernel`` (all rows in one compiled call: the
+    decode and actor of the new rollouts and the advance of the closing ones are computed and
+    not used, which keeps the batch one block)."""
+    b = len(rollouts)
+    if not b:
+        return []
+    H = np.ascontiguousarray(np.stack([r.h for r in rollouts]), np.float32)
+    Z = np.ascontiguousarray(np.stack([r.zi for r in rollouts]), np.int64)
+    K = np.array([r.k for r in rollouts], np.int64)
+    first = np.ascontiguousarray(np.stack([r.first for r in rollouts]), np.float32)
+    cols = kernel._actor_cols
+    offsets = np.zeros((b, cols.size), np.float32) if not cols.size else \
+        np.ascontiguousarray(np.stack([r.offset for r in rollouts]), np.float32)
+    pred = np.empty((b, kernel.obs_dim), np.float32)
+    Hn = np.empty_like(H)
+    Zn = np.empty_like(Z)
+    _jit_column(kernel.f, kernel.q, kernel.lin, kernel.mlp, kernel.dims, H, Z, K, first, cols, offsets, n, pred, Hn, Zn)
+    out = [(r.base, r.k, pred[i]) for i, r in enumerate(rollouts) if r.k >= 1]
+    open_after = []
+    for i, r in enumerate(rollouts):
+        if r.k < n:  # those at n made their last prediction now and close
+            r.h, r.zi, r.k = Hn[i], Zn[i], r.k + 1
+            open_after.append(r)
+    rollouts[:] = open_after
+    return out
 
 
 class Open:
@@ -136,37 +209,43 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         first, offset = base_inputs(t)
         obs, _, _ = kernel.rollout(h_all[t], z_all[t], first, n, ep["obs"][t].astype(np.float32), actor_offset=offset)
         rolled[t] = obs
-    lazy = {t: np.empty((n, agent.obs_dim), np.float32) for t in range(bases)}
-    rollouts: List[Open] = []
-    for t in range(steps):
-        if t < bases:
-            first, offset = base_inputs(t)
-            rollouts.append(Open(t, h_all[t], zi_all[t], first, offset))
-        for base, k, pred in column_step(kernel, rollouts, n):
-            lazy[base][k - 1] = pred
-    while rollouts:
-        for base, k, pred in column_step(kernel, rollouts, n):
-            lazy[base][k - 1] = pred
-    diff = np.stack([np.abs(lazy[t][:, idx] - rolled[t][:, idx]) for t in range(bases)]) / mad[None]  # (B, n, m)
-    equal = float(np.mean([np.array_equal(lazy[t], rolled[t]) for t in range(bases)]))
-    print(f"equivalence over {bases} bases of a {args.seconds:g}-s flight: lazy vs rollout max |diff| "
-          f"{diff.max():.3g} nominal MADs (p99 {np.percentile(diff, 99):.3g}); bases bit-for-bit equal {100 * equal:.1f} %")
+    fast = jk.JitKernel(kernel)
+    steppers = {"numpy": (kernel, column_step), "jit_fp32": (fast, jit_column_step)}
+    equivalence: Dict[str, Dict[str, float]] = {}
+    for name, (kern, step) in steppers.items():
+        lazy = {t: np.empty((n, agent.obs_dim), np.float32) for t in range(bases)}
+        rollouts: List[Open] = []
+        for t in range(steps + n):
+            if t < bases:
+                first, offset = base_inputs(t)
+                rollouts.append(Open(t, h_all[t], zi_all[t], first, offset))
+            for base, k, pred in step(kern, rollouts, n):
+                lazy[base][k - 1] = pred
+        diff = np.stack([np.abs(lazy[t][:, idx] - rolled[t][:, idx]) for t in range(bases)]) / mad[None]  # (B, n, m)
+        equal = float(np.mean([np.array_equal(lazy[t], rolled[t]) for t in range(bases)]))
+        equivalence[name] = {"max_diff_mad": float(diff.max()), "p99_diff_mad": float(np.percentile(diff, 99)),
+                             "bases_bit_equal": equal}
+        print(f"{name:8s} lazy over {bases} bases of a {args.seconds:g}-s flight against the numpy rollout: max |diff| "
+              f"{diff.max():.3g} nominal MADs (p99 {np.percentile(diff, 99):.3g}); bases bit-for-bit equal "
+              f"{100 * equal:.1f} %")
 
     # 2. cost: one rollout vs one column step of n open rollouts (states from the flight)
     t0 = min(bases - 1, steps // 2)
     first, offset = base_inputs(t0)
     start = ep["obs"][t0].astype(np.float32)
 
-    def one_rollout() -> None:
-        kernel.rollout(h_all[t0], z_all[t0], first, n, start, actor_offset=offset)
+    def rollout_of(kern: Any) -> Callable[[], None]:
+        return lambda: kern.rollout(h_all[t0], z_all[t0], first, n, start, actor_offset=offset)
 
-    def column() -> None:
-        live = []
-        for j in range(n + 1):  # a steady state: rollouts at steps 0..n (the one at n closes)
-            r = Open(t0 - j, h_all[t0 - j], zi_all[t0 - j], first, offset)
-            r.k = j
-            live.append(r)
-        column_step(kernel, live, n)
+    def column_of(kern: Any, step: Callable[..., Any]) -> Callable[[], None]:
+        def run() -> None:
+            live = []
+            for j in range(n + 1):  # a steady state: rollouts at steps 0..n (the one at n closes)
+                r = Open(t0 - j, h_all[t0 - j], zi_all[t0 - j], first, offset)
+                r.k = j
+                live.append(r)
+            step(kern, live, n)
+        return run
 
     w = np.random.default_rng(0).standard_normal((256, 256)).astype(np.float32)
     v = np.ones(256, np.float32)
@@ -175,19 +254,21 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         for _ in range(400):
             w @ v
 
-    costs: Dict[str, List[Tuple[float, float]]] = {"rollout": [], "column": [], "reference": []}
+    timed = {"numpy rollout": rollout_of(kernel), "numpy column": column_of(kernel, column_step),
+             "jit_fp32 rollout": rollout_of(fast), "jit_fp32 column": column_of(fast, jit_column_step),
+             "reference": reference}
+    costs: Dict[str, List[Tuple[float, float]]] = {name: [] for name in timed}
     for _ in range(2):
-        for name, fn in (("rollout", one_rollout), ("column", column), ("reference", reference)):
+        for name, fn in timed.items():
             costs[name].append(thread_ms(fn, args.reps))
     for name, runs in costs.items():
-        print(f"{name:10s} thread CPU p50 / p99 ms: " + ", ".join(f"{a:.3f} / {b:.3f}" for a, b in runs))
-    ratio = [r[0] / c[0] for r, c in zip(costs["rollout"], costs["column"])]
-    print(f"rollout / column step (p50): {', '.join(f'{x:.2f}' for x in ratio)}  (numpy reference kernel; "
-          "the column step includes building its batch)")
+        print(f"{name:17s} thread CPU p50 / p99 ms: " + ", ".join(f"{a:.3f} / {b:.3f}" for a, b in runs))
+    ratio = {k: [r[0] / c[0] for r, c in zip(costs[f"{k} rollout"], costs[f"{k} column"])] for k in ("numpy", "jit_fp32")}
+    print("rollout / column step (p50): " + "; ".join(f"{k} {', '.join(f'{x:.2f}' for x in v)}" for k, v in ratio.items())
+          + "  (the column step includes building its batch)")
     if args.json:
         write_result(args.json, {"model": args.model, "seed": SEED, "seconds": args.seconds, "n": n, "bases": bases,
-                                 "max_diff_mad": float(diff.max()), "p99_diff_mad": float(np.percentile(diff, 99)),
-                                 "bases_bit_equal": equal, "thread_cpu_ms_p50_p99": costs,
+                                 "equivalence": equivalence, "thread_cpu_ms_p50_p99": costs,
                                  "rollout_over_column": ratio},
                      ["python benchmarks/bench_column_imagination.py", *(sys.argv[1:] if argv is None else argv)])
     return 0
