@@ -77,15 +77,7 @@ def _jit_column(f, q, lin, mlp, dims, H, Z, K, first, acols, offsets, n, pred, H
     e = jk._mlp(f, q, lin, mlp, jk.IMG, action, Z, True, bufa, bufb).copy()
     gi = np.empty((nb, 3 * deter), np.float32)
     gh = np.empty((nb, 3 * deter), np.float32)
-    jk._linear(f, q, lin, mlp[jk.GRU, 0], e, Z, False, gi)
-    jk._linear(f, q, lin, mlp[jk.GRU, 1], H, Z, False, gh)
-    one = np.float32(1.0)
-    for b in range(nb):
-        for j in range(deter):
-            r = one / (one + np.exp(-(gi[b, j] + gh[b, j])))
-            u = one / (one + np.exp(-(gi[b, deter + j] + gh[b, deter + j])))
-            c = np.tanh(gi[b, 2 * deter + j] + r * gh[b, 2 * deter + j])
-            Hn[b, j] = (H[b, j] - c) * u + c
+    jk._gru(f, q, lin, mlp, e, H, Z, gi, gh, Hn)
     logits = jk._mlp(f, q, lin, mlp, jk.PRIOR, Hn, Z, False, bufa, bufb)
     jk._argmax_index(logits, stoch, classes, Zn)
 

@@ -189,18 +189,19 @@ def _argmax_index(logits, stoch, classes, Z):
 
 @njit(cache=True, fastmath=_FASTMATH)
 def _gru(f, q, lin, mlp, x, h, Z, gi, gh, out):
-    """torch GRUCell (gate order r, z, n): x (1, hidden), h (1, deter) -> out (1, deter)
-    (``Z``: unused indices, for the linear layers' signature)."""
+    """torch GRUCell (gate order r, z, n): x (B, hidden), h (B, deter) -> out (B, deter); gi, gh
+    (B, 3 deter) scratch (``Z``: unused indices, for the linear layers' signature)."""
     ih, hh = mlp[GRU, 0], mlp[GRU, 1]
     _linear(f, q, lin, ih, x, Z, False, gi)
     _linear(f, q, lin, hh, h, Z, False, gh)
     n = h.shape[1]
     one = np.float32(1.0)
-    for j in range(n):
-        r = one / (one + np.exp(-(gi[0, j] + gh[0, j])))
-        u = one / (one + np.exp(-(gi[0, n + j] + gh[0, n + j])))
-        c = np.tanh(gi[0, 2 * n + j] + r * gh[0, 2 * n + j])
-        out[0, j] = (h[0, j] - c) * u + c
+    for b in range(h.shape[0]):
+        for j in range(n):
+            r = one / (one + np.exp(-(gi[b, j] + gh[b, j])))
+            u = one / (one + np.exp(-(gi[b, n + j] + gh[b, n + j])))
+            c = np.tanh(gi[b, 2 * n + j] + r * gh[b, 2 * n + j])
+            out[b, j] = (h[b, j] - c) * u + c
 
 
 @njit(cache=True, fastmath=_FASTMATH)
