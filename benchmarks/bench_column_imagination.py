@@ -2,7 +2,7 @@
 rollouts per control step, instead of one n-step rollout (a feasibility measurement for the
 inference issue; the nodes do not do this).
 
-    python benchmarks/bench_column_imagination.py [--model M] [--seconds 10] [--reps 300] [--json F]
+    python benchmarks/bench_column_imagination.py [--model M] [--seconds 10] [--reps 300] [--core C] [--json F]
 
 Step k of the rollout from base s depends only on that rollout (its first action is the command
 sent at s, the others the actor's choices on its own imagined states), so it can be computed at
@@ -19,11 +19,13 @@ and every weight is read once per step instead of n times.
    The same for a compiled column step (``_jit_column``: jit_kernel's fp32 pieces, batched).
 2. Cost, thread CPU, interleaved in one run: one n-step rollout from one state (what the world
    model node computes per step today) against one column step of n open rollouts, on the numpy
-   reference and on jit_fp32. A fixed reference workload (400 GEMVs 256 x 256) is timed beside them.
+   reference and on jit_fp32, on the core the process is pinned to (``--core``). The fixed reference
+   workload of every benchmark (``machine_jitter.reference_workload``) is timed beside them.
 """
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -32,6 +34,7 @@ from typing import Any, Callable, Dict, List, Optional, Sequence, Tuple
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from sim_bridge.quadcopter import SimConfig  # noqa: E402
 from wm_monitor.agent import jit_kernel as jk  # noqa: E402
@@ -43,6 +46,7 @@ from wm_monitor.evaluation.headless_flight import monitored_variables  # noqa: E
 from wm_monitor.monitor.params import load_monitor_params  # noqa: E402
 from wm_monitor.task.course_envelope import load_course_envelope  # noqa: E402
 from wm_monitor.task.flight_env import FlightEnv  # noqa: E402
+from machine_jitter import reference_workload  # noqa: E402
 
 SEED = 943_000  # no suite, calibration, training or evaluation seed
 
@@ -167,7 +171,11 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--seconds", type=float, default=10.0)
     ap.add_argument("--reps", type=int, default=300)
     ap.add_argument("--json", default=None)
+    ap.add_argument("--core", type=int, default=None, help="CPU core to pin to (default: the last allowed)")
     args = ap.parse_args(argv)
+    if hasattr(os, "sched_setaffinity"):
+        core = args.core if args.core is not None else max(os.sched_getaffinity(0))
+        os.sched_setaffinity(0, {core})
     agent = load_agent(args.model)
     kernel = agent.inference()
     n = 16
@@ -239,20 +247,14 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             step(kern, live, n)
         return run
 
-    w = np.random.default_rng(0).standard_normal((256, 256)).astype(np.float32)
-    v = np.ones(256, np.float32)
-
-    def reference() -> None:
-        for _ in range(400):
-            w @ v
-
     timed = {"numpy rollout": rollout_of(kernel), "numpy column": column_of(kernel, column_step),
-             "jit_fp32 rollout": rollout_of(fast), "jit_fp32 column": column_of(fast, jit_column_step),
-             "reference": reference}
-    costs: Dict[str, List[Tuple[float, float]]] = {name: [] for name in timed}
+             "jit_fp32 rollout": rollout_of(fast), "jit_fp32 column": column_of(fast, jit_column_step)}
+    costs: Dict[str, List[Tuple[float, float]]] = {name: [] for name in [*timed, "reference"]}
     for _ in range(2):
         for name, fn in timed.items():
             costs[name].append(thread_ms(fn, args.reps))
+        ref = reference_workload()  # machine_jitter's, as every benchmark's ratios use
+        costs["reference"].append((ref["cpu_p50_ms"], ref["cpu_p99_ms"]))
     for name, runs in costs.items():
         print(f"{name:17s} thread CPU p50 / p99 ms: " + ", ".join(f"{a:.3f} / {b:.3f}" for a, b in runs))
     ratio = {k: [r[0] / c[0] for r, c in zip(costs[f"{k} rollout"], costs[f"{k} column"])] for k in ("numpy", "jit_fp32")}
