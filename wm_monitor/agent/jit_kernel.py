@@ -55,8 +55,9 @@ DEFAULT_BACKEND = "numpy"
 """The default backend. On 2026-12-16 only the reference passed the old accuracy rule R1-R3 (jit_fp32
 failed R3, the action limit, by a latent flip at float32 rounding; jit_int16 and jit_int8 failed R1,
 the score limit). On 2026-12-16, under rule F (float64 truth, the reference's deviation as the noise
-floor), jit_fp32 and ort_fp32 pass and the quantised backends fail; whether to switch is the issue
-owner's decision (docs/inference_speed.md)."""
+floor), jit_fp32 and ort_fp32 pass and the quantised backends fail; on 2026-12-25 jit_int16_imagination
+passes too (no faster than jit_fp32 on the VM measured). Whether to switch is the issue owner's
+decision (docs/inference_speed.md)."""
 
 # columns of a ``lin`` row
 _KIND, _W, _NIN, _NOUT, _SCALE, _BIAS, _ZROWS, _GAIN, _SHIFT, _EPS = range(10)
@@ -655,5 +656,5 @@ def env_backend() -> Optional[str]:
     return value or None
 
 
-__all__ = ["BACKENDS", "DEFAULT_BACKEND", "ORT_BACKENDS", "REFERENCE_BACKEND", "JitKernel", "SplitKernel", "available",
-           "backend_unavailable", "make_kernel"]
+__all__ = ["BACKENDS", "DEFAULT_BACKEND", "ORT_BACKENDS", "REFERENCE_BACKEND", "JitKernel", "SplitKernel",
+           "available", "backend_unavailable", "make_kernel"]
