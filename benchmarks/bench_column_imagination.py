@@ -25,7 +25,6 @@ and every weight is read once per step instead of n times.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -46,7 +45,7 @@ from wm_monitor.evaluation.headless_flight import monitored_variables  # noqa: E
 from wm_monitor.monitor.params import load_monitor_params  # noqa: E402
 from wm_monitor.task.course_envelope import load_course_envelope  # noqa: E402
 from wm_monitor.task.flight_env import FlightEnv  # noqa: E402
-from machine_jitter import reference_workload  # noqa: E402
+from machine_jitter import pin_to_core, reference_workload  # noqa: E402
 
 SEED = 943_000  # no suite, calibration, training or evaluation seed
 
@@ -173,9 +172,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     ap.add_argument("--json", default=None)
     ap.add_argument("--core", type=int, default=None, help="CPU core to pin to (default: the last allowed)")
     args = ap.parse_args(argv)
-    if hasattr(os, "sched_setaffinity"):
-        core = args.core if args.core is not None else max(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {core})
+    pin_to_core(args.core)
     agent = load_agent(args.model)
     kernel = agent.inference()
     n = 16

@@ -65,8 +65,8 @@ from wm_monitor.task.scripted_controller import ControllerParams, make_controlle
 from wm_monitor.ros.wire_formats import prediction_message  # noqa: E402
 from wm_monitor.ros.world_model_node import path_message  # noqa: E402
 
-from machine_jitter import (describe, describe_stalls, fixed_work_percentiles, reference_workload,  # noqa: E402
-                            stalls)
+from machine_jitter import (describe, describe_stalls, fixed_work_percentiles, pin_to_core,  # noqa: E402
+                            reference_workload, stalls)
 
 TARGET_P99_MS = 5.0
 
@@ -121,9 +121,7 @@ def main() -> int:
                         help="seconds of clock spinning at the end, to measure the machine's own stalls")
     args = parser.parse_args()
 
-    if hasattr(os, "sched_setaffinity"):
-        core = args.core if args.core is not None else max(os.sched_getaffinity(0))
-        os.sched_setaffinity(0, {core})
+    pin_to_core(args.core)
     torch.set_num_threads(1)
     if Path(args.model).is_file():
         agent = load_agent(args.model, backend=args.backend or None)

@@ -7,10 +7,17 @@ next to a step time separates the two.
 """
 from __future__ import annotations
 
+import os
 import time
-from typing import Dict
+from typing import Dict, Optional
 
 import numpy as np
+
+
+def pin_to_core(core: Optional[int] = None) -> None:
+    """Pin this process to one CPU core (default: the last one allowed), where the OS allows it."""
+    if hasattr(os, "sched_setaffinity"):
+        os.sched_setaffinity(0, {core if core is not None else max(os.sched_getaffinity(0))})
 
 
 def _work(reps: int, x: np.ndarray, w: np.ndarray, out: np.ndarray) -> None:

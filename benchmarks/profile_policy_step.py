@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
@@ -28,6 +27,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_world_model_step import record_flight, state_inputs  # noqa: E402
+from machine_jitter import pin_to_core  # noqa: E402
 from wm_monitor.agent import load_agent  # noqa: E402
 from wm_monitor.common.paths import default_model_path  # noqa: E402
 from wm_monitor.ros import conversions as rc  # noqa: E402
@@ -46,8 +46,7 @@ def main() -> int:
     ap.add_argument("--core", type=int, default=None, help="CPU core to pin to (default: the last allowed)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args()
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {args.core if args.core is not None else max(os.sched_getaffinity(0))})
+    pin_to_core(args.core)
     torch.set_num_threads(1)
     agent = load_agent(args.model, backend=args.backend)
     messages, _ = record_flight(args.steps + args.warmup, 0)
