@@ -43,7 +43,7 @@ from sim_bridge.quadcopter import SimConfig  # noqa: E402
 from wm_monitor.agent.agent import Agent, load_agent  # noqa: E402
 from wm_monitor.common.paths import REPO_ROOT, SHIPPED_MODEL  # noqa: E402
 from wm_monitor.common.provenance import write_result  # noqa: E402
-from wm_monitor.evaluation.evaluate_agent import prediction_errors  # noqa: E402
+from wm_monitor.evaluation.evaluate_agent import fly_episode, prediction_errors  # noqa: E402
 from wm_monitor.task.course_envelope import load_course_envelope  # noqa: E402
 from wm_monitor.task.flight_env import FlightEnv  # noqa: E402
 
@@ -64,35 +64,6 @@ class MeanNoise:
 def make_env(seconds: float, envelope: bool = True) -> FlightEnv:
     """Nominal flights on courses drawn from config/course.yaml's envelope (or its fixed course)."""
     return FlightEnv(SimConfig(), episode_seconds=seconds, course_envelope=load_course_envelope() if envelope else None)
-
-
-def fly(agent: Agent, env: FlightEnv, seed: int, bases: Sequence[int]) -> Dict[str, Any]:
-    """One nominal flight as ``evaluate_agent.fly_episode`` flies it, keeping the actions and a
-    copy of the filter at every base step (after folding in x_t, before acting)."""
-    filt = agent.new_filter()
-    obs = env.reset(seed=seed)
-    obs_list, rewards, hs, zs, actions = [obs], [0.0], [], [], []
-    filters: Dict[int, Any] = {}
-    wanted = set(bases)
-    done = False
-    while not done:
-        latent = filt.update(obs, env.last_action)
-        hs.append(latent.h[0])
-        zs.append(latent.z[0])
-        t = len(actions)
-        if t in wanted:
-            filters[t] = copy.deepcopy(filt, {id(agent): agent})
-        action = agent.act(latent)
-        actions.append(action)
-        obs, reward, terminated, truncated, _ = env.step(action)
-        obs_list.append(obs)
-        rewards.append(reward)
-        done = terminated or truncated
-    import torch
-
-    return {"seed": seed, "obs": np.asarray(obs_list, dtype=np.float64), "reward": np.asarray(rewards),
-            "h": torch.stack(hs), "z": torch.stack(zs), "steps": len(hs), "actions": actions,
-            "filters": filters, "terminated": bool(terminated)}
 
 
 def twin(agent: Agent, env: FlightEnv, flight: Dict[str, Any], t: int, n: int, mean_noise: bool) -> np.ndarray:
@@ -176,8 +147,8 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     start = time.monotonic()
     for i in range(args.episodes):
         seed = args.seed_base + i
-        flight = fly(agent, env, seed, bases)
-        if flight["terminated"]:
+        flight = fly_episode(agent, env, seed, keep_filters_at=set(bases))
+        if flight["termination"] is not None:
             raise RuntimeError(f"seed {seed}: the nominal flight ended early; the floor needs whole flights")
         rows = []
         for t in bases:

@@ -13,6 +13,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import prediction_floor as pf  # noqa: E402
 from wm_monitor.agent.agent import load_agent  # noqa: E402
 from wm_monitor.common.paths import REPO_ROOT, SHIPPED_MODEL  # noqa: E402
+from wm_monitor.evaluation.evaluate_agent import fly_episode  # noqa: E402
 
 SEED = 941_000  # a test seed apart from the benchmark's 940000..
 N = 8
@@ -22,7 +23,7 @@ N = 8
 def flown():
     agent = load_agent(str(REPO_ROOT / SHIPPED_MODEL))
     env, twin_env = pf.make_env(2.0), pf.make_env(3.0)
-    flight = pf.fly(agent, env, SEED, bases=[10, 40])
+    flight = fly_episode(agent, env, SEED, keep_filters_at={10, 40})
     yield agent, twin_env, flight
     env.close()
     twin_env.close()

@@ -19,11 +19,12 @@ and the prediction is compared with what then happened:
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Dict, List, Optional, Sequence
+from typing import Any, Callable, Collection, Dict, List, Optional, Sequence
 
 import numpy as np
 import torch
@@ -40,11 +41,14 @@ DEFAULT_N = 16
 IMAGINE_CHUNK = 1024
 
 
-def fly_episode(agent: Agent, env: Any, seed: int) -> dict:
-    """One deterministic episode; returns observations, rewards, latents and the outcome."""
+def fly_episode(agent: Agent, env: Any, seed: int, keep_filters_at: Collection[int] = ()) -> dict:
+    """One deterministic episode; returns observations, rewards, latents, the actions flown and the
+    outcome. ``keep_filters_at``: steps t at which to keep a copy of the filter (after folding in
+    x_t, before acting), under ``filters`` (a twin of the flight can go on from there)."""
     filt = agent.new_filter()
     obs = env.reset(seed=seed)
-    obs_list, rewards, hs, zs = [obs], [0.0], [], []
+    obs_list, rewards, hs, zs, actions = [obs], [0.0], [], [], []
+    filters: Dict[int, Any] = {}
     terminated = truncated = False
     info: dict = {"progress": {"corners_reached": 0, "completed_square": False},
                   "termination_reason": None}
@@ -52,7 +56,10 @@ def fly_episode(agent: Agent, env: Any, seed: int) -> dict:
         latent = filt.update(obs, env.last_action)
         hs.append(latent.h[0])
         zs.append(latent.z[0])
-        obs, reward, terminated, truncated, info = env.step(agent.act(latent))
+        if len(actions) in keep_filters_at:
+            filters[len(actions)] = copy.deepcopy(filt, {id(agent): agent})  # the agent is shared, not copied
+        actions.append(agent.act(latent))
+        obs, reward, terminated, truncated, info = env.step(actions[-1])
         obs_list.append(obs)
         rewards.append(reward)
     prog = info["progress"]
@@ -61,6 +68,7 @@ def fly_episode(agent: Agent, env: Any, seed: int) -> dict:
         "obs": np.asarray(obs_list, dtype=np.float64),  # (T + 1, O)
         "reward": np.asarray(rewards, dtype=np.float64),  # (T + 1,), reward[t] on arriving at t
         "h": torch.stack(hs), "z": torch.stack(zs),  # (T, ...) latent at obs 0..T-1
+        "actions": actions, "filters": filters,  # a_t (T arrays) as flown; filter copies by step
         "completed": bool(prog["completed_square"]) and not terminated,
         "corners": int(prog["corners_reached"]),
         "termination": info["termination_reason"],
