@@ -164,6 +164,10 @@ class Agent:
         cols = self._actor_anchor
         return None if cols is None else torch.from_numpy(cols).to(device)
 
+    def anchor_columns_tensor(self, device: Optional[torch.device] = None) -> Optional[torch.Tensor]:
+        """The anchored observation columns (``ModelConfig.anchor_groups``) as a tensor, or None."""
+        return torch.from_numpy(self._anchor).to(device) if self._anchor.size else None
+
     def set_anchor_groups(self, groups: Sequence[str],
                           actor_anchored_input: Optional[bool] = None) -> None:
         """Anchor these observation groups from now on (``ModelConfig.anchor_groups``), and (when

@@ -18,6 +18,7 @@ import torch
 
 from wm_monitor.agent.actor_critic import actor_input
 from wm_monitor.agent.agent import Agent
+from wm_monitor.agent.open_loop import open_loop_loss, open_loop_starts
 from wm_monitor.agent.replay import ReplayBuffer
 
 
@@ -66,18 +67,28 @@ class Learner:
         cfg, agent = self.settings, self.agent
         wm, ac = agent.wm, agent.ac
         batch = {k: v.to(self.device) for k, v in replay.sample(cfg.batch_size, cfg.seq_len, rng).items()}
+        steps = batch["obs"].shape[1]
+        informed = ((torch.arange(steps, device=self.device) >= cfg.burn_in)[None, :]
+                    | (torch.cumsum(batch["episode_start"].int(), 1) > 0))  # (B, T)
         wm_losses, out = wm.loss(batch)
+        total = wm_losses.total
+        mcfg = agent.cfg
+        open_loop = float("nan")
+        if mcfg.open_loop_scale > 0:
+            b, t = open_loop_starts(informed, mcfg.open_loop_horizon, mcfg.open_loop_starts)
+            ol_loss, _ = open_loop_loss(wm, out, batch, b, t, mcfg.open_loop_horizon,
+                                        agent.anchor_columns_tensor(self.device))
+            total = total + mcfg.open_loop_scale * ol_loss
+            open_loop = ol_loss.item()
         self.opt_model.zero_grad(set_to_none=True)
-        wm_losses.total.backward()
+        total.backward()
         model_norm = torch.nn.utils.clip_grad_norm_(wm.parameters(), cfg.clip_model)
         self.opt_model.step()
 
         h = out["h"].detach().reshape(-1, agent.cfg.deter)
         z = out["z"].detach().reshape(-1, agent.cfg.stoch_flat)
         feat = wm.features(h, z)
-        steps = batch["obs"].shape[1]
-        informed = ((torch.arange(steps, device=self.device) >= cfg.burn_in)[None, :]
-                    | (torch.cumsum(batch["episode_start"].int(), 1) > 0)).reshape(-1)  # (B*T,)
+        informed = informed.reshape(-1)  # (B*T,)
         expert = batch["has_expert"].reshape(-1) & informed
         obs_flat = batch["obs"].reshape(-1, agent.obs_dim)
         with torch.no_grad():
@@ -97,7 +108,7 @@ class Learner:
         self.opt_critic.step()
         ac.update_slow_critic()
         return {
-            "loss_model": wm_losses.total.item(), "loss_decoder": wm_losses.decoder,
+            "loss_model": total.item(), "loss_decoder": wm_losses.decoder, "loss_open_loop": open_loop,
             "loss_decoder_diff": wm_losses.decoder_diff,
             "loss_reward": wm_losses.reward, "loss_cont": wm_losses.cont,
             "kl_dyn": wm_losses.kl_dyn, "kl_rep": wm_losses.kl_rep,

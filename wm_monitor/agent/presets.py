@@ -38,6 +38,16 @@ class ModelConfig:
     # e = decoded - target (normalised units), within an episode. It makes the decoder's error
     # persistent rather than jumpy, so that anchoring (below) removes it. 0 = off (DreamerV3).
     decoder_diff_scale: float = 0.0
+    # open-loop prediction loss (training only): from ``open_loop_starts`` posterior states of each
+    # replay batch the prior is rolled ``open_loop_horizon`` steps with the actions actually taken
+    # (argmax latents, as the predictions are made), and the decoded observations are scored
+    # against the ones that followed: squared error in the decoder's (normalised) units, the
+    # anchored groups relative to the base step's reconstruction error, as they are published.
+    # DreamerV3 trains only the one-step prior (KL); what the monitor compares is the n-step
+    # prediction (docs/agent_progress.md, session 27). 0 = off (every earlier checkpoint).
+    open_loop_horizon: int = 0
+    open_loop_scale: float = 0.0
+    open_loop_starts: int = 128
     # observation groups whose imagined values are anchored to the last measurement: the base
     # step's reconstruction error x_t - D(s_t) is added to every predicted x_{t+k} of these
     # groups. The decoder's error on integrated states (position, velocity) is mostly a slowly
@@ -107,6 +117,11 @@ class ModelConfig:
         _check_integrated(self)
         if self.decoder_diff_scale < 0:
             raise ValueError(f"model.decoder_diff_scale must be >= 0, got {self.decoder_diff_scale}")
+        if self.open_loop_horizon < 0 or self.open_loop_scale < 0 or self.open_loop_starts < 1:
+            raise ValueError("model.open_loop_horizon and open_loop_scale must be >= 0 and open_loop_starts "
+                             f">= 1, got {self.open_loop_horizon}, {self.open_loop_scale}, {self.open_loop_starts}")
+        if self.open_loop_scale > 0 and self.open_loop_horizon < 1:
+            raise ValueError(f"model.open_loop_scale {self.open_loop_scale} needs model.open_loop_horizon >= 1")
         if self.actor_anchored_input and not (self.actor_obs_input and self.anchor_groups):
             raise ValueError("model.actor_anchored_input needs model.actor_obs_input and model.anchor_groups "
                              f"(got actor_obs_input={self.actor_obs_input}, anchor_groups={list(self.anchor_groups)})")
@@ -137,6 +152,14 @@ class ModelConfig:
     def from_dict(cls, data: Mapping[str, Any]) -> "ModelConfig":
         """Strict constructor: unknown keys raise ValueError naming them."""
         return strict_dataclass(cls, data, "model")
+
+
+LOSS_ONLY_FIELDS = ("free_bits", "kl_dyn_scale", "kl_rep_scale", "decoder_scale", "decoder_diff_scale",
+                    "open_loop_horizon", "open_loop_scale", "open_loop_starts", "imag_horizon", "gamma", "lam",
+                    "entropy_scale", "slow_critic_fraction", "slow_critic_scale", "return_decay",
+                    "return_low_percentile", "return_high_percentile", "return_limit")
+"""ModelConfig fields that shape only the training losses, not the networks or the predictions: a
+run that starts from trained weights (``train.init_from``) may change these and no others."""
 
 
 def _check_integrated(cfg: ModelConfig) -> None:
@@ -185,4 +208,4 @@ def preset(name: str, **overrides: Any) -> ModelConfig:
     return ModelConfig.from_dict(merged)
 
 
-__all__ = ["ModelConfig", "OBS_IMAGE", "OBS_KINDS", "OBS_VECTOR", "PRESETS", "preset"]
+__all__ = ["LOSS_ONLY_FIELDS", "ModelConfig", "OBS_IMAGE", "OBS_KINDS", "OBS_VECTOR", "PRESETS", "preset"]

@@ -39,12 +39,12 @@ import torch
 import yaml
 
 from wm_monitor.agent.agent import Agent
-from wm_monitor.agent.checkpoint import save_checkpoint
+from wm_monitor.agent.checkpoint import check_state_dict, read_checkpoint, save_checkpoint
 from wm_monitor.agent.learner import Learner, UpdateSettings, fit_observation_normaliser
-from wm_monitor.agent.presets import ModelConfig, preset
+from wm_monitor.agent.presets import LOSS_ONLY_FIELDS, ModelConfig, preset
 from wm_monitor.common.strict_config import reject_unknown, strict_dataclass
 from wm_monitor.agent.replay import ReplayBuffer
-from wm_monitor.common.paths import REPO_ROOT
+from wm_monitor.common.paths import REPO_ROOT, repo_path
 from wm_monitor.common.provenance import git_commit
 
 TRAIN_SOURCES = ("wm_monitor/agent", "wm_monitor/tools/train.py", "config")
@@ -68,6 +68,11 @@ class TrainConfig:
     # the numpy inference kernel on the CPU either way. ``train --device`` overrides it.
     device: str = "cpu"
     run_dir: str = "runs/default"
+    # start from a trained checkpoint's weights, observation normaliser and return scale instead of
+    # from scratch (fresh optimisers and replay; demonstrations are still flown to seed the replay).
+    # Its model config must equal this run's except in the fields that shape only the losses
+    # (presets.LOSS_ONLY_FIELDS). Empty: from scratch.
+    init_from: str = ""
     output: str = "models/square_default.pt"
     episode_seconds: float = 60.0
     # the airframe flown (sim_bridge.airframe; README "Your airframe"): a vehicle file's path or a
@@ -402,6 +407,24 @@ class Trainer:
         """Observation mean / std over the replay (the demonstrations), std floored."""
         fit_observation_normaliser(self.agent, self.replay, self.cfg.obs_std_min)
 
+    def init_from(self, path: Path) -> None:
+        """Weights, observation normaliser and return scale of the checkpoint at ``path`` (a model
+        config that differs beyond ``LOSS_ONLY_FIELDS``, or another layout, raises ValueError)."""
+        data = read_checkpoint(path)
+        theirs = ModelConfig.from_dict(data["model_config"]).to_dict()
+        ours = self.agent.cfg.to_dict()
+        differ = sorted(k for k in ours if k not in LOSS_ONLY_FIELDS and theirs.get(k) != ours[k])
+        if differ:
+            raise ValueError(f"train.init_from {path}: its model config differs from this run's in "
+                             f"{differ} (only {list(LOSS_ONLY_FIELDS)} may change)")
+        if data["layout"] != self.agent.layout.to_dict():
+            raise ValueError(f"train.init_from {path}: trained on another observation layout")
+        for name, module in self.agent.modules().items():
+            check_state_dict(path, name, module.state_dict(), data["weights"][name])
+            module.load_state_dict(data["weights"][name])
+        self.agent.ac.slow_critic.load_state_dict(self.agent.ac.critic.state_dict())
+        self.agent.ac.returns.load_state_dict(data["normalisation"]["return"])
+
     # -------------------------------------------------------------- one gradient step
     def update(self) -> dict:
         """World-model step, then actor/critic step on imagined rollouts from its posteriors
@@ -517,11 +540,14 @@ def train(cfg: TrainConfig, resume: bool = False, make_env: Optional[Callable[[]
     else:
         with open(run_dir / "config.yaml", "w", encoding="utf-8") as stream:
             yaml.safe_dump({"train": cfg.to_dict()}, stream, sort_keys=False)
+        if cfg.init_from:
+            trainer.init_from(repo_path(cfg.init_from))
         trainer.collector.run_episodes(cfg.demo_episodes, "demo")
         if len(trainer.replay) < cfg.seq_len:
             raise ValueError(f"demonstrations gave {len(trainer.replay)} steps, fewer than "
                              f"seq_len {cfg.seq_len}: raise demo_episodes or episode_seconds")
-        trainer.fit_normaliser()
+        if not cfg.init_from:  # a trained latent keeps the normaliser it was learned with
+            trainer.fit_normaliser()
 
     def wall() -> float:
         return trainer.wall_before + time.monotonic() - start
