@@ -155,3 +155,22 @@ def test_an_actor_reading_the_anchored_prediction_is_trained_on_it(tmp_path, mon
     assert len(seen) == cfg.total_updates
     expected = agent.actor_anchor_columns()
     assert all(cols is not None and torch.equal(cols, expected) for cols in seen)
+
+
+def test_evaluate_scores_the_predictions_given_the_actions_flown():
+    from wm_monitor.agent.agent import Agent
+    from wm_monitor.agent.presets import preset
+    from wm_monitor.task.observation import ActionScaling, default_layout
+
+    torch.manual_seed(0)
+    agent = Agent(preset("tiny", actor_obs_input=True, anchor_groups=["position"]), default_layout(), ActionScaling())
+    result = evaluate(agent, lambda: FlightEnv(episode_seconds=1.0), episodes=1, seed_base=7, horizons=(1, 2, 4),
+                      n=4, given_actions=True)
+    imagined, given = result["mae"], result["given_actions"]["mae"]
+    # both predictions take the action flown at the base step: the first step is the same prediction
+    # (numpy kernel against the torch path); after it the actor's imagined actions differ from those flown
+    for name, value in imagined["1"].items():
+        assert given["1"][name] == pytest.approx(value, rel=1e-3, abs=1e-5), name
+    assert any(abs(given["4"][k] - imagined["4"][k]) > 1e-4 for k in result["monitored"])
+    assert result["given_actions"]["eq1_mean"] > 0 and "given_actions" not in evaluate(
+        agent, lambda: FlightEnv(episode_seconds=1.0), episodes=1, seed_base=7, horizons=(1,), n=4)

@@ -76,13 +76,16 @@ def fly_episode(agent: Agent, env: Any, seed: int, keep_filters_at: Collection[i
     }
 
 
-def prediction_errors(agent: Agent, episode: dict, n: int) -> Optional[dict]:
-    """Absolute open-loop errors (B, n, O) and reward errors (B, n) for bases t = 0..T-n."""
+def prediction_errors(agent: Agent, episode: dict, n: int, given_actions: bool = False) -> Optional[dict]:
+    """Absolute open-loop errors (B, n, O) and reward errors (B, n) for bases t = 0..T-n; with
+    ``given_actions`` also ``given``: the errors (B, n, O) of the predictions made with the actions
+    flown, a_t..a_{t+n-1}, instead of the actor's imagined ones (``Agent.imagine_reference``)."""
     steps = episode["steps"]
     bases = steps - n + 1  # base t needs x_{t+n}, which exists for t + n <= T
     if bases < 1:
         return None
-    obs_err, rew_err = [], []
+    obs_err, rew_err, given_err = [], [], []
+    flown = np.asarray(episode["actions"], dtype=np.float32)  # (T, A): a_t as flown
     for lo in range(0, bases, IMAGINE_CHUNK):
         hi = min(bases, lo + IMAGINE_CHUNK)
         start_obs = torch.as_tensor(episode["obs"][lo:hi], dtype=torch.float32)
@@ -94,12 +97,32 @@ def prediction_errors(agent: Agent, episode: dict, n: int) -> Optional[dict]:
         truth_rew = episode["reward"][idx]  # (K, n)
         obs_err.append(np.abs(pred_obs.numpy().transpose(1, 0, 2) - truth_obs))
         rew_err.append(np.abs(pred_rew.numpy().T - truth_rew))
-    return {"obs": np.concatenate(obs_err), "reward": np.concatenate(rew_err)}
+        if given_actions:
+            taken = torch.from_numpy(flown[idx - 1].transpose(1, 0, 2).copy())  # (n, K, A): a_{t+i-1}
+            given_obs, _, _ = agent.imagine_reference(episode["h"][lo:hi], episode["z"][lo:hi], n,
+                                                      start_obs=start_obs, actions=taken)
+            given_err.append(np.abs(given_obs.numpy().transpose(1, 0, 2) - truth_obs))
+    out = {"obs": np.concatenate(obs_err), "reward": np.concatenate(rew_err)}
+    if given_actions:
+        out["given"] = np.concatenate(given_err)
+    return out
+
+
+def accuracy(err: np.ndarray, layout: Any, horizons: Sequence[int]) -> dict:
+    """``mae`` per horizon, ``eq1`` per variable, ``eq1_mean`` (monitored) and ``eq1_group`` of
+    absolute errors ``err`` (B, n, O) over all base steps."""
+    names = list(layout.names)
+    eq1 = err.mean(1).mean(0)  # (O,): eq. 1 per variable, averaged over base steps
+    return {"mae": {str(k): dict(zip(names, err[:, k - 1].mean(0).round(6).tolist())) for k in horizons},
+            "eq1": dict(zip(names, eq1.round(6).tolist())),
+            "eq1_mean": float(eq1[layout.monitored_indices].mean()),
+            "eq1_group": {g: float(eq1[layout.slice(g)].mean()) for g in layout.monitored}}
 
 
 def evaluate(agent: Agent, make_env: Callable[[], Any], episodes: int, seed_base: int,
-             horizons: Sequence[int] = DEFAULT_HORIZONS, n: int = DEFAULT_N) -> dict:
-    """Completion rate and world-model accuracy over ``episodes`` seeded episodes."""
+             horizons: Sequence[int] = DEFAULT_HORIZONS, n: int = DEFAULT_N, given_actions: bool = False) -> dict:
+    """Completion rate and world-model accuracy over ``episodes`` seeded episodes (``given_actions``:
+    also the accuracy of predictions made with the actions flown, under ``given_actions``)."""
     if episodes < 1:
         raise ValueError(f"episodes must be >= 1, got {episodes}")
     bad = [k for k in horizons if not 1 <= k <= n]
@@ -112,16 +135,19 @@ def evaluate(agent: Agent, make_env: Callable[[], Any], episodes: int, seed_base
     records: List[dict] = []
     obs_errs: List[np.ndarray] = []
     rew_errs: List[np.ndarray] = []
+    given_errs: List[np.ndarray] = []
     start = time.monotonic()
     try:
         for i in range(episodes):
             ep = fly_episode(agent, env, seed_base + i)
             records.append({**{k: ep[k] for k in ("seed", "completed", "corners", "termination", "steps")},
                             "course": env.course.config.to_dict()})
-            errs = prediction_errors(agent, ep, n)
+            errs = prediction_errors(agent, ep, n, given_actions)
             if errs is not None:
                 obs_errs.append(errs["obs"])
                 rew_errs.append(errs["reward"])
+                if given_actions:
+                    given_errs.append(errs["given"])
     finally:
         env.close()
     result: Dict[str, Any] = {
@@ -136,13 +162,10 @@ def evaluate(agent: Agent, make_env: Callable[[], Any], episodes: int, seed_base
         err = np.concatenate(obs_errs)  # (B, n, O) over all bases of all episodes
         rew = np.concatenate(rew_errs)  # (B, n)
         result["bases"] = int(err.shape[0])
-        result["mae"] = {str(k): dict(zip(names, err[:, k - 1].mean(0).round(6).tolist()))
-                         for k in horizons}
-        eq1 = err.mean(1).mean(0)  # (O,): eq. 1 per variable, averaged over base steps
-        result["eq1"] = dict(zip(names, eq1.round(6).tolist()))
-        result["eq1_mean"] = float(eq1[monitored].mean())
-        result["eq1_group"] = {g: float(eq1[layout.slice(g)].mean()) for g in layout.monitored}
+        result.update(accuracy(err, layout, horizons))
         result["eq2_mean"] = float(rew.mean())
+        if given_errs:
+            result["given_actions"] = accuracy(np.concatenate(given_errs), layout, horizons)
     result["wall_s"] = round(time.monotonic() - start, 1)
     return result
 
@@ -165,6 +188,10 @@ def format_report(result: dict) -> str:
                                                   for g, v in result["eq1_group"].items()))
         lines.append(f"eq1 mean over monitored variables: {result['eq1_mean']:.4f}   "
                      f"eq2 (reward) mean: {result['eq2_mean']:.4f}   ({result['bases']} base steps)")
+    if "given_actions" in result:
+        given = result["given_actions"]
+        lines.append(f"given the actions flown: eq1 mean {given['eq1_mean']:.4f}; by group: "
+                     + ", ".join(f"{g} {v:.4f}" for g, v in given["eq1_group"].items()))
     return "\n".join(lines)
 
 
@@ -187,6 +214,9 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
     parser.add_argument("--outside", choices=["altitude", "side"],
                         help="with --envelope: the same draws on courses just outside the envelope (0.5 m above "
                              "its top altitude, or a side twice its largest): unfamiliar by definition")
+    parser.add_argument("--given-actions", action="store_true",
+                        help="also score the predictions made with the actions flown instead of the actor's "
+                             "imagined ones (the dynamics alone; under 'given_actions')")
     parser.add_argument("--out", help="write the JSON result here")
     args = parser.parse_args(argv)
     if args.outside and not args.envelope:
@@ -209,7 +239,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
             inside, envelope = envelope, outside_envelope(envelope, args.outside)
     result = evaluate(agent, lambda: FlightEnv(SimConfig(vehicle_file=args.vehicle_file),
                                                episode_seconds=args.episode_seconds, course_envelope=envelope),
-                      args.episodes, args.seed_base, args.horizons, args.n)
+                      args.episodes, args.seed_base, args.horizons, args.n, args.given_actions)
     result["model"] = str(args.model)
     result["airframe"] = flown
     result["course_envelope"] = bool(args.envelope)
