@@ -12,7 +12,7 @@ from wm_monitor.agent.open_loop import open_loop_loss, open_loop_starts
 from wm_monitor.agent.presets import preset
 from wm_monitor.task.observation import ActionScaling, default_layout
 from test_agent_train import tiny, weights
-from wm_monitor.tools.train import Trainer, default_env_factory, train
+from wm_monitor.tools.train import TrainConfig, Trainer, default_env_factory, train
 
 HORIZON = 5
 
@@ -81,6 +81,10 @@ def test_open_loop_settings_are_checked():
         preset("tiny", open_loop_scale=1.0)
     with pytest.raises(ValueError, match="open_loop_starts"):
         preset("tiny", open_loop_horizon=4, open_loop_starts=0)
+    model = {"open_loop_horizon": 16, "open_loop_scale": 1.0}
+    with pytest.raises(ValueError, match="open_loop_horizon 16 needs train.seq_len > 16, got 16"):
+        TrainConfig.from_dict({"preset": "tiny", "model": model, "seq_len": 16})
+    TrainConfig.from_dict({"preset": "tiny", "model": model, "seq_len": 17})
 
 
 def test_fine_tuning_starts_from_the_checkpoint_and_refuses_another_network(tmp_path):

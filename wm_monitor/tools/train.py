@@ -38,8 +38,8 @@ import numpy as np
 import torch
 import yaml
 
-from wm_monitor.agent.agent import Agent
-from wm_monitor.agent.checkpoint import check_state_dict, read_checkpoint, save_checkpoint
+from wm_monitor.agent.agent import Agent, load_agent
+from wm_monitor.agent.checkpoint import save_checkpoint
 from wm_monitor.agent.learner import Learner, UpdateSettings, fit_observation_normaliser
 from wm_monitor.agent.presets import LOSS_ONLY_FIELDS, ModelConfig, preset
 from wm_monitor.common.strict_config import reject_unknown, strict_dataclass
@@ -152,6 +152,10 @@ class TrainConfig:
             raise ValueError(f"train.noise_correlation must be in [0, 1), got {cfg.noise_correlation}")
         if cfg.bc_weight_final is not None and not cfg.bc_weight_final >= 0.0:
             raise ValueError(f"train.bc_weight_final must be >= 0 (or null), got {cfg.bc_weight_final}")
+        model = cfg.model_config()  # the preset with the overrides: a bad override fails here, by name
+        if model.open_loop_scale > 0 and model.open_loop_horizon >= cfg.seq_len:
+            raise ValueError(f"train.model.open_loop_horizon {model.open_loop_horizon} needs train.seq_len > "
+                             f"{model.open_loop_horizon}, got {cfg.seq_len}")
         if not cfg.pretrain_updates / cfg.total_updates <= cfg.bc_anneal_end <= 1.0:
             raise ValueError(f"train.bc_anneal_end must be in [pretrain_updates / total_updates, 1], got "
                              f"{cfg.bc_anneal_end}")
@@ -408,22 +412,20 @@ class Trainer:
         fit_observation_normaliser(self.agent, self.replay, self.cfg.obs_std_min)
 
     def init_from(self, path: Path) -> None:
-        """Weights, observation normaliser and return scale of the checkpoint at ``path`` (a model
-        config that differs beyond ``LOSS_ONLY_FIELDS``, or another layout, raises ValueError)."""
-        data = read_checkpoint(path)
-        theirs = ModelConfig.from_dict(data["model_config"]).to_dict()
-        ours = self.agent.cfg.to_dict()
+        """Weights, observation normaliser and return scale of the checkpoint at ``path``, checked as
+        every checkpoint is (``load_agent``); a model config that differs beyond ``LOSS_ONLY_FIELDS``
+        raises ValueError naming the fields."""
+        source = load_agent(path, expected_layout=self.agent.layout, threads=None, warm_up=False,
+                            act_dim=self.agent.act_dim)
+        theirs, ours = source.cfg.to_dict(), self.agent.cfg.to_dict()
         differ = sorted(k for k in ours if k not in LOSS_ONLY_FIELDS and theirs.get(k) != ours[k])
         if differ:
             raise ValueError(f"train.init_from {path}: its model config differs from this run's in "
                              f"{differ} (only {list(LOSS_ONLY_FIELDS)} may change)")
-        if data["layout"] != self.agent.layout.to_dict():
-            raise ValueError(f"train.init_from {path}: trained on another observation layout")
         for name, module in self.agent.modules().items():
-            check_state_dict(path, name, module.state_dict(), data["weights"][name])
-            module.load_state_dict(data["weights"][name])
+            module.load_state_dict(source.modules()[name].state_dict())
         self.agent.ac.slow_critic.load_state_dict(self.agent.ac.critic.state_dict())
-        self.agent.ac.returns.load_state_dict(data["normalisation"]["return"])
+        self.agent.ac.returns.load_state_dict(source.ac.returns.state_dict())
 
     # -------------------------------------------------------------- one gradient step
     def update(self) -> dict:
