@@ -159,14 +159,13 @@ class Agent:
         """The anchored columns the actor reads in imagination (``actor_anchored_input``), or None."""
         return self._anchor if self.cfg.actor_anchored_input else None  # (validated: obs input, groups)
 
-    def actor_anchor_columns(self, device: Optional[torch.device] = None) -> Optional[torch.Tensor]:
-        """:attr:`_actor_anchor` as a tensor (for ``ActorCritic.loss`` in training), or None."""
-        cols = self._actor_anchor
-        return None if cols is None else torch.from_numpy(cols).to(device)
-
     def anchor_columns_tensor(self, device: Optional[torch.device] = None) -> Optional[torch.Tensor]:
         """The anchored observation columns (``ModelConfig.anchor_groups``) as a tensor, or None."""
         return torch.from_numpy(self._anchor).to(device) if self._anchor.size else None
+
+    def actor_anchor_columns(self, device: Optional[torch.device] = None) -> Optional[torch.Tensor]:
+        """:attr:`_actor_anchor` as a tensor (for ``ActorCritic.loss`` in training), or None."""
+        return self.anchor_columns_tensor(device) if self.cfg.actor_anchored_input else None
 
     def set_anchor_groups(self, groups: Sequence[str],
                           actor_anchored_input: Optional[bool] = None) -> None:
@@ -277,8 +276,8 @@ class Agent:
             feat = traj["feat"][1:]  # (n, K, F): all predicted states decoded in one call
             obs = self.wm.denormalise(self.wm.decoder(feat))
             reward = self.wm.reward.mean(feat)
-            cols = torch.from_numpy(self._anchor)
-            if cols.numel():
+            cols = self.anchor_columns_tensor()
+            if cols is not None:
                 if start_obs is None:
                     raise ValueError("anchored predictions need start_obs (model.anchor_groups)")
                 base = self.wm.denormalise(self.wm.decoder(self.wm.features(h, z)))
