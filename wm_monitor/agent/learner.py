@@ -73,13 +73,18 @@ class Learner:
         wm_losses, out = wm.loss(batch)
         total = wm_losses.total
         mcfg = agent.cfg
-        open_loop = float("nan")
-        if mcfg.open_loop_scale > 0:
+        open_loop = consistency = float("nan")
+        if mcfg.open_loop_scale > 0 or mcfg.action_consistency_scale > 0:
             b, t = open_loop_starts(informed, mcfg.open_loop_horizon, mcfg.open_loop_starts)
-            ol_loss, _ = open_loop_loss(wm, out, batch, b, t, mcfg.open_loop_horizon,
-                                        agent.anchor_columns_tensor(self.device))
-            total = total + mcfg.open_loop_scale * ol_loss
-            open_loop = ol_loss.item()
+            ol = open_loop_loss(wm, out, batch, b, t, mcfg.open_loop_horizon,
+                                agent.anchor_columns_tensor(self.device),
+                                ac.actor if mcfg.action_consistency_scale > 0 else None,
+                                agent.actor_anchor_columns(self.device))
+            total = total + mcfg.open_loop_scale * ol.prediction
+            open_loop = ol.prediction.item()
+            if ol.action is not None:
+                total = total + mcfg.action_consistency_scale * ol.action
+                consistency = ol.action.item()
         self.opt_model.zero_grad(set_to_none=True)
         total.backward()
         model_norm = torch.nn.utils.clip_grad_norm_(wm.parameters(), cfg.clip_model)
@@ -109,6 +114,7 @@ class Learner:
         ac.update_slow_critic()
         return {
             "loss_model": total.item(), "loss_decoder": wm_losses.decoder, "loss_open_loop": open_loop,
+            "loss_action_consistency": consistency,
             "loss_decoder_diff": wm_losses.decoder_diff,
             "loss_reward": wm_losses.reward, "loss_cont": wm_losses.cont,
             "kl_dyn": wm_losses.kl_dyn, "kl_rep": wm_losses.kl_rep,

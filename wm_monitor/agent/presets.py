@@ -48,6 +48,12 @@ class ModelConfig:
     open_loop_horizon: int = 0
     open_loop_scale: float = 0.0
     open_loop_starts: int = 128
+    # action consistency (training only; needs the open-loop rollout above): on each of its imagined
+    # states the actor's mean action is scored against the one it takes on the filtered state of that
+    # time with the observation measured then (squared distance, summed over the action's
+    # components), the actor's weights held fixed: the world model learns to imagine states on which
+    # the policy acts as it flies, since the monitor imagines the actions (agent/open_loop.py). 0 = off.
+    action_consistency_scale: float = 0.0
     # observation groups whose imagined values are anchored to the last measurement: the base
     # step's reconstruction error x_t - D(s_t) is added to every predicted x_{t+k} of these
     # groups. The decoder's error on integrated states (position, velocity) is mostly a slowly
@@ -122,6 +128,11 @@ class ModelConfig:
                              f">= 1, got {self.open_loop_horizon}, {self.open_loop_scale}, {self.open_loop_starts}")
         if self.open_loop_scale > 0 and self.open_loop_horizon < 1:
             raise ValueError(f"model.open_loop_scale {self.open_loop_scale} needs model.open_loop_horizon >= 1")
+        if self.action_consistency_scale < 0:
+            raise ValueError(f"model.action_consistency_scale must be >= 0, got {self.action_consistency_scale}")
+        if self.action_consistency_scale > 0 and self.open_loop_horizon < 1:
+            raise ValueError(f"model.action_consistency_scale {self.action_consistency_scale} needs "
+                             "model.open_loop_horizon >= 1 (it scores the open-loop rollout's states)")
         if self.actor_anchored_input and not (self.actor_obs_input and self.anchor_groups):
             raise ValueError("model.actor_anchored_input needs model.actor_obs_input and model.anchor_groups "
                              f"(got actor_obs_input={self.actor_obs_input}, anchor_groups={list(self.anchor_groups)})")
@@ -155,7 +166,8 @@ class ModelConfig:
 
 
 LOSS_ONLY_FIELDS = ("free_bits", "kl_dyn_scale", "kl_rep_scale", "decoder_scale", "decoder_diff_scale",
-                    "open_loop_horizon", "open_loop_scale", "open_loop_starts", "imag_horizon", "gamma", "lam",
+                    "open_loop_horizon", "open_loop_scale", "open_loop_starts",
+                    "action_consistency_scale", "imag_horizon", "gamma", "lam",
                     "entropy_scale", "slow_critic_fraction", "slow_critic_scale", "return_decay",
                     "return_low_percentile", "return_high_percentile", "return_limit")
 """ModelConfig fields that shape only the training losses, not the networks or the predictions: a
