@@ -77,8 +77,38 @@ def test_config_is_strict(tmp_path):
     bad.write_text(yaml.safe_dump({"train": {"pretrain_updates": 10, "total_updates": 5}}))
     with pytest.raises(ValueError, match="pretrain_updates"):
         load_config(bad)
-    for path in ("train_default.yaml", "train_tiny.yaml", "train_gpu.yaml"):
-        load_config(REPO_ROOT / "config" / path)  # the shipped configs parse
+    shipped = sorted((REPO_ROOT / "config").glob("train_*.yaml"))
+    assert len(shipped) >= 12
+    for path in shipped:
+        load_config(path)  # the shipped configs parse, those that extend another too
+
+
+def test_config_extends_another_file(tmp_path):
+    base = {"train": {"seed": 3, "total_updates": 40, "pretrain_updates": 0, "model": {"deter": 32, "hidden": 32}}}
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump(base))
+    (tmp_path / "sub").mkdir()
+    child = tmp_path / "sub" / "child.yaml"
+    child.write_text(yaml.safe_dump({"extends": "../base.yaml", "train": {"seed": 4, "model": {"hidden": 48}}}))
+    cfg = load_config(child)
+    # the child's keys win, nested mappings are merged key by key, the rest is the base's
+    assert (cfg.seed, cfg.total_updates, cfg.model) == (4, 40, {"deter": 32, "hidden": 48})
+    grandchild = tmp_path / "grandchild.yaml"
+    grandchild.write_text(yaml.safe_dump({"extends": "sub/child.yaml", "train": {"total_updates": 50}}))
+    assert (load_config(grandchild).seed, load_config(grandchild).total_updates) == (4, 50)
+    # a shipped fine-tuning config: its parent's recipe with its own changes
+    ol, ac = (load_config(REPO_ROOT / "config" / f"train_envelope_{n}.yaml").to_dict() for n in ("ol2", "ac"))
+    assert ac["model"] == dict(ol["model"], action_consistency_scale=300.0)
+    assert {k for k in ac if ac[k] != ol[k]} == {"model", "run_dir", "output"}
+    (tmp_path / "base.yaml").write_text(yaml.safe_dump(dict(base, extends="grandchild.yaml")))
+    with pytest.raises(ValueError, match="'extends' cycle: .*grandchild.yaml -> .*child.yaml -> .*base.yaml -> "
+                                         ".*grandchild.yaml"):
+        load_config(grandchild)
+    child.write_text(yaml.safe_dump({"extends": "missing.yaml", "train": {}}))
+    with pytest.raises(ValueError, match=r"missing.yaml not found \(extended by .*child.yaml\)"):
+        load_config(child)
+    child.write_text(yaml.safe_dump({"extends": 5, "train": {}}))
+    with pytest.raises(ValueError, match="'extends' must be the path of another config file, got 5"):
+        load_config(child)
 
 
 def test_plot_only(tmp_path, capsys):

@@ -9,9 +9,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import types
 import typing
-from typing import Any, Collection, Dict, Mapping, Optional, Type
+from pathlib import Path
+from typing import Any, Collection, Dict, Mapping, Optional, Tuple, Type, Union
+
+import yaml
 
 ErrorType = Type[Exception]
 
@@ -142,3 +146,41 @@ def strict_dataclass(cls: type, data: Mapping[str, Any], section: str, *, finite
 
 
 __all__ = ["REQUIRED", "read_key", "read_value", "reject_unknown", "require_mapping", "strict_dataclass"]
+
+
+def merge_mappings(base: Mapping[str, Any], override: Mapping[str, Any]) -> Dict[str, Any]:
+    """``base`` with ``override`` on top: mappings merged key by key, anything else replaced."""
+    merged = dict(base)
+    for key, value in override.items():
+        if isinstance(value, Mapping) and isinstance(merged.get(key), Mapping):
+            merged[key] = merge_mappings(merged[key], value)
+        else:
+            merged[key] = value
+    return merged
+
+
+def read_layered_yaml(path: Union[str, os.PathLike], *, error: ErrorType = ValueError,
+                      _chain: Tuple[Path, ...] = ()) -> Dict[str, Any]:
+    """The YAML mapping at ``path``; when it names another file under the top-level key
+    ``extends`` (relative to ``path``'s folder), that file's mapping with this one merged on top
+    (:func:`merge_mappings`), recursively. Why: a run that changes a few settings of another says
+    only those, so the recipe is written once. A missing file, a non-mapping or a cycle raises
+    ``error`` naming the files."""
+    path = Path(path).resolve()
+    if path in _chain:
+        raise error(f"config 'extends' cycle: {' -> '.join(str(p) for p in _chain + (path,))}")
+    try:
+        with open(path, "r", encoding="utf-8") as stream:
+            data = yaml.safe_load(stream)
+    except FileNotFoundError:
+        where = f" (extended by {_chain[-1]})" if _chain else ""
+        raise error(f"config file {path} not found{where}") from None
+    if not isinstance(data, Mapping):
+        raise error(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    data = dict(data)
+    parent = data.pop("extends", None)
+    if parent is None:
+        return data
+    if not isinstance(parent, str) or not parent:
+        raise error(f"{path}: 'extends' must be the path of another config file, got {parent!r}")
+    return merge_mappings(read_layered_yaml(path.parent / parent, error=error, _chain=_chain + (path,)), data)

@@ -15,6 +15,11 @@ Phases (all in one loop, world model trained throughout):
      flies ``collect_steps`` env steps (with small exploration noise) into the replay, labelled with
      the scripted controller's action for those observations (DAgger) for the BC term.
 
+A config file may start with ``extends: other.yaml`` (relative to its folder) and give only what it
+changes: the other file's settings with these on top, nested mappings (``model``) merged key by key
+(the fine-tuning runs, e.g. config/train_envelope_ac.yaml, say so). The resolved config is written
+to ``run_dir``/config.yaml and recorded in the checkpoint.
+
 Outputs in ``run_dir``: log.csv (one row per ``log_every`` updates), checkpoints (last.pt, best.pt by
 validation completion), train_state.pt (optimisers, replay, RNG: for --resume), curves.png; and the
 final checkpoint at ``output``.
@@ -42,7 +47,7 @@ from wm_monitor.agent.agent import Agent, load_agent
 from wm_monitor.agent.checkpoint import save_checkpoint
 from wm_monitor.agent.learner import Learner, UpdateSettings, fit_observation_normaliser
 from wm_monitor.agent.presets import LOSS_ONLY_FIELDS, ModelConfig, preset
-from wm_monitor.common.strict_config import reject_unknown, strict_dataclass
+from wm_monitor.common.strict_config import read_layered_yaml, reject_unknown, strict_dataclass
 from wm_monitor.agent.replay import ReplayBuffer
 from wm_monitor.common.paths import REPO_ROOT, repo_path
 from wm_monitor.common.provenance import git_commit
@@ -153,7 +158,8 @@ class TrainConfig:
         if cfg.bc_weight_final is not None and not cfg.bc_weight_final >= 0.0:
             raise ValueError(f"train.bc_weight_final must be >= 0 (or null), got {cfg.bc_weight_final}")
         model = cfg.model_config()  # the preset with the overrides: a bad override fails here, by name
-        if model.open_loop_scale > 0 and model.open_loop_horizon >= cfg.seq_len:
+        rolled = model.open_loop_scale > 0 or model.action_consistency_scale > 0
+        if rolled and model.open_loop_horizon >= cfg.seq_len:
             raise ValueError(f"train.model.open_loop_horizon {model.open_loop_horizon} needs train.seq_len > "
                              f"{model.open_loop_horizon}, got {cfg.seq_len}")
         if not cfg.pretrain_updates / cfg.total_updates <= cfg.bc_anneal_end <= 1.0:
@@ -185,10 +191,10 @@ class TrainConfig:
 
 
 def load_config(path: str | os.PathLike) -> TrainConfig:
-    """Read a YAML file whose top level is the ``train`` mapping."""
-    with open(path, "r", encoding="utf-8") as stream:
-        data = yaml.safe_load(stream)
-    if not isinstance(data, dict) or "train" not in data:
+    """Read a YAML file whose top level is the ``train`` mapping, on top of the file it
+    ``extends`` if it names one (``strict_config.read_layered_yaml``)."""
+    data = read_layered_yaml(path)
+    if "train" not in data:
         raise ValueError(f"{path}: expected a top-level 'train' mapping")
     reject_unknown(data, ("train",), f"{path} (top level)")
     return TrainConfig.from_dict(data["train"] or {})
