@@ -15,6 +15,10 @@ and the prediction is compared with what then happened:
     eq1[var]     = mean_t (1/n) sum_{i=1..n} |x̂_{t+i} - x_{t+i}|     (paper eq. 1 per variable)
     eq1_mean     = mean over the monitored variables of eq1           (the paper's e_obs, averaged)
     eq2_mean     = mean_t (1/n) sum_i |r̂_{t+i} - r_{t+i}|              (paper eq. 2)
+
+Each ``per_episode`` record also has its ``bases`` and ``eq1_mean`` (and ``given_eq1_mean``), so two
+models flown on the same seeds compare flight by flight (``python -m
+wm_monitor.evaluation.compare_agents``: a paired bootstrap of the difference).
 """
 from __future__ import annotations
 
@@ -24,7 +28,7 @@ import json
 import sys
 import time
 from pathlib import Path
-from typing import Any, Callable, Collection, Dict, List, Optional, Sequence
+from typing import Any, Callable, Collection, Dict, List, Mapping, Optional, Sequence
 
 import numpy as np
 import torch
@@ -119,6 +123,18 @@ def accuracy(err: np.ndarray, layout: Any, horizons: Sequence[int]) -> dict:
             "eq1_group": {g: float(eq1[layout.slice(g)].mean()) for g in layout.monitored}}
 
 
+def episode_accuracy(errs: Mapping[str, np.ndarray], monitored: Sequence[int]) -> dict:
+    """One episode's ``bases`` and eq. 1 over the monitored variables (``eq1_mean``, and
+    ``given_eq1_mean`` with the actions flown when scored): the result's ``eq1_mean`` is their mean
+    weighted by ``bases``, so whole episodes can be resampled (``compare_agents``)."""
+    def eq1(err: np.ndarray) -> float:
+        return float(err.mean(1).mean(0)[list(monitored)].mean())
+    out = {"bases": int(errs["obs"].shape[0]), "eq1_mean": eq1(errs["obs"])}
+    if "given" in errs:
+        out["given_eq1_mean"] = eq1(errs["given"])
+    return out
+
+
 def evaluate(agent: Agent, make_env: Callable[[], Any], episodes: int, seed_base: int,
              horizons: Sequence[int] = DEFAULT_HORIZONS, n: int = DEFAULT_N, given_actions: bool = False) -> dict:
     """Completion rate and world-model accuracy over ``episodes`` seeded episodes (``given_actions``:
@@ -144,6 +160,7 @@ def evaluate(agent: Agent, make_env: Callable[[], Any], episodes: int, seed_base
                             "course": env.course.config.to_dict()})
             errs = prediction_errors(agent, ep, n, given_actions)
             if errs is not None:
+                records[-1].update(episode_accuracy(errs, monitored))
                 obs_errs.append(errs["obs"])
                 rew_errs.append(errs["reward"])
                 if given_actions:
