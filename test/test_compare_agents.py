@@ -47,7 +47,11 @@ def test_paired_comparison_against_the_reference():
     assert (rows["better"]["completed"], rows["better"]["crashes"]) == (3, 1)
     low, high = rows["mixed"]["interval"]
     assert low < 0 < high and low <= rows["mixed"]["minus_reference"] <= high  # flights disagree
-    with pytest.raises(ValueError, match="not the flights of ref"):
+    # a flight that ended early has fewer bases: each model's mean weights its own flights
+    shorter = compare([ref, _result([0.10, 0.20, 0.30, 0.40], bases=(10, 10, 10, 10))], ["ref", "short"])
+    assert shorter["models"][1]["eq1_mean"] == pytest.approx(0.25)
+    assert shorter["models"][1]["minus_reference"] == pytest.approx(0.25 - 18 / 60)
+    with pytest.raises(ValueError, match="not the seeds of ref"):
         compare([ref, _result([0.1] * 4, seeds=(1, 2, 3, 5))], ["ref", "other"])
     with pytest.raises(ValueError, match="no per-episode 'given_eq1_mean'.*--given-actions"):
         compare([ref, better], ["ref", "better"], key="given_eq1_mean")

@@ -3,13 +3,14 @@
     python -m wm_monitor.evaluation.compare_agents A.json B.json [C.json ...] [--key eq1_mean]
         [--json OUT]
 
-The first file is the reference. For each other model: its completions and crashes, the key's
-value (``eq1_mean``: eq. 1 over the monitored variables, the actor imagining the actions;
-``given_eq1_mean``: with the actions flown), and a percentile interval of (other - reference)
-from a paired bootstrap over whole flights: the same resampled flights for both models, each
-flight's value weighted by its base steps, so the point estimate is exactly the difference of the
-two files' ``eq1_mean``. An interval entirely below 0 means the other model predicts better on
-flights like these; one that contains 0 does not separate the two.
+The first file is the reference; every file must have flown the same seeds (the same courses,
+starts and noise; each model flies its own trajectory from them). For each other model: its
+completions and crashes, the key's value (``eq1_mean``: eq. 1 over the monitored variables, the
+actor imagining the actions; ``given_eq1_mean``: with the actions flown), and a percentile
+interval of (other - reference) from a paired bootstrap over seeds: the same resampled seeds for
+both models, each flight's value weighted by its own base steps, so the point estimate is exactly
+the difference of the two files' ``eq1_mean``. An interval entirely below 0 means the other model
+predicts better on flights like these; one that contains 0 does not separate the two.
 """
 from __future__ import annotations
 
@@ -21,6 +22,8 @@ from typing import Dict, List, Optional, Sequence
 
 import numpy as np
 
+from wm_monitor.common.provenance import git_commit
+
 # resamples and seed fixed, so the interval is reproducible; 2 000 put the 2.5 / 97.5 % points on
 # 50 draws each
 RESAMPLES = 2000
@@ -29,7 +32,7 @@ KEYS = ("eq1_mean", "given_eq1_mean")
 
 
 def _per_flight(result: dict, key: str, where: str) -> tuple:
-    """(seeds, bases, values) of ``result``'s episodes, ValueError naming ``where`` if absent."""
+    """(seeds, base steps, values) of ``result``'s episodes, ValueError naming ``where`` if absent."""
     episodes = result.get("per_episode") or []
     missing = [ep.get("seed") for ep in episodes if key not in ep or "bases" not in ep]
     if not episodes or missing:
@@ -51,21 +54,21 @@ def compare(results: Sequence[dict], names: Sequence[str], key: str = "eq1_mean"
     picks = rng.integers(0, len(ref_seeds), size=(resamples, len(ref_seeds)))
     tail = 50.0 * (1.0 - confidence)
 
-    def weighted(values: np.ndarray) -> np.ndarray:
-        return (values[picks] * bases[picks]).sum(1) / bases[picks].sum(1)
+    def weighted(values: np.ndarray, weights: np.ndarray) -> np.ndarray:
+        return (values[picks] * weights[picks]).sum(1) / weights[picks].sum(1)
 
     rows: List[Dict[str, object]] = []
     for result, name in zip(results, names):
         seeds, their_bases, values = _per_flight(result, key, name)
-        if seeds != ref_seeds or not np.array_equal(their_bases, bases):
-            raise ValueError(f"{name}: not the flights of {names[0]} (seeds or base steps differ); a paired "
-                             "comparison needs the same seeds flown to the same length")
+        if seeds != ref_seeds:
+            raise ValueError(f"{name}: not the seeds of {names[0]}; a paired comparison needs the same "
+                             "seeds in the same order")
         row: Dict[str, object] = {
             "name": name, "completed": int(sum(ep["completed"] for ep in result["per_episode"])),
             "crashes": int(sum(ep["termination"] is not None for ep in result["per_episode"])),
-            "episodes": len(seeds), key: float((values * bases).sum() / bases.sum())}
+            "episodes": len(seeds), key: float((values * their_bases).sum() / their_bases.sum())}
         if name != names[0]:
-            diff = weighted(values) - weighted(ref)
+            diff = weighted(values, their_bases) - weighted(ref, bases)
             row["minus_reference"] = row[key] - rows[0][key]
             row["interval"] = [float(np.percentile(diff, tail)), float(np.percentile(diff, 100.0 - tail))]
         rows.append(row)
@@ -76,7 +79,7 @@ def compare(results: Sequence[dict], names: Sequence[str], key: str = "eq1_mean"
 def format_comparison(out: dict) -> str:
     """A plain-text table of :func:`compare`'s result."""
     key = out["key"]
-    lines = [f"{key}, paired bootstrap over flights ({out['resamples']} resamples, "
+    lines = [f"{key}, paired bootstrap over seeds ({out['resamples']} resamples, "
              f"{100 * out['confidence']:.0f} % interval of model - {out['reference']})"]
     for row in out["models"]:
         text = f"{row['name']:<40} {row['completed']}/{row['episodes']} completed, {row['crashes']} crashes, {row[key]:.4f}"
@@ -100,6 +103,7 @@ def main(argv: Optional[Sequence[str]] = None) -> int:
         print(f"compare_agents: {exc}", file=sys.stderr)
         return 2
     out["evaluations"] = list(args.evaluations)
+    out["git_commit"] = git_commit()  # the code that compared ("-dirty": not a committed result)
     print(format_comparison(out))
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=1) + "\n")
