@@ -85,13 +85,14 @@ def open_loop_loss(wm: WorldModel, out: dict, batch: dict, b: torch.Tensor, t: t
     """
     h, z = out["h"][b, t], out["z"][b, t]
     obs = batch["obs"]
+    base = wm.features(h, z)
     base_err = None
     if anchor_cols is not None and anchor_cols.numel():
-        base_err = wm.decoder(wm.features(h, z))[:, anchor_cols] - wm.normalise(obs[b, t])[:, anchor_cols]
+        base_err = wm.decoder(base)[:, anchor_cols] - wm.normalise(obs[b, t])[:, anchor_cols]
     use_obs = wm.cfg.actor_obs_input
     offset = None
     if actor is not None and use_obs:
-        offset = anchor_offset(wm, wm.features(h, z), obs[b, t], actor_anchor_cols)
+        offset = anchor_offset(wm, base, obs[b, t], actor_anchor_cols)
     valid = torch.ones_like(t, dtype=torch.bool)
     total, count, action_total = h.new_zeros(()), h.new_zeros(()), h.new_zeros(())
     per_k = []

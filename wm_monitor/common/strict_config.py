@@ -145,7 +145,6 @@ def strict_dataclass(cls: type, data: Mapping[str, Any], section: str, *, finite
     return cls(**kwargs)
 
 
-__all__ = ["REQUIRED", "read_key", "read_value", "reject_unknown", "require_mapping", "strict_dataclass"]
 
 
 def merge_mappings(base: Mapping[str, Any], override: Mapping[str, Any]) -> Dict[str, Any]:
@@ -184,3 +183,7 @@ def read_layered_yaml(path: Union[str, os.PathLike], *, error: ErrorType = Value
     if not isinstance(parent, str) or not parent:
         raise error(f"{path}: 'extends' must be the path of another config file, got {parent!r}")
     return merge_mappings(read_layered_yaml(path.parent / parent, error=error, _chain=_chain + (path,)), data)
+
+
+__all__ = ["REQUIRED", "merge_mappings", "read_key", "read_layered_yaml", "read_value", "reject_unknown",
+           "require_mapping", "strict_dataclass"]

@@ -36,8 +36,9 @@ def _per_flight(result: dict, key: str, where: str) -> tuple:
     episodes = result.get("per_episode") or []
     missing = [ep.get("seed") for ep in episodes if key not in ep or "bases" not in ep]
     if not episodes or missing:
+        given = " with --given-actions" if key != "eq1_mean" else ""
         raise ValueError(f"{where}: no per-episode '{key}' (episodes {missing[:5]}...); evaluate_agent "
-                         "writes it per episode (older files lack it)" + (" with --given-actions" if key != "eq1_mean" else ""))
+                         f"writes it per episode{given} (older files lack it)")
     return ([int(ep["seed"]) for ep in episodes], np.array([ep["bases"] for ep in episodes], dtype=np.float64),
             np.array([ep[key] for ep in episodes], dtype=np.float64))
 
@@ -82,7 +83,8 @@ def format_comparison(out: dict) -> str:
     lines = [f"{key}, paired bootstrap over seeds ({out['resamples']} resamples, "
              f"{100 * out['confidence']:.0f} % interval of model - {out['reference']})"]
     for row in out["models"]:
-        text = f"{row['name']:<40} {row['completed']}/{row['episodes']} completed, {row['crashes']} crashes, {row[key]:.4f}"
+        text = (f"{row['name']:<40} {row['completed']}/{row['episodes']} completed, {row['crashes']} crashes, "
+                f"{row[key]:.4f}")
         if "interval" in row:
             low, high = row["interval"]
             text += f"   {row['minus_reference']:+.4f} [{low:+.4f}, {high:+.4f}]"
